@@ -1,0 +1,11 @@
+"""User-facing errors: one line, no traceback, non-zero exit."""
+
+from __future__ import annotations
+
+
+class UserError(Exception):
+    """A problem with the user's input (file, key, value) that the CLI reports in one line.
+
+    The message must name the thing that is wrong (the file, column, key or value) and, where
+    there is a closed set, the valid choices.
+    """
