@@ -1,0 +1,215 @@
+"""Typed, bounded configuration loaded from TOML (``tomllib``) with environment overrides.
+
+Every section is a frozen dataclass; each field may carry ``metadata={"range": (lo, hi)}``.
+Loading rejects unknown sections/keys (naming the valid ones), wrong types, out-of-range
+values and invalid ``Literal`` choices with a :class:`~companion.errors.UserError` that names
+the file, the key and the value. Environment variables ``DINO_EXPLORER_<SECTION>_<KEY>``
+(upper case) override file values, parsed as the field's type.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import tomllib
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, Mapping
+
+from companion.errors import UserError
+
+ENV_PREFIX = "DINO_EXPLORER_"
+DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "config" / "default.toml"
+
+
+def rng(lo: float | None, hi: float | None) -> dict[str, Any]:
+    return {"range": (lo, hi)}
+
+
+@dataclass(frozen=True)
+class AnalysisConfig:
+    rate_hz: float = field(default=10.0, metadata=rng(0.5, 60.0))
+
+
+@dataclass(frozen=True)
+class ModelsConfig:
+    encoder: Literal["lite", "onnx"] = "lite"
+    encoder_path: str = ""
+    motion: Literal["dis", "raft"] = "dis"
+    motion_path: str = ""
+    dis_preset: Literal["ultrafast", "fast", "medium"] = "fast"
+    flow_width: int = field(default=320, metadata=rng(32, 4096))
+    predictor_checkpoint: str = ""
+    threads: int = field(default=0, metadata=rng(0, 256))
+
+
+@dataclass(frozen=True)
+class PredictorConfig:
+    window: int = field(default=50, metadata=rng(1, 2000))
+    hidden: int = field(default=256, metadata=rng(1, 4096))
+    layers: int = field(default=2, metadata=rng(1, 8))
+    lr: float = field(default=0.001, metadata=rng(0.0, 1.0))
+    lam: float = field(default=0.5, metadata=rng(0.0, 100.0))
+    adapt: bool = True
+    update_every: int = field(default=1, metadata=rng(1, 1000))
+    seed: int = field(default=0, metadata=rng(0, 2**31 - 1))
+
+
+@dataclass(frozen=True)
+class ExtractorConfig:
+    sigma: float = field(default=2.0, metadata=rng(0.01, 1000.0))
+    window_sec: float = field(default=10.0, metadata=rng(0.01, 86400.0))
+    alpha: float = field(default=2.5, metadata=rng(-100.0, 100.0))
+    tau_min: float = field(default=0.005, metadata=rng(0.0, None))
+    warmup: int = field(default=200, metadata=rng(0, 10**7))
+    refractory_sec: float = field(default=0.5, metadata=rng(0.0, 86400.0))
+
+
+@dataclass(frozen=True)
+class Config:
+    analysis: AnalysisConfig = AnalysisConfig()
+    models: ModelsConfig = ModelsConfig()
+    predictor: PredictorConfig = PredictorConfig()
+    extractor: ExtractorConfig = ExtractorConfig()
+    source: str = "<defaults>"
+
+
+# ---------------------------------------------------------------------------- machinery
+
+
+def _type_name(tp: Any) -> str:
+    if typing.get_origin(tp) is Literal:
+        return "one of " + ", ".join(repr(a) for a in typing.get_args(tp))
+    return getattr(tp, "__name__", str(tp))
+
+
+def _coerce(value: Any, tp: Any, where: str) -> Any:
+    """Check ``value`` against the field type ``tp``; ints are accepted for floats."""
+    origin = typing.get_origin(tp)
+    if origin is Literal:
+        choices = typing.get_args(tp)
+        if value not in choices:
+            raise UserError(f"{where} = {value!r} is not valid; choose {_type_name(tp)}")
+        return value
+    if origin in (list, tuple):
+        (item_tp, *_rest) = typing.get_args(tp) or (Any,)
+        if not isinstance(value, list):
+            raise UserError(f"{where} = {value!r} must be a list")
+        return tuple(_coerce(v, item_tp, f"{where}[{i}]") for i, v in enumerate(value))
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise UserError(f"{where} = {value!r} must be true or false")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise UserError(f"{where} = {value!r} must be an integer")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise UserError(f"{where} = {value!r} must be a number")
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise UserError(f"{where} = {value!r} must be a string")
+        return value
+    raise TypeError(f"unsupported config type {tp!r} at {where}")
+
+
+def _parse_env(text: str, tp: Any, where: str) -> Any:
+    origin = typing.get_origin(tp)
+    if tp is bool:
+        low = text.strip().lower()
+        if low in ("1", "true", "yes", "on"):
+            return True
+        if low in ("0", "false", "no", "off"):
+            return False
+        raise UserError(f"{where} = {text!r} must be true or false")
+    if tp is int:
+        try:
+            return int(text)
+        except ValueError:
+            raise UserError(f"{where} = {text!r} must be an integer") from None
+    if tp is float:
+        try:
+            return float(text)
+        except ValueError:
+            raise UserError(f"{where} = {text!r} must be a number") from None
+    if origin in (list, tuple):
+        return [s.strip() for s in text.split(",") if s.strip()]
+    return text
+
+
+def _check_range(value: Any, f: dataclasses.Field, where: str) -> None:
+    lo, hi = f.metadata.get("range", (None, None))
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        if value != value:  # NaN
+            raise UserError(f"{where} = {value!r} must be a number")
+        if (lo is not None and value < lo) or (hi is not None and value > hi):
+            raise UserError(f"{where} = {value!r} is out of range [{lo}, {hi}]")
+
+
+def build_section(cls: type, data: Mapping[str, Any], where: str, env: Mapping[str, str]) -> Any:
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        raise UserError(
+            f"{where}: unknown key {unknown[0]!r}; valid keys: {', '.join(sorted(fields))}"
+        )
+    section = where.rsplit("[", 1)[-1].rstrip("]")
+    values: dict[str, Any] = {}
+    for name, f in fields.items():
+        key_where = f"{where}.{name}"
+        env_name = f"{ENV_PREFIX}{section}_{name}".upper()
+        if env_name in env:
+            value = _coerce(_parse_env(env[env_name], hints[name], env_name), hints[name], env_name)
+            _check_range(value, f, env_name)
+        elif name in data:
+            value = _coerce(data[name], hints[name], key_where)
+            _check_range(value, f, key_where)
+        else:
+            continue
+        values[name] = value
+    try:
+        return cls(**values)
+    except (ValueError, TypeError) as exc:
+        raise UserError(f"{where}: {exc}") from exc
+
+
+def config_from_dict(
+    data: Mapping[str, Any], source: str = "<dict>", env: Mapping[str, str] | None = None
+) -> Config:
+    env = os.environ if env is None else env
+    hints = typing.get_type_hints(Config)
+    sections = {f.name for f in dataclasses.fields(Config) if f.name != "source"}
+    unknown = sorted(set(data) - sections)
+    if unknown:
+        raise UserError(
+            f"{source}: unknown section [{unknown[0]}]; valid sections: {', '.join(sorted(sections))}"
+        )
+    kwargs: dict[str, Any] = {"source": source}
+    for name in sections:
+        raw = data.get(name, {})
+        if not isinstance(raw, dict):
+            raise UserError(f"{source}: [{name}] must be a table, got {raw!r}")
+        kwargs[name] = build_section(hints[name], raw, f"{source} [{name}]", env)
+    return Config(**kwargs)
+
+
+def load_config(path: Path | str | None = None, env: Mapping[str, str] | None = None) -> Config:
+    """Load ``path`` (None: built-in defaults, overridable from the environment)."""
+    if path is None:
+        return config_from_dict({}, "<defaults>", env)
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise UserError(f"config file {path}: no such file") from None
+    except OSError as exc:
+        raise UserError(f"config file {path}: cannot be read ({exc.strerror})") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise UserError(f"config file {path}: invalid TOML ({exc})") from None
+    return config_from_dict(data, str(path), env)

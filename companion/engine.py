@@ -1,0 +1,145 @@
+"""One analysis step of the surprise pipeline, wiring the stages in the paper's order.
+
+frame -> encoder (z_t) ; (prev, frame) -> motion (m_t) ; [m_t, telemetry] -> cue
+comp predictor on [z, cue], naive predictor on z, Direct Δz -> S_t each
+S_comp -> streaming extractor -> triggers (confirmed one sample late).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from companion.config import Config
+from companion.errors import UserError
+from companion.perception.base import Encoder, MotionEstimator
+from companion.perception.registry import build_encoder, build_motion
+from companion.surprise.extractor import ExtractorParams, StreamingExtractor, Trigger
+from companion.surprise.predictor import OnlinePredictor, build_model, load_checkpoint
+from companion.surprise.score import direct_surprise
+
+log = logging.getLogger(__name__)
+
+MOTION_DIMS = 2
+
+
+@dataclass(frozen=True)
+class StepResult:
+    index: int
+    t_s: float
+    z: np.ndarray
+    m: np.ndarray
+    cue: np.ndarray
+    s_comp: float
+    s_naive: float
+    s_direct: float
+    smoothed: float
+    threshold: float
+    triggers: tuple[Trigger, ...]
+    naive_triggers: tuple[Trigger, ...]
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+def extractor_params(cfg: Config) -> ExtractorParams:
+    e = cfg.extractor
+    return ExtractorParams(e.sigma, e.window_sec, e.alpha, e.tau_min, e.warmup, e.refractory_sec)
+
+
+class Engine:
+    def __init__(
+        self,
+        encoder: Encoder,
+        motion: MotionEstimator,
+        comp: OnlinePredictor,
+        naive: OnlinePredictor,
+        rate_hz: float,
+        params: ExtractorParams = ExtractorParams(),
+        lam: float = 0.5,
+    ) -> None:
+        if comp.model.d_latent != encoder.dim or naive.model.d_latent != encoder.dim:
+            raise UserError(
+                f"predictor latent size ({comp.model.d_latent}/{naive.model.d_latent}) does not "
+                f"match encoder {encoder.name!r} dim {encoder.dim}"
+            )
+        if comp.d_cue < MOTION_DIMS:
+            raise UserError(f"compensated predictor needs d_cue >= {MOTION_DIMS}, has {comp.d_cue}")
+        self.encoder, self.motion = encoder, motion
+        self.comp, self.naive = comp, naive
+        self.rate_hz = rate_hz
+        self.lam = lam
+        self.telemetry_dims = comp.d_cue - MOTION_DIMS
+        self.extractor = StreamingExtractor(rate_hz, params)
+        self.naive_extractor = StreamingExtractor(rate_hz, params)
+        self._prev_frame: np.ndarray | None = None
+        self._prev_z: np.ndarray | None = None
+        self.n = 0
+
+    @classmethod
+    def from_config(cls, cfg: Config, telemetry_dims: int = 0) -> "Engine":
+        encoder = build_encoder(cfg.models)
+        motion = build_motion(cfg.models)
+        p = cfg.predictor
+        d_cue = MOTION_DIMS + telemetry_dims
+        if cfg.models.predictor_checkpoint:
+            models, _meta = load_checkpoint(cfg.models.predictor_checkpoint)
+            missing = {"comp", "naive"} - set(models)
+            if missing:
+                raise UserError(
+                    f"predictor checkpoint {cfg.models.predictor_checkpoint}: lacks model(s) "
+                    f"{', '.join(sorted(missing))}"
+                )
+            comp_model, naive_model = models["comp"], models["naive"]
+            if comp_model.d_cue != d_cue:
+                raise UserError(
+                    f"predictor checkpoint {cfg.models.predictor_checkpoint}: comp model takes a "
+                    f"{comp_model.d_cue}-dim cue, this configuration gives {d_cue} "
+                    f"(motion {MOTION_DIMS} + telemetry {telemetry_dims})"
+                )
+        else:
+            log.info("no predictor checkpoint: GRUs start from seed %d (online adaptation only)", p.seed)
+            comp_model = build_model(encoder.dim, d_cue, p.hidden, p.layers, p.seed)
+            naive_model = build_model(encoder.dim, 0, p.hidden, p.layers, p.seed)
+        mk = lambda m: OnlinePredictor(m, p.window, p.lr, p.lam, p.adapt, p.update_every)  # noqa: E731
+        return cls(
+            encoder, motion, mk(comp_model), mk(naive_model), cfg.analysis.rate_hz,
+            extractor_params(cfg), p.lam,
+        )
+
+    def step(self, frame_rgb: np.ndarray, t_s: float, telemetry: np.ndarray | None = None) -> StepResult:
+        """Process one analysis frame; ``telemetry`` (scaled rates) is zeros when None."""
+        tm: dict[str, float] = {}
+        t0 = time.perf_counter()
+        z = self.encoder.encode(frame_rgb).pooled.astype(np.float32)
+        t1 = time.perf_counter()
+        tm["encoder"] = t1 - t0
+        if self._prev_frame is None:
+            m = np.zeros(MOTION_DIMS, np.float32)
+        else:
+            m = np.asarray(self.motion.estimate(self._prev_frame, frame_rgb), np.float32)
+        t2 = time.perf_counter()
+        tm["motion"] = t2 - t1
+        tel = np.zeros(self.telemetry_dims, np.float32)
+        if self.telemetry_dims and telemetry is not None:
+            tel = np.asarray(telemetry, np.float32).reshape(self.telemetry_dims)
+        cue = np.concatenate([m, tel])
+        s_comp = self.comp.step(z, cue)
+        t3 = time.perf_counter()
+        tm["predictor_comp"] = t3 - t2
+        s_naive = self.naive.step(z, None)
+        t4 = time.perf_counter()
+        tm["predictor_naive"] = t4 - t3
+        s_direct = 0.0 if self._prev_z is None else direct_surprise(z, self._prev_z, self.lam)
+        trig = tuple(self.extractor.push(s_comp, t_s))
+        ntrig = tuple(self.naive_extractor.push(s_naive, t_s))
+        tm["extractor"] = time.perf_counter() - t4
+        res = StepResult(
+            self.n, float(t_s), z, m, cue, s_comp, s_naive, s_direct,
+            self.extractor.smoothed, self.extractor.threshold, trig, ntrig, tm,
+        )
+        self._prev_frame = frame_rgb
+        self._prev_z = z
+        self.n += 1
+        return res

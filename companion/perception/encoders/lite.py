@@ -1,0 +1,85 @@
+"""Weight-free default encoder: colour and texture statistics on a spatial grid.
+
+Needs no download and is deterministic. The frame is resized to ``width × height`` (default
+256 × 144, a 16 × 9 grid of 16-pixel cells) and converted to CIE L*a*b* (a perceptual colour
+space). Each cell gets a 24-dim descriptor, every entry scaled by fixed constants to O(0.1–1):
+
+====  ===============================================================
+ 0-2  mean L*/100, a*/64, b*/64
+ 3-5  std  L*/25,  a*/16, b*/16
+ 6-13 gradient-orientation energy, 8 unsigned bins over [0, π), fine scale (Sobel on L*)
+14-21 the same at a coarse scale (L* blurred, σ = 2 px)
+  22  mean |Laplacian of L*| (fine texture energy)
+  23  mean |difference of Gaussians| of L* (blob / mid-scale texture energy)
+====  ===============================================================
+
+Orientation energies are ``sqrt(Σ magnitude / cell area) / 4`` per bin. The patch grid is
+(9, 16, 24) and ``z_t`` its mean, exactly as the DINOv3 path pools patch tokens.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from companion.perception.base import Encoding
+
+N_BINS = 8
+DIM = 6 + 2 * N_BINS + 2
+
+
+def _orientation_energy(l_chan: np.ndarray, cell: int, gh: int, gw: int) -> np.ndarray:
+    gx = cv2.Sobel(l_chan, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(l_chan, cv2.CV_32F, 0, 1, ksize=3)
+    mag = cv2.magnitude(gx, gy)
+    ang = np.mod(np.arctan2(gy, gx), np.pi)
+    b = np.minimum((ang * (N_BINS / np.pi)).astype(np.int32), N_BINS - 1)
+    # per-bin magnitude images, then cell sums via reshape
+    onehot = np.zeros(mag.shape + (N_BINS,), np.float32)
+    np.put_along_axis(onehot, b[..., None], mag[..., None], axis=2)
+    sums = onehot.reshape(gh, cell, gw, cell, N_BINS).sum(axis=(1, 3))
+    return np.sqrt(sums / (cell * cell)) / 4.0
+
+
+def _cell_mean(img: np.ndarray, cell: int, gh: int, gw: int) -> np.ndarray:
+    return img.reshape(gh, cell, gw, cell, -1).mean(axis=(1, 3))
+
+
+class LiteEncoder:
+    name = "lite"
+    dim = DIM
+
+    def __init__(self, width: int = 256, height: int = 144, cell: int = 16) -> None:
+        if width % cell or height % cell:
+            raise ValueError(f"lite encoder size {width}x{height} must be a multiple of cell {cell}")
+        self.width, self.height, self.cell = width, height, cell
+        self.grid = (height // cell, width // cell)
+
+    def encode(self, frame_rgb: np.ndarray) -> Encoding:
+        if frame_rgb.ndim != 3 or frame_rgb.shape[2] != 3 or frame_rgb.dtype != np.uint8:
+            raise ValueError(f"expected an RGB uint8 frame (H, W, 3), got {frame_rgb.shape} {frame_rgb.dtype}")
+        gh, gw = self.grid
+        c = self.cell
+        small = cv2.resize(frame_rgb, (self.width, self.height), interpolation=cv2.INTER_AREA)
+        lab = cv2.cvtColor(small.astype(np.float32) / 255.0, cv2.COLOR_RGB2Lab)
+        mean = _cell_mean(lab, c, gh, gw)
+        sq = _cell_mean(lab * lab, c, gh, gw)
+        std = np.sqrt(np.maximum(sq - mean * mean, 0.0))
+        l_chan = np.ascontiguousarray(lab[..., 0])
+        fine = _orientation_energy(l_chan, c, gh, gw)
+        coarse = _orientation_energy(cv2.GaussianBlur(l_chan, (0, 0), 2.0), c, gh, gw)
+        lap = np.abs(cv2.Laplacian(l_chan, cv2.CV_32F, ksize=3))
+        dog = np.abs(cv2.GaussianBlur(l_chan, (0, 0), 1.0) - cv2.GaussianBlur(l_chan, (0, 0), 4.0))
+        tex = np.stack([_cell_mean(lap[..., None], c, gh, gw)[..., 0] / 20.0,
+                        _cell_mean(dog[..., None], c, gh, gw)[..., 0] / 5.0], axis=-1)
+        patches = np.concatenate(
+            [
+                mean * np.array([1 / 100, 1 / 64, 1 / 64], np.float32),
+                std * np.array([1 / 25, 1 / 16, 1 / 16], np.float32),
+                fine,
+                coarse,
+                tex,
+            ],
+            axis=-1,
+        ).astype(np.float32)
+        return Encoding(pooled=patches.mean(axis=(0, 1)), patches=patches)

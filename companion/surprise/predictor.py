@@ -1,0 +1,144 @@
+"""Online predictor: history window, prediction ``ẑ_t = z_{t-1} + Δẑ_t``, surprise, SGD step.
+
+At step ``t`` the window ``C_{t-L:t-1}`` (what exists of it, DESIGN.md) is fed to the GRU, the
+surprise ``S_t`` of ``z_t`` against ``ẑ_t(θ_t)`` is returned, and, when adapting, one SGD step
+``θ_{t+1} = θ_t - η ∇ S_t`` is taken (paper, Eq. online update). Then ``c_t = [z_t, cue_t]`` joins
+the history. The first sample has no history: its surprise is defined as 0 and no step is taken.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import deque
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from companion.errors import UserError
+from companion.surprise.gru import GRUPredictor
+from companion.surprise.score import surprise_torch
+
+log = logging.getLogger(__name__)
+
+CHECKPOINT_FORMAT = "dino-explorer-predictor/1"
+
+
+def build_model(
+    d_latent: int, d_cue: int = 0, hidden: int = 256, layers: int = 2, seed: int = 0
+) -> GRUPredictor:
+    """A freshly initialised GRU, deterministic for ``seed`` (the global RNG is left untouched)."""
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        return GRUPredictor(d_latent, d_cue, hidden, layers)
+
+
+class OnlinePredictor:
+    def __init__(
+        self,
+        model: GRUPredictor,
+        window: int = 50,
+        lr: float = 1e-3,
+        lam: float = 0.5,
+        adapt: bool = True,
+        update_every: int = 1,
+    ) -> None:
+        if window < 1:
+            raise ValueError(f"predictor window must be >= 1, got {window}")
+        if update_every < 1:
+            raise ValueError(f"predictor update_every must be >= 1, got {update_every}")
+        self.model = model
+        self.window = window
+        self.lam = lam
+        self.adapt = adapt
+        self.update_every = update_every
+        self.opt = torch.optim.SGD(model.parameters(), lr=lr)
+        self._hist: deque[np.ndarray] = deque(maxlen=window)
+        self._z_prev: np.ndarray | None = None
+        self.n = 0
+        self.z_hat: np.ndarray | None = None
+
+    @property
+    def d_cue(self) -> int:
+        return self.model.d_cue
+
+    def _input(self, z: np.ndarray, cue: np.ndarray | None) -> np.ndarray:
+        z = np.asarray(z, dtype=np.float32).reshape(-1)
+        if z.shape[0] != self.model.d_latent:
+            raise ValueError(f"z has {z.shape[0]} dims, predictor expects {self.model.d_latent}")
+        if self.model.d_cue == 0:
+            return z
+        c = np.zeros(self.model.d_cue, np.float32) if cue is None else np.asarray(cue, np.float32)
+        if c.shape != (self.model.d_cue,):
+            raise ValueError(f"cue has shape {c.shape}, predictor expects ({self.model.d_cue},)")
+        return np.concatenate([z, c])
+
+    def predict(self) -> torch.Tensor:
+        """``ẑ_t`` from the current history (requires a non-empty history)."""
+        window = torch.from_numpy(np.stack(self._hist))[None]
+        assert self._z_prev is not None
+        return torch.from_numpy(self._z_prev)[None] + self.model(window)
+
+    def step(self, z: np.ndarray, cue: np.ndarray | None = None) -> float:
+        """Score ``z_t`` against the prediction from ``C_{t-L:t-1}``, adapt, then append ``c_t``."""
+        c_t = self._input(z, cue)
+        z32 = c_t[: self.model.d_latent].copy()
+        score = 0.0
+        if self._hist:
+            do_update = self.adapt and (self.n % self.update_every == 0)
+            with torch.set_grad_enabled(do_update):
+                z_hat = self.predict()
+                s = surprise_torch(torch.from_numpy(z32)[None], z_hat, self.lam)[0]
+                if do_update:
+                    self.opt.zero_grad(set_to_none=True)
+                    s.backward()
+                    self.opt.step()
+            score = float(s.detach())
+            self.z_hat = z_hat.detach().numpy()[0]
+        self._hist.append(c_t)
+        self._z_prev = z32
+        self.n += 1
+        return score
+
+
+def save_checkpoint(path: Path | str, models: dict[str, GRUPredictor], meta: dict[str, Any]) -> None:
+    payload = {
+        "format": CHECKPOINT_FORMAT,
+        "models": {
+            name: {
+                "d_latent": m.d_latent,
+                "d_cue": m.d_cue,
+                "hidden": m.hidden,
+                "layers": m.layers,
+                "state_dict": m.state_dict(),
+            }
+            for name, m in models.items()
+        },
+        "meta": dict(meta),
+    }
+    path = Path(path)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    torch.save(payload, tmp)
+    tmp.replace(path)
+
+
+def load_checkpoint(path: Path | str) -> tuple[dict[str, GRUPredictor], dict[str, Any]]:
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(f"predictor checkpoint {path}: no such file")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # corrupt / not a torch file
+        raise UserError(f"predictor checkpoint {path}: cannot be read ({exc.__class__.__name__})") from exc
+    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
+        raise UserError(f"predictor checkpoint {path}: not a {CHECKPOINT_FORMAT} file")
+    models: dict[str, GRUPredictor] = {}
+    for name, spec in payload["models"].items():
+        m = GRUPredictor(spec["d_latent"], spec["d_cue"], spec["hidden"], spec["layers"])
+        try:
+            m.load_state_dict(spec["state_dict"])
+        except RuntimeError as exc:
+            raise UserError(f"predictor checkpoint {path}: model {name!r} does not load: {exc}") from exc
+        models[name] = m
+    return models, dict(payload.get("meta", {}))

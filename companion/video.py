@@ -1,0 +1,102 @@
+"""Reading recorded video (PyAV) and selecting frames at the analysis rate."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator
+
+import av
+import numpy as np
+
+from companion.errors import UserError
+
+
+class RateGate:
+    """Accept timestamps at (at most) ``rate_hz``: the first frame at or after each ``k / rate``.
+
+    Pure bookkeeping shared by replay and the daemon, so both pick the same analysis frames.
+    """
+
+    def __init__(self, rate_hz: float, t0: float = 0.0) -> None:
+        if rate_hz <= 0:
+            raise ValueError(f"analysis rate must be > 0, got {rate_hz}")
+        self.period = 1.0 / rate_hz
+        self.t0 = t0
+        self.k = 0  # index of the next due slot
+
+    def accept(self, t_s: float) -> bool:
+        due = self.t0 + self.k * self.period
+        if t_s + 1e-6 < due:
+            return False
+        # skip slots already past (a slow source must not produce a burst)
+        self.k = int(math.floor((t_s - self.t0) / self.period + 1e-6)) + 1
+        return True
+
+
+@dataclass(frozen=True)
+class VideoInfo:
+    path: Path
+    width: int
+    height: int
+    fps: float
+    n_frames: int  # 0 when the container does not say
+    duration_s: float
+
+
+def probe(path: Path | str) -> VideoInfo:
+    path = Path(path)
+    container = _open(path)
+    try:
+        stream = container.streams.video[0]
+        fps = float(stream.average_rate or stream.guessed_rate or 0.0)
+        duration = float(stream.duration * stream.time_base) if stream.duration else (
+            container.duration / 1e6 if container.duration else 0.0
+        )
+        return VideoInfo(path, stream.codec_context.width, stream.codec_context.height, fps,
+                         int(stream.frames or 0), duration)
+    finally:
+        container.close()
+
+
+def _open(path: Path) -> av.container.InputContainer:
+    if not path.is_file():
+        raise UserError(f"video {path}: no such file")
+    try:
+        container = av.open(str(path))
+    except (av.FFmpegError, OSError) as exc:
+        raise UserError(f"video {path}: cannot be opened as a video ({exc})") from None
+    if not container.streams.video:
+        container.close()
+        raise UserError(f"video {path}: has no video stream")
+    return container
+
+
+def iter_frames(path: Path | str) -> Iterator[tuple[int, float, np.ndarray]]:
+    """Yield ``(frame_index, t_s, rgb uint8)`` for every decoded frame."""
+    path = Path(path)
+    container = _open(path)
+    try:
+        stream = container.streams.video[0]
+        stream.thread_type = "AUTO"
+        fps = float(stream.average_rate or 30.0)
+        t_first: float | None = None
+        i = -1
+        try:
+            for i, frame in enumerate(container.decode(stream)):
+                t = float(frame.time) if frame.time is not None else i / fps
+                t_first = t if t_first is None else t_first
+                yield i, t - t_first, frame.to_ndarray(format="rgb24")
+        except av.FFmpegError as exc:
+            raise UserError(f"video {path}: decoding failed after frame {i} ({exc})") from None
+    finally:
+        container.close()
+
+
+def iter_analysis_frames(path: Path | str, rate_hz: float) -> Iterator[tuple[int, float, np.ndarray]]:
+    """Frames of ``path`` selected at the analysis rate by :class:`RateGate`."""
+    gate = RateGate(rate_hz)
+    for i, t, rgb in iter_frames(path):
+        if gate.accept(t):
+            yield i, t, rgb
