@@ -1,0 +1,52 @@
+"""PNG plots of surprise traces with triggers (matplotlib, Agg backend)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from companion.surprise.extractor import Trigger  # noqa: E402
+
+COLOURS = {"comp": "tab:blue", "naive": "tab:red", "direct": "tab:gray"}
+LABELS = {"comp": "compensated", "naive": "naive", "direct": "Direct Δz"}
+COLUMNS = {"comp": "s_comp", "naive": "s_naive", "direct": "s_direct"}
+
+
+def plot_traces(
+    path: Path,
+    signals: Mapping[str, np.ndarray],
+    triggers: Mapping[str, Sequence[Trigger]],
+    title: str = "",
+    events: Sequence[tuple[float, float, str]] = (),
+    maneuvers: Sequence[tuple[float, float, str]] = (),
+) -> Path:
+    """One panel per variant; shaded ground-truth events (green) and maneuvers (orange)."""
+    variants = [v for v in COLUMNS if COLUMNS[v] in signals]
+    fig, axes = plt.subplots(len(variants), 1, figsize=(12, 2.4 * len(variants)), sharex=True)
+    axes = np.atleast_1d(axes)
+    t = np.asarray(signals["t_s"])
+    for ax, v in zip(axes, variants):
+        ax.plot(t, signals[COLUMNS[v]], color=COLOURS[v], lw=0.8, label=LABELS[v])
+        if v == "comp" and "thr_comp" in signals:
+            ax.plot(t, signals["thr_comp"], color="k", lw=0.6, ls="--", label="threshold τ")
+        for tr in triggers.get(v, ()):
+            ax.axvline(tr.t_s, color=COLOURS[v], lw=1.2, alpha=0.7)
+        for a, b, _k in events:
+            ax.axvspan(a, b, color="tab:green", alpha=0.15)
+        for a, b, _k in maneuvers:
+            ax.axvspan(a, b, color="tab:orange", alpha=0.15)
+        ax.set_ylabel("S_t")
+        ax.legend(loc="upper right", fontsize=8)
+    axes[-1].set_xlabel("time (s)")
+    if title:
+        axes[0].set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path

@@ -1,0 +1,136 @@
+"""Replay a recorded video through the pipeline: compensated, naive and Direct Δz side by side.
+
+Writes into ``out_dir``: ``signals.csv``, ``latents.npy`` (the ``z_t`` sequence), ``triggers.json``
+(per variant, batch extractor over the whole signal — identical to the streaming one) and
+``surprise.png``.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import logging
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from companion.config import Config
+from companion.engine import Engine, extractor_params
+from companion.errors import UserError
+from companion.perception.base import Encoder, MotionEstimator
+from companion.surprise.extractor import ExtractorParams, Trigger, extract
+from companion.video import RateGate, VideoInfo, iter_analysis_frames, iter_frames, probe
+
+log = logging.getLogger(__name__)
+
+SIGNAL_COLUMNS = (
+    "t_s", "frame_index", "s_comp", "s_naive", "s_direct", "m_x", "m_y", "smooth_comp", "thr_comp",
+)
+VARIANT_COLUMNS = {"comp": "s_comp", "naive": "s_naive", "direct": "s_direct"}
+
+
+@dataclass(frozen=True)
+class ReplayResult:
+    out_dir: Path
+    video: VideoInfo
+    rate_hz: float
+    n_samples: int
+    triggers: dict[str, list[Trigger]]
+    files: dict[str, Path]
+
+
+def extract_features(
+    video_path: Path | str, encoder: Encoder, motion: MotionEstimator, rate_hz: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(t_s (N,), z (N, D), m (N, 2))`` at the analysis rate; ``m_0 = 0``."""
+    ts, zs, ms = [], [], []
+    prev = None
+    for _i, t, rgb in iter_analysis_frames(video_path, rate_hz):
+        zs.append(encoder.encode(rgb).pooled.astype(np.float32))
+        ms.append(np.zeros(2, np.float32) if prev is None else motion.estimate(prev, rgb))
+        ts.append(t)
+        prev = rgb
+    if not zs:
+        raise UserError(f"video {video_path}: no frames decoded")
+    return np.asarray(ts), np.stack(zs), np.stack(ms).astype(np.float32)
+
+
+def triggers_by_variant(
+    signals: dict[str, np.ndarray], rate_hz: float, params: ExtractorParams
+) -> dict[str, list[Trigger]]:
+    return {
+        v: extract(signals[col], rate_hz, params, times=signals["t_s"])
+        for v, col in VARIANT_COLUMNS.items()
+    }
+
+
+def run_replay(
+    video: Path | str, out_dir: Path | str, config: Config, progress: bool = True
+) -> ReplayResult:
+    video, out_dir = Path(video), Path(out_dir)
+    info = probe(video)
+    rate = config.analysis.rate_hz
+    engine = Engine.from_config(config)
+    log.info("replay %s: encoder=%s motion=%s rate=%.2f Hz", video, engine.encoder.name,
+             engine.motion.name, rate)
+    rows: list[tuple[float, ...]] = []
+    latents: list[np.ndarray] = []
+    gate = RateGate(rate)
+    total = info.n_frames or None
+    with tqdm(total=total, unit="frame", desc=video.name, disable=not progress, leave=False) as bar:
+        for i, t, rgb in iter_frames(video):
+            bar.update(1)
+            if not gate.accept(t):
+                continue
+            r = engine.step(rgb, t)
+            rows.append((t, i, r.s_comp, r.s_naive, r.s_direct, float(r.m[0]), float(r.m[1]),
+                         r.smoothed, r.threshold))
+            latents.append(r.z)
+    if not rows:
+        raise UserError(f"video {video}: no frames decoded")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    arr = np.asarray(rows, dtype=np.float64)
+    signals = {name: arr[:, k] for k, name in enumerate(SIGNAL_COLUMNS)}
+    params = extractor_params(config)
+    triggers = triggers_by_variant(signals, rate, params)
+    files = {
+        "signals": out_dir / "signals.csv",
+        "latents": out_dir / "latents.npy",
+        "triggers": out_dir / "triggers.json",
+        "plot": out_dir / "surprise.png",
+    }
+    write_signals(files["signals"], arr)
+    np.save(files["latents"], np.stack(latents))
+    duration = info.duration_s or float(arr[-1, 0] + 1.0 / (info.fps or 30.0))
+    payload = {
+        "video": {"path": str(video), "fps": info.fps, "n_frames": info.n_frames,
+                  "duration_s": duration, "width": info.width, "height": info.height},
+        "rate_hz": rate,
+        "params": params.__dict__,
+        "encoder": engine.encoder.name,
+        "motion": engine.motion.name,
+        "variants": {v: {"triggers": [tr.to_dict() for tr in trs]} for v, trs in triggers.items()},
+    }
+    files["triggers"].write_text(json.dumps(payload, indent=2))
+    from companion.plot import plot_traces  # matplotlib only when writing
+
+    plot_traces(files["plot"], signals, triggers, title=video.name)
+    return ReplayResult(out_dir, info, rate, len(rows), triggers, files)
+
+
+def write_signals(path: Path, arr: np.ndarray) -> None:
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(SIGNAL_COLUMNS)
+        for row in arr:
+            w.writerow([f"{row[0]:.6f}", int(row[1])] + [f"{v:.9g}" for v in row[2:]])
+
+
+def with_rate(config: Config, rate_hz: float | None) -> Config:
+    if rate_hz is None:
+        return config
+    if not 0.5 <= rate_hz <= 60.0:
+        raise UserError(f"--rate {rate_hz} is out of range [0.5, 60.0]")
+    return replace(config, analysis=replace(config.analysis, rate_hz=float(rate_hz)))

@@ -1,0 +1,87 @@
+"""Streaming form of the online predictor: the GRU carries its hidden state between samples.
+
+The windowed :class:`~companion.surprise.predictor.OnlinePredictor` (the paper-faithful default)
+re-runs the GRU over the last ``L`` cues from a zero state at every step and back-propagates
+through all of them. :class:`StreamingPredictor` instead advances the GRU by one input per step:
+
+    (Δẑ_t, h_{t-1}) = GRU(c_{t-1}, h_{t-2}),   ẑ_t = z_{t-1} + Δẑ_t
+
+and, when adapting, takes the SGD step on ``S_t`` through that last GRU step only (``h_{t-2}``
+is detached: truncated back-propagation of length 1). The memory is therefore the whole past,
+not the last ``L`` samples, and the carried state was computed with the weights of earlier
+steps. Without adaptation and with ``L`` at least the sequence length both forms compute the
+same prediction (tests check it to float tolerance); otherwise they differ, and
+``benchmarks/signal_compare.py`` measures by how much on real footage (docs/performance.md).
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+import torch
+
+from companion.surprise.gru import GRUPredictor
+from companion.surprise.predictor import OnlinePredictor
+from companion.surprise.score import surprise_torch
+
+PredictorMode = Literal["window", "stream"]
+MODES: tuple[str, ...] = ("window", "stream")
+
+
+class StreamingPredictor(OnlinePredictor):
+    """Same interface as :class:`OnlinePredictor`; ``window`` is ignored (state carries)."""
+
+    def __init__(
+        self,
+        model: GRUPredictor,
+        window: int = 50,
+        lr: float = 1e-3,
+        lam: float = 0.5,
+        adapt: bool = True,
+        update_every: int = 1,
+    ) -> None:
+        super().__init__(model, window, lr, lam, adapt, update_every)
+        self._h: torch.Tensor | None = None
+        self._c_prev: np.ndarray | None = None
+
+    def step(self, z: np.ndarray, cue: np.ndarray | None = None) -> float:
+        """Score ``z_t`` against the prediction from the carried state, adapt, advance."""
+        c_t = self._input(z, cue)
+        z32 = c_t[: self.model.d_latent].copy()
+        score = 0.0
+        if self._c_prev is not None:
+            assert self._z_prev is not None
+            do_update = self.adapt and (self.n % self.update_every == 0)
+            with torch.set_grad_enabled(do_update):
+                delta, h_new = self.model.forward_state(torch.from_numpy(self._c_prev)[None, None], self._h)
+                z_hat = torch.from_numpy(self._z_prev)[None] + delta
+                s = surprise_torch(torch.from_numpy(z32)[None], z_hat, self.lam)[0]
+                if do_update:
+                    self.opt.zero_grad(set_to_none=True)
+                    s.backward()
+                    self.opt.step()
+            self._h = h_new.detach()
+            score = float(s.detach())
+            self.z_hat = z_hat.detach().numpy()[0]
+        self._c_prev = c_t
+        self._z_prev = z32
+        self.n += 1
+        return score
+
+
+def make_predictor(
+    model: GRUPredictor,
+    mode: PredictorMode = "window",
+    window: int = 50,
+    lr: float = 1e-3,
+    lam: float = 0.5,
+    adapt: bool = True,
+    update_every: int = 1,
+) -> OnlinePredictor:
+    """The online predictor of ``mode``: ``window`` (paper, default) or ``stream``."""
+    if mode == "window":
+        return OnlinePredictor(model, window, lr, lam, adapt, update_every)
+    if mode == "stream":
+        return StreamingPredictor(model, window, lr, lam, adapt, update_every)
+    raise ValueError(f"predictor mode {mode!r} unknown; choose one of {', '.join(MODES)}")

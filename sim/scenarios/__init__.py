@@ -1,0 +1,1 @@
+"""Packaged scenario files for ``dino-explorer sim world`` (``default.toml``)."""
