@@ -67,11 +67,91 @@ class ExtractorConfig:
 
 
 @dataclass(frozen=True)
+class CameraConfig:
+    source: str = "0"
+    width: int = field(default=0, metadata=rng(0, 8192))
+    height: int = field(default=0, metadata=rng(0, 8192))
+    fps: float = field(default=0.0, metadata=rng(0.0, 240.0))
+    realtime: bool = True
+    loop: bool = False
+    queue_size: int = field(default=4, metadata=rng(1, 256))
+    stall_timeout_s: float = field(default=2.0, metadata=rng(0.05, 600.0))
+    reconnect_min_s: float = field(default=0.5, metadata=rng(0.01, 600.0))
+    reconnect_max_s: float = field(default=10.0, metadata=rng(0.01, 3600.0))
+
+
+@dataclass(frozen=True)
+class MavlinkConfig:
+    enabled: bool = True
+    connection: str = "udpin:0.0.0.0:14555"
+    baud: int = field(default=115200, metadata=rng(1200, 4_000_000))
+    dialect: Literal["common", "ardupilotmega"] = "ardupilotmega"
+    system_id: int = field(default=0, metadata=rng(0, 255))
+    component_id: int = field(default=192, metadata=rng(1, 255))
+    heartbeat_hz: float = field(default=1.0, metadata=rng(0.1, 50.0))
+    link_timeout_s: float = field(default=3.0, metadata=rng(0.1, 600.0))
+    wait_vehicle_s: float = field(default=5.0, metadata=rng(0.0, 600.0))
+    telemetry: bool = True
+    rate_scale_rad_s: float = field(default=3.14159, metadata=rng(1e-6, 1000.0))
+    attitude_hz: float = field(default=20.0, metadata=rng(0.0, 200.0))
+    position_hz: float = field(default=2.0, metadata=rng(0.0, 200.0))
+    servo_hz: float = field(default=5.0, metadata=rng(0.0, 200.0))
+    surprise_every: int = field(default=1, metadata=rng(0, 10_000))
+    status_hz: float = field(default=1.0, metadata=rng(0.01, 50.0))
+
+
+@dataclass(frozen=True)
+class UplinkConfig:
+    enabled: bool = True
+    host: str = "192.168.2.1"
+    port: int = field(default=5600, metadata=rng(1, 65535))
+    codec: Literal["libx264", "h264_v4l2m2m"] = "libx264"
+    bitrate: int = field(default=2_000_000, metadata=rng(10_000, 100_000_000))
+    width: int = field(default=0, metadata=rng(0, 8192))
+    height: int = field(default=0, metadata=rng(0, 8192))
+    base_fps: float = field(default=1.0, metadata=rng(0.01, 240.0))
+    window_s: float = field(default=3.0, metadata=rng(0.0, 600.0))
+    sdp_path: str = ""
+
+
+@dataclass(frozen=True)
+class ClipsConfig:
+    enabled: bool = True
+    dir: str = "clips"
+    bitrate: int = field(default=4_000_000, metadata=rng(10_000, 100_000_000))
+    max_count: int = field(default=500, metadata=rng(1, 10**7))
+    max_bytes: int = field(default=2_000_000_000, metadata=rng(1, 2**50))
+    http_enabled: bool = True
+    http_bind: str = "0.0.0.0"
+    http_port: int = field(default=8090, metadata=rng(0, 65535))
+    url_host: str = ""
+
+
+@dataclass(frozen=True)
+class StateConfig:
+    dir: str = ""
+    event_log: str = "events.jsonl"
+    shutdown_timeout_s: float = field(default=10.0, metadata=rng(0.1, 600.0))
+
+
+@dataclass(frozen=True)
+class LoggingConfig:
+    level: Literal["debug", "info", "warning", "error"] = "info"
+    status_interval_s: float = field(default=30.0, metadata=rng(0.0, 86400.0))
+
+
+@dataclass(frozen=True)
 class Config:
     analysis: AnalysisConfig = AnalysisConfig()
     models: ModelsConfig = ModelsConfig()
     predictor: PredictorConfig = PredictorConfig()
     extractor: ExtractorConfig = ExtractorConfig()
+    camera: CameraConfig = CameraConfig()
+    mavlink: MavlinkConfig = MavlinkConfig()
+    uplink: UplinkConfig = UplinkConfig()
+    clips: ClipsConfig = ClipsConfig()
+    state: StateConfig = StateConfig()
+    logging: LoggingConfig = LoggingConfig()
     source: str = "<defaults>"
 
 
