@@ -1,0 +1,74 @@
+"""Inference-only predictor from an exported GRU file (``dino-explorer export predictor``).
+
+Same ``step`` contract as :class:`companion.surprise.predictor.OnlinePredictor` with
+``adapt=False``: the window ``C_{t-L:t-1}`` (what exists of it) gives ``ẑ_t = z_{t-1} + Δẑ_t``,
+``S_t`` is the paper's hybrid score, then ``c_t = [z_t, cue_t]`` joins the history; the first
+sample has no history and scores 0. No weights change.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from pathlib import Path
+
+import numpy as np
+
+from companion.errors import UserError
+from companion.models.onnx_session import PredictorMeta, Shape, load_model
+from companion.surprise.score import surprise
+
+
+def expected_io(meta: PredictorMeta) -> tuple[dict[str, Shape], dict[str, Shape]]:
+    return ({"window": (1, None, meta.d_latent + meta.d_cue)}, {"delta": (1, meta.d_latent)})
+
+
+class OnnxPredictor:
+    """``step(z, cue) -> S_t`` over an exported GRU; ``d_latent`` (the encoder's D) is checked."""
+
+    adapt = False
+
+    def __init__(self, path: Path | str, d_latent: int | None = None, window: int | None = None,
+                 lam: float = 0.5, threads: int = 0, encoder_name: str = "encoder") -> None:
+        self.model = load_model(path, PredictorMeta, expected_io, threads=threads)
+        self.meta: PredictorMeta = self.model.meta
+        if d_latent is not None and d_latent != self.meta.d_latent:
+            raise UserError(f"predictor {self.model.path} expects D={self.meta.d_latent} latents, but the "
+                            f"{encoder_name} gives D={d_latent}; export/train the predictor for this encoder")
+        self.window = int(window or self.meta.window)
+        if self.window < 1:
+            raise UserError(f"predictor window must be >= 1, got {self.window}")
+        self.lam = lam
+        self._hist: deque[np.ndarray] = deque(maxlen=self.window)
+        self._z_prev: np.ndarray | None = None
+        self.z_hat: np.ndarray | None = None
+        self.n = 0
+
+    @property
+    def d_cue(self) -> int:
+        return self.meta.d_cue
+
+    def _input(self, z: np.ndarray, cue: np.ndarray | None) -> np.ndarray:
+        z = np.asarray(z, dtype=np.float32).reshape(-1)
+        if z.shape[0] != self.meta.d_latent:
+            raise ValueError(f"z has {z.shape[0]} dims, predictor expects {self.meta.d_latent}")
+        if self.meta.d_cue == 0:
+            return z
+        c = np.zeros(self.meta.d_cue, np.float32) if cue is None else np.asarray(cue, np.float32)
+        if c.shape != (self.meta.d_cue,):
+            raise ValueError(f"cue has shape {c.shape}, predictor expects ({self.meta.d_cue},)")
+        return np.concatenate([z, c])
+
+    def step(self, z: np.ndarray, cue: np.ndarray | None = None) -> float:
+        c_t = self._input(z, cue)
+        z_t = c_t[: self.meta.d_latent]
+        score = 0.0
+        if self._hist:
+            assert self._z_prev is not None
+            window = np.stack(self._hist)[None]
+            delta = self.model.run({"window": window})["delta"][0]
+            self.z_hat = self._z_prev + delta
+            score = float(surprise(z_t, self.z_hat, self.lam))
+        self._hist.append(c_t)
+        self._z_prev = z_t.copy()
+        self.n += 1
+        return score
