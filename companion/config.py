@@ -53,7 +53,9 @@ class PredictorConfig:
     lam: float = field(default=0.5, metadata=rng(0.0, 100.0))
     adapt: bool = True
     update_every: int = field(default=1, metadata=rng(1, 1000))
+    mode: Literal["window", "stream"] = "window"
     seed: int = field(default=0, metadata=rng(0, 2**31 - 1))
+    cue_align: Literal["lagged", "current"] = "lagged"
 
 
 @dataclass(frozen=True)

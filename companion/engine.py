@@ -20,6 +20,7 @@ from companion.perception.registry import build_encoder, build_motion
 from companion.surprise.extractor import ExtractorParams, StreamingExtractor, Trigger
 from companion.surprise.predictor import OnlinePredictor, build_model, load_checkpoint
 from companion.surprise.score import direct_surprise
+from companion.surprise.streaming import make_predictor
 
 log = logging.getLogger(__name__)
 
@@ -102,7 +103,8 @@ class Engine:
             log.info("no predictor checkpoint: GRUs start from seed %d (online adaptation only)", p.seed)
             comp_model = build_model(encoder.dim, d_cue, p.hidden, p.layers, p.seed)
             naive_model = build_model(encoder.dim, 0, p.hidden, p.layers, p.seed)
-        mk = lambda m: OnlinePredictor(m, p.window, p.lr, p.lam, p.adapt, p.update_every)  # noqa: E731
+        mk = lambda m: make_predictor(  # noqa: E731
+            m, p.mode, p.window, p.lr, p.lam, p.adapt, p.update_every, p.cue_align)
         return cls(
             encoder, motion, mk(comp_model), mk(naive_model), cfg.analysis.rate_hz,
             extractor_params(cfg), p.lam,

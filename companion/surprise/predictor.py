@@ -4,7 +4,14 @@ At step ``t`` the window ``C_{t-L:t-1}`` (what exists of it, DESIGN.md) is fed t
 surprise ``S_t`` of ``z_t`` against ``ẑ_t(θ_t)`` is returned, and, when adapting, one SGD step
 ``θ_{t+1} = θ_t - η ∇ S_t`` is taken (paper, Eq. online update). Then ``c_t = [z_t, cue_t]`` joins
 the history. The first sample has no history: its surprise is defined as 0 and no step is taken.
+
+Cue alignment (``cue_align``): ``"lagged"`` is the paper's literal ``C_{t-L:t-1}`` with
+``c_i = [z_i, m_i]``, so the newest motion the predictor sees is ``m_{t-1}``. ``"current"`` pairs
+each ``z_i`` of the window with the motion of the transition *out of* it, ``m_{i+1}``, so the
+last element carries ``m_t`` — the flow between ``I_{t-1}`` and ``I_t``, known before ``z_t`` is
+scored — the efference-copy reading in which the cue explains the change it caused.
 """
+
 
 from __future__ import annotations
 
@@ -43,7 +50,10 @@ class OnlinePredictor:
         lam: float = 0.5,
         adapt: bool = True,
         update_every: int = 1,
+        cue_align: str = "lagged",
     ) -> None:
+        if cue_align not in ("lagged", "current"):
+            raise ValueError(f"cue_align must be 'lagged' or 'current', got {cue_align!r}")
         if window < 1:
             raise ValueError(f"predictor window must be >= 1, got {window}")
         if update_every < 1:
@@ -54,7 +64,8 @@ class OnlinePredictor:
         self.adapt = adapt
         self.update_every = update_every
         self.opt = torch.optim.SGD(model.parameters(), lr=lr)
-        self._hist: deque[np.ndarray] = deque(maxlen=window)
+        self.cue_align = cue_align
+        self._hist: deque[np.ndarray] = deque(maxlen=window)  # c_i = [z_i, cue_i]
         self._z_prev: np.ndarray | None = None
         self.n = 0
         self.z_hat: np.ndarray | None = None
@@ -74,9 +85,13 @@ class OnlinePredictor:
             raise ValueError(f"cue has shape {c.shape}, predictor expects ({self.model.d_cue},)")
         return np.concatenate([z, c])
 
-    def predict(self) -> torch.Tensor:
+    def predict(self, cue_t: np.ndarray | None = None) -> torch.Tensor:
         """``ẑ_t`` from the current history (requires a non-empty history)."""
-        window = torch.from_numpy(np.stack(self._hist))[None]
+        w = np.stack(self._hist)
+        if self.cue_align == "current" and self.model.d_cue:
+            d = self.model.d_latent
+            w[:, d:] = np.concatenate([w[1:, d:], cue_t[None]], axis=0)
+        window = torch.from_numpy(w)[None]
         assert self._z_prev is not None
         return torch.from_numpy(self._z_prev)[None] + self.model(window)
 
@@ -88,7 +103,7 @@ class OnlinePredictor:
         if self._hist:
             do_update = self.adapt and (self.n % self.update_every == 0)
             with torch.set_grad_enabled(do_update):
-                z_hat = self.predict()
+                z_hat = self.predict(c_t[self.model.d_latent :])
                 s = surprise_torch(torch.from_numpy(z32)[None], z_hat, self.lam)[0]
                 if do_update:
                     self.opt.zero_grad(set_to_none=True)

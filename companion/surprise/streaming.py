@@ -7,7 +7,9 @@ through all of them. :class:`StreamingPredictor` instead advances the GRU by one
     (Δẑ_t, h_{t-1}) = GRU(c_{t-1}, h_{t-2}),   ẑ_t = z_{t-1} + Δẑ_t
 
 and, when adapting, takes the SGD step on ``S_t`` through that last GRU step only (``h_{t-2}``
-is detached: truncated back-propagation of length 1). The memory is therefore the whole past,
+is detached: truncated back-propagation of length 1). With ``cue_align = "current"`` the
+step input is ``[z_{t-1}, cue_t]``, the newest element of the windowed form's aligned window,
+so both alignments stream exactly. The memory is therefore the whole past,
 not the last ``L`` samples, and the carried state was computed with the weights of earlier
 steps. Without adaptation and with ``L`` at least the sequence length both forms compute the
 same prediction (tests check it to float tolerance); otherwise they differ, and
@@ -27,6 +29,7 @@ from companion.surprise.score import surprise_torch
 
 PredictorMode = Literal["window", "stream"]
 MODES: tuple[str, ...] = ("window", "stream")
+CUE_ALIGNS: tuple[str, ...] = ("lagged", "current")
 
 
 class StreamingPredictor(OnlinePredictor):
@@ -40,10 +43,22 @@ class StreamingPredictor(OnlinePredictor):
         lam: float = 0.5,
         adapt: bool = True,
         update_every: int = 1,
+        cue_align: str = "lagged",
     ) -> None:
+        if cue_align not in CUE_ALIGNS:
+            raise ValueError(f"cue_align must be one of {', '.join(CUE_ALIGNS)}, got {cue_align!r}")
         super().__init__(model, window, lr, lam, adapt, update_every)
+        self.cue_align = cue_align
         self._h: torch.Tensor | None = None
         self._c_prev: np.ndarray | None = None
+
+    def _step_input(self, c_t: np.ndarray) -> np.ndarray:
+        """The GRU input of this step: ``c_{t-1}`` (lagged) or ``[z_{t-1}, cue_t]`` (current)."""
+        assert self._c_prev is not None
+        if self.cue_align == "current" and self.model.d_cue:
+            d = self.model.d_latent
+            return np.concatenate([self._c_prev[:d], c_t[d:]])
+        return self._c_prev
 
     def step(self, z: np.ndarray, cue: np.ndarray | None = None) -> float:
         """Score ``z_t`` against the prediction from the carried state, adapt, advance."""
@@ -54,7 +69,8 @@ class StreamingPredictor(OnlinePredictor):
             assert self._z_prev is not None
             do_update = self.adapt and (self.n % self.update_every == 0)
             with torch.set_grad_enabled(do_update):
-                delta, h_new = self.model.forward_state(torch.from_numpy(self._c_prev)[None, None], self._h)
+                x = torch.from_numpy(self._step_input(c_t))[None, None]
+                delta, h_new = self.model.forward_state(x, self._h)
                 z_hat = torch.from_numpy(self._z_prev)[None] + delta
                 s = surprise_torch(torch.from_numpy(z32)[None], z_hat, self.lam)[0]
                 if do_update:
@@ -78,10 +94,13 @@ def make_predictor(
     lam: float = 0.5,
     adapt: bool = True,
     update_every: int = 1,
+    cue_align: str = "lagged",
 ) -> OnlinePredictor:
     """The online predictor of ``mode``: ``window`` (paper, default) or ``stream``."""
     if mode == "window":
-        return OnlinePredictor(model, window, lr, lam, adapt, update_every)
+        if cue_align == "lagged":
+            return OnlinePredictor(model, window, lr, lam, adapt, update_every)
+        return OnlinePredictor(model, window, lr, lam, adapt, update_every, cue_align)  # type: ignore[call-arg]
     if mode == "stream":
-        return StreamingPredictor(model, window, lr, lam, adapt, update_every)
+        return StreamingPredictor(model, window, lr, lam, adapt, update_every, cue_align)
     raise ValueError(f"predictor mode {mode!r} unknown; choose one of {', '.join(MODES)}")

@@ -1,0 +1,29 @@
+"""Announcing a trigger: durable event-log line first, then the MAVLink messages.
+
+The order is the guarantee that no trigger is lost: :meth:`EventLog.append` returns only after
+``fsync``, and only then are STATUSTEXT (NOTICE, ``DINO trigger #<seq> ...``) and
+CAMERA_IMAGE_CAPTURED (``image_index = seq``) handed to the sink.
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Any, Callable
+
+from companion.eventlog import EventLog, EventRecord
+from companion.mavlink import messages
+
+log = logging.getLogger(__name__)
+
+
+class Announcer:
+    def __init__(self, events: EventLog, send: Callable[[Any], Any]) -> None:
+        self.events = events
+        self.send = send
+
+    def announce(self, rec: EventRecord) -> None:
+        self.events.append(rec)
+        self.send(messages.trigger_statustext(rec))
+        self.send(messages.camera_image_captured(rec))
+        log.info("trigger #%d at t=%.2f s: S=%.4g thr=%.4g clip=%s", rec.seq, rec.t_s, rec.score,
+                 rec.threshold, rec.clip or "-")

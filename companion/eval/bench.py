@@ -1,0 +1,208 @@
+"""Replay benchmark over a folder of annotated videos.
+
+For every video (in DIR or a subfolder) with ``NAME.annotations.json`` beside it, or a lone
+video with ``annotations.json`` in its folder: replay it once (cached under ``OUT/cache`` by the video's sha256 and
+the config hash, so signals and latents are reused while both are unchanged), sweep α for the
+three surprise variants through the same extractor, sweep Uniform's Δt and PySceneDetect's
+thresholds, score every trigger list against the annotations, and pool the counts over all
+videos. Writes ``results.json``, ``table.md``, ``table.json`` and ``pareto.png`` to ``OUT``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+from tqdm import tqdm
+
+from companion.config import Config
+from companion.engine import extractor_params
+from companion.errors import UserError
+from companion.eval.annotations import load_annotations
+from companion.eval.baselines import Policy, uniform_policies
+from companion.eval.inputs import load_latents, load_signals
+from companion.eval.metrics import BASE_FPS, TOL_S, WINDOW_S, Score, build_reference, pool, score
+from companion.eval.plots import plot_pareto
+from companion.eval.report import consensus_summary, markdown_report, operating_points, rows, table_json
+from companion.eval.scenedetect_baseline import DEFAULT_THRESHOLDS, scenedetect_policies
+from companion.eval.sweep import DEFAULT_ALPHAS, signal_policies
+from companion.surprise.extractor import round_half_up
+from companion.video import probe
+
+log = logging.getLogger(__name__)
+
+VIDEO_SUFFIXES = (".mp4", ".mkv", ".mov", ".avi", ".webm", ".m4v")
+DEFAULT_PERIODS: tuple[float, ...] = (3.0, 4.0, 6.0, 8.0, 10.0, 12.0, 16.0, 20.0, 30.0, 45.0, 60.0)
+
+
+@dataclass(frozen=True)
+class BenchConfig:
+    data_dir: Path
+    out_dir: Path
+    config: Config = Config()
+    alphas: tuple[float, ...] = DEFAULT_ALPHAS
+    periods: tuple[float, ...] = DEFAULT_PERIODS
+    scenedetect: bool = True
+    sd_thresholds: tuple[tuple[str, tuple[float, ...]], ...] = tuple(DEFAULT_THRESHOLDS.items())
+    tol_s: float = TOL_S
+    base_fps: float = BASE_FPS
+    window_s: float = WINDOW_S
+    context_s: float = 1.0
+    progress: bool = True
+    replay: Callable[..., Any] | None = field(default=None, compare=False)  # tests may inject
+
+    @property
+    def operating_alpha(self) -> float:
+        return self.config.extractor.alpha
+
+    @property
+    def sweep_alphas(self) -> tuple[float, ...]:
+        return tuple(sorted(set(self.alphas) | {self.operating_alpha}))
+
+
+@dataclass(frozen=True)
+class VideoItem:
+    name: str
+    video: Path
+    annotations: Path
+
+
+@dataclass(frozen=True)
+class VideoResult:
+    name: str
+    duration_s: float
+    camera_fps: float
+    scores: dict[Policy, Score]
+
+
+def find_videos(data_dir: Path) -> list[VideoItem]:
+    """Videos in ``data_dir`` and its immediate subfolders that have annotations beside them:
+    ``NAME.annotations.json``, or ``annotations.json`` in a folder holding that one video
+    (the simulator's ``dive.mp4`` + ``annotations.json`` layout)."""
+    data_dir = Path(data_dir)
+    if not data_dir.is_dir():
+        raise UserError(f"bench: {data_dir} is not a directory")
+    folders = [data_dir] + sorted(p for p in data_dir.iterdir() if p.is_dir() and p.name != "cache")
+    items = []
+    for folder in folders:
+        videos = sorted(p for p in folder.iterdir() if p.suffix.lower() in VIDEO_SUFFIXES and p.is_file())
+        for v in videos:
+            own, shared = v.with_name(f"{v.stem}.annotations.json"), folder / "annotations.json"
+            name = str(v.relative_to(data_dir).with_suffix("")).replace("/", "_")
+            if own.is_file():
+                items.append(VideoItem(name, v, own))
+            elif shared.is_file() and len(videos) == 1:
+                items.append(VideoItem(name, v, shared))
+            else:
+                log.warning("bench: %s has no %s (nor a lone annotations.json beside it); skipped", v, own.name)
+    if not items:
+        raise UserError(f"bench: no video in {data_dir} (or its subfolders) has NAME.annotations.json "
+                        "or a lone annotations.json beside it")
+    return items
+
+
+def file_sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def config_hash(config: Config) -> str:
+    d = dataclasses.asdict(config)
+    d.pop("source", None)
+    return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def cached_replay(item: VideoItem, bench: BenchConfig, video_sha: str) -> Path:
+    """Replay directory for ``item`` (replaying only when video or config changed)."""
+    key = {"video_sha256": video_sha, "config_sha256": config_hash(bench.config)}
+    d = bench.out_dir / "cache" / f"{item.name}-{video_sha[:12]}-{key['config_sha256'][:12]}"
+    key_file = d / "key.json"
+    needed = [d / "signals.csv", d / "latents.npy", d / "triggers.json"]
+    if key_file.is_file() and json.loads(key_file.read_text()) == key and all(p.is_file() for p in needed):
+        log.info("bench %s: replay cache hit (%s)", item.name, d)
+        return d
+    replay = bench.replay
+    if replay is None:
+        from companion.replay import run_replay as replay
+    replay(item.video, d, bench.config, progress=bench.progress)
+    key_file.write_text(json.dumps(key))
+    return d
+
+
+def cached_scenedetect(item: VideoItem, bench: BenchConfig, video_sha: str) -> dict[Policy, list[float]]:
+    grid = {m: tuple(ts) for m, ts in bench.sd_thresholds}
+    path = bench.out_dir / "cache" / f"{item.name}-{video_sha[:12]}-scenedetect.json"
+    if path.is_file():
+        doc = json.loads(path.read_text())
+        if doc.get("grid") == {m: list(ts) for m, ts in grid.items()}:
+            return {Policy(m, float(v)): ts for m, v, ts in doc["cuts"]}
+    cuts = scenedetect_policies(item.video, grid)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps({"grid": grid, "cuts": [[p.method, p.value, ts] for p, ts in cuts.items()]}))
+    return cuts
+
+
+def bench_video(item: VideoItem, bench: BenchConfig) -> VideoResult:
+    info = probe(item.video)
+    fps = info.fps if info.fps > 0 else 30.0
+    duration = info.n_frames / fps if info.n_frames > 0 else info.duration_s
+    ann = load_annotations(item.annotations, duration)
+    sha = file_sha256(item.video)
+    d = cached_replay(item, bench, sha)
+    rate = float(json.loads((d / "triggers.json").read_text())["rate_hz"])
+    signals = load_signals(d / "signals.csv")
+    latents = load_latents(d / "latents.npy", len(signals.t_s))
+    policies = signal_policies(signals, rate, extractor_params(bench.config), bench.sweep_alphas)
+    policies |= uniform_policies(duration, bench.periods)
+    if bench.scenedetect:
+        policies |= cached_scenedetect(item, bench, sha)
+    ref = build_reference(ann, bench.tol_s)
+    context = max(1, round_half_up(bench.context_s * rate))
+    scores = {
+        p: score(t, ref, duration, camera_fps=fps, tol=bench.tol_s, base_fps=bench.base_fps,
+                 window_s=bench.window_s, latents=latents, latent_times=signals.t_s, context=context)
+        for p, t in policies.items()
+    }
+    return VideoResult(item.name, duration, fps, scores)
+
+
+def run(bench: BenchConfig) -> dict[str, Any]:
+    """Run the benchmark; returns (and writes to ``OUT/results.json``) pooled and per-video rows."""
+    items = find_videos(bench.data_dir)
+    bench.out_dir.mkdir(parents=True, exist_ok=True)
+    results = []
+    for item in tqdm(items, unit="video", desc="bench", disable=not bench.progress):
+        results.append(bench_video(item, bench))
+    common = set.intersection(*(set(r.scores) for r in results))
+    pooled = rows({p: pool([r.scores[p] for r in results]) for p in common})
+    per_video = {r.name: rows(r.scores) for r in results}
+    alpha = bench.operating_alpha
+    ops = operating_points(pooled, alpha)
+    doc = {
+        "videos": [{"name": r.name, "duration_s": r.duration_s, "camera_fps": r.camera_fps} for r in results],
+        "operating_alpha": alpha, "tol_s": bench.tol_s, "base_fps": bench.base_fps, "window_s": bench.window_s,
+        "operating_points": table_json(ops), "consensus": consensus_summary(pooled, alpha),
+        "pooled": pooled, "per_video": per_video,
+    }
+    (bench.out_dir / "results.json").write_text(json.dumps(doc, indent=2, default=_json_default))
+    (bench.out_dir / "table.json").write_text(json.dumps(
+        {"operating_points": doc["operating_points"], "consensus": doc["consensus"]}, indent=2))
+    title = f"Benchmark over {len(results)} video(s): {', '.join(r.name for r in results)}"
+    (bench.out_dir / "table.md").write_text(markdown_report(pooled, per_video, alpha, title) + "\n")
+    plot_pareto(pooled, bench.out_dir / "pareto.png", operating=ops)
+    return doc
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, np.generic):
+        return o.item()
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")

@@ -1,0 +1,70 @@
+"""Answers to ground-station commands and the requests we make of the autopilot.
+
+``MAV_CMD_REQUEST_MESSAGE`` (512) addressed to us (or broadcast):
+- param1 = 262 (CAMERA_CAPTURE_STATUS): ACK ACCEPTED, then the status (``image_count`` =
+  triggers so far, continuing across restarts);
+- param1 = 263 (CAMERA_IMAGE_CAPTURED), param2 = image index: ACK ACCEPTED and that trigger
+  again from the event log, or ACK DENIED when there is no such index;
+- any other message id: ACK UNSUPPORTED when addressed to us, ignored when broadcast.
+Any other COMMAND_LONG addressed to our component gets ACK UNSUPPORTED. The handler returns
+the messages to send, in order; the caller's sink sends them.
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Any, Callable
+
+import companion.mavlink  # noqa: F401
+from pymavlink.dialects.v20 import common as mav
+
+from companion.eventlog import EventLog
+from companion.mavlink import messages
+
+log = logging.getLogger(__name__)
+
+STREAMS = ("ATTITUDE", "GLOBAL_POSITION_INT", "SERVO_OUTPUT_RAW")
+
+
+class CommandHandler:
+    def __init__(self, events: EventLog, ids: Callable[[], tuple[int, int]],
+                 time_boot_ms: Callable[[], int]) -> None:
+        self.events = events
+        self.ids = ids  # -> (our system id, our component id)
+        self.time_boot_ms = time_boot_ms
+
+    def handle(self, msg: Any) -> list[Any]:
+        if msg.get_type() != "COMMAND_LONG":
+            return []
+        sysid, compid = self.ids()
+        if msg.target_system not in (0, sysid) or msg.target_component not in (0, compid):
+            return []
+        to_us = msg.target_component == compid
+        src_s, src_c = msg.get_srcSystem(), msg.get_srcComponent()
+        ack = lambda result: messages.command_ack(msg.command, result, src_s, src_c)  # noqa: E731
+        if msg.command != mav.MAV_CMD_REQUEST_MESSAGE:
+            return [ack(mav.MAV_RESULT_UNSUPPORTED)] if to_us else []
+        msg_id = int(round(msg.param1))
+        if msg_id == mav.MAVLINK_MSG_ID_CAMERA_CAPTURE_STATUS:
+            return [ack(mav.MAV_RESULT_ACCEPTED),
+                    messages.camera_capture_status(self.time_boot_ms(), self.events.count)]
+        if msg_id == mav.MAVLINK_MSG_ID_CAMERA_IMAGE_CAPTURED:
+            index = int(round(msg.param2))
+            rec = self.events.get(index)
+            if rec is None:
+                log.info("CAMERA_IMAGE_CAPTURED #%d requested but not in the event log", index)
+                return [ack(mav.MAV_RESULT_DENIED)]
+            log.info("re-sending CAMERA_IMAGE_CAPTURED #%d on request of %d/%d", index, src_s, src_c)
+            return [ack(mav.MAV_RESULT_ACCEPTED), messages.camera_image_captured(rec)]
+        return [ack(mav.MAV_RESULT_UNSUPPORTED)] if to_us else []
+
+
+def stream_requests(target_system: int, target_component: int, rates_hz: dict[str, float]) -> list[Any]:
+    """MAV_CMD_SET_MESSAGE_INTERVAL commands for the telemetry we want (rate 0: not asked)."""
+    out = []
+    for name in STREAMS:
+        rate = rates_hz.get(name, 0.0)
+        if rate > 0:
+            msg_id = getattr(mav, f"MAVLINK_MSG_ID_{name}")
+            out.append(messages.set_message_interval(target_system, target_component, msg_id, rate))
+    return out

@@ -1,0 +1,126 @@
+"""Event clips: ``[t* - w, t* + w]`` at the full camera rate, remuxed (not re-encoded) from
+the ring of encoded frames into MP4 files in the clip directory, with count/byte retention.
+
+A clip is scheduled when the trigger is confirmed and written once the ring holds frames past
+``t* + w`` (or at shutdown with what there is). Files appear atomically (written under a
+``.part`` name, then renamed), so the HTTP server never serves half a clip.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from dataclasses import dataclass
+from fractions import Fraction
+from pathlib import Path
+
+import av
+
+from companion.uplink.ring import EncodedFrame, EncodedRing
+from companion.uplink.rtp import CLOCK_HZ
+
+log = logging.getLogger(__name__)
+
+
+def clip_name(seq: int) -> str:
+    return f"event_{seq:06d}.mp4"
+
+
+def write_mp4(path: Path, frames: list[EncodedFrame], extradata: bytes, width: int, height: int,
+              fps: float) -> int:
+    """Remux ``frames`` into ``path`` (timestamps start at 0); returns the frames written."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".part")
+    out = av.open(str(tmp), "w", format="mp4")
+    try:
+        st = out.add_stream("h264", rate=Fraction(fps).limit_denominator(1001))
+        st.width, st.height = width, height
+        st.codec_context.extradata = extradata
+        st.time_base = Fraction(1, CLOCK_HZ)
+        base = frames[0].packets[0].dts if frames and frames[0].packets else 0
+        n = 0
+        for f in frames:
+            for p in f.packets:
+                pkt = av.Packet(p.data)
+                pkt.pts, pkt.dts = p.pts - base, p.dts - base
+                pkt.is_keyframe = p.keyframe
+                pkt.time_base = Fraction(1, CLOCK_HZ)
+                pkt.stream = st
+                out.mux(pkt)
+            n += 1
+    finally:
+        out.close()
+    os.replace(tmp, path)
+    return n
+
+
+def enforce_retention(directory: Path, max_count: int, max_bytes: int, keep: Path | None = None) -> list[Path]:
+    """Delete the oldest clips beyond ``max_count`` files or ``max_bytes``; returns those deleted."""
+    clips = sorted(directory.glob("event_*.mp4"))
+    sizes = {p: p.stat().st_size for p in clips}
+    total = sum(sizes.values())
+    deleted = []
+    for p in clips:
+        if len(clips) - len(deleted) <= max_count and total <= max_bytes:
+            break
+        if p == keep:
+            continue
+        p.unlink(missing_ok=True)
+        total -= sizes[p]
+        deleted.append(p)
+    for p in deleted:
+        log.info("clip retention: deleted %s", p.name)
+    return deleted
+
+
+@dataclass
+class PendingClip:
+    seq: int
+    lo: float
+    hi: float
+    path: Path
+
+
+class ClipWriter:
+    def __init__(self, directory: Path, width: int, height: int, fps: float, window_s: float,
+                 max_count: int, max_bytes: int) -> None:
+        self.dir = Path(directory)
+        self.dir.mkdir(parents=True, exist_ok=True)
+        for stale in self.dir.glob("*.part"):
+            stale.unlink(missing_ok=True)
+        self.width, self.height, self.fps = width, height, fps
+        self.window_s = window_s
+        self.max_count, self.max_bytes = max_count, max_bytes
+        self.pending: list[PendingClip] = []
+        self.written: list[Path] = []
+
+    def path_for(self, seq: int) -> Path:
+        return self.dir / clip_name(seq)
+
+    def schedule(self, seq: int, t_star: float) -> Path:
+        path = self.path_for(seq)
+        self.pending.append(PendingClip(seq, t_star - self.window_s, t_star + self.window_s, path))
+        return path
+
+    def poll(self, ring: EncodedRing, extradata: bytes, final: bool = False) -> list[Path]:
+        """Write the clips whose window the ring has passed (all of them when ``final``)."""
+        done = []
+        for clip in list(self.pending):
+            if not final and ring.latest_t < clip.hi:
+                continue
+            self.pending.remove(clip)
+            frames = ring.span(clip.lo, clip.hi)
+            if not frames:
+                log.warning("clip #%d: no frames in the ring for [%.2f, %.2f] s", clip.seq, clip.lo, clip.hi)
+                continue
+            try:
+                n = write_mp4(clip.path, frames, extradata, self.width, self.height, self.fps)
+            except (av.FFmpegError, OSError) as exc:
+                log.error("clip #%d: cannot write %s (%s)", clip.seq, clip.path, exc)
+                continue
+            log.info("clip #%d: %s, %d frames [%.2f, %.2f] s", clip.seq, clip.path.name, n,
+                     frames[0].t_s, frames[-1].t_s)
+            self.written.append(clip.path)
+            done.append(clip.path)
+            enforce_retention(self.dir, self.max_count, self.max_bytes, keep=clip.path)
+        return done
