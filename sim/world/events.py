@@ -1,0 +1,313 @@
+"""Scripted events: turning a planned event into what is rendered, and where it is visible.
+
+Every event is realised against the actual vehicle track, and its ground-truth interval is
+measured from what the renderer draws: a habitat change spans the frames whose view shows both
+habitats; a seabed object, ray or fish spans the frames where its outline projects into the
+image; a plume spans the frames where its mean density over the image is at least 10 % of its
+peak; an illumination shift spans the frames where it is at least 10 % of its full change.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from sim.world.camera import Camera, apply_h
+from sim.world.kinematics import Track
+from sim.world.scenario import EVENT_KINDS, HABITATS
+from sim.world.seabed import Boundary, SeabedObject
+from sim.world.timeline import PlannedEvent
+
+VISIBLE_FRACTION = 0.1
+
+
+def smoothstep(x: np.ndarray | float) -> np.ndarray:
+    t = np.clip(x, 0.0, 1.0)
+    return t * t * (3.0 - 2.0 * t)
+
+
+def envelope(t: np.ndarray | float, t0: float, rise: float, hold: float, fall: float) -> np.ndarray:
+    """0 -> 1 over ``rise`` s from ``t0``, 1 for ``hold`` s, back to 0 over ``fall`` s."""
+    t = np.asarray(t, float)
+    return smoothstep((t - t0) / rise) * (1.0 - smoothstep((t - t0 - rise - hold) / fall))
+
+
+@dataclass(frozen=True)
+class RealEvent:
+    kind: str
+    start_s: float
+    end_s: float
+    key_s: float | None = None  # fish_turn: time of the reversal
+    detail: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def category(self) -> str:
+        return EVENT_KINDS[self.kind]
+
+
+@dataclass(frozen=True)
+class Plume:
+    t0: float
+    ramp_in: float
+    hold: float
+    ramp_out: float
+    density: float
+    direction: float
+    phase: float
+
+    def amplitude(self, t: float) -> float:
+        return float(self.density * envelope(t, self.t0, self.ramp_in, self.hold, self.ramp_out))
+
+    def field(self, t: float, uu: np.ndarray, vv: np.ndarray) -> np.ndarray:
+        """Density on normalised image coordinates ``uu, vv`` in [0, 1] (float32)."""
+        a = self.amplitude(t)
+        if a <= 0:
+            return np.zeros(np.broadcast_shapes(uu.shape, vv.shape), np.float32)
+        c, s = math.cos(self.direction), math.sin(self.direction)
+        proj = (uu - 0.5) * c + (vv - 0.5) * s + 0.5  # 0..1 along the drift direction
+        front = -0.5 + 2.0 * float(smoothstep((t - self.t0) / self.ramp_in))
+        mask = smoothstep((front - proj) / 0.5 + 0.5)
+        w = 0.15 * (t - self.t0)
+        n = (np.sin(6.0 * uu + 2.3 * vv + w + self.phase) + np.sin(-3.1 * uu + 5.3 * vv - 0.7 * w + 2 * self.phase)
+             + np.sin(4.2 * uu - 4.4 * vv + 1.3 * w)) / 3.0
+        return (a * mask * (0.8 + 0.2 * n)).astype(np.float32)
+
+
+@dataclass(frozen=True)
+class LightShift:
+    t0: float
+    ramp: float
+    hold: float
+    factor: float
+    tint: float
+
+    def profile(self, t: float) -> float:
+        return float(envelope(t, self.t0, self.ramp, self.hold, self.ramp))
+
+    def multiplier(self, t: float) -> np.ndarray:
+        p = self.profile(t)
+        g = 1.0 + (self.factor - 1.0) * p
+        return np.array([g * (1 + 0.12 * self.tint * p), g, g * (1 - 0.12 * self.tint * p)], np.float32)
+
+
+@dataclass
+class Mover:
+    """A ray or fish swimming on the plane ``height`` m above the seabed, frames i0..i0+len-1."""
+
+    kind: str  # "ray" | "fish"
+    i0: int
+    pos: np.ndarray  # (n, 2) world x, y
+    heading: np.ndarray  # (n,) rad, direction of the nose (0 = north, +pi/2 = east)
+    size: float  # ray: span; fish: length
+    height: float
+    colour: tuple[float, float, float]
+    fps: float
+
+    def active(self, i: int) -> bool:
+        return self.i0 <= i < self.i0 + len(self.heading)
+
+    def outline(self, i: int) -> np.ndarray:
+        """World (x, y) outline polygon at frame i, (P, 2)."""
+        k = i - self.i0
+        t = i / self.fps
+        if self.kind == "ray":
+            th = np.linspace(0, 2 * math.pi, 28, endpoint=False)
+            a, b = 0.36 * self.size, 0.5 * self.size * (1 + 0.06 * math.sin(2 * math.pi * t / 1.6))
+            lx = a * np.sign(np.cos(th)) * np.abs(np.cos(th)) ** 1.6  # rounded diamond
+            ly = b * np.sign(np.sin(th)) * np.abs(np.sin(th)) ** 1.6
+        else:
+            L = self.size
+            top = np.linspace(0.5, -0.5, 14)
+            half = 0.15 * L * np.sqrt(np.clip(1 - (2 * top) ** 2, 0, 1)) + 0.02 * L
+            wig = 0.05 * L * np.sin(2 * math.pi * 2.5 * t - 3 * top) * np.clip(0.3 - top, 0, None)
+            lx = np.concatenate([top * L, [-0.68 * L, -0.6 * L, -0.68 * L], top[::-1] * L])
+            ly = np.concatenate([half + wig, [0.16 * L + wig[-1], wig[-1], -0.16 * L + wig[-1]], (-half + wig)[::-1]])
+        h = self.heading[k]
+        c, s = math.cos(h), math.sin(h)
+        return np.stack([self.pos[k, 0] + c * lx - s * ly, self.pos[k, 1] + s * lx + c * ly], -1)
+
+
+@dataclass
+class Geometry:
+    """Camera views of the seabed along the track (per-frame homographies)."""
+
+    cam: Camera
+    track: Track
+    seabed_z: float
+    h_wi: np.ndarray  # (N, 3, 3) seabed world -> image
+    h_iw: np.ndarray  # (N, 3, 3) image -> seabed world
+    r_nb: np.ndarray
+
+    @classmethod
+    def build(cls, cam: Camera, track: Track, seabed_z: float) -> "Geometry":
+        from sim.world.camera import rot_nb
+        r = rot_nb(track.yaw, track.pitch, track.roll)
+        h = cam.plane_to_image(r, track.position, seabed_z)
+        return cls(cam, track, seabed_z, h, np.linalg.inv(h), r)
+
+    def image_grid(self, nu: int = 12, nv: int = 8) -> np.ndarray:
+        us, vs = np.meshgrid(np.linspace(0, self.cam.width - 1, nu), np.linspace(0, self.cam.height - 1, nv))
+        return np.stack([us.ravel(), vs.ravel()], -1)
+
+    def footprint(self) -> np.ndarray:
+        """World (x, y) of the image corners per frame, (N, 4, 2)."""
+        w, h = self.cam.width - 1, self.cam.height - 1
+        corners = np.array([[0, 0], [w, 0], [w, h], [0, h]], float)
+        return apply_h(self.h_iw, np.broadcast_to(corners, (len(self.h_iw), 4, 2)))
+
+    def plane_h(self, i: int, height: float) -> np.ndarray:
+        return self.cam.plane_to_image(self.r_nb[i:i + 1], self.track.position[i:i + 1], self.seabed_z - height)[0]
+
+    def in_image(self, pts: np.ndarray) -> np.ndarray:
+        return ((pts[..., 0] >= 0) & (pts[..., 0] <= self.cam.width - 1)
+                & (pts[..., 1] >= 0) & (pts[..., 1] <= self.cam.height - 1))
+
+
+def _span(mask: np.ndarray, fps: float) -> tuple[float, float] | None:
+    idx = np.flatnonzero(mask)
+    if len(idx) == 0:
+        return None
+    return idx[0] / fps, idx[-1] / fps
+
+
+FISH_COLOURS = ((0.92, 0.75, 0.22), (0.78, 0.80, 0.84), (0.85, 0.32, 0.18))
+
+
+class Realiser:
+    """Realises planned events in time order against one track."""
+
+    def __init__(self, geo: Geometry, first_habitat: int, fps: float, cruise: float) -> None:
+        self.geo, self.fps, self.cruise = geo, fps, cruise
+        self.habitat = first_habitat
+        self.boundaries: list[Boundary] = []
+        self.objects: list[SeabedObject] = []
+        self.movers: list[Mover] = []
+        self.plumes: list[Plume] = []
+        self.lights: list[LightShift] = []
+        self.n = len(geo.track.t)
+        fp = geo.footprint()
+        self.fp_xmax = fp[..., 0].max(-1)
+        mid = apply_h(geo.h_iw, np.broadcast_to(
+            np.array([[0.0, (geo.cam.height - 1) / 2], [geo.cam.width - 1.0, (geo.cam.height - 1) / 2]]),
+            (self.n, 2, 2)))
+        self.mid = mid  # (N, 2, 2): world points of the left / right end of the middle image row
+
+    def realise(self, ev: PlannedEvent, earliest_s: float, latest_s: float) -> RealEvent | None:
+        """Realise one event; keep it only if its visible span lies within [earliest_s, latest_s]."""
+        i0 = min(self.n - 1, int(round(ev.start_s * self.fps)))
+        real, payload = getattr(self, "_" + ev.kind)(ev, i0, ev.params)
+        if real is None or real.start_s < earliest_s or real.end_s > latest_s:
+            return None
+        if isinstance(payload, Boundary):
+            self.boundaries.append(payload)
+            self.habitat = payload.habitat
+        elif isinstance(payload, SeabedObject):
+            self.objects.append(payload)
+        elif isinstance(payload, Mover):
+            self.movers.append(payload)
+        elif isinstance(payload, Plume):
+            self.plumes.append(payload)
+        else:
+            self.lights.append(payload)
+        return real
+
+    def _habitat(self, ev: PlannedEvent, i0: int, p: dict[str, Any]) -> tuple[RealEvent | None, Any]:
+        others = [h for h in range(len(HABITATS)) if h != self.habitat]
+        new = others[min(len(others) - 1, int(p["pick"] * len(others)))]
+        amp = 0.2
+        b = Boundary(float(self.fp_xmax[i0]) + amp + 0.02, new, amp, p["wavelength"], p["phase"])
+        pts = apply_h(self.geo.h_iw, np.broadcast_to(self.geo.image_grid(16, 9), (self.n, 144, 2)))
+        north = pts[..., 0] >= b.x + b.offset(pts[..., 1])
+        span = _span(north.any(-1) & ~north.all(-1), self.fps)
+        if span is None:
+            return None, None
+        return RealEvent("habitat", *span, detail={"from": HABITATS[self.habitat], "to": HABITATS[new], "x_m": b.x}), b
+
+    def _object(self, ev: PlannedEvent, i0: int, p: dict[str, Any]) -> tuple[RealEvent | None, Any]:
+        size = p["size_m"]
+        probe = SeabedObject(p["shape"], 0.0, 0.0, size, p["angle"])
+        x = float(self.fp_xmax[i0]) + probe.radius + 0.02
+        y = float(self.mid[i0, :, 1].mean()) + p["lateral_m"]
+        obj = SeabedObject(p["shape"], x, y, size, p["angle"])
+        pts = apply_h(self.geo.h_wi, np.broadcast_to(obj.outline(), (self.n, 24, 2)))
+        span = _span(self.geo.in_image(pts).any(-1), self.fps)
+        if span is None:
+            return None, None
+        return RealEvent("object", *span, detail={"shape": obj.kind, "size_m": size, "x_m": x, "y_m": y}), obj
+
+    def _swimmer(self, kind: str, i0: int, size: float, speed: float, side: float, forward: float,
+                 turn: tuple[float, float, float] | None) -> Mover:
+        """Enter from ``side`` (+1 east) across the track; optionally reverse (turn_at, turn_s, spin)."""
+        half_w = 0.5 * float(np.abs(self.mid[i0, 1, 1] - self.mid[i0, 0, 1]))
+        yc = float(self.mid[i0, :, 1].mean())
+        x0 = float(self.mid[i0, :, 0].mean()) + forward
+        y0 = yc + side * (half_w + 0.55 * size)
+        n_max = min(self.n - i0, int(90 * self.fps))
+        dt = 1.0 / self.fps
+        head0 = -side * math.pi / 2  # swimming towards the centre line
+        heading = np.full(n_max, head0)
+        if turn is not None:
+            turn_at, turn_s, spin = turn
+            t_turn = (abs(y0 - (yc + turn_at)) / speed)
+            tt = np.arange(n_max) * dt
+            heading = head0 + spin * math.pi * smoothstep((tt - t_turn) / turn_s)
+        vx = np.full(n_max, self.cruise)
+        vy = speed * np.sin(heading)
+        pos = np.stack([x0 + np.cumsum(vx) * dt - vx[0] * dt, y0 + np.cumsum(vy) * dt - vy[0] * dt], -1)
+        gone = np.abs(pos[:, 1] - yc) > half_w + 0.8 * size + 0.3
+        gone[: int(2 * self.fps)] = False
+        if turn is not None:
+            gone &= np.arange(n_max) * dt > t_turn + turn_s
+        end = int(np.argmax(gone)) if gone.any() else n_max
+        colour = (0.30, 0.26, 0.22)
+        return Mover(kind, i0, pos[:end], heading[:end], size, 0.3 if kind == "ray" else 0.5, colour, self.fps)
+
+    def _visible(self, mv: Mover) -> tuple[float, float] | None:
+        vis = np.zeros(self.n, bool)
+        for k in range(len(mv.heading)):
+            i = mv.i0 + k
+            pts = apply_h(self.geo.plane_h(i, mv.height), mv.outline(i))
+            vis[i] = bool(self.geo.in_image(pts).any())
+        return _span(vis, self.fps)
+
+    def _animal(self, ev: PlannedEvent, i0: int, p: dict[str, Any]) -> tuple[RealEvent | None, Any]:
+        mv = self._swimmer("ray", i0, p["span_m"], p["speed_mps"], p["side"], p["forward_m"], None)
+        span = self._visible(mv)
+        if span is None:
+            return None, None
+        return RealEvent("animal", *span, detail={"animal": "ray", "span_m": mv.size}), mv
+
+    def _fish_turn(self, ev: PlannedEvent, i0: int, p: dict[str, Any]) -> tuple[RealEvent | None, Any]:
+        mv = self._swimmer("fish", i0, p["length_m"], p["speed_mps"], p["side"], p["forward_m"],
+                           (p["turn_at"], p["turn_s"], p["spin"]))
+        mv.colour = FISH_COLOURS[min(2, int(p["hue"] * 3))]
+        span = self._visible(mv)
+        if span is None:
+            return None, None
+        dh = np.abs(np.diff(mv.heading))
+        key = (mv.i0 + int(np.argmax(dh))) / self.fps
+        return RealEvent("fish_turn", *span, key_s=key, detail={"length_m": mv.size}), mv
+
+    def _plume(self, ev: PlannedEvent, i0: int, p: dict[str, Any]) -> tuple[RealEvent | None, Any]:
+        pl = Plume(ev.start_s, p["ramp_in_s"], p["hold_s"], p["ramp_out_s"], p["density"], p["direction"], p["phase"])
+        uu, vv = np.meshgrid(np.linspace(0, 1, 16), np.linspace(0, 1, 9))
+        t = self.geo.track.t
+        lo, hi = i0, min(self.n, i0 + int((pl.ramp_in + pl.hold + pl.ramp_out) * self.fps) + 2)
+        vis = np.zeros(self.n, bool)
+        for i in range(lo, hi):
+            vis[i] = pl.field(float(t[i]), uu, vv).mean() >= VISIBLE_FRACTION * pl.density
+        span = _span(vis, self.fps)
+        if span is None:
+            return None, None
+        return RealEvent("plume", *span, detail={"density": pl.density}), pl
+
+    def _light(self, ev: PlannedEvent, i0: int, p: dict[str, Any]) -> tuple[RealEvent | None, Any]:
+        ls = LightShift(ev.start_s, p["ramp_s"], p["hold_s"], p["factor"], p["tint"])
+        prof = envelope(self.geo.track.t, ls.t0, ls.ramp, ls.hold, ls.ramp)
+        span = _span(prof >= VISIBLE_FRACTION, self.fps)
+        if span is None:
+            return None, None
+        return RealEvent("light", *span, detail={"factor": ls.factor}), ls

@@ -1,0 +1,292 @@
+"""Scenario files (TOML) of the synthetic world: typed, bounded, validated.
+
+A scenario is a tree of frozen dataclasses. The packaged ``sim/scenarios/default.toml`` holds
+every key with its documented default; a user file is merged over it and only needs the keys it
+changes. Validation is derived from the dataclasses below (field types and ``lo``/``hi``
+metadata): an unknown key, a wrong type or a value out of range raises
+:class:`companion.errors.UserError` naming the file, the dotted key and the valid keys/range.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from companion.errors import UserError
+
+DEFAULT_SCENARIO = Path(__file__).resolve().parent.parent / "scenarios" / "default.toml"
+
+HABITATS: tuple[str, ...] = ("sand", "gravel", "shells", "reef")
+EVENT_KINDS: dict[str, str] = {  # kind -> the paper's category
+    "habitat": "spatial",
+    "object": "spatial",
+    "animal": "spatial",
+    "plume": "environmental",
+    "light": "environmental",
+    "fish_turn": "behavior",
+}
+MANEUVER_KINDS: tuple[str, ...] = ("yaw_turn", "sway", "surge", "heave", "drift")
+
+Range = tuple[float, float]
+
+
+def _f(lo: float, hi: float) -> Any:
+    return field(metadata={"lo": lo, "hi": hi})
+
+
+@dataclass(frozen=True)
+class DiveCfg:
+    calm_s: float = _f(0.0, 600.0)
+    tail_s: float = _f(0.0, 120.0)
+    cruise_speed_mps: float = _f(0.05, 1.6)
+    altitude_m: float = _f(1.0, 6.0)
+    seabed_depth_m: float = _f(3.0, 200.0)
+    start_habitat: str = field(metadata={"choices": HABITATS + ("random",)})
+
+
+@dataclass(frozen=True)
+class CameraCfg:
+    hfov_deg: float = _f(30.0, 110.0)
+    tilt_deg: float = _f(0.0, 40.0)
+
+
+@dataclass(frozen=True)
+class EventWeights:
+    habitat: float = _f(0.0, 100.0)
+    object: float = _f(0.0, 100.0)
+    animal: float = _f(0.0, 100.0)
+    plume: float = _f(0.0, 100.0)
+    light: float = _f(0.0, 100.0)
+    fish_turn: float = _f(0.0, 100.0)
+
+
+@dataclass(frozen=True)
+class PlumeCfg:
+    ramp_in_s: Range = _f(1.0, 60.0)
+    hold_s: Range = _f(0.0, 120.0)
+    ramp_out_s: Range = _f(1.0, 60.0)
+    density: Range = _f(0.1, 2.0)
+
+
+@dataclass(frozen=True)
+class LightCfg:
+    ramp_s: Range = _f(0.2, 30.0)
+    hold_s: Range = _f(0.0, 120.0)
+    factor: Range = _f(0.2, 0.95)
+
+
+@dataclass(frozen=True)
+class ObjectCfg:
+    size_m: Range = _f(0.3, 3.0)
+
+
+@dataclass(frozen=True)
+class AnimalCfg:
+    span_m: Range = _f(0.5, 3.0)
+    speed_mps: Range = _f(0.1, 2.0)
+
+
+@dataclass(frozen=True)
+class FishCfg:
+    length_m: Range = _f(0.3, 2.5)
+    speed_mps: Range = _f(0.1, 2.0)
+    turn_s: Range = _f(0.1, 3.0)
+
+
+@dataclass(frozen=True)
+class EventsCfg:
+    rate_per_min: float = _f(0.0, 10.0)
+    min_gap_s: float = _f(1.0, 120.0)
+    maneuver_gap_s: float = _f(0.0, 60.0)
+    weights: EventWeights = field(metadata={})
+    plume: PlumeCfg = field(metadata={})
+    light: LightCfg = field(metadata={})
+    object: ObjectCfg = field(metadata={})
+    animal: AnimalCfg = field(metadata={})
+    fish_turn: FishCfg = field(metadata={})
+
+
+@dataclass(frozen=True)
+class ManeuverWeights:
+    yaw_turn: float = _f(0.0, 100.0)
+    sway: float = _f(0.0, 100.0)
+    surge: float = _f(0.0, 100.0)
+    heave: float = _f(0.0, 100.0)
+    drift: float = _f(0.0, 100.0)
+
+
+@dataclass(frozen=True)
+class YawTurnCfg:
+    angle_deg: Range = _f(5.0, 85.0)
+    duration_s: Range = _f(0.5, 30.0)
+
+
+@dataclass(frozen=True)
+class SwayCfg:
+    speed_mps: Range = _f(0.02, 1.0)
+    duration_s: Range = _f(0.5, 30.0)
+
+
+@dataclass(frozen=True)
+class SurgeCfg:
+    speed_mps: Range = _f(0.02, 1.5)
+    duration_s: Range = _f(0.5, 30.0)
+
+
+@dataclass(frozen=True)
+class HeaveCfg:
+    depth_m: Range = _f(0.05, 1.0)
+    duration_s: Range = _f(0.5, 30.0)
+
+
+@dataclass(frozen=True)
+class DriftCfg:
+    speed_mps: Range = _f(0.005, 0.3)
+    yaw_deg: Range = _f(0.0, 20.0)
+    duration_s: Range = _f(2.0, 120.0)
+
+
+@dataclass(frozen=True)
+class ManeuversCfg:
+    rate_per_min: float = _f(0.0, 30.0)
+    min_gap_s: float = _f(0.0, 60.0)
+    weights: ManeuverWeights = field(metadata={})
+    yaw_turn: YawTurnCfg = field(metadata={})
+    sway: SwayCfg = field(metadata={})
+    surge: SurgeCfg = field(metadata={})
+    heave: HeaveCfg = field(metadata={})
+    drift: DriftCfg = field(metadata={})
+
+
+@dataclass(frozen=True)
+class OpticsCfg:
+    turbidity: float = _f(0.0, 10.0)
+    lights: float = _f(0.0, 5.0)
+    caustics: float = _f(0.0, 0.5)
+    marine_snow: int = _f(0, 5000)
+    vignette: float = _f(0.0, 0.9)
+    noise_sigma: float = _f(0.0, 30.0)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    dive: DiveCfg = field(metadata={})
+    camera: CameraCfg = field(metadata={})
+    events: EventsCfg = field(metadata={})
+    maneuvers: ManeuversCfg = field(metadata={})
+    optics: OpticsCfg = field(metadata={})
+    source: str = field(default="<default>", metadata={"internal": True})
+
+
+def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in over.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _check_value(src: str, key: str, hint: Any, meta: typing.Mapping[str, Any], value: Any) -> Any:
+    lo, hi = meta.get("lo"), meta.get("hi")
+    where = f"{src}: {key}"
+    if hint is str:
+        choices = meta["choices"]
+        if value not in choices:
+            raise UserError(f"{where} = {value!r} is not one of {', '.join(choices)}")
+        return value
+    if hint is int:
+        if not isinstance(value, int) or isinstance(value, bool):
+            raise UserError(f"{where} must be an integer, got {value!r}")
+        values: tuple[float, ...] = (value,)
+        result: Any = value
+    elif hint is float:
+        if not _is_number(value) or not math.isfinite(value):
+            raise UserError(f"{where} must be a number, got {value!r}")
+        values = (float(value),)
+        result = float(value)
+    else:  # Range
+        if not (isinstance(value, list) and len(value) == 2 and all(_is_number(v) for v in value)):
+            raise UserError(f"{where} must be a [min, max] pair of numbers, got {value!r}")
+        if value[0] > value[1]:
+            raise UserError(f"{where} = {value!r}: min is larger than max")
+        values = (float(value[0]), float(value[1]))
+        result = values
+    for v in values:
+        if not (lo <= v <= hi):
+            raise UserError(f"{where} = {value!r} is out of range [{lo}, {hi}]")
+    return result
+
+
+def _build(cls: type, data: Any, src: str, prefix: str) -> Any:
+    name = prefix.rstrip(".") or "<top level>"
+    if not isinstance(data, dict):
+        raise UserError(f"{src}: {name} must be a table, got {data!r}")
+    hints = typing.get_type_hints(cls)
+    fields = [f for f in dataclasses.fields(cls) if not f.metadata.get("internal")]
+    valid = [f.name for f in fields]
+    for key in data:
+        if key not in valid:
+            raise UserError(
+                f"{src}: unknown key {prefix}{key!r}; valid keys in {name}: {', '.join(valid)}"
+            )
+    kwargs: dict[str, Any] = {}
+    for f in fields:
+        key = f"{prefix}{f.name}"
+        if f.name not in data:
+            raise UserError(f"{src}: missing key {key!r}")
+        hint = hints[f.name]
+        if dataclasses.is_dataclass(hint):
+            kwargs[f.name] = _build(hint, data[f.name], src, key + ".")
+        else:
+            kwargs[f.name] = _check_value(src, key, hint, f.metadata, data[f.name])
+    return cls(**kwargs)
+
+
+def _read_toml(path: Path) -> dict[str, Any]:
+    try:
+        with path.open("rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError as exc:
+        raise UserError(f"scenario file not found: {path}") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise UserError(f"scenario file {path} is not valid TOML: {exc}") from exc
+
+
+def load_scenario(path: str | Path | None = None) -> Scenario:
+    """Load a scenario: the packaged default, with the file at ``path`` merged over it."""
+    data = _read_toml(DEFAULT_SCENARIO)
+    src = str(DEFAULT_SCENARIO)
+    if path is not None:
+        src = str(path)
+        data = _merge(data, _read_toml(Path(path)))
+    scn = _build(Scenario, data, src, "")
+    if sum(dataclasses.astuple(scn.events.weights)) <= 0 and scn.events.rate_per_min > 0:
+        raise UserError(f"{src}: events.weights are all 0 but events.rate_per_min > 0")
+    if sum(dataclasses.astuple(scn.maneuvers.weights)) <= 0 and scn.maneuvers.rate_per_min > 0:
+        raise UserError(f"{src}: maneuvers.weights are all 0 but maneuvers.rate_per_min > 0")
+    return dataclasses.replace(scn, source=src)
+
+
+def scenario_keys(cls: type = Scenario, prefix: str = "") -> list[str]:
+    """Every dotted leaf key of a scenario (for docs and tests)."""
+    hints = typing.get_type_hints(cls)
+    keys: list[str] = []
+    for f in dataclasses.fields(cls):
+        if f.metadata.get("internal"):
+            continue
+        if dataclasses.is_dataclass(hints[f.name]):
+            keys += scenario_keys(hints[f.name], f"{prefix}{f.name}.")
+        else:
+            keys.append(f"{prefix}{f.name}")
+    return keys
