@@ -51,7 +51,7 @@ def _encoder_graph(path: Path, meta: EncoderMeta | None, in_name: str = "pixel_v
 def test_metadata_round_trip_all_kinds() -> None:
     metas = [ENC_META,
              MotionMeta("raft_small", (128, 160), 6, "cd" * 32, {"torch": "2"}),
-             PredictorMeta("comp", 384, 2, 50, 256, 2, "ef" * 32, {"onnx": "1"})]
+             PredictorMeta("comp", 384, 2, 50, "lagged", 256, 2, "ef" * 32, {"onnx": "1"})]
     for meta in metas:
         props = encode_meta(meta)
         assert props["dino_explorer.kind"] in ("encoder", "motion", "predictor")

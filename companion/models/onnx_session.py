@@ -83,6 +83,7 @@ class PredictorMeta:
     d_latent: int
     d_cue: int
     window: int
+    cue_align: str  # "lagged" | "current" (companion.surprise.predictor)
     hidden: int
     layers: int
     checkpoint_sha256: str

@@ -3,7 +3,9 @@
 Same ``step`` contract as :class:`companion.surprise.predictor.OnlinePredictor` with
 ``adapt=False``: the window ``C_{t-L:t-1}`` (what exists of it) gives ``ẑ_t = z_{t-1} + Δẑ_t``,
 ``S_t`` is the paper's hybrid score, then ``c_t = [z_t, cue_t]`` joins the history; the first
-sample has no history and scores 0. No weights change.
+sample has no history and scores 0. No weights change. ``cue_align`` (default: the one the
+predictor was trained with, from the file) has the OnlinePredictor's meaning: ``"current"``
+shifts the cue column so that the window's last row carries ``cue_t``.
 """
 
 from __future__ import annotations
@@ -28,7 +30,8 @@ class OnnxPredictor:
     adapt = False
 
     def __init__(self, path: Path | str, d_latent: int | None = None, window: int | None = None,
-                 lam: float = 0.5, threads: int = 0, encoder_name: str = "encoder") -> None:
+                 lam: float = 0.5, threads: int = 0, encoder_name: str = "encoder",
+                 cue_align: str | None = None) -> None:
         self.model = load_model(path, PredictorMeta, expected_io, threads=threads)
         self.meta: PredictorMeta = self.model.meta
         if d_latent is not None and d_latent != self.meta.d_latent:
@@ -38,6 +41,10 @@ class OnnxPredictor:
         if self.window < 1:
             raise UserError(f"predictor window must be >= 1, got {self.window}")
         self.lam = lam
+        self.cue_align = cue_align or self.meta.cue_align
+        if self.cue_align not in ("lagged", "current"):
+            raise UserError(f"predictor {self.model.path}: cue_align {self.cue_align!r} unknown; "
+                            "valid choices: lagged, current")
         self._hist: deque[np.ndarray] = deque(maxlen=self.window)
         self._z_prev: np.ndarray | None = None
         self.z_hat: np.ndarray | None = None
@@ -65,6 +72,9 @@ class OnnxPredictor:
         if self._hist:
             assert self._z_prev is not None
             window = np.stack(self._hist)[None]
+            if self.cue_align == "current" and self.meta.d_cue:
+                d = self.meta.d_latent
+                window[0, :, d:] = np.concatenate([window[0, 1:, d:], c_t[None, d:]], axis=0)
             delta = self.model.run({"window": window})["delta"][0]
             self.z_hat = self._z_prev + delta
             score = float(surprise(z_t, self.z_hat, self.lam))

@@ -19,14 +19,17 @@ from models.export.common import export_onnx, exporter_versions, prepare_out, sh
 VARIANTS = ("comp", "naive")
 
 
-def export_gru(model: GRUPredictor, out: Path, variant: str, window: int, checkpoint_sha256: str) -> PredictorMeta:
+def export_gru(model: GRUPredictor, out: Path, variant: str, window: int, checkpoint_sha256: str,
+               cue_align: str = "lagged") -> PredictorMeta:
     if window < 1:
         raise UserError(f"--window {window}: must be >= 1")
+    if cue_align not in ("lagged", "current"):
+        raise UserError(f"cue_align {cue_align!r} unknown; valid choices: lagged, current")
     prepare_out(out)
     dummy = torch.zeros(1, min(window, 4), model.d_latent + model.d_cue)
     export_onnx(model, (dummy,), out, ["window"], ["delta"], {"window": {1: "length"}})
     meta = PredictorMeta(variant=variant, d_latent=model.d_latent, d_cue=model.d_cue, window=window,
-                         hidden=model.hidden, layers=model.layers, checkpoint_sha256=checkpoint_sha256,
+                         cue_align=cue_align, hidden=model.hidden, layers=model.layers, checkpoint_sha256=checkpoint_sha256,
                          exporter=exporter_versions())
     stamp_metadata(out, meta)
     return meta
@@ -39,4 +42,5 @@ def export_predictor_checkpoint(checkpoint: Path, out: Path, variant: str = "com
         raise UserError(f"predictor checkpoint {checkpoint}: has no variant {variant!r}; "
                         f"it holds {', '.join(sorted(models))}")
     win = int(window if window is not None else meta.get("window", 50))
-    return export_gru(models[variant].eval(), out, variant, win, sha256_files([checkpoint]))
+    return export_gru(models[variant].eval(), out, variant, win, sha256_files([checkpoint]),
+                      str(meta.get("cue_align", "lagged")))

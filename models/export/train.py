@@ -53,6 +53,7 @@ class TrainConfig:
     layers: int = 2
     lr: float = 1e-3
     lam: float = 0.5
+    cue_align: str = "lagged"  # as companion.surprise.predictor.OnlinePredictor
     batch: int = 64
     val_frac: float = 0.2
     resume: bool = False
@@ -68,6 +69,8 @@ class TrainConfig:
         for name, value, lo, hi in checks:
             if not lo <= value <= hi:
                 raise UserError(f"--{name} {value} is out of range [{lo}, {hi}]")
+        if self.cue_align not in ("lagged", "current"):
+            raise UserError(f"--cue-align {self.cue_align!r} unknown; valid choices: lagged, current")
         if self.out.suffix != ".pt":
             raise UserError(f"--out {self.out}: the predictor checkpoint must end in .pt")
 
@@ -164,10 +167,17 @@ def make_samples(feats: list[tuple[np.ndarray, np.ndarray]], window: int, val_fr
 
 
 def batch_loss(model: GRUPredictor, samples: Samples, windows: torch.Tensor, idx: torch.Tensor,
-               lam: float) -> torch.Tensor:
-    """Mean hybrid loss of the targets ``idx`` (``windows`` = seq.unfold view)."""
+               lam: float, cue_align: str = "lagged") -> torch.Tensor:
+    """Mean hybrid loss of the targets ``idx`` (``windows`` = seq.unfold view).
+
+    Window ``k = t - L`` covers rows ``t-L .. t-1``; with ``cue_align = "current"`` the cue
+    columns come from rows ``t-L+1 .. t`` (the last one is ``m_t``), as the runtime feeds them.
+    """
     d = samples.d_latent
-    win = windows[idx - windows.shape[1]][:, :, : d + model.d_cue]  # window k covers rows k .. k+L-1
+    k = idx - windows.shape[1]
+    win = windows[k][:, :, : d + model.d_cue]
+    if cue_align == "current" and model.d_cue:
+        win = torch.cat([win[:, :, :d], windows[k + 1][:, :, d: d + model.d_cue]], dim=2)
     z_t = samples.seq[idx, :d]
     z_prev = samples.seq[idx - 1, :d]
     return surprise_torch(z_t, z_prev + model(win), lam).mean()
@@ -181,7 +191,7 @@ def _evaluate(models: dict[str, GRUPredictor], samples: Samples, windows: torch.
             model.eval()
             total = 0.0
             for chunk in torch.split(idx, max(cfg.batch, 256)):
-                total += float(batch_loss(model, samples, windows, chunk, cfg.lam)) * len(chunk)
+                total += float(batch_loss(model, samples, windows, chunk, cfg.lam, cfg.cue_align)) * len(chunk)
             out[name] = total / len(idx)
     return out
 
@@ -192,29 +202,35 @@ def _state_path(out: Path) -> Path:
 
 def _identity(cfg: TrainConfig, d_latent: int, enc_id: str, mot_id: str) -> dict[str, object]:
     return {"d_latent": d_latent, "window": cfg.window, "hidden": cfg.hidden, "layers": cfg.layers,
-            "rate_hz": cfg.rate_hz, "encoder": enc_id, "motion": mot_id, "lam": cfg.lam}
+            "rate_hz": cfg.rate_hz, "encoder": enc_id, "motion": mot_id, "lam": cfg.lam,
+            "cue_align": cfg.cue_align}
 
 
 def train(cfg: TrainConfig) -> TrainResult:
     if not cfg.videos:
         raise UserError("--videos: no videos given")
     encoder, motion, enc_id, mot_id = _stages(cfg)
+    ident = _identity(cfg, encoder.dim, enc_id, mot_id)
+    state_file = _state_path(cfg.out)
+    state = _load_state(state_file, ident) if cfg.resume else None  # fail before the slow part
     cache = cache_dir(cfg.out)
     feats = []
     for video in tqdm(cfg.videos, desc="features", unit="video", disable=not cfg.progress):
         _t, z, m = video_features(video, encoder, motion, cfg.rate_hz, cache, enc_id, mot_id)
         feats.append((z, m))
     samples = make_samples(feats, cfg.window, cfg.val_frac)
-    ident = _identity(cfg, samples.d_latent, enc_id, mot_id)
     windows = samples.seq.unfold(0, cfg.window, 1).transpose(1, 2)  # (N-L+1, L, D+2), a view
     models = {"naive": build_model(samples.d_latent, 0, cfg.hidden, cfg.layers, cfg.seed),
               "comp": build_model(samples.d_latent, D_CUE, cfg.hidden, cfg.layers, cfg.seed + 1)}
     optims = {k: torch.optim.Adam(m.parameters(), lr=cfg.lr) for k, m in models.items()}
     history: list[dict[str, float]] = []
     start = 1
-    state_file = _state_path(cfg.out)
-    if cfg.resume:
-        start, history = _restore(state_file, ident, models, optims)
+    if state is not None:
+        for k in models:
+            models[k].load_state_dict(state["models"][k])
+            optims[k].load_state_dict(state["optims"][k])
+        start, history = int(state["epoch"]) + 1, list(state["history"])
+        log.info("resuming %s after epoch %d", state_file, start - 1)
     gen = torch.Generator().manual_seed(cfg.seed)
     if not history:
         v0 = _evaluate(models, samples, windows, samples.val_idx, cfg)
@@ -230,7 +246,7 @@ def train(cfg: TrainConfig) -> TrainResult:
         for chunk in bar:
             for name, model in models.items():
                 model.train()
-                loss = batch_loss(model, samples, windows, chunk, cfg.lam)
+                loss = batch_loss(model, samples, windows, chunk, cfg.lam, cfg.cue_align)
                 optims[name].zero_grad(set_to_none=True)
                 loss.backward()
                 optims[name].step()
@@ -262,8 +278,7 @@ def _save(cfg: TrainConfig, ident: dict[str, object], models: dict[str, GRUPredi
     tmp.replace(state_file)
 
 
-def _restore(state_file: Path, ident: dict[str, object], models: dict[str, GRUPredictor],
-             optims: dict[str, torch.optim.Optimizer]) -> tuple[int, list[dict[str, float]]]:
+def _load_state(state_file: Path, ident: dict[str, object]) -> dict[str, object]:
     if not state_file.is_file():
         raise UserError(f"--resume: no training state {state_file} (train once without --resume)")
     try:
@@ -274,8 +289,4 @@ def _restore(state_file: Path, ident: dict[str, object], models: dict[str, GRUPr
     diff = [f"{k}: saved {saved.get(k)!r}, now {v!r}" for k, v in ident.items() if saved.get(k) != v]
     if diff:
         raise UserError(f"--resume: {state_file} was made with other settings ({'; '.join(diff)})")
-    for k in models:
-        models[k].load_state_dict(state["models"][k])
-        optims[k].load_state_dict(state["optims"][k])
-    log.info("resuming %s after epoch %d", state_file, state["epoch"])
-    return int(state["epoch"]) + 1, list(state["history"])
+    return state

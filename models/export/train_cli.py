@@ -21,6 +21,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--layers", type=int, default=2, help="GRU layers (default 2)")
     parser.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate (default 1e-3)")
     parser.add_argument("--lam", type=float, default=0.5, help="λ of the hybrid loss (default 0.5)")
+    parser.add_argument("--cue-align", choices=["lagged", "current"], default="lagged",
+                        help="motion cue alignment in the window (as [predictor].cue_align; default lagged)")
     parser.add_argument("--batch", type=int, default=64, help="batch size (default 64)")
     parser.add_argument("--val-frac", type=float, default=0.2, help="final fraction of each video for validation")
     parser.add_argument("--seed", type=int, default=0, help="initialisation / shuffling seed")
@@ -33,7 +35,7 @@ def main(args: argparse.Namespace) -> int:
     cfg = TrainConfig(
         videos=expand_videos(args.videos), encoder=args.encoder, out=args.out, motion=args.motion,
         epochs=args.epochs, rate_hz=args.rate, window=args.window, hidden=args.hidden, layers=args.layers,
-        lr=args.lr, lam=args.lam, batch=args.batch, val_frac=args.val_frac, resume=args.resume,
+        lr=args.lr, lam=args.lam, cue_align=args.cue_align, batch=args.batch, val_frac=args.val_frac, resume=args.resume,
         seed=args.seed, threads=args.threads, progress=not args.no_progress,
     )
     result = train(cfg)
