@@ -70,9 +70,9 @@ def run_replay(
     video: Path | str, out_dir: Path | str, config: Config, progress: bool = True
 ) -> ReplayResult:
     video, out_dir = Path(video), Path(out_dir)
-    info = probe(video)
     rate = config.analysis.rate_hz
-    engine = Engine.from_config(config)
+    engine = Engine.from_config(config)  # model / config errors before any decoding
+    info = probe(video)
     log.info("replay %s: encoder=%s motion=%s rate=%.2f Hz", video, engine.encoder.name,
              engine.motion.name, rate)
     rows: list[tuple[float, ...]] = []

@@ -1,0 +1,314 @@
+"""The vehicle daemon: camera -> engine -> triggers -> MAVLink, event log, uplink, clips.
+
+Lifecycle ``startup -> loop -> shutdown``. Start-up opens the state directory and event log,
+loads the models (``Engine.from_config``), starts the camera thread, opens the MAVLink link and
+waits up to ``wait_vehicle_s`` for the vehicle (without one it runs on flow alone and says so),
+starts the clip server, then sends ``READY=1``. The loop takes camera frames from the bounded
+queue one by one, feeds every frame to the video output and the analysis-rate frames to the
+engine, announces triggers (event log fsynced first) and pings the systemd watchdog only while
+frames are processed. A stop event (set by SIGTERM/SIGINT, or by the caller) ends the loop
+after the frame in flight; shut-down stops the camera, writes pending clips, closes the stream,
+the log and the link, and is bounded by ``shutdown_timeout_s`` when run from the CLI.
+
+In-process use (tests, the loopback demo)::
+
+    stop = threading.Event()
+    rc = Daemon(load_config("config/default.toml")).run(stop)   # returns 0 when stopped
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import signal
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+from companion.announce import Announcer
+from companion.camera import Camera, FrameSource
+from companion.config import Config
+from companion.engine import Engine
+from companion.eventlog import EventLog, EventRecord
+from companion.mavlink import messages
+from companion.mavlink.commands import CommandHandler, stream_requests
+from companion.mavlink.link import MavLink
+from companion.mavlink.telemetry import TELEMETRY_DIMS, AttitudeBuffer
+from companion.sdnotify import Notifier
+from companion.surprise.extractor import Trigger
+from companion.uplink.http import ClipServer
+from companion.uplink.rtp import sdp_text
+from companion.uplink.video_out import VideoOut
+from companion.video import RateGate
+
+log = logging.getLogger(__name__)
+
+WATCHDOG_PERIOD_S = 1.0
+
+
+def state_dir(cfg: Config) -> Path:
+    d = cfg.state.dir or os.environ.get("STATE_DIRECTORY", "").split(":")[0] or "state"
+    return Path(d).expanduser()
+
+
+class Daemon:
+    def __init__(self, cfg: Config, frame_source: FrameSource | None = None) -> None:
+        self.cfg = cfg
+        self._mono0 = time.monotonic()
+        self._wall0 = time.time()
+        self._source_override = frame_source
+        self.stop_event = threading.Event()
+        self.signals = 0
+        self.notifier = Notifier()
+        self.att = AttitudeBuffer(cfg.mavlink.rate_scale_rad_s)
+        self._att_lock = threading.Lock()
+        self.camera: FrameSource | None = None
+        self.link: MavLink | None = None
+        self.server: ClipServer | None = None
+        self.video: VideoOut | None = None
+        self.events: EventLog | None = None
+        self.engine: Engine | None = None
+        self.frames = 0
+        self.steps = 0
+        self._last_result: Any = None
+
+    # ------------------------------------------------------------------ clock
+    def clock(self) -> float:
+        """Seconds since the daemon started (camera, telemetry and event times)."""
+        return time.monotonic() - self._mono0
+
+    def time_boot_ms(self) -> int:
+        return int(self.clock() * 1000)
+
+    def send(self, msg: Any) -> None:
+        if self.link is not None:
+            self.link.send(msg)
+
+    # ------------------------------------------------------------------ signals
+    def handle_signal(self, signum: int, _frame: Any = None) -> None:
+        """First SIGTERM/SIGINT: stop after the step in flight. Second: exit at once."""
+        self.signals += 1
+        if self.signals >= 2:
+            log.error("second signal %d: forcing exit", signum)
+            os._exit(1)
+        log.info("signal %d: shutting down", signum)
+        self.stop_event.set()
+
+    # ------------------------------------------------------------------ lifecycle
+    def run(self, stop: threading.Event | None = None) -> int:
+        if stop is not None:
+            self.stop_event = stop
+        try:
+            self.startup()
+            self.loop()
+        finally:
+            self.shutdown()
+        return 0
+
+    def startup(self) -> None:
+        cfg = self.cfg
+        sdir = state_dir(cfg)
+        sdir.mkdir(parents=True, exist_ok=True)
+        self.state_dir = sdir
+        self.events = EventLog(sdir / cfg.state.event_log)
+        log.info("state directory %s; event log continues at #%d", sdir, self.events.next_seq)
+        telemetry = cfg.mavlink.enabled and cfg.mavlink.telemetry
+        self.engine = Engine.from_config(cfg, TELEMETRY_DIMS if telemetry else 0)
+        log.info("models loaded: encoder %s, motion %s, telemetry cue %s", cfg.models.encoder,
+                 cfg.models.motion, "on" if telemetry else "off")
+        self.gate = RateGate(cfg.analysis.rate_hz)
+        self.sdp_path = Path(cfg.uplink.sdp_path) if cfg.uplink.sdp_path else sdir / "uplink.sdp"
+        if cfg.uplink.enabled:  # known before the first frame: receivers can start now
+            self.sdp_path.parent.mkdir(parents=True, exist_ok=True)
+            self.sdp_path.write_text(sdp_text(cfg.uplink.host, cfg.uplink.port), encoding="ascii")
+        self.camera = self._source_override or Camera(cfg.camera, self.clock)
+        self.camera.start()
+        if cfg.mavlink.enabled:
+            self._start_link()
+        else:
+            log.warning("MAVLink disabled: running on flow alone, triggers go to the event log only")
+        if cfg.clips.enabled and cfg.clips.http_enabled:
+            self.server = ClipServer(sdir / cfg.clips.dir, cfg.clips.http_bind, cfg.clips.http_port,
+                                     cfg.clips.url_host)
+            self.server.start()
+        self.announcer = Announcer(self.events, self.send)
+        self.notifier.ready(self.status_text())
+        log.info("ready")
+
+    def _start_link(self) -> None:
+        m = self.cfg.mavlink
+        link = MavLink(m, self.clock)
+        self.link = link
+        handler = CommandHandler(self.events, lambda: (link.system_id, link.component_id), self.time_boot_ms)
+        link.on("COMMAND_LONG", lambda msg, t: [link.send(x) for x in handler.handle(msg)])
+        link.on("ATTITUDE", self._on_attitude)
+        link.on("GLOBAL_POSITION_INT", self._on_position)
+        rates = {"ATTITUDE": m.attitude_hz, "GLOBAL_POSITION_INT": m.position_hz, "SERVO_OUTPUT_RAW": m.servo_hz}
+        link.on_vehicle_up(lambda: [link.send(x) for x in stream_requests(
+            link.vehicle_sysid or 1, link.vehicle_compid or 1, rates)])
+        link.start()
+        if link.wait_vehicle(m.wait_vehicle_s, self.stop_event):
+            log.info("vehicle link up (system %s)", link.vehicle_sysid)
+        else:
+            log.warning("no vehicle heartbeat on %s within %.1f s: running on flow alone "
+                        "(telemetry cue zeros) until one appears", m.connection, m.wait_vehicle_s)
+
+    def _on_attitude(self, msg: Any, t: float) -> None:
+        with self._att_lock:
+            self.att.push_attitude(t, msg.roll, msg.pitch, msg.yaw, msg.rollspeed, msg.pitchspeed, msg.yawspeed)
+
+    def _on_position(self, msg: Any, t: float) -> None:
+        with self._att_lock:
+            self.att.push_position(t, msg.lat, msg.lon, msg.alt, msg.relative_alt)
+
+    def loop(self) -> None:
+        cfg = self.cfg
+        assert self.camera is not None
+        last_frame_t = self.clock()
+        stalled = False
+        next_status = next_log = next_wd = 0.0
+        fps_mark, fps_frames, self.fps = self.clock(), 0, 0.0
+        while not self.stop_event.is_set():
+            self.camera.check()
+            if self.link is not None:
+                self.link.check()
+            for kind, text in self.camera.events():
+                if kind == "drop":
+                    self.send(messages.warning(f"DINO camera: {text}"))
+                else:
+                    self.send(messages.statustext(f"DINO camera: {text}", messages.mav.MAV_SEVERITY_INFO))
+            frame = self.camera.get(0.1)
+            now = self.clock()
+            if frame is None:
+                if self.camera.finished:
+                    log.info("camera source ended: stopping")
+                    break
+                if not stalled and now - last_frame_t > cfg.camera.stall_timeout_s:
+                    stalled = True
+                    log.warning("camera stalled: no frame for %.1f s", now - last_frame_t)
+                    self.send(messages.warning("DINO camera stalled"))
+            else:
+                if stalled:
+                    log.info("camera frames flowing again")
+                    stalled = False
+                last_frame_t = now
+                self.process(frame.index, frame.t_s, frame.rgb)
+                fps_frames += 1
+                if now >= next_wd:  # only while frames are processed
+                    next_wd = now + WATCHDOG_PERIOD_S
+                    self.notifier.watchdog()
+            if now - fps_mark >= 1.0:
+                self.fps, fps_mark, fps_frames = fps_frames / (now - fps_mark), now, 0
+            if now >= next_status:
+                next_status = now + 1.0 / cfg.mavlink.status_hz
+                self._periodic_status()
+            if cfg.logging.status_interval_s and now >= next_log:
+                next_log = now + cfg.logging.status_interval_s
+                log.info("status: %s", self.status_text())
+
+    def process(self, index: int, t_s: float, rgb: Any) -> None:
+        """One camera frame: video out for every frame, the engine at the analysis rate."""
+        cfg = self.cfg
+        if self.video is None:
+            fps = getattr(self.camera, "fps", 0.0) or cfg.camera.fps or 30.0
+            self.video = VideoOut(cfg.uplink, cfg.clips, self.state_dir / cfg.clips.dir, self.sdp_path, fps)
+        self.video.frame(index, t_s, rgb)
+        self.frames += 1
+        if not self.gate.accept(t_s):
+            return
+        tel = None
+        if self.engine.telemetry_dims:
+            with self._att_lock:
+                tel = self.att.cue(t_s).values
+        res = self.engine.step(rgb, t_s, tel)
+        self.steps += 1
+        self._last_result = res
+        every = cfg.mavlink.surprise_every
+        if every and res.index % every == 0:
+            self.send(messages.named_value_float("SURPRISE", res.s_comp, int(t_s * 1000)))
+        for trig in res.triggers:
+            self._trigger(trig, t_s)
+
+    def _trigger(self, trig: Trigger, confirmed_t: float) -> None:
+        assert self.events is not None and self.video is not None
+        seq = self.events.next_seq
+        clip = self.video.trigger(seq, trig.t_s)
+        url = self.server.url_for(clip.name) if (self.server and clip) else ""
+        with self._att_lock:
+            q = self.att.quaternion(trig.t_s)
+            pos = self.att.position_at(trig.t_s)
+        rec = EventRecord(
+            seq=seq, t_s=trig.t_s, time_boot_ms=int(trig.t_s * 1000),
+            time_utc_us=int((self._wall0 + trig.t_s) * 1e6), score=trig.score, raw=trig.raw,
+            threshold=trig.threshold, sample_index=trig.index, confirmed_t_s=confirmed_t,
+            lat=pos.lat if pos else None, lon=pos.lon if pos else None,
+            alt_mm=pos.alt_mm if pos else None, relative_alt_mm=pos.relative_alt_mm if pos else None,
+            q=q, clip=str(clip) if clip else "", file_url=url,
+        )
+        self.announcer.announce(rec)
+
+    def _periodic_status(self) -> None:
+        t_ms = self.time_boot_ms()
+        res = self._last_result
+        if res is not None:
+            thr = res.threshold if math.isfinite(res.threshold) else float("nan")
+            self.send(messages.named_value_float("SURP_THR", thr, t_ms))
+        if self.video is not None:
+            self.send(messages.named_value_float("BSR", self.video.ledger().bsr, t_ms))
+        self.notifier.status(self.status_text())
+
+    def status_text(self) -> str:
+        led = self.video.ledger() if self.video is not None else None
+        link = self.link.state if self.link is not None else "disabled"
+        n = self.events.count if self.events is not None else 0
+        bsr = f"{led.bsr:.3f}" if led else "-"
+        return f"fps={getattr(self, 'fps', 0.0):.1f} triggers={n} bsr={bsr} link={link}"
+
+    def shutdown(self) -> None:
+        self.notifier.stopping()
+        t0 = time.monotonic()
+        timeout = self.cfg.state.shutdown_timeout_s
+        if self.camera is not None:
+            self.camera.stop(min(2.0, timeout))
+        try:
+            if self.video is not None:
+                self.video.close()
+                led = self.video.ledger()
+                log.info("uplink ledger: captured %d, live %d, clip %d, BSR %.3f",
+                         led.captured, led.live, led.clip, led.bsr)
+        finally:
+            if self.events is not None:
+                self.events.close()
+            if self.link is not None:
+                self.send(messages.statustext("DINO companion stopping", messages.mav.MAV_SEVERITY_INFO))
+                self.link.stop(min(2.0, timeout))
+            if self.server is not None:
+                self.server.stop()
+        log.info("stopped in %.2f s", time.monotonic() - t0)
+
+
+def run(cfg: Config) -> int:
+    """Run the daemon in the main thread with SIGTERM/SIGINT handlers; shut-down is bounded."""
+    daemon = Daemon(cfg)
+    old = {s: signal.signal(s, daemon.handle_signal) for s in (signal.SIGTERM, signal.SIGINT)}
+
+    def _overrun() -> None:
+        log.error("shutdown took longer than %.1f s: forcing exit", cfg.state.shutdown_timeout_s)
+        os._exit(1)
+
+    timer = threading.Timer(cfg.state.shutdown_timeout_s, _overrun)
+    timer.daemon = True
+
+    def arm() -> None:
+        daemon.stop_event.wait()
+        timer.start()
+
+    threading.Thread(target=arm, name="shutdown-bound", daemon=True).start()
+    try:
+        return daemon.run(daemon.stop_event)
+    finally:
+        timer.cancel()
+        for s, h in old.items():
+            signal.signal(s, h)
