@@ -1,0 +1,180 @@
+"""Count the video frames a ground station receives: the RTP/H.264 uplink (PyAV, from the SDP)
+and the event clips, and measure the bandwidth saving ratio from them.
+
+Live frames are identified by their RTP presentation time (90 kHz, relative to the first
+packet received); a clip's frames by their MP4 time (relative to the clip's first frame). Both
+come from the companion's capture time stamps, so a clip lines up with the live stream at the
+offset where their time stamps coincide (:func:`align_offset`); frames present in both are
+counted once. BSR = 1 - received / produced, produced = the camera frames between the first and
+the last frame received (at the camera rate) — the tail after the last received frame, less
+than one base period, is not counted on either side.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+
+import av
+import numpy as np
+
+from companion.uplink.rtp import CLOCK_HZ
+
+log = logging.getLogger(__name__)
+
+READ_TIMEOUT_S = 3.0
+
+
+def decode_pts(path: Path) -> list[int]:
+    """Presentation times (90 kHz ticks from the first frame) of every frame of a video file."""
+    out: list[int] = []
+    with av.open(str(path)) as c:
+        st = c.streams.video[0]
+        scale = float(st.time_base) * CLOCK_HZ
+        for f in c.decode(st):
+            if f.pts is not None:
+                out.append(int(round(f.pts * scale)))
+    if out:
+        first = out[0]
+        out = [p - first for p in out]
+    return out
+
+
+def align_offset(live: np.ndarray, clip: np.ndarray, tol: int = 2) -> int | None:
+    """Offset ``d`` (ticks) with ``clip + d`` matching the most live time stamps (>= 2 matches)."""
+    if len(live) == 0 or len(clip) == 0:
+        return None
+    diffs = (live[None, :] - clip[:, None]).ravel()
+    counts = Counter((diffs // max(1, tol)).tolist())
+    best, n = counts.most_common(1)[0]
+    if n < 2:
+        return None
+    near = diffs[(diffs // max(1, tol)) == best]
+    return int(np.median(near))
+
+
+@dataclass(frozen=True)
+class FrameCount:
+    live: int  # distinct frames over RTP
+    clip_only: int  # clip frames that did not also come live
+    produced: int  # camera frames between the first and the last frame received
+    camera_fps: float
+    unaligned_clips: int
+
+    @property
+    def received(self) -> int:
+        return self.live + self.clip_only
+
+    @property
+    def bsr(self) -> float | None:
+        return None if self.produced <= 0 else 1.0 - self.received / self.produced
+
+
+def count_frames(
+    live_pts: list[int], clips_pts: list[list[int]], camera_fps: float,
+    span: tuple[int, int] | None = None, untimed: int = 0,
+) -> FrameCount:
+    """Union of live and (aligned) clip frames on the live clock; see the module doc.
+
+    ``span`` (ticks, the companion's clock) widens the production interval, e.g. to the first
+    and last analysis frame the companion reported; ``untimed`` live frames came without a
+    time stamp (FFmpeg gives the first RTP frame none) and are counted as received.
+    """
+    period = CLOCK_HZ / camera_fps
+    live = np.unique(np.asarray(live_pts, dtype=np.int64))
+    slots = set(np.round(live / period).astype(np.int64).tolist())
+    n_live = len(slots) + untimed
+    bounds: list[int] = [int(live[0]), int(live[-1])] if len(live) else []
+    if span is not None:
+        bounds += [int(span[0]), int(span[1])]
+    extra: set[int] = set()
+    unaligned = 0
+    for pts in clips_pts:
+        clip = np.asarray(pts, dtype=np.int64)
+        d = align_offset(live, clip)
+        if d is None:
+            unaligned += 1
+            continue
+        for s in np.round((clip + d) / period).astype(np.int64).tolist():
+            if s not in slots:
+                extra.add(s)
+        bounds += [int(clip[0] + d), int(clip[-1] + d)]
+    produced = int(round((max(bounds) - min(bounds)) / period)) + 1 if bounds else 0
+    return FrameCount(n_live, len(extra), produced, camera_fps, unaligned)
+
+
+class RtpFrameCounter:
+    """Thread decoding the RTP uplink described by an SDP file; records every frame's pts."""
+
+    def __init__(self, sdp_path: Path, open_timeout_s: float = 60.0) -> None:
+        self.sdp_path = Path(sdp_path)
+        self.open_timeout_s = open_timeout_s
+        self.pts: list[int] = []
+        self.decoded = 0
+        self.last_frame_wall: float | None = None
+        self.size: tuple[int, int] | None = None
+        self.error: BaseException | None = None
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self.untimed = 0
+        self._thread = threading.Thread(target=self._run, name="ground-rtp", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self, timeout_s: float = READ_TIMEOUT_S + 2.0) -> None:
+        self._stop.set()
+        self._thread.join(timeout_s)
+
+    def snapshot(self) -> list[int]:
+        with self._lock:
+            return list(self.pts)
+
+    def _open(self) -> av.container.InputContainer:
+        return av.open(
+            str(self.sdp_path), format="sdp",
+            options={"protocol_whitelist": "file,rtp,udp", "reorder_queue_size": "64"},
+            timeout=(self.open_timeout_s, READ_TIMEOUT_S),
+        )
+
+    def _run(self) -> None:
+        container = None
+        try:
+            while not self._stop.is_set() and container is None:
+                try:
+                    container = self._open()
+                except (av.FFmpegError, OSError) as exc:
+                    log.info("uplink %s: no stream yet (%s)", self.sdp_path, exc)
+                    self._stop.wait(0.5)
+            while container is not None and not self._stop.is_set():
+                try:
+                    self._decode(container)
+                    return  # end of stream
+                except av.ExitError:
+                    continue  # read timeout (silence between base-rate frames): keep going
+                except (av.FFmpegError, OSError) as exc:
+                    log.warning("uplink read error (%s); continuing", exc)
+        except BaseException as exc:  # surfaced by the owner
+            self.error = exc
+        finally:
+            if container is not None:
+                container.close()
+
+    def _decode(self, container: av.container.InputContainer) -> None:
+        st = container.streams.video[0]
+        scale = float(st.time_base) * CLOCK_HZ
+        for frame in container.decode(st):
+            with self._lock:
+                if frame.pts is None:
+                    self.untimed += 1
+                else:
+                    self.pts.append(int(round(frame.pts * scale)))
+                self.decoded += 1
+                self.last_frame_wall = time.monotonic()
+                self.size = (frame.width, frame.height)
+            if self._stop.is_set():
+                return
