@@ -1,0 +1,119 @@
+"""Shared helpers for the daemon tests: generated videos and configs (no downloads)."""
+
+from __future__ import annotations
+
+from fractions import Fraction
+from pathlib import Path
+from typing import Any
+
+import av
+import numpy as np
+
+from companion.config import Config, config_from_dict
+
+
+def scene(k: int, h: int, w: int, rng: np.random.Generator) -> np.ndarray:
+    """A textured scene with its own colours (scene k)."""
+    base = rng.integers(0, 256, size=(h // 8, w // 8, 3), dtype=np.uint8)
+    img = np.kron(base, np.ones((8, 8, 1), np.uint8))
+    tint = np.array([(k * 83) % 256, (k * 151) % 256, (k * 47) % 256], np.uint8)
+    return (img // 2 + tint // 2).astype(np.uint8)
+
+
+def make_video(path: Path, seconds: float = 12.0, fps: int = 15, size: tuple[int, int] = (96, 64),
+               change_every_s: float = 3.0, seed: int = 0) -> Path:
+    """MP4 with a slowly drifting scene and an abrupt scene change every ``change_every_s``."""
+    w, h = size
+    rng = np.random.default_rng(seed)
+    out = av.open(str(path), "w", format="mp4")
+    st = out.add_stream("libx264", rate=Fraction(fps))
+    st.width, st.height, st.pix_fmt = w, h, "yuv420p"
+    st.options = {"preset": "ultrafast", "crf": "18"}
+    k, img = 0, scene(0, h, w, rng)
+    for i in range(int(seconds * fps)):
+        t = i / fps
+        if int(t / change_every_s) != k:
+            k = int(t / change_every_s)
+            img = scene(k, h, w, rng)
+        shifted = np.roll(img, shift=i % 4, axis=1)
+        for p in st.encode(av.VideoFrame.from_ndarray(shifted, format="rgb24")):
+            out.mux(p)
+    for p in st.encode(None):
+        out.mux(p)
+    out.close()
+    return path
+
+
+def daemon_config(tmp: Path, video: Path, **sections: dict[str, Any]) -> Config:
+    data: dict[str, dict[str, Any]] = {
+        "analysis": {"rate_hz": 5.0},
+        "predictor": {"hidden": 32, "layers": 1, "window": 10},
+        "extractor": {"warmup": 5, "sigma": 0.6, "window_sec": 6.0, "alpha": 1.0, "refractory_sec": 1.0},
+        "camera": {"source": str(video), "realtime": False},
+        "mavlink": {"enabled": False, "wait_vehicle_s": 0.0},
+        "uplink": {"enabled": False, "host": "127.0.0.1"},
+        "clips": {"http_bind": "127.0.0.1", "http_port": 0},
+        "state": {"dir": str(tmp / "state")},
+        "logging": {"status_interval_s": 0.0},
+    }
+    for name, values in sections.items():
+        data.setdefault(name, {}).update(values)
+    return config_from_dict(data, "<test>", env={})
+
+
+class ListSource:
+    """A FrameSource over a list of (t_s, rgb): delivers them (optionally paced in real time
+    once ``release`` is set), then stalls forever (``finished`` stays False)."""
+
+    def __init__(self, frames: list[tuple[float, np.ndarray]], fps: float = 15.0,
+                 realtime: bool = False, clock: Any = None) -> None:
+        import queue
+        import threading
+        import time
+
+        self._frames = frames
+        self.fps = fps
+        self.realtime = realtime
+        self.clock = clock  # when given, frames are stamped with clock() at delivery
+        self.release = threading.Event()
+        self._q: "queue.Queue" = queue.Queue()
+        self._queue_mod = queue
+        self._time = time
+        self.delivered = 0
+
+    def start(self) -> None:
+        pass
+
+    def get(self, timeout_s: float):
+        from companion.camera import CapturedFrame
+
+        if not self.release.wait(timeout_s) or self.delivered >= len(self._frames):
+            if self.delivered >= len(self._frames):
+                self._time.sleep(timeout_s)
+            return None
+        if self.realtime:
+            self._time.sleep(1.0 / self.fps)
+        t, rgb = self._frames[self.delivered]
+        if self.clock is not None:
+            t = self.clock()
+        self.delivered += 1
+        return CapturedFrame(self.delivered - 1, t, rgb)
+
+    def check(self) -> None:
+        pass
+
+    def stop(self, timeout_s: float = 2.0) -> None:
+        pass
+
+    @property
+    def finished(self) -> bool:
+        return False
+
+    def events(self) -> list[tuple[str, str]]:
+        return []
+
+
+def video_frames(path: Path, t0: float = 0.0) -> list[tuple[float, np.ndarray]]:
+    from companion.video import iter_frames
+
+    return [(t0 + t, rgb) for _i, t, rgb in iter_frames(path)]
