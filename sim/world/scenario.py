@@ -238,7 +238,7 @@ def _build(cls: type, data: Any, src: str, prefix: str) -> Any:
     for key in data:
         if key not in valid:
             raise UserError(
-                f"{src}: unknown key {prefix}{key!r}; valid keys in {name}: {', '.join(valid)}"
+                f"{src}: unknown key '{prefix}{key}'; valid keys in {name}: {', '.join(valid)}"
             )
     kwargs: dict[str, Any] = {}
     for f in fields:
