@@ -16,6 +16,8 @@ from dataclasses import dataclass
 
 from companion.video import RateGate
 
+EPS = 1e-6  # window bounds are inclusive; tolerate float rounding of t* ± w
+
 
 @dataclass(frozen=True)
 class Ledger:
@@ -54,7 +56,7 @@ class UplinkPolicy:
 
     def on_trigger(self, t_star: float) -> list[int]:
         """Register a confirmed trigger; returns the indices of past frames now owed to the clip."""
-        lo, hi = t_star - self.window_s, t_star + self.window_s
+        lo, hi = t_star - self.window_s - EPS, t_star + self.window_s + EPS
         self._windows.append((lo, hi))
         owed = []
         for rec in self._recent:

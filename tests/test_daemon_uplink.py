@@ -1,0 +1,177 @@
+"""Uplink: rate policy and ledger (pure, hand-computed), RTP decoded by ffmpeg from the SDP,
+event clips, ring buffer, HTTP clip server."""
+
+from __future__ import annotations
+
+import shutil
+import socket
+import subprocess
+import threading
+import time
+import urllib.error
+import urllib.request
+from pathlib import Path
+
+import av
+import numpy as np
+import pytest
+
+from companion.daemon import Daemon
+from companion.uplink.clips import enforce_retention, write_mp4
+from companion.uplink.http import ClipServer
+from companion.uplink.policy import UplinkPolicy
+from companion.uplink.ring import EncodedFrame, EncodedRing, H264Encoder
+from companion.uplink.rtp import RtpH264Sender
+from tests.daemon_support import ListSource, daemon_config, make_video, video_frames
+
+FFMPEG = shutil.which("ffmpeg")
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_policy_base_rate_and_windows_hand_computed() -> None:
+    # 10 FPS camera, 1 FPS base, +-0.3 s windows.
+    p = UplinkPolicy(base_fps=1.0, window_s=0.3)
+    sent = [p.on_frame(i, i / 10) for i in range(25)]
+    assert [i for i, s in enumerate(sent) if s] == [0, 10, 20]
+    # trigger at t*=2.2 confirmed at t=2.4: past frames in [1.9, 2.5] not yet sent: 19, 21..24
+    owed = p.on_trigger(2.2)
+    assert owed == [19, 21, 22, 23, 24]
+    # ahead: frames up to 2.5 go live, then only the base rate
+    more = [p.on_frame(i, i / 10) for i in range(25, 40)]
+    assert [25 + i for i, s in enumerate(more) if s] == [25, 30]
+    led = p.ledger()
+    assert (led.captured, led.live, led.clip) == (40, 5, 5)
+    assert led.bsr == pytest.approx(1 - 10 / 40)
+
+
+def test_policy_counts_each_frame_once_with_overlapping_triggers() -> None:
+    p = UplinkPolicy(base_fps=1.0, window_s=0.5)
+    for i in range(30):
+        p.on_frame(i, i / 10)
+    a = p.on_trigger(2.0)  # [1.5, 2.5] -> 15..25 except base frame 20
+    b = p.on_trigger(2.4)  # [1.9, 2.9] -> only 26..29 are new
+    assert a == [i for i in range(15, 26) if i != 20] and b == [26, 27, 28, 29]
+    assert p.ledger().sent == 3 + 10 + 4
+
+
+def test_ring_span_starts_at_keyframe_and_clip_decodes(tmp_path: Path) -> None:
+    enc = H264Encoder(64, 48, 10.0, 500_000)
+    ring = EncodedRing(capacity_s=3.0)
+    rng = np.random.default_rng(0)
+    for i in range(50):  # 5 s; ring keeps the last 3 s
+        ring.add(EncodedFrame(i, i / 10, enc.encode(rng.integers(0, 255, (48, 64, 3), np.uint8), i / 10)))
+    frames = ring.span(3.25, 4.25)
+    assert frames[0].index == 30 and frames[0].keyframe  # keyframe every 10 frames (1 s)
+    assert frames[-1].index == 42
+    assert ring.span(0.0, 1.0) == []  # before the ring's first keyframe: nothing to cut
+    out = tmp_path / "event_000000.mp4"
+    assert write_mp4(out, frames, enc.extradata, 64, 48, 10.0) == 13
+    with av.open(str(out)) as c:
+        assert sum(1 for _ in c.decode(video=0)) == 13
+
+
+def test_clip_retention_by_count_and_bytes(tmp_path: Path) -> None:
+    for i in range(5):
+        (tmp_path / f"event_{i:06d}.mp4").write_bytes(b"x" * 100)
+    assert [p.name for p in enforce_retention(tmp_path, 3, 10**9)] == ["event_000000.mp4", "event_000001.mp4"]
+    assert [p.name for p in enforce_retention(tmp_path, 10, 150)] == ["event_000002.mp4", "event_000003.mp4"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["event_000004.mp4"]
+
+
+def test_clip_server_serves_clip_dir_only(tmp_path: Path) -> None:
+    clips = tmp_path / "clips"
+    clips.mkdir()
+    (clips / "event_000000.mp4").write_bytes(b"clip")
+    (tmp_path / "secret.txt").write_text("no")
+    srv = ClipServer(clips, "127.0.0.1", 0)
+    srv.start()
+    try:
+        with urllib.request.urlopen(srv.url_for("event_000000.mp4"), timeout=5) as r:
+            assert r.read() == b"clip"
+        for bad in ("../secret.txt", "", "%2e%2e/secret.txt"):
+            with pytest.raises(urllib.error.HTTPError) as e:
+                urllib.request.urlopen(srv.base_url + bad, timeout=5)
+            assert e.value.code in (403, 404)
+        req = urllib.request.Request(srv.url_for("event_000000.mp4"), data=b"x", method="POST")
+        with pytest.raises(urllib.error.HTTPError) as e:
+            urllib.request.urlopen(req, timeout=5)
+        assert e.value.code == 501
+    finally:
+        srv.stop()
+
+
+def _ffmpeg_receiver(sdp: Path) -> subprocess.Popen:
+    return subprocess.Popen(
+        [FFMPEG, "-hide_banner", "-loglevel", "error", "-threads", "1", "-reorder_queue_size", "0",
+         "-analyzeduration", "100000", "-probesize", "32",
+         "-protocol_whitelist", "file,rtp,udp", "-i", str(sdp), "-f", "framecrc", "-"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL,
+    )
+
+
+def _decoded(proc: subprocess.Popen) -> int:
+    proc.send_signal(2)
+    out, _err = proc.communicate(timeout=20)
+    return sum(1 for line in out.decode().splitlines() if line and not line.startswith("#"))
+
+
+@pytest.mark.skipif(FFMPEG is None, reason="ffmpeg (Debian package) is not installed")
+@pytest.mark.integration
+def test_rtp_sender_decoded_by_ffmpeg(tmp_path: Path) -> None:
+    port = free_udp_port()
+    sdp = tmp_path / "x.sdp"
+    sender = RtpH264Sender("127.0.0.1", port, 64, 48, 10.0, sdp_path=sdp)
+    proc = _ffmpeg_receiver(sdp)
+    time.sleep(1.0)
+    for i in range(20):
+        sender.send(np.full((48, 64, 3), i * 10, np.uint8), i / 10)
+        time.sleep(0.01)
+    sender.close()
+    time.sleep(0.5)
+    assert _decoded(proc) == 20 == sender.frames_sent
+
+
+@pytest.mark.skipif(FFMPEG is None, reason="ffmpeg (Debian package) is not installed")
+@pytest.mark.integration
+def test_daemon_uplink_decoded_frames_match_ledger(tmp_path: Path) -> None:
+    port = free_udp_port()
+    video = make_video(tmp_path / "dive.mp4", seconds=8.0, fps=15, change_every_s=2.0)
+    cfg = daemon_config(tmp_path, video, uplink={"enabled": True, "port": port, "window_s": 1.0})
+    frames = video_frames(video)
+    daemon = Daemon(cfg, ListSource(frames, fps=15))
+    stop = threading.Event()
+    rc: dict = {}
+    th = threading.Thread(target=lambda: rc.update(rc=daemon.run(stop)), daemon=True)
+    th.start()
+    sdp = tmp_path / "state" / "uplink.sdp"
+    end = time.monotonic() + 20
+    while not sdp.exists() and time.monotonic() < end:
+        time.sleep(0.05)
+    proc = _ffmpeg_receiver(sdp)
+    time.sleep(1.0)
+    src = daemon._source_override
+    src.release.set()
+    end = time.monotonic() + 60
+    while src.delivered < len(frames) and time.monotonic() < end:
+        time.sleep(0.05)
+    time.sleep(0.5)
+    stop.set()
+    th.join(15)
+    assert rc.get("rc") == 0
+    led = daemon.video.ledger()
+    decoded = _decoded(proc)
+    assert led.captured == len(frames)
+    assert decoded == led.live, f"ffmpeg decoded {decoded}, ledger says {led.live} live"
+    n = daemon.events.count
+    assert n >= 1 and led.clip > 0
+    assert 0.0 < led.bsr < 1.0
+    # every trigger has a clip that decodes and covers its window at the full rate
+    for rec in daemon.events.records:
+        with av.open(rec.clip) as c:
+            got = sum(1 for _ in c.decode(video=0))
+        assert got >= int(2 * 1.0 * 15) - 1, f"clip {rec.clip} has only {got} frames"
