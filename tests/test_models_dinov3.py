@@ -41,18 +41,19 @@ def tiny_model(gated: bool, seed: int = 0) -> torch.nn.Module:
 def to_official(model: torch.nn.Module) -> dict[str, torch.Tensor]:
     """Independent inverse of the documented mapping: HF tensors -> facebookresearch names."""
     sd = model.state_dict()
+    d = model.config.hidden_size
     out = {"cls_token": sd["embeddings.cls_token"], "storage_tokens": sd["embeddings.register_tokens"],
            "mask_token": sd["embeddings.mask_token"][0], "patch_embed.proj.weight": sd["embeddings.patch_embeddings.weight"],
            "patch_embed.proj.bias": sd["embeddings.patch_embeddings.bias"], "norm.weight": sd["norm.weight"],
-           "norm.bias": sd["norm.bias"], "rope_embed.periods": torch.ones(D // 16)}
+           "norm.bias": sd["norm.bias"], "rope_embed.periods": torch.ones(d // 16)}
     gated = model.config.use_gated_mlp
     for i in range(model.config.num_hidden_layers):
         p, a = f"model.layer.{i}.", f"model.layer.{i}.attention."
         b = f"blocks.{i}."
         out[b + "attn.qkv.weight"] = torch.cat([sd[a + "q_proj.weight"], sd[a + "k_proj.weight"], sd[a + "v_proj.weight"]])
         # a random k bias that the official mask zeroes out, as in the released checkpoints
-        out[b + "attn.qkv.bias"] = torch.cat([sd[a + "q_proj.bias"], torch.randn(D), sd[a + "v_proj.bias"]])
-        out[b + "attn.qkv.bias_mask"] = torch.cat([torch.ones(D), torch.zeros(D), torch.ones(D)])
+        out[b + "attn.qkv.bias"] = torch.cat([sd[a + "q_proj.bias"], torch.randn(d), sd[a + "v_proj.bias"]])
+        out[b + "attn.qkv.bias_mask"] = torch.cat([torch.ones(d), torch.zeros(d), torch.ones(d)])
         out[b + "attn.proj.weight"], out[b + "attn.proj.bias"] = sd[a + "o_proj.weight"], sd[a + "o_proj.bias"]
         for n in (1, 2):
             out[b + f"norm{n}.weight"], out[b + f"norm{n}.bias"] = sd[p + f"norm{n}.weight"], sd[p + f"norm{n}.bias"]
@@ -178,3 +179,24 @@ def test_cli_exports_folder_with_int8(hf_export, tmp_path: Path, capsys: pytest.
     assert cosine(a, b) > 0.99
     assert cli_main(["export", "dinov3", "--checkpoint", str(folder), "--out", str(out), "--size", "70"]) == 2
     assert "multiples of the patch size 16" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_release_sized_vits16plus_pth_via_cli(tmp_path: Path) -> None:
+    """A randomly initialised model with the shapes of the released ViT-S+/16 (SwiGLU), saved in
+    the official layout and exported by the CLI with ``--arch vits16plus`` at 224."""
+    cfg = transformers.DINOv3ViTConfig(
+        hidden_size=384, intermediate_size=1536, num_hidden_layers=12, num_attention_heads=6, patch_size=16,
+        num_register_tokens=4, use_gated_mlp=True, hidden_act="silu", attn_implementation="eager")
+    torch.manual_seed(7)
+    model = transformers.DINOv3ViTModel(cfg).eval()
+    pth, out = tmp_path / "dinov3_vits16plus.pth", tmp_path / "vits16plus.onnx"
+    torch.save(to_official(model), pth)
+    assert cli_main(["export", "dinov3", "--checkpoint", str(pth), "--arch", "vits16plus", "--out", str(out)]) == 0
+    meta = read_meta(out, EncoderMeta)
+    assert (meta.arch, meta.input_size, meta.dim, meta.grid) == ("vits16plus", (224, 224), 384, (14, 14))
+    frame = np.random.default_rng(8).integers(0, 256, size=(224, 224, 3), dtype=np.uint8)
+    x = ((frame / 255.0 - MEAN) / STD).transpose(2, 0, 1)[None].astype(np.float32)
+    with torch.no_grad():
+        ref = model(pixel_values=torch.from_numpy(x)).last_hidden_state[0, 5:].mean(0).numpy()
+    assert cosine(OnnxDinoEncoder(out).encode(frame).pooled, ref) > 0.9999
