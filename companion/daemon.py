@@ -28,13 +28,13 @@ from pathlib import Path
 from typing import Any
 
 from companion.announce import Announcer
-from companion.camera import Camera, FrameSource
+from companion.camera import Camera, FrameSource, classify
 from companion.config import Config
 from companion.engine import Engine
 from companion.eventlog import EventLog, EventRecord
 from companion.mavlink import messages
 from companion.mavlink.commands import CommandHandler, stream_requests
-from companion.mavlink.link import MavLink
+from companion.mavlink.link import MavLink, check_connection
 from companion.mavlink.telemetry import TELEMETRY_DIMS, AttitudeBuffer
 from companion.sdnotify import Notifier
 from companion.surprise.extractor import Trigger
@@ -109,6 +109,11 @@ class Daemon:
 
     def startup(self) -> None:
         cfg = self.cfg
+        # cheap checks first: a typo fails before the models load
+        if cfg.mavlink.enabled:
+            check_connection(cfg.mavlink.connection)
+        if self._source_override is None:
+            classify(cfg.camera.source)
         sdir = state_dir(cfg)
         sdir.mkdir(parents=True, exist_ok=True)
         self.state_dir = sdir
