@@ -173,7 +173,7 @@ def _span(mask: np.ndarray, fps: float) -> tuple[float, float] | None:
     return idx[0] / fps, idx[-1] / fps
 
 
-FISH_COLOURS = ((0.92, 0.75, 0.22), (0.78, 0.80, 0.84), (0.85, 0.32, 0.18))
+FISH_COLOURS = ((0.92, 0.75, 0.22), (0.78, 0.80, 0.84), (0.90, 0.40, 0.20))  # over dark ground
 
 
 class Realiser:
@@ -262,7 +262,9 @@ class Realiser:
         if turn is not None:
             gone &= np.arange(n_max) * dt > t_turn + turn_s
         end = int(np.argmax(gone)) if gone.any() else n_max
-        colour = (0.30, 0.26, 0.22)
+        # contrast with the ground: dark animals over bright sand/gravel, pale ones over shells/reef
+        dark = HABITATS[self.habitat] in ("sand", "gravel")
+        colour = (0.17, 0.15, 0.14) if dark else (0.80, 0.76, 0.68)
         return Mover(kind, i0, pos[:end], heading[:end], size, 0.3 if kind == "ray" else 0.5, colour, self.fps)
 
     def _visible(self, mv: Mover) -> tuple[float, float] | None:
@@ -283,7 +285,8 @@ class Realiser:
     def _fish_turn(self, ev: PlannedEvent, i0: int, p: dict[str, Any]) -> tuple[RealEvent | None, Any]:
         mv = self._swimmer("fish", i0, p["length_m"], p["speed_mps"], p["side"], p["forward_m"],
                            (p["turn_at"], p["turn_s"], p["spin"]))
-        mv.colour = FISH_COLOURS[min(2, int(p["hue"] * 3))]
+        if HABITATS[self.habitat] not in ("sand", "gravel"):
+            mv.colour = FISH_COLOURS[min(2, int(p["hue"] * 3))]
         span = self._visible(mv)
         if span is None:
             return None, None

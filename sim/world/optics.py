@@ -8,7 +8,8 @@ white balance set once on the calm view), ``T_c = exp(-β_c r)``, ``B_c = B∞_c
 * ``J`` the seabed albedo (the warped texture map, animals drawn on it);
 * ``E_c = (A_c (1 + caustic) + L_c) * light(t)``: ambient daylight at the seabed
   ``A_c = exp(-Kd_c z_seabed)`` (depth-dependent colour loss, red first) with caustic flicker,
-  plus the vehicle's lights ``L_c = lights * exp(-β_c r) (2 m / r)² cos³θ``;
+  plus the vehicle's lights ``L_c = lights * exp(-β_c r) (2 m / r)^½ cos³θ`` (a wide
+  diffuse source, far from a point's 1/r²);
 * ``β_c = turbidity * β0_c + ρ β_plume_c``, with ``ρ`` the plume density (0 outside plumes);
 * ``B∞_c`` the veiling light: water colour under the ambient light at the vehicle's depth, mixed
   towards a brown sediment colour by ``ρ``;
@@ -29,7 +30,7 @@ from sim.world.camera import Camera
 from sim.world.events import LightShift, Plume
 from sim.world.scenario import OpticsCfg
 
-BETA0 = np.array([0.40, 0.10, 0.07], np.float32)
+BETA0 = np.array([0.28, 0.09, 0.07], np.float32)
 BETA_PLUME = np.array([0.45, 0.42, 0.48], np.float32)
 KD = np.array([0.25, 0.06, 0.045], np.float32)
 WATER = np.array([0.05, 0.40, 0.50], np.float32)
@@ -94,7 +95,7 @@ class Optics:
             rho += pl.field(t, self.uu, self.vv)[..., None]
         beta = self.beta0 + rho * BETA_PLUME
         trans = np.exp(-beta * r)
-        lamp = np.float32(self.cfg.lights) * LAMP * trans * (2.0 / r) ** 2 * self.spot
+        lamp = np.float32(self.cfg.lights) * LAMP * trans * np.sqrt(2.0 / r) * self.spot
         amb = self.ambient * (1.0 + np.float32(self.cfg.caustics) * self.caustic(t))
         mult = np.ones(3, np.float32)
         for ls in lights:
@@ -105,9 +106,11 @@ class Optics:
         ex = self.exposure * self.vig * mult
         return ex * (amb + lamp) * trans, ex * veil * (1.0 - trans)
 
-    def snow(self, r_cw: np.ndarray, cam_pos: np.ndarray, t: float, max_range: float) -> np.ndarray | None:
+    def draw_snow(self, out: np.ndarray, r_cw: np.ndarray, cam_pos: np.ndarray, t: float, max_range: float,
+                  veil: float) -> None:
+        """Marine snow: particles drifting in a box around the camera, drawn over the image in place."""
         if self.cfg.marine_snow == 0:
-            return None
+            return
         rel = np.mod(self.snow_p0 + self.snow_v * t - cam_pos, SNOW_BOX) - SNOW_BOX / 2
         pc = rel @ r_cw.T
         z = pc[:, 2]
@@ -118,11 +121,11 @@ class Optics:
         v = f * pc[:, 1] / z + self.cam.K[1, 2]
         rad = np.clip(f * size / z, 0.6, 8.0)
         inside = (u > -rad) & (u < self.cam.width + rad) & (v > -rad) & (v < self.cam.height + rad)
-        layer = np.zeros((self.cam.height, self.cam.width), np.float32)
         bright = np.clip(1.2 / (0.6 + z), 0.15, 1.0) * np.minimum(1.0, 2.5 / rad)
         for uu, vv, rr, bb in zip(u[inside], v[inside], rad[inside], bright[inside]):
-            cv2.circle(layer, (int(uu * 16), int(vv * 16)), max(1, int(rr * 16)), float(bb), -1, cv2.LINE_AA, 4)
-        return layer
+            level = veil * (0.6 + float(bb))
+            cv2.circle(out, (int(uu * 16), int(vv * 16)), max(1, int(rr * 16)), (0.9 * level, level, level), -1,
+                       cv2.LINE_AA, 4)
 
     def apply(self, albedo: np.ndarray, r_cw: np.ndarray, cam_pos: np.ndarray, t: float, frame: int,
               plumes: list[Plume], lights: list[LightShift]) -> np.ndarray:
@@ -131,15 +134,12 @@ class Optics:
         g, b = self.coarse(r_cw, float(cam_pos[2]), t, plumes, lights)
         gain = cv2.resize(g, (W, H), interpolation=cv2.INTER_LINEAR)
         off = cv2.resize(b * np.float32(255.0), (W, H), interpolation=cv2.INTER_LINEAR)
-        out = albedo.astype(np.float32)
-        out *= gain
-        out += off
-        layer = self.snow(r_cw, cam_pos, t, float(self.water_range(r_cw, float(cam_pos[2])).max()))
-        if layer is not None:
-            veil = float(b.mean()) * 255.0 * 0.8 + 60.0
-            out += layer[..., None] * np.array([0.9, 1.0, 1.0], np.float32) * np.float32(veil)
+        out = cv2.multiply(albedo, gain, dtype=cv2.CV_32F)
+        cv2.add(out, off, dst=out)
+        max_range = float(self.water_range(r_cw, float(cam_pos[2])).max())
+        self.draw_snow(out, r_cw, cam_pos, t, max_range, float(b.mean()) * 255.0 * 0.8 + 60.0)
         rng = np.random.default_rng([self.seed, 0x5EED, frame])
         dy, dx = rng.integers(0, 16, 2)
-        out += self.noise[dy:dy + H, dx:dx + W]
+        cv2.add(out, self.noise[dy:dy + H, dx:dx + W], dst=out)
         np.clip(out, 0.0, 255.0, out=out)
         return out.astype(np.uint8)

@@ -195,15 +195,15 @@ def _sand(n: dict[str, np.ndarray], x: np.ndarray, y: np.ndarray) -> np.ndarray:
 
 def _gravel(n: dict[str, np.ndarray], x: np.ndarray, y: np.ndarray) -> np.ndarray:
     stones = _smooth(0.47, 0.58, n["small"])
-    lum = 0.22 + 0.42 * stones * (0.55 + 0.9 * n["fine"]) + 0.12 * (n["mid"] - 0.5) + 0.06 * (n["grain"] - 0.5)
+    lum = 0.34 + 0.42 * stones * (0.55 + 0.9 * n["fine"]) + 0.12 * (n["mid"] - 0.5) + 0.06 * (n["grain"] - 0.5)
     brown = _smooth(0.3, 0.7, n["large"])[..., None]
     tint = (1 - brown) * np.array([1.0, 1.0, 1.02], np.float32) + brown * np.array([1.12, 0.96, 0.78], np.float32)
     return lum[..., None] * tint
 
 
 def _shells(n: dict[str, np.ndarray], x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    base = (0.40 + 0.08 * (n["large"] - 0.5) + 0.05 * (n["grain"] - 0.5))[..., None] * np.array(
-        [1.1, 1.0, 0.82], np.float32)
+    base = (0.24 + 0.06 * (n["large"] - 0.5) + 0.05 * (n["grain"] - 0.5))[..., None] * np.array(
+        [1.1, 1.0, 0.85], np.float32)
     dense = _smooth(0.3, 0.55, n["mid"])
     shells = (_smooth(0.56, 0.64, n["fine"]) * dense)[..., None]
     dark = (_smooth(0.40, 0.33, n["fine"]) * dense * 0.6)[..., None]
