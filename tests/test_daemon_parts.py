@@ -1,0 +1,230 @@
+"""Pure parts of the daemon: event log, MAVLink encoders and command answers, telemetry, camera."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import common as mav  # noqa: E402
+
+from companion.announce import Announcer  # noqa: E402
+from companion.camera import Camera, classify  # noqa: E402
+from companion.config import CameraConfig  # noqa: E402
+from companion.errors import UserError  # noqa: E402
+from companion.eventlog import EventLog, EventRecord  # noqa: E402
+from companion.mavlink import messages  # noqa: E402
+from companion.mavlink.commands import CommandHandler, stream_requests  # noqa: E402
+from companion.mavlink.telemetry import AttitudeBuffer, euler_to_quaternion  # noqa: E402
+from tests.daemon_support import make_video  # noqa: E402
+
+
+def rec(seq: int, **kw) -> EventRecord:
+    base = dict(seq=seq, t_s=10.0 + seq, time_boot_ms=10_000 + 1000 * seq, time_utc_us=1_700_000_000_000_000,
+                score=0.5, raw=0.6, threshold=0.25, sample_index=100 + seq, confirmed_t_s=10.1 + seq)
+    base.update(kw)
+    return EventRecord(**base)
+
+
+def roundtrip(msg, src: tuple[int, int] = (1, 192)):
+    """Pack to MAVLink 2 bytes and parse them back (what a ground station sees)."""
+    m = mav.MAVLink(None, srcSystem=src[0], srcComponent=src[1])
+    m.robust_parsing = False
+    return m.decode(bytearray(msg.pack(m)))
+
+
+# ----------------------------------------------------------------------------- event log
+def test_event_log_sequence_continues_across_restarts(tmp_path: Path) -> None:
+    path = tmp_path / "events.jsonl"
+    log = EventLog(path)
+    assert log.next_seq == 0
+    for i in range(3):
+        log.append(rec(i))
+    log.close()
+    log2 = EventLog(path)
+    assert log2.next_seq == 3 and log2.count == 3 and log2.get(1) == rec(1)
+    log2.append(rec(3, q=(1.0, 0.0, 0.0, 0.0)))
+    with pytest.raises(ValueError):
+        log2.append(rec(7))
+    log2.close()
+    lines = path.read_text().splitlines()
+    assert [json.loads(x)["seq"] for x in lines] == [0, 1, 2, 3]
+    assert EventLog(path).get(3).q == (1.0, 0.0, 0.0, 0.0)
+
+
+def test_event_log_ignores_torn_last_line_but_not_corruption(tmp_path: Path) -> None:
+    path = tmp_path / "events.jsonl"
+    path.write_text(rec(0).to_json() + "\n" + rec(1).to_json()[:25])
+    assert EventLog(path).next_seq == 1
+    path.write_text("garbage\n" + rec(0).to_json() + "\n")
+    with pytest.raises(UserError, match="line 1"):
+        EventLog(path)
+
+
+def test_fsync_happens_before_the_trigger_is_announced(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    order: list[str] = []
+    real_fsync = os.fsync
+    monkeypatch.setattr("companion.eventlog.os.fsync", lambda fd: (order.append("fsync"), real_fsync(fd)))
+    path = tmp_path / "events.jsonl"
+    log = EventLog(path)
+
+    def send(msg) -> None:
+        on_disk = [json.loads(x)["seq"] for x in path.read_text().splitlines()]
+        order.append(f"{msg.get_type()}:{on_disk}")
+
+    Announcer(log, send).announce(rec(0))
+    assert order == ["fsync", "STATUSTEXT:[0]", "CAMERA_IMAGE_CAPTURED:[0]"]
+
+
+# ----------------------------------------------------------------------------- encoders
+def test_heartbeat_and_named_values() -> None:
+    hb = roundtrip(messages.heartbeat())
+    assert (hb.type, hb.autopilot) == (mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_AUTOPILOT_INVALID)
+    nv = roundtrip(messages.named_value_float("SURPRISE", 0.125, 4321))
+    assert (nv.name, nv.value, nv.time_boot_ms) == ("SURPRISE", 0.125, 4321)
+    assert roundtrip(messages.named_value_float("SURP_THR_TOO_LONG", 1.0, 0)).name == "SURP_THR_T"
+
+
+def test_trigger_statustext_and_camera_image_captured() -> None:
+    st = roundtrip(messages.trigger_statustext(rec(12)))
+    assert st.severity == mav.MAV_SEVERITY_NOTICE and st.text == "DINO trigger #12 S=0.5 thr=0.25"
+    assert roundtrip(messages.warning("DINO camera stalled")).severity == mav.MAV_SEVERITY_WARNING
+    r = rec(5, lat=473977420, lon=85455940, alt_mm=-3000, relative_alt_mm=-3500, q=(0.5, 0.5, 0.5, 0.5),
+            file_url="http://host:8090/event_000005.mp4")
+    c = roundtrip(messages.camera_image_captured(r))
+    assert (c.image_index, c.capture_result, c.time_boot_ms, c.time_utc) == (5, 1, 15_000, 1_700_000_000_000_000)
+    assert (c.lat, c.lon, c.alt, c.relative_alt) == (473977420, 85455940, -3000, -3500)
+    assert list(c.q) == [0.5, 0.5, 0.5, 0.5] and c.file_url == "http://host:8090/event_000005.mp4"
+    unknown = roundtrip(messages.camera_image_captured(rec(6)))
+    assert (unknown.lat, unknown.lon) == (0, 0) and all(math.isnan(v) for v in unknown.q)
+
+
+# ----------------------------------------------------------------------------- commands
+def cmd(command: int, p1: float = 0, p2: float = 0, ts: int = 1, tc: int = 192):
+    """A COMMAND_LONG from the GCS (255/190) as the daemon would parse it."""
+    return roundtrip(mav.MAVLink_command_long_message(ts, tc, command, 0, p1, p2, 0, 0, 0, 0, 0), (255, 190))
+
+
+def test_request_message_answers(tmp_path: Path) -> None:
+    log = EventLog(tmp_path / "e.jsonl")
+    for i in range(3):
+        log.append(rec(i))
+    h = CommandHandler(log, lambda: (1, 192), lambda: 777)
+    ack, status = h.handle(cmd(mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_CAMERA_CAPTURE_STATUS))
+    assert (ack.command, ack.result, ack.target_system, ack.target_component) == (512, mav.MAV_RESULT_ACCEPTED, 255, 190)
+    assert status.get_type() == "CAMERA_CAPTURE_STATUS" and status.image_count == 3
+    ack, again = h.handle(cmd(mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_CAMERA_IMAGE_CAPTURED, 1))
+    assert ack.result == mav.MAV_RESULT_ACCEPTED and again.image_index == 1 and again.time_boot_ms == 11_000
+    (denied,) = h.handle(cmd(mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_CAMERA_IMAGE_CAPTURED, 9))
+    assert denied.result == mav.MAV_RESULT_DENIED
+    (unsup,) = h.handle(cmd(mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_CAMERA_INFORMATION))
+    assert unsup.result == mav.MAV_RESULT_UNSUPPORTED
+    assert h.handle(cmd(mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_CAMERA_INFORMATION, tc=0)) == []
+    assert h.handle(cmd(mav.MAV_CMD_REQUEST_MESSAGE, 262, tc=1)) == []  # for the autopilot, not us
+    assert h.handle(cmd(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1))[0].result == mav.MAV_RESULT_UNSUPPORTED
+
+
+def test_stream_requests_set_message_interval() -> None:
+    reqs = stream_requests(1, 1, {"ATTITUDE": 20.0, "GLOBAL_POSITION_INT": 2.0, "SERVO_OUTPUT_RAW": 0.0})
+    assert [(r.command, int(r.param1), r.param2) for r in reqs] == [
+        (mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_ATTITUDE, 50_000.0),
+        (mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 500_000.0),
+    ]
+
+
+# ----------------------------------------------------------------------------- telemetry
+def test_rates_interpolated_and_scaled() -> None:
+    buf = AttitudeBuffer(rate_scale_rad_s=2.0, max_gap_s=0.5)
+    assert not buf.cue(1.0).valid and buf.cue(1.0).values.tolist() == [0, 0, 0]
+    buf.push_attitude(1.0, 0, 0, 0, 0.2, -1.0, 6.0)
+    buf.push_attitude(1.2, 0, 0, 0, 0.6, -1.0, 6.0)
+    cue = buf.cue(1.05)  # a quarter of the way: 0.3 rad/s -> 0.15; -0.5; clipped to 1
+    assert cue.valid and cue.values == pytest.approx([0.15, -0.5, 1.0])
+    assert not buf.cue(2.0).valid  # 0.8 s from the last sample > max_gap
+
+
+def test_quaternion_matches_scipy() -> None:
+    from scipy.spatial.transform import Rotation
+
+    for roll, pitch, yaw in [(0.1, -0.2, 0.3), (1.0, 0.5, -2.0), (0, 0, 0)]:
+        x, y, z, w = Rotation.from_euler("ZYX", [yaw, pitch, roll]).as_quat()
+        q = euler_to_quaternion(roll, pitch, yaw)
+        assert q == pytest.approx((w, x, y, z), abs=1e-12) or q == pytest.approx((-w, -x, -y, -z), abs=1e-12)
+
+
+# ----------------------------------------------------------------------------- camera
+def test_file_camera_delivers_all_frames_rgb(tmp_path: Path) -> None:
+    from companion.video import iter_frames
+
+    video = make_video(tmp_path / "v.mp4", seconds=1.0, fps=10)
+    cam = Camera(CameraConfig(source=str(video), realtime=False, queue_size=2))
+    cam.start()
+    got = []
+    while not cam.finished:
+        f = cam.get(0.5)
+        if f is not None:
+            got.append(f)
+    cam.stop()
+    cam.check()
+    ref = [rgb for _i, _t, rgb in iter_frames(video)]
+    assert [f.index for f in got] == list(range(10)) and cam.fps == pytest.approx(10.0)
+    assert np.diff([f.t_s for f in got]) == pytest.approx([0.1] * 9, abs=1e-3)
+    # RGB order (PyAV's rgb24 decode is the independent reference)
+    assert np.abs(got[3].rgb.astype(int) - ref[3].astype(int)).mean() < 3.0
+
+
+class FakeCap:
+    def __init__(self, n: int) -> None:
+        self.n = n
+
+    def isOpened(self) -> bool:  # noqa: N802 - OpenCV's name
+        return True
+
+    def get(self, prop) -> float:
+        return 10.0
+
+    def read(self):
+        if self.n <= 0:
+            return False, None
+        self.n -= 1
+        return True, np.zeros((4, 6, 3), np.uint8)
+
+    def release(self) -> None:
+        pass
+
+
+def test_live_camera_drop_backoff_and_back(monkeypatch: pytest.MonkeyPatch) -> None:
+    cam = Camera(CameraConfig(source="rtsp://127.0.0.1:1/x", reconnect_min_s=0.01, reconnect_max_s=0.04))
+    opens = [FakeCap(3), None, None, None, FakeCap(2)]
+    waits: list[float] = []
+    real_wait = cam._stop.wait
+    monkeypatch.setattr(cam, "_open", lambda: opens.pop(0) if opens else None)
+    monkeypatch.setattr(cam._stop, "wait", lambda t=None: (waits.append(t), real_wait(0))[1])
+    cam.start()
+    frames = []
+    for _ in range(200):
+        f = cam.get(0.01)
+        if f is not None:
+            frames.append(f.index)
+        if len(frames) == 5:
+            break
+    cam.stop()
+    assert frames == [0, 1, 2, 3, 4]
+    kinds = [k for k, _t in cam.events()]
+    assert kinds[:2] == ["drop", "back"]
+    # back-off: 0.01 after the drop, doubling while the source stays away, capped at 0.04
+    assert waits[:4] == [0.01, 0.02, 0.04, 0.04]
+
+
+def test_camera_source_errors(tmp_path: Path) -> None:
+    assert classify("0") == "device" and classify("/dev/video2") == "device"
+    assert classify("rtsp://192.168.2.2:8554/cam") == "url"
+    (tmp_path / "s.sdp").write_text("v=0\n")
+    assert classify(str(tmp_path / "s.sdp")) == "sdp"
+    with pytest.raises(UserError, match="nothing.mp4"):
+        classify(str(tmp_path / "nothing.mp4"))
