@@ -15,7 +15,7 @@ from companion.cli import main as cli_main
 from companion.errors import UserError
 from companion.models.onnx_session import EncoderMeta, read_meta
 from companion.perception.encoders.onnx_dinov3 import OnnxDinoEncoder
-from models.export.dinov3 import build_from_official, export_dinov3, load_dinov3, LoadedDino
+from models.export.dinov3 import LoadedDino, build_from_official, export_dinov3, load_dinov3
 from models.export.official_keys import ArchSpec
 
 transformers = pytest.importorskip("transformers")
@@ -43,14 +43,15 @@ def to_official(model: torch.nn.Module) -> dict[str, torch.Tensor]:
     sd = model.state_dict()
     d = model.config.hidden_size
     out = {"cls_token": sd["embeddings.cls_token"], "storage_tokens": sd["embeddings.register_tokens"],
-           "mask_token": sd["embeddings.mask_token"][0], "patch_embed.proj.weight": sd["embeddings.patch_embeddings.weight"],
+           "mask_token": sd["embeddings.mask_token"][0],
+           "patch_embed.proj.weight": sd["embeddings.patch_embeddings.weight"],
            "patch_embed.proj.bias": sd["embeddings.patch_embeddings.bias"], "norm.weight": sd["norm.weight"],
            "norm.bias": sd["norm.bias"], "rope_embed.periods": torch.ones(d // 16)}
     gated = model.config.use_gated_mlp
     for i in range(model.config.num_hidden_layers):
         p, a = f"model.layer.{i}.", f"model.layer.{i}.attention."
         b = f"blocks.{i}."
-        out[b + "attn.qkv.weight"] = torch.cat([sd[a + "q_proj.weight"], sd[a + "k_proj.weight"], sd[a + "v_proj.weight"]])
+        out[b + "attn.qkv.weight"] = torch.cat([sd[a + f"{x}_proj.weight"] for x in "qkv"])
         # a random k bias that the official mask zeroes out, as in the released checkpoints
         out[b + "attn.qkv.bias"] = torch.cat([sd[a + "q_proj.bias"], torch.randn(d), sd[a + "v_proj.bias"]])
         out[b + "attn.qkv.bias_mask"] = torch.cat([torch.ones(d), torch.zeros(d), torch.ones(d)])
@@ -58,7 +59,8 @@ def to_official(model: torch.nn.Module) -> dict[str, torch.Tensor]:
         for n in (1, 2):
             out[b + f"norm{n}.weight"], out[b + f"norm{n}.bias"] = sd[p + f"norm{n}.weight"], sd[p + f"norm{n}.bias"]
             out[b + f"ls{n}.gamma"] = sd[p + f"layer_scale{n}.lambda1"]
-        names = {"w1": "gate_proj", "w2": "up_proj", "w3": "down_proj"} if gated else {"fc1": "up_proj", "fc2": "down_proj"}
+        names = ({"w1": "gate_proj", "w2": "up_proj", "w3": "down_proj"} if gated
+                 else {"fc1": "up_proj", "fc2": "down_proj"})
         for off, hf in names.items():
             for kind in ("weight", "bias"):
                 out[b + f"mlp.{off}.{kind}"] = sd[p + f"mlp.{hf}.{kind}"]

@@ -4,6 +4,7 @@ inference-only ONNX predictor."""
 from __future__ import annotations
 
 import inspect
+import shutil
 from pathlib import Path
 
 import av
@@ -86,6 +87,7 @@ def test_resume_equals_uninterrupted_and_uses_cache(clip: Path, tmp_path: Path,
                                                     monkeypatch: pytest.MonkeyPatch) -> None:
     a, b = tmp_path / "a.pt", tmp_path / "b.pt"
     train(TrainConfig(videos=(clip,), encoder="lite", out=a, epochs=2, **SMALL))
+    shutil.copytree(cache_dir(a), cache_dir(b))  # same features; saves a second extraction
     train(TrainConfig(videos=(clip,), encoder="lite", out=b, epochs=4, **SMALL))
 
     def no_extract(*_args, **_kw):

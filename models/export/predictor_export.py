@@ -29,7 +29,8 @@ def export_gru(model: GRUPredictor, out: Path, variant: str, window: int, checkp
     dummy = torch.zeros(1, min(window, 4), model.d_latent + model.d_cue)
     export_onnx(model, (dummy,), out, ["window"], ["delta"], {"window": {1: "length"}})
     meta = PredictorMeta(variant=variant, d_latent=model.d_latent, d_cue=model.d_cue, window=window,
-                         cue_align=cue_align, hidden=model.hidden, layers=model.layers, checkpoint_sha256=checkpoint_sha256,
+                         cue_align=cue_align, hidden=model.hidden, layers=model.layers,
+                         checkpoint_sha256=checkpoint_sha256,
                          exporter=exporter_versions())
     stamp_metadata(out, meta)
     return meta

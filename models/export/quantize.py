@@ -125,8 +125,7 @@ def _median_ms(model: OnnxModel, x: np.ndarray, runs: int) -> float:
 
 def quantize_encoder(src: Path, out: Path, mode: Mode = "dynamic", calib: Path | None = None,
                      max_frames: int = 64, threads: int = 0, runs: int = 20) -> QuantReport:
-    from onnxruntime.quantization import (CalibrationMethod, QuantFormat, QuantType, quantize_dynamic,
-                                          quantize_static)
+    from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_dynamic, quantize_static
     from onnxruntime.quantization.shape_inference import quant_pre_process
 
     fp32 = load_model(src, EncoderMeta, expected_io, threads=threads)
@@ -163,7 +162,8 @@ def quantize_encoder(src: Path, out: Path, mode: Mode = "dynamic", calib: Path |
         b = int8.run({"pixel_values": x})["pooled"][0].astype(np.float64)
         cos.append(float(a @ b / max(np.linalg.norm(a) * np.linalg.norm(b), 1e-12)))
     x = preprocess(evals[0], meta.input_size, meta.mean, meta.std)
-    return QuantReport(mode, out, len(used) if mode == "static" else 0, len(evals), source, float(np.mean(cos)), float(np.min(cos)),
+    n_calib = len(used) if mode == "static" else 0
+    return QuantReport(mode, out, n_calib, len(evals), source, float(np.mean(cos)), float(np.min(cos)),
                        _median_ms(fp32, x, runs), _median_ms(int8, x, runs))
 
 

@@ -45,7 +45,8 @@ def load_raft(checkpoint: Path, small: bool) -> nn.Module:
     try:
         sd = torch.load(checkpoint, map_location="cpu", weights_only=True)
     except Exception as exc:
-        raise UserError(f"checkpoint {checkpoint}: cannot be read as a torch state dict ({exc.__class__.__name__})") from exc
+        raise UserError(f"checkpoint {checkpoint}: cannot be read as a torch state dict "
+                        f"({exc.__class__.__name__})") from exc
     if isinstance(sd, dict) and isinstance(sd.get("state_dict"), dict):
         sd = sd["state_dict"]
     model = build_raft(small)

@@ -101,7 +101,8 @@ def expand_videos(items: list[Path]) -> tuple[Path, ...]:
 def _stages(cfg: TrainConfig) -> tuple[Encoder, MotionEstimator, str, str]:
     enc_is_file = cfg.encoder != "lite"
     mot_is_file = cfg.motion != "dis"
-    models_cfg = ModelsConfig(encoder="onnx" if enc_is_file else "lite", encoder_path=cfg.encoder if enc_is_file else "",
+    models_cfg = ModelsConfig(encoder="onnx" if enc_is_file else "lite",
+                              encoder_path=cfg.encoder if enc_is_file else "",
                               motion="raft" if mot_is_file else "dis", motion_path=cfg.motion if mot_is_file else "",
                               threads=cfg.threads)
     encoder, motion = build_encoder(models_cfg), build_motion(models_cfg)

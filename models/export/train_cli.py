@@ -35,7 +35,8 @@ def main(args: argparse.Namespace) -> int:
     cfg = TrainConfig(
         videos=expand_videos(args.videos), encoder=args.encoder, out=args.out, motion=args.motion,
         epochs=args.epochs, rate_hz=args.rate, window=args.window, hidden=args.hidden, layers=args.layers,
-        lr=args.lr, lam=args.lam, cue_align=args.cue_align, batch=args.batch, val_frac=args.val_frac, resume=args.resume,
+        lr=args.lr, lam=args.lam, cue_align=args.cue_align, batch=args.batch, val_frac=args.val_frac,
+        resume=args.resume,
         seed=args.seed, threads=args.threads, progress=not args.no_progress,
     )
     result = train(cfg)
