@@ -199,7 +199,8 @@ class FakeCap:
 
 
 def test_live_camera_drop_backoff_and_back(monkeypatch: pytest.MonkeyPatch) -> None:
-    cam = Camera(CameraConfig(source="rtsp://127.0.0.1:1/x", reconnect_min_s=0.01, reconnect_max_s=0.04))
+    cam = Camera(CameraConfig(source="rtsp://127.0.0.1:1/x", queue_size=16, reconnect_min_s=0.01,
+                              reconnect_max_s=0.04))
     opens = [FakeCap(3), None, None, None, FakeCap(2)]
     waits: list[float] = []
     real_wait = cam._stop.wait
