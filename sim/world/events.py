@@ -166,11 +166,11 @@ class Geometry:
                 & (pts[..., 1] >= 0) & (pts[..., 1] <= self.cam.height - 1))
 
 
-def _span(mask: np.ndarray, fps: float) -> tuple[float, float] | None:
+def _span(mask: np.ndarray, fps: float, offset: int = 0) -> tuple[float, float] | None:
     idx = np.flatnonzero(mask)
     if len(idx) == 0:
         return None
-    return idx[0] / fps, idx[-1] / fps
+    return (offset + idx[0]) / fps, (offset + idx[-1]) / fps
 
 
 FISH_COLOURS = ((0.92, 0.75, 0.22), (0.78, 0.80, 0.84), (0.90, 0.40, 0.20))  # over dark ground
@@ -214,14 +214,20 @@ class Realiser:
             self.lights.append(payload)
         return real
 
+    def _window(self, i0: int) -> tuple[int, int]:
+        """Frames searched for a seabed feature placed ahead of the view at frame i0: the vehicle
+        moves on at >= ~0.2 m/s, so it cannot be seen 60 s before or 180 s after."""
+        return max(0, i0 - int(60 * self.fps)), min(self.n, i0 + int(180 * self.fps))
+
     def _habitat(self, ev: PlannedEvent, i0: int, p: dict[str, Any]) -> tuple[RealEvent | None, Any]:
         others = [h for h in range(len(HABITATS)) if h != self.habitat]
         new = others[min(len(others) - 1, int(p["pick"] * len(others)))]
         amp = 0.2
         b = Boundary(float(self.fp_xmax[i0]) + amp + 0.02, new, amp, p["wavelength"], p["phase"])
-        pts = apply_h(self.geo.h_iw, np.broadcast_to(self.geo.image_grid(16, 9), (self.n, 144, 2)))
+        lo, hi = self._window(i0)
+        pts = apply_h(self.geo.h_iw[lo:hi], np.broadcast_to(self.geo.image_grid(16, 9), (hi - lo, 144, 2)))
         north = pts[..., 0] >= b.x + b.offset(pts[..., 1])
-        span = _span(north.any(-1) & ~north.all(-1), self.fps)
+        span = _span(north.any(-1) & ~north.all(-1), self.fps, lo)
         if span is None:
             return None, None
         return RealEvent("habitat", *span, detail={"from": HABITATS[self.habitat], "to": HABITATS[new], "x_m": b.x}), b
@@ -232,8 +238,9 @@ class Realiser:
         x = float(self.fp_xmax[i0]) + probe.radius + 0.02
         y = float(self.mid[i0, :, 1].mean()) + p["lateral_m"]
         obj = SeabedObject(p["shape"], x, y, size, p["angle"])
-        pts = apply_h(self.geo.h_wi, np.broadcast_to(obj.outline(), (self.n, 24, 2)))
-        span = _span(self.geo.in_image(pts).any(-1), self.fps)
+        lo, hi = self._window(i0)
+        pts = apply_h(self.geo.h_wi[lo:hi], np.broadcast_to(obj.outline(), (hi - lo, 24, 2)))
+        span = _span(self.geo.in_image(pts).any(-1), self.fps, lo)
         if span is None:
             return None, None
         return RealEvent("object", *span, detail={"shape": obj.kind, "size_m": size, "x_m": x, "y_m": y}), obj

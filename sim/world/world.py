@@ -59,7 +59,8 @@ class World:
     def _build(self, planned: list[PlannedEvent], maneuvers: list[Maneuver], r_sign: np.random.Generator) -> None:
         scn = self.scenario
         coin = r_sign.random(len(maneuvers) + 1)
-        for _ in range(6):
+        # each pass that finds a conflict drops >= 1 maneuver, so this converges
+        for _ in range(len(maneuvers) + 1):
             maneuvers = self._lateral_signs(maneuvers, coin)
             track = self._kin.track(maneuvers)
             geo = Geometry.build(self.cam, track, scn.dive.seabed_depth_m)
