@@ -175,3 +175,31 @@ def test_daemon_uplink_decoded_frames_match_ledger(tmp_path: Path) -> None:
         with av.open(rec.clip) as c:
             got = sum(1 for _ in c.decode(video=0))
         assert got >= int(2 * 1.0 * 15) - 1, f"clip {rec.clip} has only {got} frames"
+
+
+def test_live_ledger_bsr_agrees_with_replay_bsr(tmp_path: Path) -> None:
+    """DESIGN.md: the live, counted BSR equals the replay BSR (eval.metrics) on the same footage."""
+    from companion.eval.metrics import bandwidth
+
+    fps = 15
+    video = make_video(tmp_path / "dive.mp4", seconds=8.0, fps=fps, change_every_s=2.0)
+    frames = video_frames(video)  # stamped with the file's times k / fps
+    cfg = daemon_config(tmp_path, video, uplink={"window_s": 1.0, "base_fps": 1.0})
+    src = ListSource(frames, fps=fps)
+    src.release.set()
+    daemon = Daemon(cfg, src)
+    stop = threading.Event()
+    th = threading.Thread(target=lambda: daemon.run(stop), daemon=True)
+    th.start()
+    end = time.monotonic() + 60
+    while src.delivered < len(frames) and time.monotonic() < end:
+        time.sleep(0.05)
+    time.sleep(0.3)
+    stop.set()
+    th.join(15)
+    triggers = [r.t_s for r in daemon.events.records]
+    assert triggers, "the scene changes should trigger"
+    led = daemon.video.ledger()
+    ref = bandwidth(len(frames) / fps, triggers, camera_fps=fps, base_fps=1.0, window_s=1.0)
+    assert (led.captured, led.sent) == (ref.n_raw, ref.n_tx)
+    assert led.bsr == pytest.approx(ref.bsr, abs=1e-12)
