@@ -175,3 +175,42 @@ def test_missing_camera_file_one_line(tmp_path: Path, capsys: pytest.CaptureFixt
     rc, err = _cli(tmp_path, capsys, f"[camera]\nsource = '{tmp_path}/gone.mp4'\n"
                    f"[state]\ndir = '{tmp_path}/state'\n[mavlink]\nenabled = false\n")
     assert rc == 2 and len(err.splitlines()) == 1 and "gone.mp4" in err, err
+
+
+@pytest.mark.integration
+def test_cli_process_sigterm_exits_0(tmp_path: Path) -> None:
+    """The real entry point in its own process: READY over NOTIFY_SOCKET, SIGTERM -> STOPPING, exit 0."""
+    import os
+    import sys
+
+    video = make_video(tmp_path / "v.mp4", seconds=2.0, fps=10)
+    conf = tmp_path / "c.toml"
+    conf.write_text(
+        f"[camera]\nsource = '{video}'\nloop = true\n"
+        "[extractor]\nwarmup = 5\n[predictor]\nhidden = 16\nlayers = 1\nwindow = 5\n"
+        "[mavlink]\nenabled = false\n[uplink]\nenabled = false\n"
+        f"[clips]\nhttp_bind = '127.0.0.1'\nhttp_port = 0\n[state]\ndir = '{tmp_path / 'state'}'\n"
+    )
+    sock = NotifySocket(tmp_path / "notify.sock")
+    env = {k: v for k, v in os.environ.items() if not k.startswith("DINO_EXPLORER_")}
+    env["NOTIFY_SOCKET"] = str(tmp_path / "notify.sock")
+    proc = subprocess.Popen([sys.executable, "-c", "from companion.cli import entry; entry()", "run",
+                             "--config", str(conf)], cwd=ROOT, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        end = time.monotonic() + 60
+        while not sock.lines("WATCHDOG=1") and time.monotonic() < end and proc.poll() is None:
+            time.sleep(0.1)
+        assert sock.lines("READY=1") and sock.lines("WATCHDOG=1"), proc.stderr.read() if proc.poll() else ""
+        proc.send_signal(signal.SIGTERM)
+        rc = proc.wait(timeout=15)
+        err = proc.stderr.read()
+        assert rc == 0, err
+        assert "shutting down" in err and "stopped in" in err
+        time.sleep(0.2)
+        assert sock.lines("STOPPING=1")
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        sock.close()
