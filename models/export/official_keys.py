@@ -93,7 +93,10 @@ def load_official(path: Path) -> dict[str, torch.Tensor]:
     """Read an official ``.pth`` (a plain backbone state dict, or one wrapped in ``model`` /
     ``teacher`` / ``state_dict`` with an optional ``backbone.`` prefix)."""
     try:
-        obj = torch.load(path, map_location="cpu", weights_only=True, mmap=True)
+        try:
+            obj = torch.load(path, map_location="cpu", weights_only=True, mmap=True)
+        except RuntimeError:  # legacy (non-zip) serialisation cannot be memory-mapped
+            obj = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:
         raise UserError(f"checkpoint {path}: cannot be read as a torch state dict ({exc.__class__.__name__})") from exc
     for wrapper in ("teacher", "model", "state_dict"):
