@@ -31,6 +31,7 @@ from companion.announce import Announcer
 from companion.camera import Camera, FrameSource, classify
 from companion.config import Config
 from companion.engine import Engine
+from companion.errors import UserError
 from companion.eventlog import EventLog, EventRecord
 from companion.mavlink import messages
 from companion.mavlink.commands import CommandHandler, stream_requests
@@ -115,7 +116,10 @@ class Daemon:
         if self._source_override is None:
             classify(cfg.camera.source)
         sdir = state_dir(cfg)
-        sdir.mkdir(parents=True, exist_ok=True)
+        try:
+            sdir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise UserError(f"[state].dir {sdir}: cannot be created ({exc.strerror})") from None
         self.state_dir = sdir
         self.events = EventLog(sdir / cfg.state.event_log)
         log.info("state directory %s; event log continues at #%d", sdir, self.events.next_seq)

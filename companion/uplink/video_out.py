@@ -11,6 +11,7 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
+import av
 import numpy as np
 
 from companion.config import ClipsConfig, UplinkConfig
@@ -37,6 +38,7 @@ class VideoOut:
         self.encoder: H264Encoder | None = None
         self.sender: RtpH264Sender | None = None
         self.clips: ClipWriter | None = None
+        self.send_errors = 0
 
     def _setup(self, w: int, h: int) -> None:
         w, h = even(w), even(h)
@@ -60,7 +62,13 @@ class VideoOut:
             self.ring.add(EncodedFrame(index, t_s, self.encoder.encode(rgb, t_s)))
         live = self.policy.on_frame(index, t_s)
         if live and self.sender is not None:
-            self.sender.send(rgb, t_s)
+            try:
+                self.sender.send(rgb, t_s)
+            except (av.FFmpegError, OSError) as exc:  # e.g. the tether's network is down
+                self.send_errors += 1
+                if self.send_errors == 1 or self.send_errors % 100 == 0:
+                    log.warning("uplink: sending to %s:%d failed (%s); %d failures so far",
+                                self.ucfg.host, self.ucfg.port, exc, self.send_errors)
         if self.clips is not None and self.clips.pending and self.encoder is not None:
             self.clips.poll(self.ring, self.encoder.extradata)
         return live
