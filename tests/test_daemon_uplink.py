@@ -203,3 +203,47 @@ def test_live_ledger_bsr_agrees_with_replay_bsr(tmp_path: Path) -> None:
     ref = bandwidth(len(frames) / fps, triggers, camera_fps=fps, base_fps=1.0, window_s=1.0)
     assert (led.captured, led.sent) == (ref.n_raw, ref.n_tx)
     assert led.bsr == pytest.approx(ref.bsr, abs=1e-12)
+
+
+@pytest.mark.integration
+def test_camera_reads_rtp_stream_from_sdp(tmp_path: Path) -> None:
+    """The camera opens an .sdp (RTP/H.264 over UDP, as a simulator or a BlueOS stream sends)."""
+    from companion.camera import Camera
+    from companion.config import CameraConfig
+
+    port = free_udp_port()
+    sdp = tmp_path / "cam.sdp"
+    sender = RtpH264Sender("127.0.0.1", port, 96, 64, 15.0, sdp_path=sdp)
+    stop = threading.Event()
+
+    def pump() -> None:
+        i = 0
+        while not stop.is_set():
+            img = np.zeros((64, 96, 3), np.uint8)
+            img[..., 0] = 200  # red: checks the BGR -> RGB conversion
+            img[:, i % 96] = 255
+            sender.send(img, i / 15)
+            i += 1
+            time.sleep(1 / 15)
+
+    th = threading.Thread(target=pump, daemon=True)
+    th.start()
+    cam = Camera(CameraConfig(source=str(sdp)))
+    cam.start()
+    got = []
+    end = time.monotonic() + 20
+    try:
+        while time.monotonic() < end and len(got) < 10:
+            f = cam.get(0.2)
+            if f is not None:
+                got.append(f)
+    finally:
+        cam.stop()
+        stop.set()
+        th.join(2)
+        sender.close()
+    cam.check()
+    assert len(got) == 10 and got[0].rgb.shape == (64, 96, 3)
+    r, g, b = got[-1].rgb[..., 0].mean(), got[-1].rgb[..., 1].mean(), got[-1].rgb[..., 2].mean()
+    assert r > 150 and g < 60 and b < 60
+    assert all(b.t_s > a.t_s for a, b in zip(got, got[1:]))
