@@ -144,3 +144,19 @@ def test_train_cli_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) ->
     assert cli_main(["train", "--videos", str(tmp_path / "empty"), "--encoder", "lite",
                      "--out", str(tmp_path / "p.pt")]) == 2
     assert "holds no videos" in capsys.readouterr().err
+
+
+def test_train_on_exported_dinov3_and_refuse_other_encoder_on_resume(trained, clip: Path, tmp_path: Path) -> None:
+    from models.export.dinov3 import LoadedDino, export_dinov3
+    from tests.test_models_dinov3 import MEAN, STD, tiny_model
+
+    enc = tmp_path / "tiny_dino.onnx"
+    export_dinov3(LoadedDino(tiny_model(False), "tiny", "0" * 64, tuple(MEAN), tuple(STD)), enc, (64, 96))
+    lite_out, _ = trained
+    with pytest.raises(UserError, match=r"other settings \(d_latent: saved 24, now 64; encoder: saved 'lite24'"):
+        train(TrainConfig(videos=(clip,), encoder=str(enc), out=lite_out, epochs=4, resume=True, **SMALL))
+    out = tmp_path / "dino.pt"
+    result = train(TrainConfig(videos=(clip,), encoder=str(enc), out=out, epochs=1, **SMALL))
+    models, meta = load_checkpoint(out)
+    assert meta["d_latent"] == 64 and models["comp"].d_latent == 64 and models["comp"].d_in == 66
+    assert meta["encoder"].startswith("onnx") and len(result.history) == 2
