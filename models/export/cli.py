@@ -88,6 +88,10 @@ def run_dinov3(job: Dinov3Job) -> int:
 
 
 def main(args: argparse.Namespace) -> int:
+    from models.export.common import prepare_out
+
+    if getattr(args, "out", None) is not None:
+        prepare_out(args.out)  # fail before loading a large checkpoint
     if args.what == "dinov3":
         from models.export.dinov3 import parse_size
 
