@@ -31,7 +31,8 @@ from companion.eval.metrics import BASE_FPS, TOL_S, WINDOW_S, Score, build_refer
 from companion.eval.plots import plot_pareto
 from companion.eval.report import consensus_summary, markdown_report, operating_points, rows, table_json
 from companion.eval.scenedetect_baseline import DEFAULT_THRESHOLDS, scenedetect_policies
-from companion.eval.sweep import DEFAULT_ALPHAS, signal_policies
+from companion.eval.plots import PANELS
+from companion.eval.sweep import DEFAULT_ALPHAS, fronts, signal_policies
 from companion.surprise.extractor import round_half_up
 from companion.video import probe
 
@@ -191,6 +192,7 @@ def run(bench: BenchConfig) -> dict[str, Any]:
         "videos": [{"name": r.name, "duration_s": r.duration_s, "camera_fps": r.camera_fps} for r in results],
         "operating_alpha": alpha, "tol_s": bench.tol_s, "base_fps": bench.base_fps, "window_s": bench.window_s,
         "operating_points": table_json(ops), "consensus": consensus_summary(pooled, alpha),
+        "fronts": {key: fronts(pooled, key) for key, _ in PANELS},  # per method: [(bsr, value)]
         "pooled": pooled, "per_video": per_video,
     }
     (bench.out_dir / "results.json").write_text(json.dumps(doc, indent=2, default=_json_default))
