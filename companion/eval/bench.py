@@ -28,10 +28,9 @@ from companion.eval.annotations import load_annotations
 from companion.eval.baselines import Policy, uniform_policies
 from companion.eval.inputs import load_latents, load_signals
 from companion.eval.metrics import BASE_FPS, TOL_S, WINDOW_S, Score, build_reference, pool, score
-from companion.eval.plots import plot_pareto
+from companion.eval.plots import PANELS, plot_pareto
 from companion.eval.report import consensus_summary, markdown_report, operating_points, rows, table_json
 from companion.eval.scenedetect_baseline import DEFAULT_THRESHOLDS, scenedetect_policies
-from companion.eval.plots import PANELS
 from companion.eval.sweep import DEFAULT_ALPHAS, fronts, signal_policies
 from companion.surprise.extractor import round_half_up
 from companion.video import probe
