@@ -333,3 +333,39 @@ def test_cli_world_and_missing_subverb(tmp_path: Path, capsys: pytest.CaptureFix
     rc = main(["sim", "world", "--minutes", "0.02", "--out", str(tmp_path / "q"), "--width", "96",
                "--height", "64", "--no-progress"])
     assert rc == 0
+
+
+ONLY_SWIMMERS = ONLY_PLUME.replace("animal = 0.0", "animal = 1.0").replace("fish_turn = 0.0", "fish_turn = 1.0") \
+    .replace("plume = 1.0", "plume = 0.0")
+
+
+def _animal_mask(w: World, i: int) -> np.ndarray:
+    """Pixels that change when the animals are removed from frame i (a counterfactual render)."""
+    with_animals = w.render(i).astype(int)
+    movers, w.movers = w.movers, []
+    try:
+        without = w.render(i).astype(int)
+    finally:
+        w.movers = movers
+    return np.abs(with_animals - without).max(-1) > 20
+
+
+def test_swimmer_intervals_match_visibility_and_fish_reverses(tmp_path: Path) -> None:
+    w = World(seed=4, minutes=1.0, scenario=scenario(tmp_path, ONLY_SWIMMERS), **SMALL)
+    kinds = {e.kind for e in w.events}
+    assert kinds == {"animal", "fish_turn"}, kinds
+    for e in w.events:
+        i0, i1 = round(e.start_s * w.fps), round(e.end_s * w.fps)
+        assert not _animal_mask(w, i0 - 2).any() and not _animal_mask(w, i1 + 2).any()
+        mid = _animal_mask(w, (i0 + i1) // 2)
+        assert mid.mean() > 0.04  # a big animal covers a noticeable part of the frame
+        if e.kind == "fish_turn":
+            assert e.key_s is not None and e.start_s < e.key_s < e.end_s
+            k = round(e.key_s * w.fps)
+            xs = []
+            for i in (k - 30, k - 15, k + 15, k + 30):
+                m = _animal_mask(w, i)
+                assert m.any()
+                xs.append(np.nonzero(m)[1].mean())
+            before, after = xs[1] - xs[0], xs[3] - xs[2]
+            assert before * after < 0 and min(abs(before), abs(after)) > 1.0  # trajectory reversed

@@ -94,6 +94,7 @@ class Camera:
 
 def apply_h(h: np.ndarray, pts: np.ndarray) -> np.ndarray:
     """Apply homographies (N, 3, 3) to points (N, P, 2) (or one (3, 3) to (P, 2)); returns (..., 2)."""
-    ph = np.concatenate([pts, np.ones(pts.shape[:-1] + (1,))], -1)
-    q = np.einsum("...ij,...pj->...pi", h, ph)
-    return q[..., :2] / q[..., 2:3]
+    x, y = pts[..., 0], pts[..., 1]
+    c = [[h[..., i, j][..., None] for j in range(3)] for i in range(3)]
+    w = c[2][0] * x + c[2][1] * y + c[2][2]
+    return np.stack([(c[0][0] * x + c[0][1] * y + c[0][2]) / w, (c[1][0] * x + c[1][1] * y + c[1][2]) / w], -1)

@@ -13,6 +13,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+import cv2
 import numpy as np
 
 from sim.world.camera import Camera, apply_h
@@ -109,6 +110,17 @@ class Mover:
     def active(self, i: int) -> bool:
         return self.i0 <= i < self.i0 + len(self.heading)
 
+    def tail(self, i: int) -> np.ndarray:
+        """Ray only: world (x, y) of the tail's root and tip, (2, 2)."""
+        k = i - self.i0
+        h, (x, y) = self.heading[k], self.pos[k]
+        d = np.array([[0.36], [1.0]]) * self.size
+        return np.concatenate([x - d * math.cos(h), y - d * math.sin(h)], -1)
+
+    def extent(self, i: int) -> np.ndarray:
+        """All drawn world points at frame i (outline, plus the ray's tail)."""
+        return np.concatenate([self.outline(i), self.tail(i)]) if self.kind == "ray" else self.outline(i)
+
     def outline(self, i: int) -> np.ndarray:
         """World (x, y) outline polygon at frame i, (P, 2)."""
         k = i - self.i0
@@ -161,9 +173,18 @@ class Geometry:
     def plane_h(self, i: int, height: float) -> np.ndarray:
         return self.cam.plane_to_image(self.r_nb[i:i + 1], self.track.position[i:i + 1], self.seabed_z - height)[0]
 
-    def in_image(self, pts: np.ndarray) -> np.ndarray:
-        return ((pts[..., 0] >= 0) & (pts[..., 0] <= self.cam.width - 1)
-                & (pts[..., 1] >= 0) & (pts[..., 1] <= self.cam.height - 1))
+    def in_image(self, pts: np.ndarray, margin: float = 1.5) -> np.ndarray:
+        """Points inside the image, widened by ``margin`` px (anti-aliased edges reach that far)."""
+        return ((pts[..., 0] >= -margin) & (pts[..., 0] <= self.cam.width - 1 + margin)
+                & (pts[..., 1] >= -margin) & (pts[..., 1] <= self.cam.height - 1 + margin))
+
+
+def densify(poly: np.ndarray, k: int = 8) -> np.ndarray:
+    """Closed polygon (..., P, 2) -> k points per edge (..., P*k, 2)."""
+    nxt = np.roll(poly, -1, axis=-2)
+    t = (np.arange(k) / k)[:, None, None]
+    pts = poly[..., None, :, :] * (1 - t) + nxt[..., None, :, :] * t
+    return pts.reshape(poly.shape[:-2] + (-1, 2))
 
 
 def _span(mask: np.ndarray, fps: float, offset: int = 0) -> tuple[float, float] | None:
@@ -189,6 +210,7 @@ class Realiser:
         self.lights: list[LightShift] = []
         self.n = len(geo.track.t)
         fp = geo.footprint()
+        self.fp = fp
         self.fp_xmax = fp[..., 0].max(-1)
         mid = apply_h(geo.h_iw, np.broadcast_to(
             np.array([[0.0, (geo.cam.height - 1) / 2], [geo.cam.width - 1.0, (geo.cam.height - 1) / 2]]),
@@ -235,11 +257,11 @@ class Realiser:
     def _object(self, ev: PlannedEvent, i0: int, p: dict[str, Any]) -> tuple[RealEvent | None, Any]:
         size = p["size_m"]
         probe = SeabedObject(p["shape"], 0.0, 0.0, size, p["angle"])
-        x = float(self.fp_xmax[i0]) + probe.radius + 0.02
+        x = float(self.fp_xmax[i0]) + probe.reach + 0.02
         y = float(self.mid[i0, :, 1].mean()) + p["lateral_m"]
         obj = SeabedObject(p["shape"], x, y, size, p["angle"])
         lo, hi = self._window(i0)
-        pts = apply_h(self.geo.h_wi[lo:hi], np.broadcast_to(obj.outline(), (hi - lo, 24, 2)))
+        pts = apply_h(self.geo.h_wi[lo:hi], np.broadcast_to(densify(obj.outline(48)), (hi - lo, 48 * 8, 2)))
         span = _span(self.geo.in_image(pts).any(-1), self.fps, lo)
         if span is None:
             return None, None
@@ -247,39 +269,68 @@ class Realiser:
 
     def _swimmer(self, kind: str, i0: int, size: float, speed: float, side: float, forward: float,
                  turn: tuple[float, float, float] | None) -> Mover:
-        """Enter from ``side`` (+1 east) across the track; optionally reverse (turn_at, turn_s, spin)."""
-        half_w = 0.5 * float(np.abs(self.mid[i0, 1, 1] - self.mid[i0, 0, 1]))
+        """Enter from ``side`` (+1 east) across the track; optionally reverse (turn_at, turn_s, spin).
+
+        It starts outside the whole footprint (so it never pops into view) and is cut after the
+        last frame in which it is visible (so it never pops out).
+        """
         yc = float(self.mid[i0, :, 1].mean())
+        half_w = float(np.abs(self.fp[i0, :, 1] - yc).max())
         x0 = float(self.mid[i0, :, 0].mean()) + forward
-        y0 = yc + side * (half_w + 0.55 * size)
+        y0 = yc + side * (half_w + 1.05 * size)
         n_max = min(self.n - i0, int(90 * self.fps))
         dt = 1.0 / self.fps
         head0 = -side * math.pi / 2  # swimming towards the centre line
         heading = np.full(n_max, head0)
         if turn is not None:
             turn_at, turn_s, spin = turn
-            t_turn = (abs(y0 - (yc + turn_at)) / speed)
-            tt = np.arange(n_max) * dt
-            heading = head0 + spin * math.pi * smoothstep((tt - t_turn) / turn_s)
+            t_turn = abs(y0 - (yc + turn_at)) / speed
+            heading = head0 + spin * math.pi * smoothstep((np.arange(n_max) * dt - t_turn) / turn_s)
         vx = np.full(n_max, self.cruise)
         vy = speed * np.sin(heading)
         pos = np.stack([x0 + np.cumsum(vx) * dt - vx[0] * dt, y0 + np.cumsum(vy) * dt - vy[0] * dt], -1)
-        gone = np.abs(pos[:, 1] - yc) > half_w + 0.8 * size + 0.3
-        gone[: int(2 * self.fps)] = False
-        if turn is not None:
-            gone &= np.arange(n_max) * dt > t_turn + turn_s
-        end = int(np.argmax(gone)) if gone.any() else n_max
         # contrast with the ground: dark animals over bright sand/gravel, pale ones over shells/reef
         dark = HABITATS[self.habitat] in ("sand", "gravel")
         colour = (0.17, 0.15, 0.14) if dark else (0.80, 0.76, 0.68)
-        return Mover(kind, i0, pos[:end], heading[:end], size, 0.3 if kind == "ray" else 0.5, colour, self.fps)
+        # it can only be seen while it is within the footprint's half width (+ its own size)
+        near = np.flatnonzero(np.abs(pos[:, 1] - yc) <= half_w + 1.2 * size)
+        n_eff = int(near[-1]) + 1 if len(near) else 0
+        mv = Mover(kind, i0, pos[:n_eff], heading[:n_eff], size, 0.3 if kind == "ray" else 0.5, colour, self.fps)
+        vis = self._mover_visibility(mv)
+        last = len(vis) - 1 - int(np.argmax(vis[::-1])) if vis.any() else -1
+        mv.pos, mv.heading = pos[: last + 1], heading[: last + 1]
+        return mv
+
+    def _mover_visibility(self, mv: Mover) -> np.ndarray:
+        """Per mover frame: is any drawn part of it inside the image?"""
+        n = len(mv.heading)
+        if n == 0:
+            return np.zeros(0, bool)
+        idx = np.arange(mv.i0, mv.i0 + n)
+        geo = self.geo
+        h = geo.cam.plane_to_image(geo.r_nb[idx], geo.track.position[idx], geo.seabed_z - mv.height)
+        ext = np.stack([mv.extent(int(i)) for i in idx])
+        body = ext[:, :-2] if mv.kind == "ray" else ext
+        pts = apply_h(h, densify(body))
+        vis = geo.in_image(pts).any(-1)
+        if mv.kind == "ray":
+            t = np.linspace(0.0, 1.0, 32)[None, :, None]
+            seg = ext[:, -2:-1] * (1 - t) + ext[:, -1:] * t
+            tail = apply_h(h, seg)
+            m = 1.5 + 0.03 * np.hypot(*(tail[:, 0] - tail[:, -1]).T)
+            vis |= ((tail[..., 0] >= -m[:, None]) & (tail[..., 0] <= geo.cam.width - 1 + m[:, None])
+                    & (tail[..., 1] >= -m[:, None]) & (tail[..., 1] <= geo.cam.height - 1 + m[:, None])).any(-1)
+        c = ((geo.cam.width - 1) / 2.0, (geo.cam.height - 1) / 2.0)
+        q = apply_h(h, body)
+        around = ((q[..., 0].min(-1) < c[0]) & (q[..., 0].max(-1) > c[0])
+                  & (q[..., 1].min(-1) < c[1]) & (q[..., 1].max(-1) > c[1]))
+        for k in np.flatnonzero(~vis & around):  # covering the whole image without an edge inside it
+            vis[k] = cv2.pointPolygonTest(q[k].astype(np.float32), c, False) >= 0
+        return vis
 
     def _visible(self, mv: Mover) -> tuple[float, float] | None:
         vis = np.zeros(self.n, bool)
-        for k in range(len(mv.heading)):
-            i = mv.i0 + k
-            pts = apply_h(self.geo.plane_h(i, mv.height), mv.outline(i))
-            vis[i] = bool(self.geo.in_image(pts).any())
+        vis[mv.i0:mv.i0 + len(mv.heading)] = self._mover_visibility(mv)
         return _span(vis, self.fps)
 
     def _animal(self, ev: PlannedEvent, i0: int, p: dict[str, Any]) -> tuple[RealEvent | None, Any]:
@@ -295,9 +346,11 @@ class Realiser:
         if HABITATS[self.habitat] not in ("sand", "gravel"):
             mv.colour = FISH_COLOURS[min(2, int(p["hue"] * 3))]
         span = self._visible(mv)
-        if span is None:
+        if span is None or len(mv.heading) < 2:
             return None, None
         dh = np.abs(np.diff(mv.heading))
+        if dh.max() <= 0:  # cut before it turned: not a behaviour event
+            return None, None
         key = (mv.i0 + int(np.argmax(dh))) / self.fps
         return RealEvent("fish_turn", *span, key_s=key, detail={"length_m": mv.size}), mv
 

@@ -22,6 +22,8 @@ from sim.world.noise import fbm, octave, white
 from sim.world.scenario import HABITATS
 
 ALIGN = 256  # chunk origins are multiples of this (the largest noise spacing)
+SHADOW_OFFSET_M, SHADOW_BLUR_M = 0.08, 0.05
+SHADOW_REACH_M = math.hypot(SHADOW_OFFSET_M, SHADOW_OFFSET_M) + 3 * SHADOW_BLUR_M
 
 
 @dataclass(frozen=True)
@@ -50,10 +52,15 @@ class SeabedObject:
     def radius(self) -> float:
         return 0.5 * self.size * (1.0 if self.kind == "tyre" else math.hypot(1.0, 0.7))
 
+    @property
+    def reach(self) -> float:
+        """Radius of everything drawn for the object, its soft shadow included."""
+        return self.radius + SHADOW_REACH_M
+
     def outline(self, n: int = 24) -> np.ndarray:
-        """World (x, y) points on a circle enclosing the object, (n, 2)."""
+        """World (x, y) points on a circle enclosing the object and its shadow, (n, 2)."""
         a = np.linspace(0, 2 * math.pi, n, endpoint=False)
-        return np.stack([self.x + self.radius * np.cos(a), self.y + self.radius * np.sin(a)], -1)
+        return np.stack([self.x + self.reach * np.cos(a), self.y + self.reach * np.sin(a)], -1)
 
 
 def _smooth(e0: float, e1: float, x: np.ndarray) -> np.ndarray:
@@ -150,7 +157,7 @@ class SeabedMap:
 
     def _draw_object(self, out: np.ndarray, obj: SeabedObject, r0: int, q0: int) -> None:
         ppm = self.ppm
-        rad = obj.radius * 1.3 * ppm
+        rad = obj.reach * 1.1 * ppm
         cr, cq = obj.x * ppm - r0, obj.y * ppm - q0
         rlo, rhi = int(max(0, cr - rad)), int(min(out.shape[0], cr + rad + 1))
         qlo, qhi = int(max(0, cq - rad)), int(min(out.shape[1], cq + rad + 1))
@@ -168,8 +175,8 @@ class SeabedMap:
             box = cv2.boxPoints(((centre[0] / 16, centre[1] / 16), (2 * half, 1.4 * half), math.degrees(obj.angle)))
             cv2.fillPoly(body, [np.round(box * 16).astype(np.int32)], 255, cv2.LINE_AA, 4)
         m = body.astype(np.float32) / 255.0
-        shift = max(1, int(0.08 * ppm))
-        shadow = cv2.GaussianBlur(np.roll(m, (shift, shift), (0, 1)), (0, 0), max(1.0, 0.05 * ppm))
+        shift = max(1, int(SHADOW_OFFSET_M * ppm))
+        shadow = cv2.GaussianBlur(np.roll(m, (shift, shift), (0, 1)), (0, 0), max(1.0, SHADOW_BLUR_M * ppm))
         patch *= (1.0 - 0.55 * shadow)[..., None]
         rr, qq = np.mgrid[rlo:rhi, qlo:qhi]
         g = white(r0 + rlo, q0 + qlo, *shape, self.seed * 7 + 11)

@@ -169,11 +169,7 @@ def _draw_mover(img: np.ndarray, mv: Mover, i: int, geo: Geometry) -> None:
     col = tuple(float(c) * 255.0 for c in mv.colour)
     cv2.fillPoly(img, poly, col, cv2.LINE_AA, 4)
     if mv.kind == "ray":
-        k = i - mv.i0
-        h = mv.heading[k]
-        tail = np.array([[mv.pos[k, 0] - 0.36 * mv.size * math.cos(h), mv.pos[k, 1] - 0.36 * mv.size * math.sin(h)],
-                         [mv.pos[k, 0] - 1.0 * mv.size * math.cos(h), mv.pos[k, 1] - 1.0 * mv.size * math.sin(h)]])
-        tp = apply_h(geo.plane_h(i, mv.height), tail)
+        tp = apply_h(geo.plane_h(i, mv.height), mv.tail(i))
         width = max(1, int(round(abs(tp[0, 0] - tp[1, 0] + 1j * (tp[0, 1] - tp[1, 1])) * 0.03)))
         cv2.polylines(img, [np.round(tp * 16).astype(np.int32)], False, col, width, cv2.LINE_AA, 4)
     else:  # darker back and an eye
