@@ -369,3 +369,43 @@ def test_swimmer_intervals_match_visibility_and_fish_reverses(tmp_path: Path) ->
                 xs.append(np.nonzero(m)[1].mean())
             before, after = xs[1] - xs[0], xs[3] - xs[2]
             assert before * after < 0 and min(abs(before), abs(after)) > 1.0  # trajectory reversed
+
+
+ONLY_SEABED = ONLY_PLUME.replace("habitat = 0.0", "habitat = 1.0").replace("object = 0.0", "object = 1.0") \
+    .replace("plume = 1.0", "plume = 0.0")
+
+
+def test_seabed_event_intervals_match_a_counterfactual_render(tmp_path: Path) -> None:
+    """Re-render with the event's boundary/object removed from the map: the frames must be
+    identical just outside the annotated interval and differ inside it."""
+    import copy
+    from collections import OrderedDict
+
+    w = World(seed=6, minutes=1.5, scenario=scenario(tmp_path, ONLY_SEABED), **SMALL)
+    assert {e.kind for e in w.events} == {"habitat", "object"}
+    real = w.seabed
+    for e in w.events:
+        cf = copy.copy(real)
+        cf._cache = OrderedDict()
+        if e.kind == "habitat":
+            cf.boundaries = [b for b in real.boundaries if b.x != e.detail["x_m"]]
+            # later boundaries keep their habitats; only frames up to the end of this one are compared
+        else:
+            cf.objects = [o for o in real.objects if o.x != e.detail["x_m"]]
+        assert len(cf.boundaries) + len(cf.objects) == len(real.boundaries) + len(real.objects) - 1
+
+        def differs(i: int) -> float:
+            w.seabed = real
+            a = w.render(i).astype(int)
+            w.seabed = cf
+            b = w.render(i).astype(int)
+            w.seabed = real
+            return float((np.abs(a - b).max(-1) > 0).mean())
+
+        i0, i1 = round(e.start_s * w.fps), round(e.end_s * w.fps)
+        assert differs(i0 - 3) == 0.0
+        assert differs((i0 + i1) // 2) > 0.05
+        if e.kind == "object":
+            assert differs(i1 + 3) == 0.0
+        else:  # after the crossing the whole view shows the new habitat
+            assert differs(i1 + 3) > 0.95

@@ -247,7 +247,11 @@ class Realiser:
         amp = 0.2
         b = Boundary(float(self.fp_xmax[i0]) + amp + 0.02, new, amp, p["wavelength"], p["phase"])
         lo, hi = self._window(i0)
-        pts = apply_h(self.geo.h_iw[lo:hi], np.broadcast_to(self.geo.image_grid(16, 9), (hi - lo, 144, 2)))
+        # a boundary crossing the view crosses the image border: sample the border densely
+        w, h = self.geo.cam.width - 1.0, self.geo.cam.height - 1.0
+        border = densify(np.array([[0, 0], [w, 0], [w, h], [0, h]]), max(8, self.geo.cam.width // 4))
+        probe = np.concatenate([border, self.geo.image_grid(16, 9)])
+        pts = apply_h(self.geo.h_iw[lo:hi], np.broadcast_to(probe, (hi - lo,) + probe.shape))
         north = pts[..., 0] >= b.x + b.offset(pts[..., 1])
         span = _span(north.any(-1) & ~north.all(-1), self.fps, lo)
         if span is None:
