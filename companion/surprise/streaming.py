@@ -29,7 +29,6 @@ from companion.surprise.score import surprise_torch
 
 PredictorMode = Literal["window", "stream"]
 MODES: tuple[str, ...] = ("window", "stream")
-CUE_ALIGNS: tuple[str, ...] = ("lagged", "current")
 
 
 class StreamingPredictor(OnlinePredictor):
@@ -45,10 +44,7 @@ class StreamingPredictor(OnlinePredictor):
         update_every: int = 1,
         cue_align: str = "lagged",
     ) -> None:
-        if cue_align not in CUE_ALIGNS:
-            raise ValueError(f"cue_align must be one of {', '.join(CUE_ALIGNS)}, got {cue_align!r}")
-        super().__init__(model, window, lr, lam, adapt, update_every)
-        self.cue_align = cue_align
+        super().__init__(model, window, lr, lam, adapt, update_every, cue_align)
         self._h: torch.Tensor | None = None
         self._c_prev: np.ndarray | None = None
 
@@ -98,9 +94,7 @@ def make_predictor(
 ) -> OnlinePredictor:
     """The online predictor of ``mode``: ``window`` (paper, default) or ``stream``."""
     if mode == "window":
-        if cue_align == "lagged":
-            return OnlinePredictor(model, window, lr, lam, adapt, update_every)
-        return OnlinePredictor(model, window, lr, lam, adapt, update_every, cue_align)  # type: ignore[call-arg]
+        return OnlinePredictor(model, window, lr, lam, adapt, update_every, cue_align)
     if mode == "stream":
         return StreamingPredictor(model, window, lr, lam, adapt, update_every, cue_align)
     raise ValueError(f"predictor mode {mode!r} unknown; choose one of {', '.join(MODES)}")

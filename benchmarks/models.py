@@ -1,0 +1,139 @@
+"""Random-weight real architectures for timing, exported by the project's own export code.
+
+DINOv3 ViT variants are ``transformers.DINOv3ViTModel`` with the real sizes of
+:data:`models.export.official_keys.ARCHS` (4 register tokens, plain GELU MLP of 4 × width),
+exported by :func:`models.export.dinov3.export_dinov3`; INT8 files come from
+:func:`models.export.quantize.quantize_encoder` (dynamic); RAFT-small is torchvision's
+``raft_small(weights=None)`` exported by :func:`models.export.raft.export_raft`. Timings do not
+depend on the weights, so random ones measure the architectures the vehicle would run.
+Files are cached in the store's folder by name and reused by later rows / runs.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+log = logging.getLogger(__name__)
+
+RANDOM_SHA = "random-init-benchmark"
+REGISTER_TOKENS = 4
+RAFT_ITERS = 12  # torchvision's default number of flow updates for raft_small
+
+
+@dataclass(frozen=True)
+class EncoderSpec:
+    name: str
+    kind: Literal["lite", "dinov3"]
+    arch: str = ""
+    size: int = 224
+    int8: bool = False
+    max_frames: int = 1000  # cap on timed frames (the large models are slow on a small CPU)
+
+    @property
+    def label(self) -> str:
+        if self.kind == "lite":
+            return "lite"
+        return f"DINOv3 {self.arch}@{self.size}" + (" INT8" if self.int8 else " fp32")
+
+
+@dataclass(frozen=True)
+class MotionSpec:
+    name: str
+    kind: Literal["dis", "raft"]
+    preset: str = "fast"
+    width: int = 320
+    raft_size: tuple[int, int] = (184, 320)  # (H, W): multiples of 8 near 640x360 / 2
+
+
+ENCODERS: dict[str, EncoderSpec] = {
+    "lite": EncoderSpec("lite", "lite"),
+    "vits16-224": EncoderSpec("vits16-224", "dinov3", "vits16", 224),
+    "vits16-224-int8": EncoderSpec("vits16-224-int8", "dinov3", "vits16", 224, int8=True),
+    "vitb16-224": EncoderSpec("vitb16-224", "dinov3", "vitb16", 224, max_frames=40),
+    "vitl16-512": EncoderSpec("vitl16-512", "dinov3", "vitl16", 512, max_frames=6),
+}
+MOTIONS: dict[str, MotionSpec] = {
+    "dis-ultrafast": MotionSpec("dis-ultrafast", "dis", "ultrafast"),
+    "dis-fast": MotionSpec("dis-fast", "dis", "fast"),
+    "dis-medium": MotionSpec("dis-medium", "dis", "medium"),
+    "raft-small": MotionSpec("raft-small", "raft"),
+}
+
+
+def missing_export_prerequisites() -> str | None:
+    """Why random-weight ONNX models cannot be built here, or None when they can."""
+    for mod, extra in (("transformers", "export"), ("torchvision", "export"), ("onnx", "core")):
+        try:
+            __import__(mod)
+        except ImportError as exc:
+            return f"{mod} is not installed ({exc.__class__.__name__}); install the [{extra}] extra"
+    try:
+        import models.export.dinov3  # noqa: F401
+        import models.export.quantize  # noqa: F401
+        import models.export.raft  # noqa: F401
+    except ImportError as exc:
+        return f"the export code is unavailable ({exc})"
+    return None
+
+
+def random_dinov3(arch: str, image_size: int, seed: int = 0):  # -> models.export.dinov3.LoadedDino
+    """A randomly initialised DINOv3 ViT of the real ``arch`` sizes."""
+    import torch
+    from transformers import DINOv3ViTConfig, DINOv3ViTModel
+
+    from models.export.dinov3 import IMAGENET_MEAN, IMAGENET_STD, LoadedDino
+    from models.export.official_keys import ARCHS
+
+    spec = ARCHS[arch]
+    cfg = DINOv3ViTConfig(
+        image_size=image_size, attn_implementation="eager", hidden_size=spec.hidden,
+        intermediate_size=4 * spec.hidden, num_hidden_layers=spec.layers, num_attention_heads=spec.heads,
+        patch_size=spec.patch_size, num_register_tokens=REGISTER_TOKENS, use_gated_mlp=spec.gated_mlp,
+        hidden_act=spec.act, layer_norm_eps=spec.layer_norm_eps, rope_theta=spec.rope_theta,
+    )
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        model = DINOv3ViTModel(cfg).eval()
+    return LoadedDino(model, arch, RANDOM_SHA, IMAGENET_MEAN, IMAGENET_STD)
+
+
+class ModelStore:
+    """Exports (once) and returns the ONNX files the benchmark rows need."""
+
+    def __init__(self, folder: Path) -> None:
+        self.folder = Path(folder)
+        self.folder.mkdir(parents=True, exist_ok=True)
+
+    def encoder(self, spec: EncoderSpec) -> Path:
+        from models.export.dinov3 import export_dinov3
+        from models.export.quantize import quantize_encoder
+
+        fp32 = self.folder / f"dinov3-{spec.arch}-{spec.size}.onnx"
+        if not fp32.is_file():
+            log.info("exporting random-weight %s@%d to %s", spec.arch, spec.size, fp32)
+            export_dinov3(random_dinov3(spec.arch, spec.size), fp32, (spec.size, spec.size))
+        if not spec.int8:
+            return fp32
+        int8 = self.folder / f"dinov3-{spec.arch}-{spec.size}.int8.onnx"
+        if not int8.is_file():
+            log.info("quantizing %s to INT8 (dynamic)", fp32)
+            quantize_encoder(fp32, int8, "dynamic", calib=None, runs=1)
+        return int8
+
+    def motion(self, spec: MotionSpec) -> Path:
+        from models.export.raft import build_raft, export_raft
+
+        h, w = spec.raft_size
+        out = self.folder / f"raft-small-{h}x{w}.onnx"
+        if not out.is_file():
+            import torch
+
+            log.info("exporting random-weight RAFT-small %dx%d to %s", h, w, out)
+            with torch.random.fork_rng(devices=[]):
+                torch.manual_seed(0)
+                model = build_raft(small=True).eval()
+            export_raft(model, out, h, w, RAFT_ITERS, "raft_small", RANDOM_SHA)
+        return out

@@ -1,0 +1,343 @@
+"""One benchmark row each: a full pipeline, a flow estimator, encoder session options, INT8
+quality, replay speed. Every runner is a top-level function so it can run in a fresh process
+(its own peak RSS); each returns a :class:`RowResult`.
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import tempfile
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+
+from benchmarks.models import ENCODERS, MOTIONS, EncoderSpec, ModelStore, MotionSpec
+from benchmarks.stats import LatencyStats, peak_rss_mb, summarize
+from companion.config import AnalysisConfig, Config, ModelsConfig, PredictorConfig
+
+log = logging.getLogger(__name__)
+
+Frame = tuple[int, float, np.ndarray]
+
+
+@dataclass(frozen=True)
+class RowContext:
+    videos: tuple[Path, ...]
+    frames: int
+    warmup: int
+    model_dir: Path
+    threads: int = 0
+    torch_threads: int = 0  # 0: torch's default (one per core)
+
+
+@dataclass(frozen=True)
+class PipelineSpec:
+    encoder: str
+    motion: str = "dis-fast"
+    mode: str = "window"
+    overlap: bool = False
+    ort_threads: int | None = None  # None: the context's --threads
+    torch_threads: int = 0  # 0: torch's default
+
+    @property
+    def name(self) -> str:
+        tail = "overlap" if self.overlap else "seq"
+        extra = "" if self.ort_threads is None else f"-ort{self.ort_threads}"
+        extra += f"-torch{self.torch_threads}" if self.torch_threads else ""
+        return f"{self.encoder}+{self.motion}+{self.mode}-{tail}{extra}"
+
+
+@dataclass(frozen=True)
+class RowResult:
+    kind: str  # pipeline | motion | ort | int8 | replay
+    name: str
+    label: str
+    stages: dict[str, LatencyStats] = field(default_factory=dict)
+    metrics: dict[str, float] = field(default_factory=dict)
+    skipped: str | None = None
+    notes: tuple[str, ...] = ()
+
+
+def chain_frames(videos: tuple[Path, ...], n: int) -> Iterator[Frame]:
+    """Up to ``n`` frames of the videos one after the other, times continuing across files."""
+    from companion.video import iter_frames
+
+    k, offset, last = 0, 0.0, 0.0
+    for path in itertools.cycle(videos):
+        got = False
+        for _i, t, rgb in iter_frames(path):
+            if k >= n:
+                return
+            got, last = True, offset + t
+            yield k, last, rgb
+            k += 1
+        if not got:
+            return
+        offset = last + 1.0 / 30.0
+
+
+def needed_frames(ctx: RowContext, spec: EncoderSpec) -> int:
+    return min(ctx.frames, spec.max_frames)
+
+
+def _config(ctx: RowContext, enc: EncoderSpec, mot: MotionSpec, mode: str, threads: int,
+            store: ModelStore, rate_hz: float) -> Config:
+    models = ModelsConfig(
+        encoder="lite" if enc.kind == "lite" else "onnx",
+        encoder_path="" if enc.kind == "lite" else str(store.encoder(enc)),
+        motion=mot.kind, dis_preset=mot.preset if mot.kind == "dis" else "fast", flow_width=mot.width,
+        motion_path=str(store.motion(mot)) if mot.kind == "raft" else "", threads=threads,
+    )
+    return Config(analysis=AnalysisConfig(rate_hz=rate_hz), models=models, predictor=PredictorConfig(mode=mode))  # type: ignore[arg-type]
+
+
+def _encoder_alone(encoder, frames: list[np.ndarray], warmup: int) -> LatencyStats:  # noqa: ANN001
+    for f in frames[:warmup]:
+        encoder.encode(f)
+    times = []
+    for f in frames:
+        t0 = time.perf_counter()
+        encoder.encode(f)
+        times.append(time.perf_counter() - t0)
+    return summarize(times)
+
+
+def _preprocess_stats(encoder, frames: list[np.ndarray]) -> LatencyStats | None:  # noqa: ANN001
+    """Resize + normalise of the ONNX encoders (part of their ``encoder`` time)."""
+    meta = getattr(encoder, "meta", None)
+    if meta is None:
+        return None
+    from companion.perception.encoders.onnx_dinov3 import preprocess
+
+    times = []
+    for f in frames:
+        t0 = time.perf_counter()
+        preprocess(f, meta.input_size, meta.mean, meta.std)
+        times.append(time.perf_counter() - t0)
+    return summarize(times)
+
+
+def _forward_only(engine, zs: list[np.ndarray], cues: list[np.ndarray]) -> list[float]:  # noqa: ANN001
+    """Per-step time of the compensated predictor without its online update, same inputs."""
+    from companion.surprise.streaming import make_predictor
+
+    p = engine.comp
+    twin = make_predictor(p.model, "stream" if type(p).__name__ == "StreamingPredictor" else "window",
+                          p.window, 0.0, p.lam, False, 1, getattr(p, "cue_align", "lagged"))
+    times = []
+    for z, c in zip(zs, cues):
+        t0 = time.perf_counter()
+        twin.step(z, c)
+        times.append(time.perf_counter() - t0)
+    return times
+
+
+def run_pipeline(spec: PipelineSpec, ctx: RowContext) -> RowResult:
+    """End-to-end analysis steps at the camera rate: decode -> Engine.step -> MAVLink -> uplink."""
+    import torch
+
+    from benchmarks.io_stages import MavlinkEncodeStage, UplinkEncodeStage
+    from benchmarks.overlap import FrameReader, PrefetchEncoder
+    from companion.engine import Engine
+
+    if spec.torch_threads:
+        torch.set_num_threads(spec.torch_threads)
+    enc, mot = ENCODERS[spec.encoder], MOTIONS[spec.motion]
+    store = ModelStore(ctx.model_dir)
+    threads = ctx.threads if spec.ort_threads is None else spec.ort_threads
+    n = needed_frames(ctx, enc)
+    frames = [f for _k, _t, f in chain_frames(ctx.videos, n + ctx.warmup)]
+    fps_cam = 30.0
+    engine = Engine.from_config(_config(ctx, enc, mot, spec.mode, threads, store, fps_cam))
+    alone = _encoder_alone(engine.encoder, frames[:n], ctx.warmup)
+    prep = _preprocess_stats(engine.encoder, frames[:n])
+    if spec.overlap:
+        engine.encoder = PrefetchEncoder(engine.encoder)
+    h, w = frames[0].shape[:2]
+    mav, up = MavlinkEncodeStage(), UplinkEncodeStage(w, h, fps_cam)
+    keys = ("decode", "encoder", "motion", "predictor_comp", "predictor_naive", "extractor",
+            "mavlink_encode", "uplink_encode", "step_total", "latency")
+    rec: dict[str, list[float]] = {k: [] for k in keys}
+    zs, cues = [], []
+    source = chain_frames(ctx.videos, n + ctx.warmup)
+    reader = FrameReader(source) if spec.overlap else None
+    it: Iterator[Frame] = reader if reader is not None else source
+    wall0 = 0.0
+    try:
+        cur: Frame | None = next(it, None) if spec.overlap else None
+        if spec.overlap and cur is not None:
+            engine.encoder.submit(cur[2])
+        k = 0
+        t_prev = time.perf_counter()
+        while True:
+            t_dec0 = time.perf_counter()
+            if spec.overlap:  # wait for the frame after ``cur`` (decoded on the capture thread)
+                frame, nxt = cur, (next(it, None) if cur is not None else None)
+            else:
+                frame = next(it, None)
+            t_dec = time.perf_counter() - t_dec0
+            if frame is None:
+                break
+            if spec.overlap:
+                engine.encoder.queue_next(None if nxt is None else nxt[2])
+                cur = nxt
+            _i, t_s, rgb = frame
+            r = engine.step(rgb, t_s)
+            t1 = time.perf_counter()
+            mav(r)
+            t2 = time.perf_counter()
+            up(rgb, t_s)
+            t3 = time.perf_counter()
+            if k == ctx.warmup:
+                wall0 = t_prev
+            if k >= ctx.warmup:
+                rec["decode"].append(t_dec)
+                rec["encoder"].append(r.timings["encoder"])
+                rec["motion"].append(r.timings["motion"])
+                rec["predictor_comp"].append(r.timings["predictor_comp"])
+                rec["predictor_naive"].append(r.timings["predictor_naive"])
+                rec["extractor"].append(r.timings["extractor"])
+                rec["mavlink_encode"].append(t2 - t1)
+                rec["uplink_encode"].append(t3 - t2)
+                rec["step_total"].append(t3 - t_prev)
+                # frame latency: from its decode (sequential) / its encoder start (overlapped)
+                rec["latency"].append(t3 - (engine.encoder.started_s if spec.overlap else t_dec0))
+                zs.append(r.z)
+                cues.append(r.cue)
+            t_prev = t3
+            k += 1
+        wall = time.perf_counter() - wall0
+    finally:
+        if reader is not None:
+            reader.close()
+        if spec.overlap:
+            engine.encoder.close()
+    fwd = _forward_only(engine, zs, cues)
+    stages = {k: summarize(v) for k, v in rec.items()}
+    if prep is not None:
+        stages["preprocess"] = prep
+    stages["predictor_fwd"] = summarize(fwd)
+    stages["online_update"] = summarize([max(0.0, a - b) for a, b in zip(rec["predictor_comp"], fwd)])
+    stages["encoder_alone"] = alone
+    n_done = len(rec["step_total"])
+    fps = n_done / wall if wall > 0 else float("nan")
+    enc_fps = 1e3 / alone.mean_ms if alone.mean_ms > 0 else float("nan")
+    metrics = {"fps": fps, "encoder_alone_fps": enc_fps, "overhead": enc_fps / fps - 1.0,
+               "frames": float(n_done), "peak_rss_mb": peak_rss_mb(), "ort_threads": float(threads),
+               "torch_threads": float(torch.get_num_threads())}
+    label = f"{enc.label} + {spec.motion} + GRU {spec.mode}" + (" overlapped" if spec.overlap else "")
+    notes = ("encoder and decode times are waits on the worker/capture threads",) if spec.overlap else ()
+    return RowResult("pipeline", spec.name, label, stages, metrics, notes=notes)
+
+
+def run_motion(name: str, ctx: RowContext) -> RowResult:
+    """The flow estimator alone on consecutive camera frames (its resize/grey included)."""
+    from companion.perception.registry import build_motion
+
+    mot = MOTIONS[name]
+    store = ModelStore(ctx.model_dir)
+    n = min(ctx.frames, 60 if mot.kind == "raft" else ctx.frames)
+    frames = [f for _k, _t, f in chain_frames(ctx.videos, n + ctx.warmup + 1)]
+    cfg = _config(ctx, ENCODERS["lite"], mot, "window", ctx.threads, store, 30.0)
+    est = build_motion(cfg.models)
+    times = []
+    for k in range(1, len(frames)):
+        t0 = time.perf_counter()
+        est.estimate(frames[k - 1], frames[k])
+        if k > ctx.warmup:
+            times.append(time.perf_counter() - t0)
+    size = f"{mot.raft_size[1]}x{mot.raft_size[0]}" if mot.kind == "raft" else f"width {mot.width}"
+    st = summarize(times)
+    return RowResult("motion", name, f"{name} ({size})", {"motion": st},
+                     {"fps": 1e3 / st.mean_ms, "peak_rss_mb": peak_rss_mb()})
+
+
+def run_ort_options(encoder: str, threads: int, graph_opt: str, arena: bool, ctx: RowContext) -> RowResult:
+    """One onnxruntime session configuration of an encoder file, on real preprocessed frames."""
+    from companion.models.onnx_session import open_session
+    from companion.perception.encoders.onnx_dinov3 import preprocess
+
+    enc = ENCODERS[encoder]
+    path = ModelStore(ctx.model_dir).encoder(enc)
+    sess = open_session(path, threads, graph_opt)  # type: ignore[arg-type]
+    if not arena:
+        from companion.models.onnx_session import session_options
+        import onnxruntime as ort
+
+        opts = session_options(threads, graph_opt)  # type: ignore[arg-type]
+        opts.enable_cpu_mem_arena = False
+        sess = ort.InferenceSession(str(path), sess_options=opts, providers=["CPUExecutionProvider"])
+    n = min(ctx.frames, enc.max_frames, 30)
+    frames = [f for _k, _t, f in chain_frames(ctx.videos, n + ctx.warmup)]
+    xs = [preprocess(f, (enc.size, enc.size), (0.485, 0.456, 0.406), (0.229, 0.224, 0.225)) for f in frames]
+    times = []
+    for k, x in enumerate(xs):
+        t0 = time.perf_counter()
+        sess.run(None, {"pixel_values": x})
+        if k >= ctx.warmup:
+            times.append(time.perf_counter() - t0)
+    name = f"{encoder} threads={threads or 'default'} opt={graph_opt} arena={'on' if arena else 'off'}"
+    st = summarize(times)
+    return RowResult("ort", name, name, {"encoder_run": st},
+                     {"fps": 1e3 / st.mean_ms, "peak_rss_mb": peak_rss_mb(), "threads": float(threads)})
+
+
+def run_int8_quality(encoder: str, ctx: RowContext, every: int = 4) -> RowResult:
+    """Pooled-feature cosine of the INT8 encoder against its fp32 source on real frames."""
+    from companion.perception.encoders.onnx_dinov3 import OnnxDinoEncoder
+    from companion.video import iter_frames
+
+    spec = ENCODERS[encoder]
+    store = ModelStore(ctx.model_dir)
+    fp32 = OnnxDinoEncoder(store.encoder(replace(spec, int8=False)), ctx.threads)
+    int8 = OnnxDinoEncoder(store.encoder(spec), ctx.threads)
+    cos = []
+    for path in ctx.videos:
+        for i, _t, rgb in iter_frames(path):
+            if i % every:
+                continue
+            a = fp32.encode(rgb).pooled.astype(np.float64)
+            b = int8.encode(rgb).pooled.astype(np.float64)
+            cos.append(float(a @ b / max(np.linalg.norm(a) * np.linalg.norm(b), 1e-12)))
+    return RowResult("int8", f"{encoder}-cosine", f"{spec.label} vs fp32, pooled cosine",
+                     metrics={"cosine_mean": float(np.mean(cos)), "cosine_min": float(np.min(cos)),
+                              "frames": float(len(cos)), "peak_rss_mb": peak_rss_mb()},
+                     notes=(f"every {every}th frame of {', '.join(p.name for p in ctx.videos)}",))
+
+
+def run_replay_speed(encoder: str, mode: str, ctx: RowContext, rate_hz: float = 10.0) -> RowResult:
+    """``run_replay`` (the ``replay`` verb's library call) on the first video at ``rate_hz``."""
+    from companion.replay import run_replay
+    from companion.video import probe
+
+    enc = ENCODERS[encoder]
+    store = ModelStore(ctx.model_dir)
+    cfg = _config(ctx, enc, MOTIONS["dis-fast"], mode, ctx.threads, store, rate_hz)
+    video = ctx.videos[0]
+    info = probe(video)
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        res = run_replay(video, Path(tmp), cfg, progress=False)
+        wall = time.perf_counter() - t0
+    duration = info.duration_s or res.n_samples / rate_hz
+    return RowResult("replay", f"replay-{encoder}-{mode}", f"replay {video.name} @ {rate_hz:g} Hz, {enc.label}, GRU {mode}",
+                     metrics={"realtime_factor": duration / wall, "wall_s": wall, "duration_s": duration,
+                              "samples": float(res.n_samples), "peak_rss_mb": peak_rss_mb()},
+                     notes=("wall time includes writing signals.csv, latents.npy, triggers.json and the plot",))
+
+
+def run_signal_compare(encoder: str, ctx: RowContext, n_samples: int,
+                       variants: tuple[tuple[str, int], ...]):  # -> SignalComparison
+    """Streaming / every-k variants against the windowed GRU on the videos' cue sequence."""
+    from benchmarks.signal_compare import compare, cue_sequence
+    from companion.perception.registry import build_encoder, build_motion
+
+    store = ModelStore(ctx.model_dir)
+    cfg = _config(ctx, ENCODERS[encoder], MOTIONS["dis-fast"], "window", ctx.threads, store, 30.0)
+    z, m = cue_sequence(ctx.videos, build_encoder(cfg.models), build_motion(cfg.models), n_samples)
+    source = " + ".join(p.name for p in ctx.videos) + " (all frames, 30 Hz, ping-pong)"
+    return compare(z, m, 30.0, source, ENCODERS[encoder].label, variants)
