@@ -12,7 +12,9 @@ chunk that holds it.
 from __future__ import annotations
 
 import math
+import threading
 from collections import OrderedDict
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 
 import cv2
@@ -87,6 +89,9 @@ class SeabedMap:
         self.q1 = int(math.ceil(y_range[1] * ppm / ALIGN)) * ALIGN
         self._cache: OrderedDict[int, np.ndarray] = OrderedDict()
         self._cache_size = cache
+        self._pending: dict[int, Future[np.ndarray]] = {}
+        self._pool: ThreadPoolExecutor | None = None
+        self._lock = threading.Lock()
         self._sp = {name: _spacing(m, ppm) for name, m in
                     (("large", 1.0), ("mid", 0.25), ("small", 0.06), ("fine", 0.025))}
 
@@ -111,16 +116,38 @@ class SeabedMap:
 
     # --- texture --------------------------------------------------------------------------
     def chunk(self, c: int) -> np.ndarray:
-        """Chunk ``c`` as an RGB uint8 albedo image (cached)."""
-        img = self._cache.get(c)
-        if img is None:
-            img = self._make_chunk(c)
+        """Chunk ``c`` as an RGB uint8 albedo image (cached; waits for a prefetch in flight)."""
+        with self._lock:
+            img = self._cache.get(c)
+            fut = self._pending.pop(c, None)
+        if img is not None:
+            with self._lock:
+                self._cache.move_to_end(c)
+            return img
+        img = fut.result() if fut is not None else self._make_chunk(c)
+        with self._lock:
             self._cache[c] = img
             while len(self._cache) > self._cache_size:
                 self._cache.popitem(last=False)
-        else:
-            self._cache.move_to_end(c)
         return img
+
+    def prefetch(self, c: int) -> None:
+        """Start texturing chunk ``c`` on a worker thread (numpy/cv2 release the GIL), so that a
+        sequential reader does not stall when it reaches it. The result is identical."""
+        with self._lock:
+            if c in self._cache or c in self._pending:
+                return
+            if self._pool is None:
+                self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="seabed")
+            self._pending[c] = self._pool.submit(self._make_chunk, c)
+
+    def close(self) -> None:
+        """Finish and join the prefetch worker (if any)."""
+        with self._lock:
+            pool, self._pool = self._pool, None
+            self._pending.clear()
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
 
     def _make_chunk(self, c: int) -> np.ndarray:
         r0, q0 = self.chunk_origin(c)

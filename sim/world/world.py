@@ -118,7 +118,10 @@ class World:
     def render(self, i: int) -> np.ndarray:
         """Frame ``i`` as an (H, W, 3) RGB uint8 array."""
         i = self._index(i)
-        c = self.seabed.chunk_index(float(self._x_centre[i]))
+        xc = float(self._x_centre[i])
+        c = self.seabed.chunk_index(xc)
+        if (xc * self.seabed.ppm) % self.seabed.core_rows > 0.5 * self.seabed.core_rows:
+            self.seabed.prefetch(c + 1)  # the vehicle moves north: texture the next chunk early
         m = self.seabed.world_to_chunk(c) @ self.geo.h_iw[i]
         albedo = cv2.warpPerspective(self.seabed.chunk(c), m, (self.width, self.height),
                                      flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REFLECT)
@@ -155,6 +158,10 @@ class World:
     def write(self, out_dir: Path, progress: bool = True) -> dict[str, Path]:
         from sim.world.writer import write_world
         return write_world(self, Path(out_dir), progress)
+
+    def close(self) -> None:
+        """Join the seabed prefetch worker (rendering still works; a later prefetch restarts it)."""
+        self.seabed.close()
 
     def _index(self, i: int) -> int:
         i = int(i)

@@ -61,7 +61,10 @@ def write_world(world: "World", out_dir: Path, progress: bool = True) -> dict[st
     paths["annotations"].write_text(json.dumps(world.annotations(), indent=2) + "\n")
     paths["events"].write_text(json.dumps({"events": world.event_details()}, indent=2) + "\n")
     write_state(world, paths["vehicle_state"])
-    write_video(world, paths["video"], progress)
+    try:
+        write_video(world, paths["video"], progress)
+    finally:
+        world.close()
     log.info("wrote %d frames to %s", world.n_frames, paths["video"])
     return paths
 
