@@ -66,12 +66,13 @@ def simple_table(rows: Sequence[RowResult], stage: str, title: str) -> str:
     out = []
     for r in rows:
         if r.skipped:
-            out.append([r.name, "skipped: " + r.skipped, "-", "-", "-", "-"])
+            out.append([r.name, "skipped: " + r.skipped, "-", "-", "-", "-", "-"])
             continue
         s = r.stages[stage]
         out.append([r.label, _f(s.mean_ms, 2), _f(s.median_ms, 2), _f(s.p95_ms, 2), _f(r.metrics["fps"]),
-                    _f(r.metrics["peak_rss_mb"], 0)])
-    return table([title, "mean ms", "median ms", "p95 ms", "per second", "peak RSS MB"], out)
+                    _f(r.metrics["peak_rss_mb"], 0), _f(r.metrics.get("uncached_mean_ms"), 2)])
+    return table([title, "mean ms", "median ms", "p95 ms", "per second", "peak RSS MB",
+                  "mean ms, prev grey recomputed"], out)
 
 
 def metric_table(rows: Sequence[RowResult], keys: Sequence[str], title: str) -> str:

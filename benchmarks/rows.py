@@ -250,10 +250,22 @@ def run_motion(name: str, ctx: RowContext) -> RowResult:
         est.estimate(frames[k - 1], frames[k])
         if k > ctx.warmup:
             times.append(time.perf_counter() - t0)
+    stages = {"motion": summarize(times)}
+    if mot.kind == "dis":  # the same pairs with a copy as ``prev``: its grey image is recomputed
+        times = []
+        for k in range(1, len(frames)):
+            prev = frames[k - 1].copy()
+            t0 = time.perf_counter()
+            est.estimate(prev, frames[k])
+            if k > ctx.warmup:
+                times.append(time.perf_counter() - t0)
+        stages["motion_uncached"] = summarize(times)
     size = f"{mot.raft_size[1]}x{mot.raft_size[0]}" if mot.kind == "raft" else f"width {mot.width}"
-    st = summarize(times)
-    return RowResult("motion", name, f"{name} ({size})", {"motion": st},
-                     {"fps": 1e3 / st.mean_ms, "peak_rss_mb": peak_rss_mb()})
+    st = stages["motion"]
+    metrics = {"fps": 1e3 / st.mean_ms, "peak_rss_mb": peak_rss_mb()}
+    if "motion_uncached" in stages:
+        metrics["uncached_mean_ms"] = stages["motion_uncached"].mean_ms
+    return RowResult("motion", name, f"{name} ({size})", stages, metrics)
 
 
 def run_ort_options(encoder: str, threads: int, graph_opt: str, arena: bool, ctx: RowContext) -> RowResult:

@@ -193,3 +193,18 @@ def test_frame_reader_reraises_and_joins() -> None:
     full = FrameReader(((i, 0.0, np.zeros(1)) for i in range(100)), maxsize=2)
     assert next(full)[0] == 0
     full.close()  # the producer is blocked on a full queue: close must still stop and join it
+
+
+def test_dis_converts_each_frame_once_and_matches_uncached(monkeypatch: pytest.MonkeyPatch) -> None:
+    from companion.perception.motion.dis import DisMotion
+
+    rng = np.random.default_rng(1)
+    base = rng.integers(0, 255, (90, 160, 3), dtype=np.uint8)
+    frames = [np.ascontiguousarray(np.roll(base, 2 * k, axis=1)) for k in range(4)]
+    cached, calls = DisMotion("fast", 80), []
+    real = cached._grey
+    monkeypatch.setattr(cached, "_grey", lambda rgb: calls.append(1) or real(rgb))
+    twin = DisMotion("fast", 80)  # same call history, but ``prev`` is always a new array
+    for k in range(1, 4):
+        np.testing.assert_array_equal(cached.flow(frames[k - 1], frames[k]), twin.flow(frames[k - 1].copy(), frames[k]))
+    assert len(calls) == 2 + 1 + 1  # first pair: both frames; later pairs: only the new frame

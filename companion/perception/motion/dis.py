@@ -25,6 +25,9 @@ class DisMotion:
         self.preset = preset
         self.width = width
         self._dis = cv2.DISOpticalFlow_create(PRESETS[preset])
+        # (rgb, grey) of the last ``curr`` frame: the next call's ``prev`` is normally that very
+        # array, so each frame is converted once (identity check; frames are never mutated)
+        self._last: tuple[np.ndarray, np.ndarray] | None = None
 
     def _grey(self, rgb: np.ndarray) -> np.ndarray:
         h, w = rgb.shape[:2]
@@ -33,7 +36,11 @@ class DisMotion:
         return cv2.cvtColor(small, cv2.COLOR_RGB2GRAY)
 
     def flow(self, prev_rgb: np.ndarray, curr_rgb: np.ndarray) -> np.ndarray:
-        return self._dis.calc(self._grey(prev_rgb), self._grey(curr_rgb), None)
+        last = self._last
+        g_prev = last[1] if last is not None and last[0] is prev_rgb else self._grey(prev_rgb)
+        g_curr = self._grey(curr_rgb)
+        self._last = (curr_rgb, g_curr)
+        return self._dis.calc(g_prev, g_curr, None)
 
     def estimate(self, prev_rgb: np.ndarray, curr_rgb: np.ndarray) -> np.ndarray:
         return global_motion(self.flow(prev_rgb, curr_rgb))
