@@ -27,6 +27,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from companion.analysis_worker import AnalysisWorker
 from companion.announce import Announcer
 from companion.camera import Camera, FrameSource, classify
 from companion.config import Config
@@ -47,6 +48,7 @@ from companion.video import RateGate
 log = logging.getLogger(__name__)
 
 WATCHDOG_PERIOD_S = 1.0
+STUCK_STEP_S = 30.0  # an analysis step running longer than this stops the watchdog pings
 
 
 def state_dir(cfg: Config) -> Path:
@@ -71,6 +73,7 @@ class Daemon:
         self.video: VideoOut | None = None
         self.events: EventLog | None = None
         self.engine: Engine | None = None
+        self.worker: AnalysisWorker | None = None
         self.frames = 0
         self.steps = 0
         self._last_result: Any = None
@@ -133,6 +136,9 @@ class Daemon:
             self.sdp_path.parent.mkdir(parents=True, exist_ok=True)
             self.sdp_path.write_text(sdp_text(cfg.uplink.host, cfg.uplink.port), encoding="ascii")
         self.camera = self._source_override or Camera(cfg.camera, self.clock)
+        block = not getattr(self.camera, "realtime", True)
+        self.worker = AnalysisWorker(self.engine, self._telemetry_at, block=block)
+        self.worker.start()
         self.camera.start()
         if cfg.mavlink.enabled:
             self._start_link()
@@ -168,6 +174,12 @@ class Daemon:
         with self._att_lock:
             self.att.push_attitude(t, msg.roll, msg.pitch, msg.yaw, msg.rollspeed, msg.pitchspeed, msg.yawspeed)
 
+    def _telemetry_at(self, t_s: float) -> Any:
+        if not self.engine.telemetry_dims:
+            return None
+        with self._att_lock:
+            return self.att.cue(t_s).values
+
     def _on_position(self, msg: Any, t: float) -> None:
         with self._att_lock:
             self.att.push_position(t, msg.lat, msg.lon, msg.alt, msg.relative_alt)
@@ -181,6 +193,8 @@ class Daemon:
         fps_mark, fps_frames, self.fps = self.clock(), 0, 0.0
         while not self.stop_event.is_set():
             self.camera.check()
+            self.worker.check()
+            self._take_results()
             if self.link is not None:
                 self.link.check()
             for kind, text in self.camera.events():
@@ -192,7 +206,10 @@ class Daemon:
             now = self.clock()
             if frame is None:
                 if self.camera.finished:
-                    log.info("camera source ended: stopping")
+                    log.info("camera source ended: finishing the analysis and stopping")
+                    self.worker.drain(max(60.0, cfg.state.shutdown_timeout_s))
+                    self.worker.check()
+                    self._take_results()
                     break
                 if not stalled and now - last_frame_t > cfg.camera.stall_timeout_s:
                     stalled = True
@@ -205,7 +222,7 @@ class Daemon:
                 last_frame_t = now
                 self.process(frame.index, frame.t_s, frame.rgb)
                 fps_frames += 1
-                if now >= next_wd:  # only while frames are processed
+                if now >= next_wd and self.worker.busy_for() < STUCK_STEP_S:  # only while frames flow
                     next_wd = now + WATCHDOG_PERIOD_S
                     self.notifier.watchdog()
             if now - fps_mark >= 1.0:
@@ -225,20 +242,19 @@ class Daemon:
             self.video = VideoOut(cfg.uplink, cfg.clips, self.state_dir / cfg.clips.dir, self.sdp_path, fps)
         self.video.frame(index, t_s, rgb)
         self.frames += 1
-        if not self.gate.accept(t_s):
-            return
-        tel = None
-        if self.engine.telemetry_dims:
-            with self._att_lock:
-                tel = self.att.cue(t_s).values
-        res = self.engine.step(rgb, t_s, tel)
-        self.steps += 1
-        self._last_result = res
-        every = cfg.mavlink.surprise_every
-        if every and res.index % every == 0:
-            self.send(messages.named_value_float("SURPRISE", res.s_comp, int(t_s * 1000)))
-        for trig in res.triggers:
-            self._trigger(trig, t_s)
+        if self.gate.accept(t_s):
+            self.worker.submit(t_s, rgb)
+
+    def _take_results(self) -> None:
+        """Results of finished analysis steps: SURPRISE out, triggers announced, in order."""
+        for res in self.worker.results():
+            self.steps += 1
+            self._last_result = res
+            every = self.cfg.mavlink.surprise_every
+            if every and res.index % every == 0:
+                self.send(messages.named_value_float("SURPRISE", res.s_comp, int(res.t_s * 1000)))
+            for trig in res.triggers:
+                self._trigger(trig, res.t_s)
 
     def _trigger(self, trig: Trigger, confirmed_t: float) -> None:
         assert self.events is not None and self.video is not None
@@ -273,7 +289,9 @@ class Daemon:
         link = self.link.state if self.link is not None else "disabled"
         n = self.events.count if self.events is not None else 0
         bsr = f"{led.bsr:.3f}" if led else "-"
-        return f"fps={getattr(self, 'fps', 0.0):.1f} triggers={n} bsr={bsr} link={link}"
+        skipped = self.worker.skipped if self.worker is not None else 0
+        return (f"fps={getattr(self, 'fps', 0.0):.1f} triggers={n} bsr={bsr} link={link} "
+                f"analysed={self.steps} skipped={skipped}")
 
     def shutdown(self) -> None:
         self.notifier.stopping()
@@ -282,6 +300,9 @@ class Daemon:
         if self.camera is not None:
             self.camera.stop(min(2.0, timeout))
         try:
+            if self.worker is not None:
+                self.worker.stop(timeout / 2)  # the step in flight finishes ...
+                self._take_results()  # ... and its triggers are logged and announced
             if self.video is not None:
                 self.video.close()
                 led = self.video.ledger()

@@ -117,3 +117,17 @@ def video_frames(path: Path, t0: float = 0.0) -> list[tuple[float, np.ndarray]]:
     from companion.video import iter_frames
 
     return [(t0 + t, rgb) for _i, t, rgb in iter_frames(path)]
+
+
+def wait_analysis(daemon, timeout_s: float = 60.0) -> None:
+    """Block until every submitted analysis frame is processed and its result taken."""
+    import time
+
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if daemon.worker is not None and daemon.worker.idle:
+            time.sleep(0.3)  # one more loop turn announces the last results
+            if daemon.worker.idle:
+                return
+        time.sleep(0.05)
+    raise AssertionError("analysis did not catch up")

@@ -17,7 +17,7 @@ from pymavlink.dialects.v20 import common as mav  # noqa: E402
 
 from companion.daemon import Daemon  # noqa: E402
 from companion.eventlog import EventLog  # noqa: E402
-from tests.daemon_support import ListSource, daemon_config, make_video, video_frames  # noqa: E402
+from tests.daemon_support import ListSource, daemon_config, make_video, video_frames, wait_analysis  # noqa: E402
 
 VEHICLE_SYSID = 7
 ROLL, PITCH, YAW = 0.1, -0.2, 0.3
@@ -118,7 +118,8 @@ def test_daemon_over_loopback_udp(tmp_path: Path) -> None:
         src = daemon._source_override
         src.release.set()
         assert peer.wait(lambda: src.delivered >= len(frames), 30.0)
-        time.sleep(1.0)  # last step + messages
+        wait_analysis(daemon)
+        time.sleep(0.5)  # last messages on the wire
         n = EventLog(tmp_path / "state" / "events.jsonl").count
         assert n >= 2, f"expected at least two triggers from the scene changes, got {n}"
 

@@ -6,6 +6,7 @@ import json
 import math
 import os
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -229,3 +230,54 @@ def test_camera_source_errors(tmp_path: Path) -> None:
     assert classify(str(tmp_path / "s.sdp")) == "sdp"
     with pytest.raises(UserError, match="nothing.mp4"):
         classify(str(tmp_path / "nothing.mp4"))
+
+
+# ----------------------------------------------------------------------------- analysis worker
+class SlowEngine:
+    def __init__(self, delay: float, fail_at: int | None = None) -> None:
+        self.delay, self.fail_at, self.seen = delay, fail_at, []
+
+    def step(self, rgb, t_s, telemetry=None):
+        import time
+
+        if self.fail_at is not None and len(self.seen) == self.fail_at:
+            raise RuntimeError("engine broke")
+        time.sleep(self.delay)
+        self.seen.append(t_s)
+        return SimpleNamespace(t_s=t_s, telemetry=telemetry)
+
+
+def test_analysis_worker_keeps_newest_frame_when_behind() -> None:
+    from companion.analysis_worker import AnalysisWorker
+
+    eng = SlowEngine(0.05)
+    w = AnalysisWorker(eng, lambda t: np.array([t]), block=False)
+    w.start()
+    for i in range(20):
+        w.submit(i * 0.01, np.zeros((2, 2, 3), np.uint8))
+    w.drain(5.0)
+    res = w.results()
+    w.stop(2.0)
+    assert w.skipped > 0 and len(res) + w.skipped == 20
+    assert eng.seen[-1] == pytest.approx(0.19)  # the newest frame is never the one dropped
+    assert eng.seen == sorted(eng.seen) and res[0].telemetry[0] == res[0].t_s
+
+
+def test_analysis_worker_blocking_processes_all_and_reraises() -> None:
+    from companion.analysis_worker import AnalysisWorker
+
+    w = AnalysisWorker(SlowEngine(0.001), lambda t: None, block=True)
+    w.start()
+    for i in range(30):
+        w.submit(i * 0.1, np.zeros((2, 2, 3), np.uint8))
+    w.drain(5.0)
+    assert [r.t_s for r in w.results()] == pytest.approx([i * 0.1 for i in range(30)]) and w.skipped == 0
+    w.stop(2.0)
+    bad = AnalysisWorker(SlowEngine(0.0, fail_at=2), lambda t: None, block=True)
+    bad.start()
+    for i in range(4):
+        bad.submit(float(i), np.zeros((2, 2, 3), np.uint8))
+    bad.drain(2.0)
+    with pytest.raises(RuntimeError, match="engine broke"):
+        bad.check()
+    bad.stop(1.0)

@@ -22,7 +22,7 @@ from companion.uplink.http import ClipServer
 from companion.uplink.policy import UplinkPolicy
 from companion.uplink.ring import EncodedFrame, EncodedRing, H264Encoder
 from companion.uplink.rtp import RtpH264Sender
-from tests.daemon_support import ListSource, daemon_config, make_video, video_frames
+from tests.daemon_support import ListSource, daemon_config, make_video, video_frames, wait_analysis
 
 FFMPEG = shutil.which("ffmpeg")
 
@@ -159,6 +159,7 @@ def test_daemon_uplink_decoded_frames_match_ledger(tmp_path: Path) -> None:
     end = time.monotonic() + 60
     while src.delivered < len(frames) and time.monotonic() < end:
         time.sleep(0.05)
+    wait_analysis(daemon)
     time.sleep(0.5)
     stop.set()
     th.join(15)
@@ -194,7 +195,7 @@ def test_live_ledger_bsr_agrees_with_replay_bsr(tmp_path: Path) -> None:
     end = time.monotonic() + 60
     while src.delivered < len(frames) and time.monotonic() < end:
         time.sleep(0.05)
-    time.sleep(0.3)
+    wait_analysis(daemon)
     stop.set()
     th.join(15)
     triggers = [r.t_s for r in daemon.events.records]

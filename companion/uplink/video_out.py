@@ -22,6 +22,9 @@ from companion.uplink.rtp import RtpH264Sender
 
 log = logging.getLogger(__name__)
 
+# extra seconds of ring beyond the 2w clip: covers the keyframe lead and the analysis latency
+RING_MARGIN_S = 12.0
+
 
 def even(n: int) -> int:
     return max(2, n - n % 2)
@@ -34,7 +37,7 @@ class VideoOut:
         self.clips_dir, self.sdp_path = clips_dir, sdp_path
         self.fps = camera_fps
         self.policy = UplinkPolicy(uplink.base_fps, uplink.window_s)
-        self.ring = EncodedRing(2 * uplink.window_s + 3.0)
+        self.ring = EncodedRing(2 * uplink.window_s + RING_MARGIN_S)
         self.encoder: H264Encoder | None = None
         self.sender: RtpH264Sender | None = None
         self.clips: ClipWriter | None = None
