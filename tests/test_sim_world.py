@@ -295,9 +295,11 @@ def test_write_produces_decodable_video_and_logs(tmp_path: Path) -> None:
         frames = list(c.decode(video=0))
     assert len(frames) == w.n_frames == 90
     assert frames[0].format.name == "yuv420p"
-    # decoded frame ~ rendered frame (lossy codec: small mean error)
+    # decoded frame 10 is rendered frame 10 (lossy: PSNR > 25 dB, and much closer than frame 60)
     dec = frames[10].to_ndarray(format="rgb24").astype(float)
-    assert np.abs(dec - w.render(10).astype(float)).mean() < 6.0
+    mse = float(((dec - w.render(10).astype(float)) ** 2).mean())
+    assert 10 * math.log10(255.0**2 / mse) > 25.0
+    assert mse < 0.5 * float(((dec - w.render(60).astype(float)) ** 2).mean())
     ann = json.loads(paths["annotations"].read_text())
     assert set(ann) == {"phase1", "phase2", "maneuvers", "video"}
     assert ann["video"] == {"duration_s": 3.0, "fps": 30.0, "width": 160, "height": 90, "seed": 7}

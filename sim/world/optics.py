@@ -36,7 +36,8 @@ KD = np.array([0.25, 0.06, 0.045], np.float32)
 WATER = np.array([0.05, 0.40, 0.50], np.float32)
 SEDIMENT = np.array([0.50, 0.46, 0.30], np.float32)
 LAMP = np.array([1.0, 0.97, 0.92], np.float32)
-SNOW_BOX = np.array([6.0, 6.0, 4.0])
+SNOW_BOX = np.array([4.0, 4.0, 3.0])  # around a point 1.3 m along the optical axis
+SNOW_AHEAD_M = 1.3
 TARGET_MEAN = 0.42
 WHITE_BALANCE = 0.6  # 0 = none, 1 = full grey-world balance of the calm view
 
@@ -107,11 +108,12 @@ class Optics:
         return ex * (amb + lamp) * trans, ex * veil * (1.0 - trans)
 
     def draw_snow(self, out: np.ndarray, r_cw: np.ndarray, cam_pos: np.ndarray, t: float, max_range: float,
-                  veil: float) -> None:
+                  white: np.ndarray) -> None:
         """Marine snow: particles drifting in a box around the camera, drawn over the image in place."""
         if self.cfg.marine_snow == 0:
             return
-        rel = np.mod(self.snow_p0 + self.snow_v * t - cam_pos, SNOW_BOX) - SNOW_BOX / 2
+        centre = cam_pos + SNOW_AHEAD_M * r_cw[2]  # r_cw's last row = optical axis in world coordinates
+        rel = np.mod(self.snow_p0 + self.snow_v * t - centre, SNOW_BOX) - SNOW_BOX / 2 + (centre - cam_pos)
         pc = rel @ r_cw.T
         z = pc[:, 2]
         ok = (z > 0.15) & (z < max_range)
@@ -123,8 +125,8 @@ class Optics:
         inside = (u > -rad) & (u < self.cam.width + rad) & (v > -rad) & (v < self.cam.height + rad)
         bright = np.clip(1.2 / (0.6 + z), 0.15, 1.0) * np.minimum(1.0, 2.5 / rad)
         for uu, vv, rr, bb in zip(u[inside], v[inside], rad[inside], bright[inside]):
-            level = veil * (0.6 + float(bb))
-            cv2.circle(out, (int(uu * 16), int(vv * 16)), max(1, int(rr * 16)), (0.9 * level, level, level), -1,
+            level = white * (0.6 + 0.6 * float(bb))
+            cv2.circle(out, (int(uu * 16), int(vv * 16)), max(1, int(rr * 16)), tuple(level.tolist()), -1,
                        cv2.LINE_AA, 4)
 
     def apply(self, albedo: np.ndarray, r_cw: np.ndarray, cam_pos: np.ndarray, t: float, frame: int,
@@ -137,7 +139,10 @@ class Optics:
         out = cv2.multiply(albedo, gain, dtype=cv2.CV_32F)
         cv2.add(out, off, dst=out)
         max_range = float(self.water_range(r_cw, float(cam_pos[2])).max())
-        self.draw_snow(out, r_cw, cam_pos, t, max_range, float(b.mean()) * 255.0 * 0.8 + 60.0)
+        # a snow flake is a small white scatterer lit like the seabed: its level is that of a white
+        # surface under the current light (mean gain) plus the veil
+        white = (g.reshape(-1, 3).mean(0) + b.reshape(-1, 3).mean(0)) * 255.0
+        self.draw_snow(out, r_cw, cam_pos, t, max_range, white)
         rng = np.random.default_rng([self.seed, 0x5EED, frame])
         dy, dx = rng.integers(0, 16, 2)
         cv2.add(out, self.noise[dy:dy + H, dx:dx + W], dst=out)
