@@ -137,7 +137,8 @@ class RtpFrameCounter:
     def _open(self) -> av.container.InputContainer:
         return av.open(
             str(self.sdp_path), format="sdp",
-            options={"protocol_whitelist": "file,rtp,udp", "reorder_queue_size": "64"},
+            options={"protocol_whitelist": "file,rtp,udp", "reorder_queue_size": "64",
+                     "analyzeduration": "0", "probesize": "32", "fpsprobesize": "0"},
             timeout=(self.open_timeout_s, READ_TIMEOUT_S),
         )
 
@@ -166,6 +167,7 @@ class RtpFrameCounter:
 
     def _decode(self, container: av.container.InputContainer) -> None:
         st = container.streams.video[0]
+        st.codec_context.thread_count = 1  # frame threading would hold frames back
         scale = float(st.time_base) * CLOCK_HZ
         for frame in container.decode(st):
             with self._lock:
