@@ -59,6 +59,15 @@ def test_policy_counts_each_frame_once_with_overlapping_triggers() -> None:
     assert p.ledger().sent == 3 + 10 + 4
 
 
+def test_policy_without_clips_counts_only_live_frames() -> None:
+    p = UplinkPolicy(base_fps=1.0, window_s=0.3)
+    for i in range(25):
+        p.on_frame(i, i / 10)
+    assert p.on_trigger(2.2, replay_past=False) == []
+    assert [i for i in range(25, 30) if p.on_frame(i, i / 10)] == [25]  # 2.5 is still inside
+    assert (p.ledger().live, p.ledger().clip) == (4, 0)
+
+
 def test_ring_span_starts_at_keyframe_and_clip_decodes(tmp_path: Path) -> None:
     enc = H264Encoder(64, 48, 10.0, 500_000)
     ring = EncodedRing(capacity_s=3.0)
@@ -161,6 +170,12 @@ def test_daemon_uplink_decoded_frames_match_ledger(tmp_path: Path) -> None:
         time.sleep(0.05)
     wait_analysis(daemon)
     time.sleep(0.5)
+    served = 0
+    for rec in daemon.events.records:  # clips already written are served at their file_url
+        if Path(rec.clip).exists():
+            with urllib.request.urlopen(rec.file_url, timeout=5) as r:
+                assert r.read() == Path(rec.clip).read_bytes()
+            served += 1
     stop.set()
     th.join(15)
     assert rc.get("rc") == 0
@@ -176,6 +191,7 @@ def test_daemon_uplink_decoded_frames_match_ledger(tmp_path: Path) -> None:
         with av.open(rec.clip) as c:
             got = sum(1 for _ in c.decode(video=0))
         assert got >= int(2 * 1.0 * 15) - 1, f"clip {rec.clip} has only {got} frames"
+    assert served >= 1 or n == 1
 
 
 def test_live_ledger_bsr_agrees_with_replay_bsr(tmp_path: Path) -> None:

@@ -54,10 +54,13 @@ class UplinkPolicy:
             self._recent.popleft()
         return send
 
-    def on_trigger(self, t_star: float) -> list[int]:
-        """Register a confirmed trigger; returns the indices of past frames now owed to the clip."""
+    def on_trigger(self, t_star: float, replay_past: bool = True) -> list[int]:
+        """Register a confirmed trigger; returns the indices of past frames now owed to the clip
+        (none when ``replay_past`` is False: no clip goes up, so they are not counted as sent)."""
         lo, hi = t_star - self.window_s - EPS, t_star + self.window_s + EPS
         self._windows.append((lo, hi))
+        if not replay_past:
+            return []
         owed = []
         for rec in self._recent:
             if lo <= rec[1] <= hi and not rec[2]:

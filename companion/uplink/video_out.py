@@ -77,7 +77,7 @@ class VideoOut:
         return live
 
     def trigger(self, seq: int, t_star: float) -> Path | None:
-        owed = self.policy.on_trigger(t_star)
+        owed = self.policy.on_trigger(t_star, replay_past=self.clips is not None)
         log.debug("trigger #%d: %d past frames go up in the clip", seq, len(owed))
         return self.clips.schedule(seq, t_star) if self.clips is not None else None
 
