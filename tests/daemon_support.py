@@ -80,6 +80,7 @@ class ListSource:
         self._queue_mod = queue
         self._time = time
         self.delivered = 0
+        self.notices: list[tuple[str, str]] = []  # (kind, text) handed out by events()
 
     def start(self) -> None:
         pass
@@ -110,7 +111,8 @@ class ListSource:
         return False
 
     def events(self) -> list[tuple[str, str]]:
-        return []
+        out, self.notices = self.notices, []
+        return out
 
 
 def video_frames(path: Path, t0: float = 0.0) -> list[tuple[float, np.ndarray]]:

@@ -103,7 +103,8 @@ def test_daemon_over_loopback_udp(tmp_path: Path) -> None:
     port = free_udp_port()
     video = make_video(tmp_path / "dive.mp4", seconds=8.0, fps=10, change_every_s=2.0)
     cfg = daemon_config(tmp_path, video, mavlink={"enabled": True, "connection": f"udpin:127.0.0.1:{port}",
-                                                  "wait_vehicle_s": 5.0, "heartbeat_hz": 4.0})
+                                                  "wait_vehicle_s": 5.0, "heartbeat_hz": 4.0},
+                         camera={"stall_timeout_s": 0.5})
     frames = video_frames(video)
     peer = Peer(port, drop_index=1)
     peer.thread.start()
@@ -116,6 +117,7 @@ def test_daemon_over_loopback_udp(tmp_path: Path) -> None:
     try:
         assert peer.wait(lambda: daemon.link is not None and daemon.link.link_up), "vehicle never seen"
         src = daemon._source_override
+        src.notices.append(("drop", "test camera unplugged"))
         src.release.set()
         assert peer.wait(lambda: src.delivered >= len(frames), 30.0)
         wait_analysis(daemon)
@@ -131,7 +133,12 @@ def test_daemon_over_loopback_udp(tmp_path: Path) -> None:
         intervals = {int(m.param1) for m in peer.of("COMMAND_LONG") if m.command == mav.MAV_CMD_SET_MESSAGE_INTERVAL}
         assert {mav.MAVLINK_MSG_ID_ATTITUDE, mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
                 mav.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW} <= intervals
-        assert any(m.name == "SURPRISE" for m in peer.of("NAMED_VALUE_FLOAT"))
+        names = {m.name for m in peer.of("NAMED_VALUE_FLOAT")}
+        assert {"SURPRISE", "SURP_THR", "BSR"} <= names, names
+        warnings = [m.text for m in peer.of("STATUSTEXT") if m.severity == mav.MAV_SEVERITY_WARNING]
+        assert "DINO camera: test camera unplugged" in warnings
+        assert peer.wait(lambda: "DINO camera stalled" in [m.text for m in peer.of("STATUSTEXT")
+                                                            if m.severity == mav.MAV_SEVERITY_WARNING])
 
         texts = [m.text for m in peer.of("STATUSTEXT") if m.text.startswith("DINO trigger #")]
         assert [int(t.split("#")[1].split()[0]) for t in texts] == list(range(n))
