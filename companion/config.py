@@ -41,6 +41,8 @@ class ModelsConfig:
     dis_preset: Literal["ultrafast", "fast", "medium"] = "fast"
     flow_width: int = field(default=320, metadata=rng(32, 4096))
     predictor_checkpoint: str = ""
+    predictor_onnx: str = ""
+    predictor_onnx_naive: str = ""
     threads: int = field(default=0, metadata=rng(0, 256))
 
 

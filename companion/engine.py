@@ -10,6 +10,8 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 
@@ -18,6 +20,7 @@ from companion.errors import UserError
 from companion.perception.base import Encoder, MotionEstimator
 from companion.perception.registry import build_encoder, build_motion
 from companion.surprise.extractor import ExtractorParams, StreamingExtractor, Trigger
+from companion.surprise.gru import GRUPredictor
 from companion.surprise.predictor import OnlinePredictor, build_model, load_checkpoint
 from companion.surprise.score import direct_surprise
 from companion.surprise.streaming import make_predictor
@@ -49,20 +52,83 @@ def extractor_params(cfg: Config) -> ExtractorParams:
     return ExtractorParams(e.sigma, e.window_sec, e.alpha, e.tau_min, e.warmup, e.refractory_sec)
 
 
+class Predictor(Protocol):
+    """What the engine needs of a predictor (online GRU or inference-only ONNX)."""
+
+    d_latent: int
+    d_cue: int
+
+    def step(self, z: np.ndarray, cue: np.ndarray | None = None) -> float: ...
+
+
+def build_predictors(cfg: Config, d_latent: int, d_cue: int) -> tuple[Predictor, Predictor]:
+    """(comp, naive) from ``[models]``: ONNX files, a trained checkpoint, or fresh seeded GRUs."""
+    m, p = cfg.models, cfg.predictor
+    comp_model = naive_model = None
+    align = p.cue_align
+    if m.predictor_checkpoint:
+        path = m.predictor_checkpoint
+        models, meta = load_checkpoint(path)
+        missing = {"comp", "naive"} - set(models)
+        if missing:
+            raise UserError(f"predictor checkpoint {path}: lacks model(s) {', '.join(sorted(missing))}")
+        comp_model, naive_model = models["comp"], models["naive"]
+        for name, model in models.items():
+            if model.d_latent != d_latent:
+                raise UserError(
+                    f"predictor checkpoint {path}: model {name!r} expects D={model.d_latent} "
+                    f"latents, the encoder gives D={d_latent}; train it for this encoder"
+                )
+        if comp_model.d_cue != d_cue:
+            raise UserError(
+                f"predictor checkpoint {path}: comp model takes a {comp_model.d_cue}-dim cue, this "
+                f"configuration gives {d_cue} (motion {MOTION_DIMS} + telemetry {d_cue - MOTION_DIMS})"
+            )
+        if meta.get("cue_align", align) != align:
+            log.info("predictor checkpoint %s was trained with cue_align=%s; using it", path,
+                     meta["cue_align"])
+            align = meta["cue_align"]
+    else:
+        log.info("no predictor checkpoint: GRUs start from seed %d (online adaptation only)", p.seed)
+        comp_model = build_model(d_latent, d_cue, p.hidden, p.layers, p.seed)
+        naive_model = build_model(d_latent, 0, p.hidden, p.layers, p.seed)
+
+    def online(model: GRUPredictor) -> OnlinePredictor:
+        return make_predictor(model, p.mode, p.window, p.lr, p.lam, p.adapt, p.update_every, align)
+
+    comp: Predictor = online(comp_model)
+    naive: Predictor = online(naive_model)
+    if m.predictor_onnx or m.predictor_onnx_naive:
+        from companion.surprise.predictor_onnx import OnnxPredictor
+
+        for key in ("predictor_onnx", "predictor_onnx_naive"):
+            path = getattr(m, key)
+            if path and not Path(path).is_file():
+                raise UserError(f"[models].{key} = {path!r}: no such file")
+        if m.predictor_onnx:
+            comp = OnnxPredictor(m.predictor_onnx, d_latent=d_latent, lam=p.lam)
+            if comp.d_cue != d_cue:
+                raise UserError(f"predictor {m.predictor_onnx}: takes a {comp.d_cue}-dim cue, "
+                                f"this configuration gives {d_cue}")
+        if m.predictor_onnx_naive:
+            naive = OnnxPredictor(m.predictor_onnx_naive, d_latent=d_latent, lam=p.lam)
+    return comp, naive
+
+
 class Engine:
     def __init__(
         self,
         encoder: Encoder,
         motion: MotionEstimator,
-        comp: OnlinePredictor,
-        naive: OnlinePredictor,
+        comp: Predictor,
+        naive: Predictor,
         rate_hz: float,
         params: ExtractorParams = ExtractorParams(),
         lam: float = 0.5,
     ) -> None:
-        if comp.model.d_latent != encoder.dim or naive.model.d_latent != encoder.dim:
+        if comp.d_latent != encoder.dim or naive.d_latent != encoder.dim:
             raise UserError(
-                f"predictor latent size ({comp.model.d_latent}/{naive.model.d_latent}) does not "
+                f"predictor latent size ({comp.d_latent}/{naive.d_latent}) does not "
                 f"match encoder {encoder.name!r} dim {encoder.dim}"
             )
         if comp.d_cue < MOTION_DIMS:
@@ -82,33 +148,9 @@ class Engine:
     def from_config(cls, cfg: Config, telemetry_dims: int = 0) -> "Engine":
         encoder = build_encoder(cfg.models)
         motion = build_motion(cfg.models)
-        p = cfg.predictor
-        d_cue = MOTION_DIMS + telemetry_dims
-        if cfg.models.predictor_checkpoint:
-            models, _meta = load_checkpoint(cfg.models.predictor_checkpoint)
-            missing = {"comp", "naive"} - set(models)
-            if missing:
-                raise UserError(
-                    f"predictor checkpoint {cfg.models.predictor_checkpoint}: lacks model(s) "
-                    f"{', '.join(sorted(missing))}"
-                )
-            comp_model, naive_model = models["comp"], models["naive"]
-            if comp_model.d_cue != d_cue:
-                raise UserError(
-                    f"predictor checkpoint {cfg.models.predictor_checkpoint}: comp model takes a "
-                    f"{comp_model.d_cue}-dim cue, this configuration gives {d_cue} "
-                    f"(motion {MOTION_DIMS} + telemetry {telemetry_dims})"
-                )
-        else:
-            log.info("no predictor checkpoint: GRUs start from seed %d (online adaptation only)", p.seed)
-            comp_model = build_model(encoder.dim, d_cue, p.hidden, p.layers, p.seed)
-            naive_model = build_model(encoder.dim, 0, p.hidden, p.layers, p.seed)
-        mk = lambda m: make_predictor(  # noqa: E731
-            m, p.mode, p.window, p.lr, p.lam, p.adapt, p.update_every, p.cue_align)
-        return cls(
-            encoder, motion, mk(comp_model), mk(naive_model), cfg.analysis.rate_hz,
-            extractor_params(cfg), p.lam,
-        )
+        comp, naive = build_predictors(cfg, encoder.dim, MOTION_DIMS + telemetry_dims)
+        return cls(encoder, motion, comp, naive, cfg.analysis.rate_hz, extractor_params(cfg),
+                   cfg.predictor.lam)
 
     def step(self, frame_rgb: np.ndarray, t_s: float, telemetry: np.ndarray | None = None) -> StepResult:
         """Process one analysis frame; ``telemetry`` (scaled rates) is zeros when None."""

@@ -32,6 +32,28 @@ log = logging.getLogger(__name__)
 CHECKPOINT_FORMAT = "dino-explorer-predictor/1"
 
 
+def cue_input(z: np.ndarray, cue: np.ndarray | None, d_latent: int, d_cue: int) -> np.ndarray:
+    """``c_t = [z_t, cue_t]`` as float32, checking sizes; a missing cue is zeros."""
+    z = np.asarray(z, dtype=np.float32).reshape(-1)
+    if z.shape[0] != d_latent:
+        raise ValueError(f"z has {z.shape[0]} dims, predictor expects {d_latent}")
+    if d_cue == 0:
+        return z
+    c = np.zeros(d_cue, np.float32) if cue is None else np.asarray(cue, np.float32)
+    if c.shape != (d_cue,):
+        raise ValueError(f"cue has shape {c.shape}, predictor expects ({d_cue},)")
+    return np.concatenate([z, c])
+
+
+def align_window(w: np.ndarray, cue_t: np.ndarray | None, d_latent: int, cue_align: str) -> np.ndarray:
+    """History rows ``c_{t-n..t-1}``; for ``"current"`` the cue column moves up one row and the
+    last row gets ``cue_t`` (so ``z_i`` is paired with ``cue_{i+1}``). ``w`` is modified in place."""
+    if cue_align == "current" and w.shape[1] > d_latent:
+        assert cue_t is not None
+        w[:, d_latent:] = np.concatenate([w[1:, d_latent:], cue_t[None]], axis=0)
+    return w
+
+
 def build_model(
     d_latent: int, d_cue: int = 0, hidden: int = 256, layers: int = 2, seed: int = 0
 ) -> GRUPredictor:
@@ -74,23 +96,16 @@ class OnlinePredictor:
     def d_cue(self) -> int:
         return self.model.d_cue
 
+    @property
+    def d_latent(self) -> int:
+        return self.model.d_latent
+
     def _input(self, z: np.ndarray, cue: np.ndarray | None) -> np.ndarray:
-        z = np.asarray(z, dtype=np.float32).reshape(-1)
-        if z.shape[0] != self.model.d_latent:
-            raise ValueError(f"z has {z.shape[0]} dims, predictor expects {self.model.d_latent}")
-        if self.model.d_cue == 0:
-            return z
-        c = np.zeros(self.model.d_cue, np.float32) if cue is None else np.asarray(cue, np.float32)
-        if c.shape != (self.model.d_cue,):
-            raise ValueError(f"cue has shape {c.shape}, predictor expects ({self.model.d_cue},)")
-        return np.concatenate([z, c])
+        return cue_input(z, cue, self.model.d_latent, self.model.d_cue)
 
     def predict(self, cue_t: np.ndarray | None = None) -> torch.Tensor:
         """``ẑ_t`` from the current history (requires a non-empty history)."""
-        w = np.stack(self._hist)
-        if self.cue_align == "current" and self.model.d_cue:
-            d = self.model.d_latent
-            w[:, d:] = np.concatenate([w[1:, d:], cue_t[None]], axis=0)
+        w = align_window(np.stack(self._hist), cue_t, self.model.d_latent, self.cue_align)
         window = torch.from_numpy(w)[None]
         assert self._z_prev is not None
         return torch.from_numpy(self._z_prev)[None] + self.model(window)

@@ -17,6 +17,7 @@ import numpy as np
 
 from companion.errors import UserError
 from companion.models.onnx_session import PredictorMeta, Shape, load_model
+from companion.surprise.predictor import align_window, cue_input
 from companion.surprise.score import surprise
 
 
@@ -54,16 +55,12 @@ class OnnxPredictor:
     def d_cue(self) -> int:
         return self.meta.d_cue
 
+    @property
+    def d_latent(self) -> int:
+        return self.meta.d_latent
+
     def _input(self, z: np.ndarray, cue: np.ndarray | None) -> np.ndarray:
-        z = np.asarray(z, dtype=np.float32).reshape(-1)
-        if z.shape[0] != self.meta.d_latent:
-            raise ValueError(f"z has {z.shape[0]} dims, predictor expects {self.meta.d_latent}")
-        if self.meta.d_cue == 0:
-            return z
-        c = np.zeros(self.meta.d_cue, np.float32) if cue is None else np.asarray(cue, np.float32)
-        if c.shape != (self.meta.d_cue,):
-            raise ValueError(f"cue has shape {c.shape}, predictor expects ({self.meta.d_cue},)")
-        return np.concatenate([z, c])
+        return cue_input(z, cue, self.meta.d_latent, self.meta.d_cue)
 
     def step(self, z: np.ndarray, cue: np.ndarray | None = None) -> float:
         c_t = self._input(z, cue)
@@ -71,10 +68,8 @@ class OnnxPredictor:
         score = 0.0
         if self._hist:
             assert self._z_prev is not None
-            window = np.stack(self._hist)[None]
-            if self.cue_align == "current" and self.meta.d_cue:
-                d = self.meta.d_latent
-                window[0, :, d:] = np.concatenate([window[0, 1:, d:], c_t[None, d:]], axis=0)
+            d = self.meta.d_latent
+            window = align_window(np.stack(self._hist), c_t[d:], d, self.cue_align)[None]
             delta = self.model.run({"window": window})["delta"][0]
             self.z_hat = self._z_prev + delta
             score = float(surprise(z_t, self.z_hat, self.lam))
