@@ -28,6 +28,7 @@ from companion.errors import UserError
 log = logging.getLogger(__name__)
 
 SDP_OPTIONS = "protocol_whitelist;file,rtp,udp"
+OPEN_TIMEOUT_S = 5.0  # opening a network stream (RTSP handshake, RTP probing)
 URL_SCHEMES = ("rtsp://", "rtsps://", "udp://", "rtp://", "http://", "https://", "tcp://")
 
 
@@ -126,13 +127,18 @@ class Camera:
         import cv2
 
         src = self.cfg.source
+        # network sources: bounded open/read so a dead stream is a drop (and stop() returns)
+        timeouts = [cv2.CAP_PROP_OPEN_TIMEOUT_MSEC, int(OPEN_TIMEOUT_S * 1000),
+                    cv2.CAP_PROP_READ_TIMEOUT_MSEC, int(max(0.2, self.cfg.stall_timeout_s) * 1000)]
         if self.kind == "device":
             cap = cv2.VideoCapture(int(src) if src.isdigit() else src)
         elif self.kind == "sdp":
             os.environ["OPENCV_FFMPEG_CAPTURE_OPTIONS"] = SDP_OPTIONS
-            cap = cv2.VideoCapture(str(Path(src).expanduser()), cv2.CAP_FFMPEG)
+            cap = cv2.VideoCapture(str(Path(src).expanduser()), cv2.CAP_FFMPEG, timeouts)
+        elif self.kind == "url":
+            cap = cv2.VideoCapture(src, cv2.CAP_FFMPEG, timeouts)
         else:
-            cap = cv2.VideoCapture(str(Path(src).expanduser()) if self.kind == "file" else src, cv2.CAP_FFMPEG)
+            cap = cv2.VideoCapture(str(Path(src).expanduser()), cv2.CAP_FFMPEG)
         if not cap.isOpened():
             cap.release()
             return None

@@ -29,7 +29,7 @@ from typing import Any
 
 from companion.analysis_worker import AnalysisWorker
 from companion.announce import Announcer
-from companion.camera import Camera, FrameSource, classify
+from companion.camera import OPEN_TIMEOUT_S, Camera, FrameSource, classify
 from companion.config import Config
 from companion.engine import Engine
 from companion.errors import UserError
@@ -136,7 +136,7 @@ class Daemon:
             self.sdp_path.parent.mkdir(parents=True, exist_ok=True)
             self.sdp_path.write_text(sdp_text(cfg.uplink.host, cfg.uplink.port), encoding="ascii")
         self.camera = self._source_override or Camera(cfg.camera, self.clock)
-        block = not getattr(self.camera, "realtime", True)
+        block = cfg.analysis.when_behind == "wait" or not getattr(self.camera, "realtime", True)
         self.worker = AnalysisWorker(self.engine, self._telemetry_at, block=block)
         self.worker.start()
         self.camera.start()
@@ -298,7 +298,9 @@ class Daemon:
         t0 = time.monotonic()
         timeout = self.cfg.state.shutdown_timeout_s
         if self.camera is not None:
-            self.camera.stop(min(2.0, timeout))
+            # a network read/open blocks at most stall_timeout_s / OPEN_TIMEOUT_S: wait for it,
+            # so no thread is left inside the capture library when the process exits
+            self.camera.stop(min(max(2.0, OPEN_TIMEOUT_S + 1.0), 0.6 * timeout))
         try:
             if self.worker is not None:
                 self.worker.stop(timeout / 2)  # the step in flight finishes ...

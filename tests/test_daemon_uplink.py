@@ -245,7 +245,7 @@ def test_camera_reads_rtp_stream_from_sdp(tmp_path: Path) -> None:
 
     th = threading.Thread(target=pump, daemon=True)
     th.start()
-    cam = Camera(CameraConfig(source=str(sdp)))
+    cam = Camera(CameraConfig(source=str(sdp), stall_timeout_s=0.5, reconnect_min_s=0.2))
     cam.start()
     got = []
     end = time.monotonic() + 20
@@ -254,11 +254,22 @@ def test_camera_reads_rtp_stream_from_sdp(tmp_path: Path) -> None:
             f = cam.get(0.2)
             if f is not None:
                 got.append(f)
+        stop.set()  # the stream dies: a bounded read turns that into a reported drop
+        th.join(2)
+        drops: list = []
+        end = time.monotonic() + 10
+        while not drops and time.monotonic() < end:
+            cam.get(0.1)
+            drops = [t for k, t in cam.events() if k == "drop"]
+        assert drops, "a dead RTP stream must be reported as a camera drop"
     finally:
-        cam.stop()
+        t0 = time.monotonic()
+        worker = cam._thread
+        cam.stop(timeout_s=12.0)
         stop.set()
         th.join(2)
         sender.close()
+    assert time.monotonic() - t0 < 12.0 and worker is not None and not worker.is_alive()
     cam.check()
     assert len(got) == 10 and got[0].rgb.shape == (64, 96, 3)
     r, g, b = got[-1].rgb[..., 0].mean(), got[-1].rgb[..., 1].mean(), got[-1].rgb[..., 2].mean()
