@@ -62,17 +62,17 @@ def stage_table(r: RowResult) -> str:
     return table([f"stage ({r.name})", "mean ms", "median ms", "p95 ms"], rows)
 
 
-def simple_table(rows: Sequence[RowResult], stage: str, title: str) -> str:
+def simple_table(rows: Sequence[RowResult], stage: str, title: str, uncached: bool = False) -> str:
     out = []
     for r in rows:
         if r.skipped:
-            out.append([r.name, "skipped: " + r.skipped, "-", "-", "-", "-", "-"])
+            out.append([r.name, "skipped: " + r.skipped, "-", "-", "-", "-"] + (["-"] if uncached else []))
             continue
         s = r.stages[stage]
         out.append([r.label, _f(s.mean_ms, 2), _f(s.median_ms, 2), _f(s.p95_ms, 2), _f(r.metrics["fps"]),
-                    _f(r.metrics["peak_rss_mb"], 0), _f(r.metrics.get("uncached_mean_ms"), 2)])
-    return table([title, "mean ms", "median ms", "p95 ms", "per second", "peak RSS MB",
-                  "mean ms, prev grey recomputed"], out)
+                    _f(r.metrics["peak_rss_mb"], 0)] + ([_f(r.metrics.get("uncached_mean_ms"), 2)] if uncached else []))
+    head = [title, "mean ms", "median ms", "p95 ms", "per second", "peak RSS MB"]
+    return table(head + (["mean ms, prev grey recomputed"] if uncached else []), out)
 
 
 def metric_table(rows: Sequence[RowResult], keys: Sequence[str], title: str) -> str:
@@ -102,7 +102,7 @@ def signal_tables(report: SpeedReport) -> list[str]:
 
 
 def target_table(report: SpeedReport) -> str:
-    rows = [[t.target, t.row, f"{_f(t.measured, 2)} {t.unit}".strip(), f"{t.op} {t.threshold:g} {t.unit}".strip(),
+    rows = [[t.target, t.row, f"{_f(t.measured, 2 if t.unit else 4)} {t.unit}".strip(), f"{t.op} {t.threshold:g} {t.unit}".strip(),
              "not measured" if t.passed is None else ("pass" if t.passed else "FAIL")] for t in report.targets]
     return table(["target", "row", "measured", "target", "result"], rows)
 
@@ -114,8 +114,10 @@ def render(report: SpeedReport) -> str:
     for r in by("pipeline"):
         if not r.skipped:
             parts += ["", stage_table(r)]
+    if by("baseline"):
+        parts += ["", metric_table(by("baseline"), ["peak_rss_mb"], "runtime imports, no model")]
     if by("motion"):
-        parts += ["", simple_table(by("motion"), "motion", "flow estimator (alone)")]
+        parts += ["", simple_table(by("motion"), "motion", "flow estimator (alone)", uncached=True)]
     if by("ort"):
         parts += ["", simple_table(by("ort"), "encoder_run", "onnxruntime session options")]
     if by("int8"):

@@ -353,3 +353,16 @@ def run_signal_compare(encoder: str, ctx: RowContext, n_samples: int,
     z, m = cue_sequence(ctx.videos, build_encoder(cfg.models), build_motion(cfg.models), n_samples)
     source = " + ".join(p.name for p in ctx.videos) + " (all frames, 30 Hz, ping-pong)"
     return compare(z, m, 30.0, source, ENCODERS[encoder].label, variants)
+
+
+def run_baseline_rss(ctx: RowContext) -> RowResult:
+    """Peak RSS of a process that only imports the runtime (torch, onnxruntime, OpenCV, PyAV)."""
+    import torch
+
+    import companion.engine  # noqa: F401
+    import companion.mavlink.messages  # noqa: F401
+    import companion.perception.encoders.onnx_dinov3  # noqa: F401
+    import companion.uplink.ring  # noqa: F401
+
+    build = f"torch {torch.__version__}" + (f" (CUDA {torch.version.cuda} build)" if torch.version.cuda else " (CPU build)")
+    return RowResult("baseline", "imports", f"imports only: {build}", metrics={"peak_rss_mb": peak_rss_mb()})

@@ -107,7 +107,7 @@ def _needs_export(encoder: str) -> bool:
 
 def plan(cfg: SpeedConfig) -> list[Task]:
     usable = machine_info().usable_cpus
-    tasks: list[Task] = []
+    tasks: list[Task] = [Task("baseline", rows.run_baseline_rss, ("imports",))]
     for e in cfg.encoders:
         for mode in (("window",) if e in HEAVY else ("window", "stream")):
             tasks.append(Task("pipeline", rows.run_pipeline, (PipelineSpec(e, "dis-fast", mode),), _needs_export(e)))
@@ -141,6 +141,9 @@ def plan(cfg: SpeedConfig) -> list[Task]:
 
 def _call(task: Task, ctx: RowContext, cfg: SpeedConfig) -> Any:
     import torch
+
+    if task.kind == "baseline":
+        return task.func(ctx)
 
     before = torch.get_num_threads()
     if ctx.torch_threads:
