@@ -281,3 +281,61 @@ def test_analysis_worker_blocking_processes_all_and_reraises() -> None:
     with pytest.raises(RuntimeError, match="engine broke"):
         bad.check()
     bad.stop(1.0)
+
+
+# ----------------------------------------------------------------------------- link over serial
+def test_link_over_a_pty_serial_port_finds_the_vehicle() -> None:
+    import pty
+    import time
+
+    from companion.config import MavlinkConfig
+    from companion.mavlink.link import MavLink
+
+    master, slave = pty.openpty()
+    link = MavLink(MavlinkConfig(connection=os.ttyname(slave), baud=57600, heartbeat_hz=10.0))
+    link.start()
+    try:
+        vehicle = mav.MAVLink(None, srcSystem=3, srcComponent=1)
+        hb = mav.MAVLink_heartbeat_message(mav.MAV_TYPE_SUBMARINE, mav.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, 4, 3)
+        end = time.monotonic() + 5
+        while not link.link_up and time.monotonic() < end:
+            os.write(master, hb.pack(vehicle))
+            time.sleep(0.1)
+        assert link.link_up and link.vehicle_sysid == 3 and link.system_id == 3
+        # our heartbeat comes out of the serial port, as system 3 component 192
+        parser = mav.MAVLink(None)
+        parser.robust_parsing = True
+        ours = []
+        end = time.monotonic() + 3
+        while not ours and time.monotonic() < end:
+            for m in parser.parse_buffer(os.read(master, 4096)) or []:
+                if m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 3 and m.get_srcComponent() == 192:
+                    ours.append(m)
+        assert ours and ours[0].type == mav.MAV_TYPE_ONBOARD_CONTROLLER
+    finally:
+        link.stop()
+        os.close(master)
+        os.close(slave)
+
+
+def test_link_with_absent_serial_device_keeps_running() -> None:
+    from companion.config import MavlinkConfig
+    from companion.mavlink.link import MavLink
+
+    link = MavLink(MavlinkConfig(connection="/dev/ttyDOES_NOT_EXIST", link_timeout_s=0.5))
+    link.start()  # warns and retries in the background; never raises
+    try:
+        assert not link.wait_vehicle(0.3) and link.state == "closed"
+        assert link.send(messages.heartbeat()) is False
+    finally:
+        link.stop()
+
+
+def test_bad_connection_strings() -> None:
+    from companion.mavlink.link import check_connection
+
+    for ok in ("/dev/ttyACM0", "udpin:0.0.0.0:14555", "udpout:192.168.2.1:14550", "tcp:127.0.0.1:5760"):
+        assert check_connection(ok) == ok
+    for bad, word in (("udp:1.2.3.4:5", "SCHEME"), ("udpin:host:port", "'port'"), ("tcp:h:0", "out of range")):
+        with pytest.raises(UserError, match=word):
+            check_connection(bad)
