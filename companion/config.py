@@ -59,6 +59,7 @@ class PredictorConfig:
     mode: Literal["window", "stream"] = "window"
     seed: int = field(default=0, metadata=rng(0, 2**31 - 1))
     cue_align: Literal["lagged", "current"] = "lagged"
+    torch_threads: int = field(default=1, metadata=rng(1, 64))
 
 
 @dataclass(frozen=True)

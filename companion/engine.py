@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Protocol
 
 import numpy as np
+import torch
 
 from companion.config import Config
 from companion.errors import UserError
@@ -146,6 +147,9 @@ class Engine:
 
     @classmethod
     def from_config(cls, cfg: Config, telemetry_dims: int = 0) -> "Engine":
+        # The GRU is small: intra-op threads only add synchronisation (measured: 33 ms CPU per
+        # online step on 1 thread vs 720 ms on 2 threads on a loaded 2-core box).
+        torch.set_num_threads(cfg.predictor.torch_threads)
         encoder = build_encoder(cfg.models)
         motion = build_motion(cfg.models)
         comp, naive = build_predictors(cfg, encoder.dim, MOTION_DIMS + telemetry_dims)
