@@ -31,6 +31,7 @@ class EncoderSpec:
     size: int = 224
     int8: bool = False
     max_frames: int = 1000  # cap on timed frames (the large models are slow on a small CPU)
+    max_warmup: int = 1000  # cap on untimed frames
 
     @property
     def label(self) -> str:
@@ -53,7 +54,7 @@ ENCODERS: dict[str, EncoderSpec] = {
     "vits16-224": EncoderSpec("vits16-224", "dinov3", "vits16", 224),
     "vits16-224-int8": EncoderSpec("vits16-224-int8", "dinov3", "vits16", 224, int8=True),
     "vitb16-224": EncoderSpec("vitb16-224", "dinov3", "vitb16", 224, max_frames=40),
-    "vitl16-512": EncoderSpec("vitl16-512", "dinov3", "vitl16", 512, max_frames=6),
+    "vitl16-512": EncoderSpec("vitl16-512", "dinov3", "vitl16", 512, max_frames=4, max_warmup=1),
 }
 MOTIONS: dict[str, MotionSpec] = {
     "dis-ultrafast": MotionSpec("dis-ultrafast", "dis", "ultrafast"),

@@ -150,6 +150,7 @@ def run_pipeline(spec: PipelineSpec, ctx: RowContext) -> RowResult:
     store = ModelStore(ctx.model_dir)
     threads = ctx.threads if spec.ort_threads is None else spec.ort_threads
     n = needed_frames(ctx, enc)
+    ctx = replace(ctx, warmup=min(ctx.warmup, enc.max_warmup))
     frames = [f for _k, _t, f in chain_frames(ctx.videos, n + ctx.warmup)]
     fps_cam = 30.0
     engine = Engine.from_config(_config(ctx, enc, mot, spec.mode, threads, store, fps_cam))

@@ -119,6 +119,9 @@ def plan(cfg: SpeedConfig) -> list[Task]:
         if e in OVERLAP_ENCODERS:
             tasks.append(Task("pipeline", rows.run_pipeline,
                               (PipelineSpec(e, "dis-fast", "stream", overlap=True, torch_threads=1),), _needs_export(e)))
+    if "vits16-224" in cfg.encoders:  # encoder on one core, everything else on the other
+        tasks.append(Task("pipeline", rows.run_pipeline, (PipelineSpec(
+            "vits16-224", "dis-fast", "stream", overlap=True, ort_threads=1, torch_threads=1),), True))
     for mname in cfg.motions:
         tasks.append(Task("motion", rows.run_motion, (mname,), MOTIONS[mname].kind == "raft"))
     if cfg.ort_options and "vits16-224" in cfg.encoders:
