@@ -123,10 +123,10 @@ def _preprocess_stats(encoder, frames: list[np.ndarray]) -> LatencyStats | None:
 
 def _forward_only(engine, zs: list[np.ndarray], cues: list[np.ndarray]) -> list[float]:  # noqa: ANN001
     """Per-step time of the compensated predictor without its online update, same inputs."""
-    from companion.surprise.streaming import make_predictor
+    from companion.surprise.streaming import StreamingPredictor, make_predictor
 
     p = engine.comp
-    twin = make_predictor(p.model, "stream" if type(p).__name__ == "StreamingPredictor" else "window",
+    twin = make_predictor(p.model, "stream" if isinstance(p, StreamingPredictor) else "window",
                           p.window, 0.0, p.lam, False, 1, getattr(p, "cue_align", "lagged"))
     times = []
     for z, c in zip(zs, cues):
@@ -271,22 +271,20 @@ def run_motion(name: str, ctx: RowContext) -> RowResult:
 
 def run_ort_options(encoder: str, threads: int, graph_opt: str, arena: bool, ctx: RowContext) -> RowResult:
     """One onnxruntime session configuration of an encoder file, on real preprocessed frames."""
-    from companion.models.onnx_session import open_session
+    import onnxruntime as ort
+
+    from companion.models.onnx_session import EncoderMeta, parse_meta, session_options
     from companion.perception.encoders.onnx_dinov3 import preprocess
 
     enc = ENCODERS[encoder]
     path = ModelStore(ctx.model_dir).encoder(enc)
-    sess = open_session(path, threads, graph_opt)  # type: ignore[arg-type]
-    if not arena:
-        from companion.models.onnx_session import session_options
-        import onnxruntime as ort
-
-        opts = session_options(threads, graph_opt)  # type: ignore[arg-type]
-        opts.enable_cpu_mem_arena = False
-        sess = ort.InferenceSession(str(path), sess_options=opts, providers=["CPUExecutionProvider"])
+    opts = session_options(threads, graph_opt)  # type: ignore[arg-type]
+    opts.enable_cpu_mem_arena = arena
+    sess = ort.InferenceSession(str(path), sess_options=opts, providers=["CPUExecutionProvider"])
+    meta = parse_meta(sess.get_modelmeta().custom_metadata_map, EncoderMeta, path)
     n = min(ctx.frames, enc.max_frames, 30)
     frames = [f for _k, _t, f in chain_frames(ctx.videos, n + ctx.warmup)]
-    xs = [preprocess(f, (enc.size, enc.size), (0.485, 0.456, 0.406), (0.229, 0.224, 0.225)) for f in frames]
+    xs = [preprocess(f, meta.input_size, meta.mean, meta.std) for f in frames]
     times = []
     for k, x in enumerate(xs):
         t0 = time.perf_counter()
