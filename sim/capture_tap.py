@@ -27,9 +27,13 @@ TIME_BASE = Fraction(1, 1_000_000)
 
 class CaptureTap:
     def __init__(self, inner: FrameSource | None = None, record: Path | None = None,
-                 rebase: bool = True) -> None:
+                 rebase: bool = True, no_skip: bool = False) -> None:
         self.inner: Any = inner  # may be set after construction (before start)
         self.rebase = rebase
+        # the daemon skips analysis frames while its engine is behind a real-time source; with
+        # no_skip the tap reports a non-real-time source, so every analysis frame is analysed
+        # (the video path then waits, and the camera queue must absorb it)
+        self.no_skip = no_skip
         self.record_path = Path(record) if record else None
         self.first_t: float | None = None  # the inner source's time of the first frame
         self.first_index: int | None = None
@@ -42,6 +46,10 @@ class CaptureTap:
         if name == "inner":
             raise AttributeError(name)
         return getattr(self.inner, name)
+
+    @property
+    def realtime(self) -> bool:
+        return False if self.no_skip else bool(getattr(self.inner, "realtime", True))
 
     @property
     def offset(self) -> float:

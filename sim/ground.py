@@ -41,6 +41,7 @@ class GroundConfig:
     jsonl_path: Path | None = None
     clips_dir: Path | None = None
     camera_fps: float = 30.0
+    window_s: float | None = 3.0  # the companion's full-rate half-window (None: count whole clips)
     duration_s: float | None = None  # stop after this long (None: until stopped)
     first_index: int = 0
     max_tries: int = 5
@@ -277,7 +278,12 @@ class GroundStation:
         span = None
         if st.first_t is not None and st.last_t is not None:
             span = (int(round(st.first_t * CLOCK_HZ)), int(round(st.last_t * CLOCK_HZ)))
-        return count_frames(live, clips, self.cfg.camera_fps, span, self.video.untimed)
+        windows = None
+        if self.cfg.window_s is not None:
+            w = self.cfg.window_s
+            windows = [(int(round((t.t_s - w) * CLOCK_HZ)), int(round((t.t_s + w) * CLOCK_HZ)))
+                       for t in st.triggers.values()]
+        return count_frames(live, clips, self.cfg.camera_fps, span, self.video.untimed, windows=windows)
 
     def result(self) -> GroundResult:
         clips = tuple(r.path for r in (self.clips.results if self.clips else []) if r.path)

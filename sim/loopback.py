@@ -28,6 +28,7 @@ from sim.vehicle import Vehicle, VehicleConfig, VehicleStats
 log = logging.getLogger(__name__)
 
 JOIN_S = 20.0
+CATCH_UP_S = 30.0
 HOST = "127.0.0.1"
 
 
@@ -69,7 +70,9 @@ class LoopbackConfig:
     extra_gcs: tuple[tuple[str, int], ...] = ()
     drop_image_indices: tuple[int, ...] = ()
     port_base: int = 40000
-    record_capture: bool = False  # write what the daemon captured to out/captured.mov (lossless)
+    # write what the daemon captured to out/captured.mov (lossless), with the daemon's frame
+    # times starting at 0 and no analysis frame skipped, so a replay of it is the same run
+    record_capture: bool = False
     settle_s: float = 20.0
     progress: bool = True
 
@@ -130,7 +133,7 @@ def run_loopback(cfg: LoopbackConfig, stop: threading.Event | None = None,
         gcs_url=f"udpout:{HOST}:{gcs_port}", companion_url=f"udpout:{HOST}:{comp_port}",
         extra_gcs=cfg.extra_gcs, seed=cfg.seed, minutes=cfg.minutes, scenario=cfg.scenario,
         video=dive["video"], width=cfg.width, height=cfg.height, fps=cfg.fps, video_port=cam_port,
-        sdp_path=cam_sdp, auto_camera=False, linger_s=1.0,
+        sdp_path=cam_sdp, auto_camera=False, linger_s=24 * 3600.0,
         drop_image_indices=cfg.drop_image_indices), world)
     from companion.camera import Camera
     from sim.capture_tap import CaptureTap
@@ -158,7 +161,7 @@ def run_loopback(cfg: LoopbackConfig, stop: threading.Event | None = None,
         vehicle.start()  # writes the camera SDP the daemon's camera opens
         # rebase only when recording: a replay of the recording then starts its analysis slots
         # where the daemon did (the daemon's telemetry cue needs its own clock otherwise)
-        tap = CaptureTap(None, captured, rebase=captured is not None)
+        tap = CaptureTap(None, captured, rebase=captured is not None, no_skip=captured is not None)
         daemon = Daemon(dcfg, frame_source=tap)
         tap.inner = Camera(dcfg.camera, daemon.clock)
         threads["ground"] = threading.Thread(target=guard("ground", lambda: ground.run(stops["ground"])), name="demo-ground")
@@ -174,9 +177,18 @@ def run_loopback(cfg: LoopbackConfig, stop: threading.Event | None = None,
         time.sleep(0.3)
         vehicle.start_camera()
         cam_daemon_t = daemon.clock() - (time.monotonic() - (vehicle.camera_t0 or time.monotonic()))
-        while threads["vehicle"].is_alive() and not stop.is_set():
-            threads["vehicle"].join(0.2)
-        time.sleep(1.5)  # the last frames through the daemon
+        # the vehicle keeps routing until we stop it; the dive is over when its camera is
+        while not vehicle.camera.finished and threads["vehicle"].is_alive() and not stop.is_set():
+            time.sleep(0.1)
+        # let the daemon's analysis reach the end of the dive (its SURPRISE times, daemon clock)
+        last_due = cam_daemon_t - tap.offset + world.duration_s - 0.25
+        deadline = time.monotonic() + CATCH_UP_S
+        while time.monotonic() < deadline and not stop.is_set() and not errors:
+            last = ground.state.last_t
+            if last is not None and last >= last_due:
+                break
+            time.sleep(0.1)
+        time.sleep(0.5)  # the last uplink frames and messages in flight
     finally:
         stops["daemon"].set()
         if "daemon" in threads:

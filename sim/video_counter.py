@@ -49,21 +49,23 @@ def align_offset(live: np.ndarray, clip: np.ndarray, tol: int = 2) -> int | None
     if len(live) == 0 or len(clip) == 0:
         return None
     diffs = (live[None, :] - clip[:, None]).ravel()
-    counts = Counter((diffs // max(1, tol)).tolist())
+    width = 2 * max(1, tol) + 1
+    counts = Counter((diffs // width).tolist())
     best, n = counts.most_common(1)[0]
     if n < 2:
         return None
-    near = diffs[(diffs // max(1, tol)) == best]
-    return int(np.median(near))
+    near = diffs[np.abs(diffs // width - best) <= 1]
+    return int(np.median(near[np.abs(near - np.median(near)) <= width]))
 
 
 @dataclass(frozen=True)
 class FrameCount:
     live: int  # distinct frames over RTP
-    clip_only: int  # clip frames that did not also come live
+    clip_only: int  # clip frames inside a trigger window that did not also come live
     produced: int  # camera frames between the first and the last frame received
     camera_fps: float
     unaligned_clips: int
+    clip_padding: int = 0  # clip frames outside every trigger window (the clip starts at a keyframe)
 
     @property
     def received(self) -> int:
@@ -74,37 +76,57 @@ class FrameCount:
         return None if self.produced <= 0 else 1.0 - self.received / self.produced
 
 
+def _new_times(known: np.ndarray, cand: np.ndarray, tol: int) -> np.ndarray:
+    """The values of ``cand`` with no value of sorted ``known`` within ``tol`` ticks."""
+    if len(known) == 0:
+        return cand
+    pos = np.searchsorted(known, cand)
+    left = np.abs(cand - known[np.clip(pos - 1, 0, len(known) - 1)])
+    right = np.abs(known[np.clip(pos, 0, len(known) - 1)] - cand)
+    return cand[np.minimum(left, right) > tol]
+
+
 def count_frames(
     live_pts: list[int], clips_pts: list[list[int]], camera_fps: float,
-    span: tuple[int, int] | None = None, untimed: int = 0,
+    span: tuple[int, int] | None = None, untimed: int = 0, tol: int = 2,
+    windows: list[tuple[int, int]] | None = None,
 ) -> FrameCount:
     """Union of live and (aligned) clip frames on the live clock; see the module doc.
 
-    ``span`` (ticks, the companion's clock) widens the production interval, e.g. to the first
-    and last analysis frame the companion reported; ``untimed`` live frames came without a
-    time stamp (FFmpeg gives the first RTP frame none) and are counted as received.
+    Frames are told apart by their time stamps (equal within ``tol`` ticks = the same frame), not
+    by camera-rate slots: capture times jitter. ``span`` (ticks, the companion's clock) widens the
+    production interval, e.g. to the first and last analysis frame the companion reported;
+    ``untimed`` live frames came without a time stamp (FFmpeg gives the first RTP frame none)
+    and are counted as received. With ``windows`` (ticks: ``[t* - w, t* + w]`` per trigger),
+    clip frames outside every window are counted apart as ``clip_padding``: a clip is cut at the
+    keyframe before its window, and the policy (and BSR) count only the window's frames.
     """
     period = CLOCK_HZ / camera_fps
     live = np.unique(np.asarray(live_pts, dtype=np.int64))
-    slots = set(np.round(live / period).astype(np.int64).tolist())
-    n_live = len(slots) + untimed
     bounds: list[int] = [int(live[0]), int(live[-1])] if len(live) else []
     if span is not None:
         bounds += [int(span[0]), int(span[1])]
-    extra: set[int] = set()
+    known = live.copy()
+    n_extra = n_pad = 0
     unaligned = 0
     for pts in clips_pts:
-        clip = np.asarray(pts, dtype=np.int64)
-        d = align_offset(live, clip)
+        clip = np.unique(np.asarray(pts, dtype=np.int64))
+        d = align_offset(live, clip, tol)
         if d is None:
             unaligned += 1
             continue
-        for s in np.round((clip + d) / period).astype(np.int64).tolist():
-            if s not in slots:
-                extra.add(s)
+        new = _new_times(known, clip + d, tol)
+        if windows:
+            inside = np.zeros(len(new), dtype=bool)
+            for lo, hi in windows:
+                inside |= (new >= lo - tol) & (new <= hi + tol)
+            n_pad += int((~inside).sum())
+            new = new[inside]
+        n_extra += len(new)
+        known = np.sort(np.concatenate([known, new]))
         bounds += [int(clip[0] + d), int(clip[-1] + d)]
     produced = int(round((max(bounds) - min(bounds)) / period)) + 1 if bounds else 0
-    return FrameCount(n_live, len(extra), produced, camera_fps, unaligned)
+    return FrameCount(len(live) + untimed, n_extra, produced, camera_fps, unaligned, n_pad)
 
 
 class RtpFrameCounter:

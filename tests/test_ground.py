@@ -181,3 +181,15 @@ def test_frame_union_counts_each_frame_once() -> None:
     # an untimed first frame counts as received; a reported span widens the production interval
     fc2 = count_frames(live, [clip], fps, span=(round(9.5 * CLOCK_HZ), round(29.5 * CLOCK_HZ)), untimed=1)
     assert fc2.received == fc.received + 1 and fc2.produced == 20 * 30 + 1
+
+
+def test_frame_union_tells_jittered_frames_apart() -> None:
+    # capture times jitter: two frames 20 ms apart are two frames, not one camera-rate slot
+    fps = 30.0
+    rng = np.random.default_rng(1)
+    t = np.cumsum(rng.uniform(0.015, 0.050, 200))  # 200 frames at ~30 FPS with heavy jitter
+    live = [round(x * CLOCK_HZ) for x in t[100:]]  # the second half came live
+    clip = [round((x - t[60]) * CLOCK_HZ) for x in t[60:140]]  # a clip of frames 60..139
+    fc = count_frames(live, [clip], fps)
+    assert fc.live == 100 and fc.clip_only == 40 and fc.received == 140
+    assert fc.produced == round((t[199] - t[60]) * fps) + 1

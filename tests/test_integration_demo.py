@@ -26,24 +26,33 @@ SCENARIO = """
 calm_s = 12.0
 tail_s = 6.0
 [events]
-rate_per_min = 4.0
-min_gap_s = 6.0
+rate_per_min = 5.0
+min_gap_s = 4.0
+[events.weights]
+habitat = 1.0
+object = 0.3
+animal = 0.3
+plume = 1.0
+light = 1.0
+fish_turn = 0.3
 [maneuvers]
 rate_per_min = 2.0
 """
+SEED = 4  # two events; the untrained GRU (it learns online from zero) triggers in the second
 
 DAEMON = {
-    "predictor": {"hidden": 32, "layers": 1, "window": 16},
+    "predictor": {"hidden": 32, "layers": 1, "window": 16, "lr": 0.01},
     "models": {"flow_width": 160},
     "extractor": {"warmup": 100},
     "mavlink": {"telemetry": False},
+    "camera": {"queue_size": 256},  # analysis does not skip (record_capture): absorb stalls
 }
 
 
 def test_vehicle_daemon_ground_end_to_end(tmp_path: Path) -> None:
     scn = tmp_path / "scenario.toml"
     scn.write_text(SCENARIO)
-    cfg = LoopbackConfig(out_dir=tmp_path / "demo", seed=5, minutes=50 / 60, scenario=scn, width=160,
+    cfg = LoopbackConfig(out_dir=tmp_path / "demo", seed=SEED, minutes=50 / 60, scenario=scn, width=160,
                          height=96, daemon=DAEMON, drop_image_indices=(0,), port_base=47700, record_capture=True,
                          progress=False)
     res = run_loopback(cfg)
