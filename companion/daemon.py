@@ -294,16 +294,17 @@ class Daemon:
                 f"analysed={self.steps} skipped={skipped}")
 
     def shutdown(self) -> None:
+        """Bounded: the joins below take at most 0.8 x shutdown_timeout_s plus writing clips."""
         self.notifier.stopping()
         t0 = time.monotonic()
         timeout = self.cfg.state.shutdown_timeout_s
         if self.camera is not None:
             # a network read/open blocks at most stall_timeout_s / OPEN_TIMEOUT_S: wait for it,
             # so no thread is left inside the capture library when the process exits
-            self.camera.stop(min(max(2.0, OPEN_TIMEOUT_S + 1.0), 0.6 * timeout))
+            self.camera.stop(min(OPEN_TIMEOUT_S + 1.0, 0.4 * timeout))
         try:
             if self.worker is not None:
-                self.worker.stop(timeout / 2)  # the step in flight finishes ...
+                self.worker.stop(0.3 * timeout)  # the step in flight finishes ...
                 self._take_results()  # ... and its triggers are logged and announced
             if self.video is not None:
                 self.video.close()
@@ -315,7 +316,7 @@ class Daemon:
                 self.events.close()
             if self.link is not None:
                 self.send(messages.statustext("DINO companion stopping", messages.mav.MAV_SEVERITY_INFO))
-                self.link.stop(min(2.0, timeout))
+                self.link.stop(min(1.0, 0.1 * timeout))
             if self.server is not None:
                 self.server.stop()
         log.info("stopped in %.2f s", time.monotonic() - t0)

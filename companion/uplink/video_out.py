@@ -36,8 +36,9 @@ class VideoOut:
         self.ucfg, self.ccfg = uplink, clips
         self.clips_dir, self.sdp_path = clips_dir, sdp_path
         self.fps = camera_fps
-        self.policy = UplinkPolicy(uplink.base_fps, uplink.window_s)
-        self.ring = EncodedRing(2 * uplink.window_s + RING_MARGIN_S)
+        span = 2 * uplink.window_s + RING_MARGIN_S
+        self.policy = UplinkPolicy(uplink.base_fps, uplink.window_s, history_s=span)
+        self.ring = EncodedRing(span)
         self.encoder: H264Encoder | None = None
         self.sender: RtpH264Sender | None = None
         self.clips: ClipWriter | None = None
