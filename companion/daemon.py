@@ -47,7 +47,7 @@ from companion.video import RateGate
 
 log = logging.getLogger(__name__)
 
-WATCHDOG_PERIOD_S = 1.0
+WATCHDOG_PERIOD_S = 1.0  # at most; half of $WATCHDOG_USEC when that is shorter
 STUCK_STEP_S = 30.0  # an analysis step running longer than this stops the watchdog pings
 
 
@@ -191,6 +191,7 @@ class Daemon:
         stalled = False
         next_status = next_log = next_wd = 0.0
         fps_mark, fps_frames, self.fps = self.clock(), 0, 0.0
+        wd_period = min(WATCHDOG_PERIOD_S, self.notifier.watchdog_interval_s() or WATCHDOG_PERIOD_S)
         while not self.stop_event.is_set():
             self.camera.check()
             self.worker.check()
@@ -223,7 +224,7 @@ class Daemon:
                 self.process(frame.index, frame.t_s, frame.rgb)
                 fps_frames += 1
                 if now >= next_wd and self.worker.busy_for() < STUCK_STEP_S:  # only while frames flow
-                    next_wd = now + WATCHDOG_PERIOD_S
+                    next_wd = now + wd_period
                     self.notifier.watchdog()
             if now - fps_mark >= 1.0:
                 self.fps, fps_mark, fps_frames = fps_frames / (now - fps_mark), now, 0
