@@ -25,6 +25,11 @@ from sim.mav import check_hostport
 
 log = logging.getLogger(__name__)
 
+# An untrained GRU learning online at the paper's eta = 0.001 spends a 90 s dive on its own
+# learning curve (S_t decays 100x) and triggers on almost nothing; at 0.01 it settles within
+# ~10 s and the triggers follow the events (measured with replay, see docs/sim_vehicle.md).
+DEMO_ONLINE_LR = 0.01
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seconds", type=float, default=90.0, help="dive length (default 90 s)")
@@ -40,6 +45,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="drop the first copy of this CAMERA_IMAGE_CAPTURED in the vehicle's "
                              "router, to watch the ground station recover it")
     parser.add_argument("--no-view", action="store_true", help="no live ground-station view")
+    parser.add_argument("--online-lr", type=float, default=DEMO_ONLINE_LR,
+                        help="online SGD rate of the (untrained) GRU predictors in the daemon "
+                             f"(default {DEMO_ONLINE_LR}; the paper's 0.001 assumes a pre-trained one)")
+    parser.add_argument("--daemon-config", type=Path, default=None,
+                        help="daemon TOML to start from (its camera/MAVLink/uplink/state keys are "
+                             "replaced by the loopback wiring)")
 
 
 def to_dive_time(t_daemon: float, res: LoopbackResult) -> float:
@@ -135,9 +146,22 @@ def main(args: argparse.Namespace) -> int:
 
     if not 10.0 <= args.seconds <= 3600.0:
         raise UserError(f"--seconds {args.seconds} is out of range [10, 3600]")
+    daemon: dict[str, Any] = {}
+    if args.daemon_config is not None:
+        import tomllib
+
+        try:
+            daemon = tomllib.loads(args.daemon_config.read_text(encoding="utf-8"))
+        except OSError as exc:
+            raise UserError(f"--daemon-config {args.daemon_config}: cannot be read ({exc.strerror})") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise UserError(f"--daemon-config {args.daemon_config}: invalid TOML ({exc})") from None
+    if not 0.0 <= args.online_lr <= 1.0:
+        raise UserError(f"--online-lr {args.online_lr} is out of range [0, 1]")
+    daemon.setdefault("predictor", {})["lr"] = args.online_lr
     cfg = LoopbackConfig(
         out_dir=args.out, seed=args.seed, minutes=args.seconds / 60.0, scenario=args.scenario,
-        width=args.width, height=args.height,
+        width=args.width, height=args.height, daemon=daemon,
         extra_gcs=tuple(check_hostport(x, "--extra-gcs") for x in args.extra_gcs),
         drop_image_indices=tuple(args.drop_image_index),
     )
@@ -152,6 +176,9 @@ def main(args: argparse.Namespace) -> int:
     png = plot(res, res.out_dir / "surprise.png")
     summary["plot"] = str(png) if png else None
     (res.out_dir / "demo_result.json").write_text(json.dumps(summary, indent=2, default=str))
+    summary["daemon_online_lr"] = args.online_lr
     print(table(summary))
+    print(f"daemon: weight-free encoder {res.daemon_config.models.encoder!r} + {res.daemon_config.models.motion!r} "
+          f"flow, GRU predictors untrained (online SGD, lr {res.daemon_config.predictor.lr})")
     print(f"files: {res.out_dir}/ (dive/, clips/, ground.jsonl, demo_result.json{', surprise.png' if png else ''})")
     return 0
