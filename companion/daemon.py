@@ -48,6 +48,7 @@ from companion.video import RateGate
 log = logging.getLogger(__name__)
 
 WATCHDOG_PERIOD_S = 1.0  # at most; half of $WATCHDOG_USEC when that is shorter
+SECOND_SIGNAL_MIN_S = 0.5  # a repeat of the first signal within this is the same request
 STUCK_STEP_S = 30.0  # an analysis step running longer than this stops the watchdog pings
 
 
@@ -63,7 +64,7 @@ class Daemon:
         self._wall0 = time.time()
         self._source_override = frame_source
         self.stop_event = threading.Event()
-        self.signals = 0
+        self._first_signal_t: float | None = None
         self.notifier = Notifier()
         self.att = AttitudeBuffer(cfg.mavlink.rate_scale_rad_s)
         self._att_lock = threading.Lock()
@@ -92,13 +93,18 @@ class Daemon:
 
     # ------------------------------------------------------------------ signals
     def handle_signal(self, signum: int, _frame: Any = None) -> None:
-        """First SIGTERM/SIGINT: stop after the step in flight. Second: exit at once."""
-        self.signals += 1
-        if self.signals >= 2:
-            log.error("second signal %d: forcing exit", signum)
-            os._exit(1)
-        log.info("signal %d: shutting down", signum)
-        self.stop_event.set()
+        """First SIGTERM/SIGINT: stop after the step in flight. A second one (at least
+        ``SECOND_SIGNAL_MIN_S`` later; tools like timeout(1) deliver one signal twice): exit now."""
+        now = time.monotonic()
+        if self._first_signal_t is None:
+            self._first_signal_t = now
+            log.info("signal %d: shutting down", signum)
+            self.stop_event.set()
+            return
+        if now - self._first_signal_t < SECOND_SIGNAL_MIN_S:
+            return
+        log.error("second signal %d: forcing exit", signum)
+        os._exit(1)
 
     # ------------------------------------------------------------------ lifecycle
     def run(self, stop: threading.Event | None = None) -> int:

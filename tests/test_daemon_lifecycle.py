@@ -116,6 +116,9 @@ def test_second_signal_forces_exit(tmp_path: Path, monkeypatch: pytest.MonkeyPat
     monkeypatch.setattr("companion.daemon.os._exit", lambda code: exits.append(code))
     d.handle_signal(signal.SIGTERM)
     assert d.stop_event.is_set() and exits == []
+    d.handle_signal(signal.SIGTERM)  # the same request delivered twice (timeout(1) does that)
+    assert exits == []
+    time.sleep(0.55)
     d.handle_signal(signal.SIGINT)
     assert exits == [1]
 
