@@ -113,10 +113,10 @@ def agreement(trig: list[float], ref: list[float], tol_s: float) -> tuple[int, f
 
 def compare(z: np.ndarray, m: np.ndarray, rate_hz: float, source: str, encoder: str,
             variants: tuple[tuple[str, int], ...] = DEFAULT_VARIANTS, tol_s: float = 0.5,
-            params: ExtractorParams = ExtractorParams(), alphas: tuple[float, ...] = (2.5, 1.0)
+            params: ExtractorParams = ExtractorParams(), alphas: tuple[float, ...] = (2.5, 1.0, 0.0)
             ) -> SignalComparison:
     """Every variant against :data:`REFERENCE`; trigger agreement at each extractor ``alpha``
-    (the default 2.5, and a lower one that gives more triggers on short footage)."""
+    (the default 2.5, and lower ones that give more triggers on short footage)."""
     times = np.arange(len(z)) / rate_hz
     runs = {v: run_signal(z, m, *v) for v in dict.fromkeys((REFERENCE, *variants))}
     ref_sig = runs[REFERENCE][0]
