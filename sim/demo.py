@@ -29,6 +29,9 @@ log = logging.getLogger(__name__)
 # learning curve (S_t decays 100x) and triggers on almost nothing; at 0.01 it settles within
 # ~10 s and the triggers follow the events (measured with replay, see docs/sim_vehicle.md).
 DEMO_ONLINE_LR = 0.01
+# The weight-free lite encoder's S_t settles near 0.001 (DINOv3's is larger): the default
+# threshold floor tau_min = 0.005 would hide every event, so the demo lowers the floor.
+DEMO_TAU_MIN = 0.001
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -48,6 +51,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--online-lr", type=float, default=DEMO_ONLINE_LR,
                         help="online SGD rate of the (untrained) GRU predictors in the daemon "
                              f"(default {DEMO_ONLINE_LR}; the paper's 0.001 assumes a pre-trained one)")
+    parser.add_argument("--tau-min", type=float, default=DEMO_TAU_MIN,
+                        help=f"threshold floor of the daemon's extractor (default {DEMO_TAU_MIN} for the lite encoder)")
     parser.add_argument("--daemon-config", type=Path, default=None,
                         help="daemon TOML to start from (its camera/MAVLink/uplink/state keys are "
                              "replaced by the loopback wiring)")
@@ -133,6 +138,10 @@ def plot(res: LoopbackResult, path: Path) -> Path | None:
         return None
     arr = np.asarray(sorted(series))
     signals = {"t_s": arr[:, 0] - res.dive_offset_s, "s_comp": arr[:, 1]}
+    thr = sorted(res.ground.threshold_series)
+    if thr:
+        th = np.asarray(thr)
+        signals["thr_comp"] = np.interp(arr[:, 0], th[:, 0], th[:, 1], left=np.nan, right=np.nan)
     trig = [Trigger(t.index, to_dive_time(t.t_s, res), 0.0, 0.0, 0.0) for t in res.ground.triggers]
     events = [(e["start_s"], e["end_s"], e["category"]) for e in res.annotations["phase1"]]
     mans = [(m["start_s"], m["end_s"], m["kind"]) for m in res.annotations["maneuvers"]]
@@ -158,7 +167,10 @@ def main(args: argparse.Namespace) -> int:
             raise UserError(f"--daemon-config {args.daemon_config}: invalid TOML ({exc})") from None
     if not 0.0 <= args.online_lr <= 1.0:
         raise UserError(f"--online-lr {args.online_lr} is out of range [0, 1]")
+    if args.tau_min < 0:
+        raise UserError(f"--tau-min {args.tau_min} must be >= 0")
     daemon.setdefault("predictor", {})["lr"] = args.online_lr
+    daemon.setdefault("extractor", {})["tau_min"] = args.tau_min
     cfg = LoopbackConfig(
         out_dir=args.out, seed=args.seed, minutes=args.seconds / 60.0, scenario=args.scenario,
         width=args.width, height=args.height, daemon=daemon,
@@ -177,8 +189,10 @@ def main(args: argparse.Namespace) -> int:
     summary["plot"] = str(png) if png else None
     (res.out_dir / "demo_result.json").write_text(json.dumps(summary, indent=2, default=str))
     summary["daemon_online_lr"] = args.online_lr
+    summary["daemon_tau_min"] = args.tau_min
     print(table(summary))
     print(f"daemon: weight-free encoder {res.daemon_config.models.encoder!r} + {res.daemon_config.models.motion!r} "
-          f"flow, GRU predictors untrained (online SGD, lr {res.daemon_config.predictor.lr})")
+          f"flow, GRU predictors untrained (online SGD, lr {res.daemon_config.predictor.lr}), "
+          f"threshold floor tau_min {res.daemon_config.extractor.tau_min}")
     print(f"files: {res.out_dir}/ (dive/, clips/, ground.jsonl, demo_result.json{', surprise.png' if png else ''})")
     return 0

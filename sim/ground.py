@@ -79,6 +79,7 @@ class GroundState:
     surprise: float | None = None
     surprise_series: list[tuple[float, float]] = field(default_factory=list)
     threshold: float | None = None
+    threshold_series: list[tuple[float, float]] = field(default_factory=list)
     daemon_bsr: float | None = None
     triggers: dict[int, Trigger] = field(default_factory=dict)
     statustexts: list[str] = field(default_factory=list)
@@ -103,6 +104,7 @@ class GroundResult:
     messages: int
     surprise_series: tuple[tuple[float, float], ...]
     threshold: float | None
+    threshold_series: tuple[tuple[float, float], ...] = ()
 
 
 class GroundStation:
@@ -220,6 +222,8 @@ class GroundStation:
                 st.last_t = t if st.last_t is None else max(st.last_t, t)
             elif key == "SURP_THR":
                 st.threshold = None if math.isnan(msg.value) else msg.value
+                if st.threshold is not None:
+                    st.threshold_series.append((t, float(msg.value)))
             elif key == "BSR":
                 st.daemon_bsr = msg.value
         elif name == "CAMERA_IMAGE_CAPTURED":
@@ -292,7 +296,7 @@ class GroundStation:
             tuple(self.tracker.missing()), tuple(sorted(self.tracker.lost)),
             tuple(sorted(self.tracker.recovered)), self.tracker.requests_sent, self.frame_count(),
             self.state.daemon_bsr, clips, self.state.messages, tuple(self.state.surprise_series),
-            self.state.threshold,
+            self.state.threshold, tuple(self.state.threshold_series),
         )
 
 
