@@ -81,6 +81,10 @@ class CaptureTap:
     def events(self) -> list[tuple[str, str]]:
         return self.inner.events()
 
+    def end_of_stream(self, timeout_s: float = 5.0) -> None:
+        """Stop the inner camera now: the daemon then finishes its analysis and stops by itself."""
+        self.inner.stop(timeout_s)
+
     def stop(self, timeout_s: float = 2.0) -> None:
         self.inner.stop(timeout_s)
         self.close_recording()

@@ -3,8 +3,9 @@
 Used by ``dino-explorer demo`` and by the end-to-end test. :func:`run_loopback` renders the
 dive to ``out/dive`` first (so the camera keeps real time and the replay can read the same
 MP4), then starts the ground station, the vehicle and the daemon, starts the camera once the
-daemon listens on the camera port, runs the dive, stops the daemon (which writes the pending
-clips), lets the ground station fetch what is missing, and joins everything (bounded).
+daemon listens on the camera port, runs the dive, ends the daemon's camera stream (the daemon
+then finishes its analysis, writes the pending clips and stops), lets the ground station fetch
+what is missing, and joins everything (bounded).
 """
 
 from __future__ import annotations
@@ -180,15 +181,13 @@ def run_loopback(cfg: LoopbackConfig, stop: threading.Event | None = None,
         # the vehicle keeps routing until we stop it; the dive is over when its camera is
         while not vehicle.camera.finished and threads["vehicle"].is_alive() and not stop.is_set():
             time.sleep(0.1)
-        # let the daemon's analysis reach the end of the dive (its SURPRISE times, daemon clock)
-        last_due = cam_daemon_t - tap.offset + world.duration_s - 0.25
+        # end of the dive = end of the camera stream: the daemon finishes its analysis and stops
+        time.sleep(0.5)  # frames in flight
+        tap.end_of_stream()
         deadline = time.monotonic() + CATCH_UP_S
-        while time.monotonic() < deadline and not stop.is_set() and not errors:
-            last = ground.state.last_t
-            if last is not None and last >= last_due:
-                break
-            time.sleep(0.1)
-        time.sleep(0.5)  # the last uplink frames and messages in flight
+        while threads["daemon"].is_alive() and not stop.is_set() and time.monotonic() < deadline:
+            threads["daemon"].join(0.2)
+        time.sleep(0.5)  # its last messages through the router
     finally:
         stops["daemon"].set()
         if "daemon" in threads:
