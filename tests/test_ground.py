@@ -7,7 +7,6 @@ import functools
 import http.server
 import threading
 import time
-from fractions import Fraction
 from pathlib import Path
 
 import av
