@@ -44,6 +44,17 @@ def udp_port_free(port: int) -> bool:
         s.close()
 
 
+def udp_port_bound(port: int) -> bool:
+    """Whether some socket is bound to UDP ``port``: read passively from /proc/net/udp on Linux
+    (a test bind could collide with the daemon's own bind), by a test bind elsewhere."""
+    try:
+        text = Path("/proc/net/udp").read_text(encoding="ascii")
+    except OSError:
+        return not udp_port_free(port)
+    want = f":{port:04X}"
+    return any(line.split()[1].endswith(want) for line in text.splitlines()[1:] if len(line.split()) > 1)
+
+
 def free_udp_ports(n: int, start: int = 40000, pairs: bool = False) -> list[int]:
     """``n`` free loopback UDP ports (even ports with a free successor when ``pairs``: RTP+RTCP)."""
     out: list[int] = []
@@ -171,7 +182,7 @@ def run_loopback(cfg: LoopbackConfig, stop: threading.Event | None = None,
         for t in threads.values():
             t.start()
         deadline = time.monotonic() + 90.0
-        while udp_port_free(cam_port) and not stop.is_set() and not errors:
+        while not udp_port_bound(cam_port) and not stop.is_set() and not errors:
             if time.monotonic() > deadline:
                 raise UserError("the daemon did not open the simulated camera within 90 s")
             time.sleep(0.05)
