@@ -32,6 +32,22 @@ log = logging.getLogger(__name__)
 GCS_SYSID, GCS_COMPID = 255, 190  # MAV_COMP_ID_MISSIONPLANNER
 STATUS_REQUEST_S = 3.0
 LINK_TIMEOUT_S = 3.0
+STREAM_END_GAP_S = 1.0  # analysis samples come at ~10 Hz: a longer gap before the last is a flush
+
+
+def analysis_span(times: list[float], max_gap_s: float = STREAM_END_GAP_S) -> tuple[float, float] | None:
+    """First and last analysis time of the companion's ``SURPRISE`` samples (sorted).
+
+    A last sample more than ``max_gap_s`` after the one before it is dropped: when a stream
+    stops, FFmpeg hands out the frame it still holds only at its read timeout (~2 s later), and
+    the companion stamps it then.
+    """
+    if not times:
+        return None
+    end = len(times)
+    while end > 1 and times[end - 1] - times[end - 2] > max_gap_s:
+        end -= 1
+    return times[0], times[end - 1]
 
 
 @dataclass(frozen=True)
@@ -279,15 +295,15 @@ class GroundStation:
                     except Exception as exc:  # a broken clip is reported, not fatal
                         log.warning("clip %s cannot be decoded (%s)", r.path, exc)
         st = self.state
-        span = None
-        if st.first_t is not None and st.last_t is not None:
-            span = (int(round(st.first_t * CLOCK_HZ)), int(round(st.last_t * CLOCK_HZ)))
+        times = analysis_span(sorted(t for t, _ in st.surprise_series))
+        span = None if times is None else (int(round(times[0] * CLOCK_HZ)), int(round(times[1] * CLOCK_HZ)))
         windows = None
         if self.cfg.window_s is not None:
             w = self.cfg.window_s
             windows = [(int(round((t.t_s - w) * CLOCK_HZ)), int(round((t.t_s + w) * CLOCK_HZ)))
                        for t in st.triggers.values()]
-        return count_frames(live, clips, self.cfg.camera_fps, span, self.video.untimed, windows=windows)
+        return count_frames(live, clips, self.cfg.camera_fps, span, self.video.untimed, windows=windows,
+                            span_only=span is not None)
 
     def result(self) -> GroundResult:
         clips = tuple(r.path for r in (self.clips.results if self.clips else []) if r.path)

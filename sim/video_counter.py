@@ -89,7 +89,7 @@ def _new_times(known: np.ndarray, cand: np.ndarray, tol: int) -> np.ndarray:
 def count_frames(
     live_pts: list[int], clips_pts: list[list[int]], camera_fps: float,
     span: tuple[int, int] | None = None, untimed: int = 0, tol: int = 2,
-    windows: list[tuple[int, int]] | None = None,
+    windows: list[tuple[int, int]] | None = None, span_only: bool = False,
 ) -> FrameCount:
     """Union of live and (aligned) clip frames on the live clock; see the module doc.
 
@@ -100,6 +100,7 @@ def count_frames(
     and are counted as received. With ``windows`` (ticks: ``[t* - w, t* + w]`` per trigger),
     clip frames outside every window are counted apart as ``clip_padding``: a clip is cut at the
     keyframe before its window, and the policy (and BSR) count only the window's frames.
+    With ``span_only`` the production interval is ``span`` alone.
     """
     period = CLOCK_HZ / camera_fps
     live = np.unique(np.asarray(live_pts, dtype=np.int64))
@@ -125,6 +126,8 @@ def count_frames(
         n_extra += len(new)
         known = np.sort(np.concatenate([known, new]))
         bounds += [int(clip[0] + d), int(clip[-1] + d)]
+    if span_only and span is not None:
+        bounds = [int(span[0]), int(span[1])]
     produced = int(round((max(bounds) - min(bounds)) / period)) + 1 if bounds else 0
     return FrameCount(len(live) + untimed, n_extra, produced, camera_fps, unaligned, n_pad)
 

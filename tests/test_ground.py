@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from sim.gaps import IndexTracker
-from sim.ground import GroundConfig, GroundStation
+from sim.ground import GroundConfig, GroundStation, analysis_span
 from sim.mav import connect, drain, mavlink
 from sim.video_counter import CLOCK_HZ, count_frames, decode_pts
 
@@ -192,3 +192,11 @@ def test_frame_union_tells_jittered_frames_apart() -> None:
     fc = count_frames(live, [clip], fps)
     assert fc.live == 100 and fc.clip_only == 40 and fc.received == 140
     assert fc.produced == round((t[199] - t[60]) * fps) + 1
+
+
+def test_analysis_span_drops_a_flushed_last_sample() -> None:
+    t = [0.0, 0.1, 0.2, 0.3]
+    assert analysis_span(t) == (0.0, 0.3)
+    assert analysis_span(t + [2.32]) == (0.0, 0.3)  # released at the decoder's read timeout
+    assert analysis_span(t + [0.9]) == (0.0, 0.9)  # a 0.6 s stall is kept
+    assert analysis_span([]) is None and analysis_span([5.0]) == (5.0, 5.0)
