@@ -91,8 +91,8 @@ def build_predictors(cfg: Config, d_latent: int, d_cue: int) -> tuple[Predictor,
             align = meta["cue_align"]
     else:
         log.info("no predictor checkpoint: GRUs start from seed %d (online adaptation only)", p.seed)
-        comp_model = build_model(d_latent, d_cue, p.hidden, p.layers, p.seed)
-        naive_model = build_model(d_latent, 0, p.hidden, p.layers, p.seed)
+        comp_model = build_model(d_latent, d_cue, p.hidden, p.layers, p.seed, zero_head=True)
+        naive_model = build_model(d_latent, 0, p.hidden, p.layers, p.seed, zero_head=True)
 
     def online(model: GRUPredictor) -> OnlinePredictor:
         return make_predictor(model, p.mode, p.window, p.lr, p.lam, p.adapt, p.update_every, align)

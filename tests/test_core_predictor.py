@@ -165,3 +165,13 @@ def test_checkpoint_errors_name_the_file(tmp_path):
     bad.write_bytes(b"not a checkpoint")
     with pytest.raises(UserError, match="bad.pt"):
         load_checkpoint(bad)
+
+
+def test_zero_head_starts_as_the_no_change_predictor():
+    """The runtime's untrained GRU scores exactly the Direct Δz baseline on its first steps."""
+    p = OnlinePredictor(build_model(4, 2, hidden=8, seed=0, zero_head=True), window=5, adapt=False)
+    zs = np.random.default_rng(3).normal(size=(6, 4)).astype(np.float32)
+    scores = [p.step(z, np.ones(2, np.float32)) for z in zs]
+    assert scores[0] == 0.0
+    for k in range(1, 6):
+        assert scores[k] == pytest.approx(direct_surprise(zs[k], zs[k - 1]), rel=1e-5)

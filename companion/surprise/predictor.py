@@ -55,12 +55,25 @@ def align_window(w: np.ndarray, cue_t: np.ndarray | None, d_latent: int, cue_ali
 
 
 def build_model(
-    d_latent: int, d_cue: int = 0, hidden: int = 256, layers: int = 2, seed: int = 0
+    d_latent: int, d_cue: int = 0, hidden: int = 256, layers: int = 2, seed: int = 0,
+    zero_head: bool = False,
 ) -> GRUPredictor:
-    """A freshly initialised GRU, deterministic for ``seed`` (the global RNG is left untouched)."""
+    """A freshly initialised GRU, deterministic for ``seed`` (the global RNG is left untouched).
+
+    With ``zero_head`` (what the runtime uses when no trained checkpoint is configured) the
+    output head starts at zero, so an untrained predictor predicts "no change"
+    (``ẑ_t = z_{t-1}``, the Direct Δz baseline) and online SGD moves it from there; with
+    PyTorch's default head init it predicted a random ``Δẑ`` whose surprise took ~30 s of
+    adaptation to decay (measured on simulator dives), inflating the threshold after warm-up.
+    """
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
-        return GRUPredictor(d_latent, d_cue, hidden, layers)
+        model = GRUPredictor(d_latent, d_cue, hidden, layers)
+    if zero_head:
+        with torch.no_grad():
+            model.head.weight.zero_()
+            model.head.bias.zero_()
+    return model
 
 
 class OnlinePredictor:

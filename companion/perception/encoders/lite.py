@@ -1,20 +1,27 @@
 """Weight-free default encoder: colour and texture statistics on a spatial grid.
 
 Needs no download and is deterministic. The frame is resized to ``width × height`` (default
-256 × 144, a 16 × 9 grid of 16-pixel cells) and converted to CIE L*a*b* (a perceptual colour
-space). Each cell gets a 24-dim descriptor, every entry scaled by fixed constants to O(0.1–1):
+256 × 144, a 16 × 9 grid of 16-pixel cells), blurred with a Gaussian of σ = 1.5 px and converted
+to CIE L*a*b* (a perceptual colour space). The blur matters: without it the texture features
+followed H.264 artefacts — frame-to-frame surprise on an encoded simulator clip was 3.6× that on
+the same frames before encoding, with spikes at keyframes; with it, 1.4×. Each cell gets a 24-dim descriptor, every entry scaled by fixed constants to O(0.1–1):
 
 ====  ===============================================================
  0-2  mean L*/100, a*/64, b*/64
  3-5  std  L*/25,  a*/16, b*/16
  6-13 gradient-orientation energy, 8 unsigned bins over [0, π), fine scale (Sobel on L*)
-14-21 the same at a coarse scale (L* blurred, σ = 2 px)
+14-21 the same at a coarse scale (L* blurred again, σ = 3 px)
   22  mean |Laplacian of L*| (fine texture energy)
   23  mean |difference of Gaussians| of L* (blob / mid-scale texture energy)
 ====  ===============================================================
 
-Orientation energies are ``sqrt(Σ magnitude / cell area) / 4`` per bin. The patch grid is
-(9, 16, 24) and ``z_t`` its mean, exactly as the DINOv3 path pools patch tokens.
+Orientation energies are ``sqrt(Σ magnitude / cell area) / 4`` per bin. The whole descriptor is
+then multiplied by ``SCALE = 5``: the surprise is not scale-free (``||z − ẑ||²`` grows with the
+square of the feature scale, the paper's ``τ_min = 0.005`` does not), and at scale 1 the
+frame-to-frame Direct Δz score on steady footage (the NOAA clips, simulator dives) was ~0.0003–0.0008,
+far below ``τ_min``, so the floor instead of the adaptive threshold decided every trigger.
+At scale 5 steady footage scores ~0.01–0.02 and the adaptive term governs, as intended.
+The patch grid is (9, 16, 24) and ``z_t`` its mean, exactly as the DINOv3 path pools patch tokens.
 """
 
 from __future__ import annotations
@@ -26,6 +33,8 @@ from companion.perception.base import Encoding
 
 N_BINS = 8
 DIM = 6 + 2 * N_BINS + 2
+SCALE = 5.0
+PRE_BLUR = 1.5  # px at the working size, against sensor noise and codec artefacts
 
 
 def _orientation_energy(l_chan: np.ndarray, cell: int, gh: int, gw: int) -> np.ndarray:
@@ -61,13 +70,14 @@ class LiteEncoder:
         gh, gw = self.grid
         c = self.cell
         small = cv2.resize(frame_rgb, (self.width, self.height), interpolation=cv2.INTER_AREA)
+        small = cv2.GaussianBlur(small, (0, 0), PRE_BLUR)
         lab = cv2.cvtColor(small.astype(np.float32) / 255.0, cv2.COLOR_RGB2Lab)
         mean = _cell_mean(lab, c, gh, gw)
         sq = _cell_mean(lab * lab, c, gh, gw)
         std = np.sqrt(np.maximum(sq - mean * mean, 0.0))
         l_chan = np.ascontiguousarray(lab[..., 0])
         fine = _orientation_energy(l_chan, c, gh, gw)
-        coarse = _orientation_energy(cv2.GaussianBlur(l_chan, (0, 0), 2.0), c, gh, gw)
+        coarse = _orientation_energy(cv2.GaussianBlur(l_chan, (0, 0), 3.0), c, gh, gw)
         lap = np.abs(cv2.Laplacian(l_chan, cv2.CV_32F, ksize=3))
         dog = np.abs(cv2.GaussianBlur(l_chan, (0, 0), 1.0) - cv2.GaussianBlur(l_chan, (0, 0), 4.0))
         tex = np.stack([_cell_mean(lap[..., None], c, gh, gw)[..., 0] / 20.0,
@@ -81,5 +91,5 @@ class LiteEncoder:
                 tex,
             ],
             axis=-1,
-        ).astype(np.float32)
+        ).astype(np.float32) * np.float32(SCALE)
         return Encoding(pooled=patches.mean(axis=(0, 1)), patches=patches)
