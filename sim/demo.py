@@ -25,13 +25,13 @@ from sim.mav import check_hostport
 
 log = logging.getLogger(__name__)
 
-# An untrained GRU learning online at the paper's eta = 0.001 spends a 90 s dive on its own
-# learning curve (S_t decays 100x) and triggers on almost nothing; at 0.01 it settles within
-# ~10 s and the triggers follow the events (measured with replay, see docs/sim_vehicle.md).
-DEMO_ONLINE_LR = 0.01
-# The weight-free lite encoder's S_t settles near 0.001 (DINOv3's is larger): the default
-# threshold floor tau_min = 0.005 would hide every event, so the demo lowers the floor.
-DEMO_TAU_MIN = 0.001
+# The demo runs the paper's online rate and threshold floor. (An earlier version used 0.01 and
+# 0.001 to work around an untrained GRU's random initial prediction and a lite-encoder scale
+# below tau_min; both were fixed in the engine — zero-initialised head, lite SCALE = 5 — and on
+# the default 90 s dive the paper's values then gave peak F1 80 % vs 33 % for 0.01 / 0.001,
+# see docs/sim_vehicle.md.)
+DEMO_ONLINE_LR = 0.001
+DEMO_TAU_MIN = 0.005
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -50,9 +50,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-view", action="store_true", help="no live ground-station view")
     parser.add_argument("--online-lr", type=float, default=DEMO_ONLINE_LR,
                         help="online SGD rate of the (untrained) GRU predictors in the daemon "
-                             f"(default {DEMO_ONLINE_LR}; the paper's 0.001 assumes a pre-trained one)")
+                             f"(default {DEMO_ONLINE_LR}, the paper's)")
     parser.add_argument("--tau-min", type=float, default=DEMO_TAU_MIN,
-                        help=f"threshold floor of the daemon's extractor (default {DEMO_TAU_MIN} for the lite encoder)")
+                        help=f"threshold floor of the daemon's extractor (default {DEMO_TAU_MIN}, the paper's)")
     parser.add_argument("--daemon-config", type=Path, default=None,
                         help="daemon TOML to start from (its camera/MAVLink/uplink/state keys are "
                              "replaced by the loopback wiring)")
