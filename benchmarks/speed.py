@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import multiprocessing
+import os
 import shutil
 import tempfile
 import time
@@ -149,8 +150,8 @@ def _call(task: Task, ctx: RowContext, cfg: SpeedConfig) -> Any:
         return task.func(ctx)
 
     before = torch.get_num_threads()
-    if ctx.torch_threads:
-        torch.set_num_threads(ctx.torch_threads)
+    if ctx.torch_threads or task.kind == "signal":  # the signal check is not a timing: one thread
+        torch.set_num_threads(ctx.torch_threads or 1)
     try:
         if task.kind == "signal":
             variants = DEFAULT_VARIANTS if not cfg.quick else (("window", 1), ("stream", 1), ("window", 5))
@@ -170,7 +171,9 @@ def _skipped(task: Task, reason: str) -> RowResult:
     return RowResult(task.kind, task.title, task.title, skipped=reason)
 
 
-def run(cfg: SpeedConfig, progress: Callable[[str], None] | None = None, command: str = "") -> SpeedReport:
+def run(cfg: SpeedConfig, progress: Callable[[str], None] | None = None, command: str = "",
+        on_partial: Callable[[SpeedReport], None] | None = None) -> SpeedReport:
+    """Run every task of :func:`plan`; ``on_partial`` gets the report so far after each task."""
     started = time.strftime("%Y-%m-%d %H:%M:%S %Z")
     t0 = time.perf_counter()
     machine = machine_info()
@@ -199,13 +202,21 @@ def run(cfg: SpeedConfig, progress: Callable[[str], None] | None = None, command
                 results.append(_skipped(task, f"failed: {exc.__class__.__name__}: {str(exc)[:200]}"))
                 continue
             (signals if isinstance(out, SignalComparison) else results).append(out)
+            if on_partial is not None:
+                on_partial(_report(cfg, machine, results, signals, t0, started, command))
     finally:
         if tmp is not None:
             shutil.rmtree(tmp, ignore_errors=True)
+    return _report(cfg, machine, results, signals, t0, started, command)
+
+
+def _report(cfg: SpeedConfig, machine: MachineInfo, results: list[RowResult], signals: list[SignalComparison],
+            t0: float, started: str, command: str) -> SpeedReport:
     cfg_dict = {k: (str(v) if isinstance(v, Path) else [str(x) for x in v] if k == "videos" else v)
                 for k, v in dataclasses.asdict(cfg).items()}
     notes = ("pipeline rows run every decoded frame as an analysis frame (analysis rate = camera rate), "
              "so e2e FPS is the highest analysis rate the machine sustains; each step runs the compensated "
-             "and the naive GRU (both with their online SGD step) as Engine.step does",)
+             "and the naive GRU (both with their online SGD step) as Engine.step does",
+             f"load average (1 min) at the end: {os.getloadavg()[0]:.2f}")
     return SpeedReport(machine, cfg_dict, tuple(results), tuple(signals), tuple(check_targets(results)),
                        time.perf_counter() - t0, started, command, notes)

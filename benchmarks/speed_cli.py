@@ -66,7 +66,8 @@ def main(args: argparse.Namespace) -> int:
         raise UserError(f"--out {args.out}: folder {args.out.parent} does not exist")
     cfg = quick_config(**over) if args.quick else SpeedConfig(**over)  # type: ignore[arg-type]
     command = "dino-explorer " + " ".join(shlex.quote(a) for a in sys.argv[1:])
-    report = run(cfg, progress=lambda s: print(s, file=sys.stderr, flush=True), command=command)
+    partial = (lambda r: write_json(r, args.out)) if args.out is not None else None
+    report = run(cfg, progress=lambda s: print(s, file=sys.stderr, flush=True), command=command, on_partial=partial)
     print(render(report))
     if args.out is not None:
         write_json(report, args.out)
