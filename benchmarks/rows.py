@@ -32,6 +32,7 @@ class RowContext:
     model_dir: Path
     threads: int = 0
     torch_threads: int = 0  # 0: torch's default (one per core)
+    replay_seconds: float = 30.0
 
 
 @dataclass(frozen=True)
@@ -320,25 +321,56 @@ def run_int8_quality(encoder: str, ctx: RowContext, every: int = 4) -> RowResult
                      notes=(f"every {every}th frame of {', '.join(p.name for p in ctx.videos)}",))
 
 
+def long_dive(videos: tuple[Path, ...], seconds: float, out: Path, fps: float = 30.0) -> Path:
+    """A ``seconds``-long H.264 file of the videos' frames played forwards and backwards, so the
+    replay's fixed costs (start-up, plot) do not dominate a 4-second clip."""
+    from fractions import Fraction
+
+    import av
+
+    from companion.video import iter_frames
+
+    frames = [rgb for p in videos for _i, _t, rgb in iter_frames(p)]
+    n = int(round(seconds * fps))
+    order = list(range(len(frames))) + list(range(len(frames) - 2, 0, -1))
+    h, w = frames[0].shape[:2]
+    with av.open(str(out), "w") as container:
+        stream = container.add_stream("libx264", rate=Fraction(fps).limit_denominator(1001),
+                                      options={"preset": "ultrafast"})
+        stream.width, stream.height, stream.pix_fmt = w, h, "yuv420p"
+        for k in range(n):
+            f = frames[order[k % len(order)]]
+            if f.shape[:2] != (h, w):
+                continue
+            for pkt in stream.encode(av.VideoFrame.from_ndarray(f, format="rgb24")):
+                container.mux(pkt)
+        for pkt in stream.encode(None):
+            container.mux(pkt)
+    return out
+
+
 def run_replay_speed(encoder: str, mode: str, ctx: RowContext, rate_hz: float = 10.0) -> RowResult:
-    """``run_replay`` (the ``replay`` verb's library call) on the first video at ``rate_hz``."""
+    """``run_replay`` (the ``replay`` verb's library call) at ``rate_hz`` on a dive of
+    ``ctx.replay_seconds``."""
     from companion.replay import run_replay
     from companion.video import probe
 
     enc = ENCODERS[encoder]
     store = ModelStore(ctx.model_dir)
     cfg = _config(ctx, enc, MOTIONS["dis-fast"], mode, ctx.threads, store, rate_hz)
-    video = ctx.videos[0]
-    info = probe(video)
     with tempfile.TemporaryDirectory() as tmp:
+        video = long_dive(ctx.videos, ctx.replay_seconds, Path(tmp) / "dive.mp4")
+        info = probe(video)
         t0 = time.perf_counter()
-        res = run_replay(video, Path(tmp), cfg, progress=False)
+        res = run_replay(video, Path(tmp) / "out", cfg, progress=False)
         wall = time.perf_counter() - t0
     duration = info.duration_s or res.n_samples / rate_hz
-    return RowResult("replay", f"replay-{encoder}-{mode}", f"replay {video.name} @ {rate_hz:g} Hz, {enc.label}, GRU {mode}",
+    return RowResult("replay", f"replay-{encoder}-{mode}",
+                     f"replay {duration:.0f} s dive @ {rate_hz:g} Hz, {enc.label}, GRU {mode}",
                      metrics={"realtime_factor": duration / wall, "wall_s": wall, "duration_s": duration,
                               "samples": float(res.n_samples), "peak_rss_mb": peak_rss_mb()},
-                     notes=("wall time includes writing signals.csv, latents.npy, triggers.json and the plot",))
+                     notes=("dive = the clips played forwards and backwards; wall time includes start-up and "
+                            "writing signals.csv, latents.npy, triggers.json and the plot",))
 
 
 def run_signal_compare(encoder: str, ctx: RowContext, n_samples: int,

@@ -51,6 +51,7 @@ class SpeedConfig:
     signal_samples: int = 900  # 0: skip the streaming-vs-window signal comparison
     ort_options: bool = True
     replay: bool = True
+    replay_seconds: float = 30.0
     quick: bool = False
 
     def __post_init__(self) -> None:
@@ -68,7 +69,7 @@ class SpeedConfig:
 def quick_config(**overrides: Any) -> SpeedConfig:
     """A short run: lite encoder and DIS only, a few frames, a short signal comparison."""
     base: dict[str, Any] = dict(frames=12, warmup=2, encoders=("lite",), motions=("dis-fast",),
-                                signal_samples=60, ort_options=False, replay=True, quick=True)
+                                signal_samples=60, ort_options=False, replay=True, replay_seconds=6.0, quick=True)
     base.update(overrides)
     return SpeedConfig(**base)
 
@@ -180,7 +181,7 @@ def run(cfg: SpeedConfig, progress: Callable[[str], None] | None = None, command
     tmp = None if cfg.model_dir is not None else tempfile.mkdtemp(prefix="bench-models-")
     model_dir = Path(cfg.model_dir) if cfg.model_dir is not None else Path(tmp)  # type: ignore[arg-type]
     ctx = RowContext(tuple(Path(v) for v in cfg.videos), cfg.frames, cfg.warmup, model_dir, cfg.threads,
-                     cfg.torch_threads)
+                     cfg.torch_threads, cfg.replay_seconds)
     export_missing = missing_export_prerequisites()
     results: list[RowResult] = []
     signals: list[SignalComparison] = []

@@ -58,14 +58,14 @@ def check_targets(results: Sequence[RowResult]) -> list[TargetCheck]:
     out = _pipeline_checks(default, "default: windowed GRU, sequential", DEFAULT_ROW)
     out += _pipeline_checks(best, "fastest ViT-S/16 fp32 row", best.name if best else "-")
 
-    def alone_median(prefix: str) -> float | None:
-        rs = [r for r in ok if r.kind == "pipeline" and r.name.startswith(prefix + "+") and "-seq" in r.name]
-        return min((r.stages["encoder_alone"].median_ms for r in rs), default=None)
+    def alone_median(enc: str) -> float | None:  # encoder alone in the same kind of row
+        r = next((r for r in ok if r.kind == "pipeline" and r.name == f"{enc}+dis-fast+stream-seq"), None)
+        return r.stages["encoder_alone"].median_ms if r is not None else None
 
     fp32, int8 = alone_median("vits16-224"), alone_median("vits16-224-int8")
     speed = fp32 / int8 if fp32 and int8 else None
-    out.append(_check("INT8 encoder speed-up over fp32 (median, encoder alone)", "vits16-224(-int8) seq rows",
-                      speed, 2.0, ">=", "x"))
+    out.append(_check("INT8 encoder speed-up over fp32 (median, encoder alone)",
+                      "vits16-224(-int8)+dis-fast+stream-seq", speed, 2.0, ">=", "x"))
     q = next((r for r in ok if r.kind == "int8"), None)
     out.append(_check("INT8 pooled cosine vs fp32 on real frames (mean)", q.name if q else "-",
                       q.metrics.get("cosine_mean") if q else None, 0.99, ">=", ""))
