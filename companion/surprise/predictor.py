@@ -18,7 +18,7 @@ from __future__ import annotations
 import logging
 from collections import deque
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 import torch
@@ -116,6 +116,19 @@ class OnlinePredictor:
     def _input(self, z: np.ndarray, cue: np.ndarray | None) -> np.ndarray:
         return cue_input(z, cue, self.model.d_latent, self.model.d_cue)
 
+    def _score_and_adapt(self, z32: np.ndarray, predict: Callable[[], torch.Tensor]) -> float:
+        """``S_t`` of ``z_t`` against ``predict()`` (ẑ_t under θ_t); one SGD step when adapting."""
+        do_update = self.adapt and (self.n % self.update_every == 0)
+        with torch.set_grad_enabled(do_update):
+            z_hat = predict()
+            s = surprise_torch(torch.from_numpy(z32)[None], z_hat, self.lam)[0]
+            if do_update:
+                self.opt.zero_grad(set_to_none=True)
+                s.backward()
+                self.opt.step()
+        self.z_hat = z_hat.detach().numpy()[0]
+        return float(s.detach())
+
     def predict(self, cue_t: np.ndarray | None = None) -> torch.Tensor:
         """``ẑ_t`` from the current history (requires a non-empty history)."""
         w = align_window(np.stack(self._hist), cue_t, self.model.d_latent, self.cue_align)
@@ -129,16 +142,7 @@ class OnlinePredictor:
         z32 = c_t[: self.model.d_latent].copy()
         score = 0.0
         if self._hist:
-            do_update = self.adapt and (self.n % self.update_every == 0)
-            with torch.set_grad_enabled(do_update):
-                z_hat = self.predict(c_t[self.model.d_latent :])
-                s = surprise_torch(torch.from_numpy(z32)[None], z_hat, self.lam)[0]
-                if do_update:
-                    self.opt.zero_grad(set_to_none=True)
-                    s.backward()
-                    self.opt.step()
-            score = float(s.detach())
-            self.z_hat = z_hat.detach().numpy()[0]
+            score = self._score_and_adapt(z32, lambda: self.predict(c_t[self.model.d_latent :]))
         self._hist.append(c_t)
         self._z_prev = z32
         self.n += 1

@@ -63,19 +63,16 @@ class StreamingPredictor(OnlinePredictor):
         score = 0.0
         if self._c_prev is not None:
             assert self._z_prev is not None
-            do_update = self.adapt and (self.n % self.update_every == 0)
-            with torch.set_grad_enabled(do_update):
+            state: list[torch.Tensor] = []
+
+            def predict() -> torch.Tensor:
                 x = torch.from_numpy(self._step_input(c_t))[None, None]
                 delta, h_new = self.model.forward_state(x, self._h)
-                z_hat = torch.from_numpy(self._z_prev)[None] + delta
-                s = surprise_torch(torch.from_numpy(z32)[None], z_hat, self.lam)[0]
-                if do_update:
-                    self.opt.zero_grad(set_to_none=True)
-                    s.backward()
-                    self.opt.step()
-            self._h = h_new.detach()
-            score = float(s.detach())
-            self.z_hat = z_hat.detach().numpy()[0]
+                state.append(h_new)
+                return torch.from_numpy(self._z_prev)[None] + delta
+
+            score = self._score_and_adapt(z32, predict)
+            self._h = state[0].detach()
         self._c_prev = c_t
         self._z_prev = z32
         self.n += 1
