@@ -11,11 +11,11 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from companion.signals import VARIANT_COLUMNS as COLUMNS  # noqa: E402
 from companion.surprise.extractor import Trigger  # noqa: E402
 
 COLOURS = {"comp": "tab:blue", "naive": "tab:red", "direct": "tab:gray"}
 LABELS = {"comp": "compensated", "naive": "naive", "direct": "Direct Δz"}
-COLUMNS = {"comp": "s_comp", "naive": "s_naive", "direct": "s_direct"}
 
 
 def plot_traces(

@@ -20,15 +20,12 @@ from companion.config import Config
 from companion.engine import Engine, extractor_params
 from companion.errors import UserError
 from companion.perception.base import Encoder, MotionEstimator
+from companion.signals import SIGNAL_COLUMNS, VARIANT_COLUMNS
 from companion.surprise.extractor import ExtractorParams, Trigger, extract
 from companion.video import RateGate, VideoInfo, iter_analysis_frames, iter_frames, probe
 
 log = logging.getLogger(__name__)
 
-SIGNAL_COLUMNS = (
-    "t_s", "frame_index", "s_comp", "s_naive", "s_direct", "m_x", "m_y", "smooth_comp", "thr_comp",
-)
-VARIANT_COLUMNS = {"comp": "s_comp", "naive": "s_naive", "direct": "s_direct"}
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,7 @@ import numpy as np
 
 from companion.eval.baselines import Policy
 from companion.eval.inputs import Signals
-from companion.replay import VARIANT_COLUMNS
+from companion.signals import VARIANT_COLUMNS
 from companion.surprise.extractor import ExtractorParams, extract_from_smoothed, smooth
 
 DEFAULT_ALPHAS: tuple[float, ...] = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 3.5, 4.0, 5.0, 6.0)
