@@ -16,6 +16,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
+from companion.errors import UserError
+
 log = logging.getLogger(__name__)
 
 RANDOM_SHA = "random-init-benchmark"
@@ -101,6 +103,13 @@ def random_dinov3(arch: str, image_size: int, seed: int = 0):  # -> models.expor
     return LoadedDino(model, arch, RANDOM_SHA, IMAGENET_MEAN, IMAGENET_STD)
 
 
+def _require_export(missing: Path) -> None:
+    """Files already in the model folder are used as they are; exporting a new one needs the extra."""
+    reason = missing_export_prerequisites()
+    if reason:
+        raise UserError(f"needs exported models ({missing.name} is not in {missing.parent}): {reason}")
+
+
 class ModelStore:
     """Exports (once) and returns the ONNX files the benchmark rows need."""
 
@@ -109,28 +118,31 @@ class ModelStore:
         self.folder.mkdir(parents=True, exist_ok=True)
 
     def encoder(self, spec: EncoderSpec) -> Path:
-        from models.export.dinov3 import export_dinov3
-        from models.export.quantize import quantize_encoder
-
         fp32 = self.folder / f"dinov3-{spec.arch}-{spec.size}.onnx"
         if not fp32.is_file():
+            _require_export(fp32)
+            from models.export.dinov3 import export_dinov3
+
             log.info("exporting random-weight %s@%d to %s", spec.arch, spec.size, fp32)
             export_dinov3(random_dinov3(spec.arch, spec.size), fp32, (spec.size, spec.size))
         if not spec.int8:
             return fp32
         int8 = self.folder / f"dinov3-{spec.arch}-{spec.size}.int8.onnx"
         if not int8.is_file():
+            from models.export.quantize import quantize_encoder
+
             log.info("quantizing %s to INT8 (dynamic)", fp32)
             quantize_encoder(fp32, int8, "dynamic", calib=None, runs=1)
         return int8
 
     def motion(self, spec: MotionSpec) -> Path:
-        from models.export.raft import build_raft, export_raft
-
         h, w = spec.raft_size
         out = self.folder / f"raft-small-{h}x{w}.onnx"
         if not out.is_file():
+            _require_export(out)
             import torch
+
+            from models.export.raft import build_raft, export_raft
 
             log.info("exporting random-weight RAFT-small %dx%d to %s", h, w, out)
             with torch.random.fork_rng(devices=[]):

@@ -23,7 +23,7 @@ from typing import Any, Callable
 
 from benchmarks import rows
 from benchmarks.machine import MachineInfo, machine_info
-from benchmarks.models import ENCODERS, MOTIONS, missing_export_prerequisites
+from benchmarks.models import ENCODERS, MOTIONS
 from benchmarks.rows import PipelineSpec, RowContext, RowResult
 from benchmarks.signal_compare import DEFAULT_VARIANTS, SignalComparison
 from benchmarks.targets import TargetCheck, check_targets
@@ -79,7 +79,6 @@ class Task:
     kind: str
     func: Callable[..., Any]
     args: tuple[Any, ...]
-    needs_export: bool = False
 
     @property
     def title(self) -> str:
@@ -103,44 +102,40 @@ class SpeedReport:
         return dataclasses.asdict(self)
 
 
-def _needs_export(encoder: str) -> bool:
-    return ENCODERS[encoder].kind != "lite"
-
-
 def plan(cfg: SpeedConfig) -> list[Task]:
     usable = machine_info().usable_cpus
     tasks: list[Task] = [Task("baseline", rows.run_baseline_rss, ("imports",))]
     for e in cfg.encoders:
         for mode in (("window",) if e in HEAVY else ("window", "stream")):
-            tasks.append(Task("pipeline", rows.run_pipeline, (PipelineSpec(e, "dis-fast", mode),), _needs_export(e)))
+            tasks.append(Task("pipeline", rows.run_pipeline, (PipelineSpec(e, "dis-fast", mode),)))
     if "vits16-224" in cfg.encoders:  # the GRU on one torch thread, leaving the other core free
         for mode in ("window", "stream"):
             tasks.append(Task("pipeline", rows.run_pipeline,
-                              (PipelineSpec("vits16-224", "dis-fast", mode, torch_threads=1),), True))
+                              (PipelineSpec("vits16-224", "dis-fast", mode, torch_threads=1),)))
     for e in cfg.encoders:
         if e in OVERLAP_ENCODERS:
             tasks.append(Task("pipeline", rows.run_pipeline,
-                              (PipelineSpec(e, "dis-fast", "stream", overlap=True, torch_threads=1),), _needs_export(e)))
+                              (PipelineSpec(e, "dis-fast", "stream", overlap=True, torch_threads=1),)))
     if "vits16-224" in cfg.encoders:  # encoder on one core, everything else on the other
         tasks.append(Task("pipeline", rows.run_pipeline, (PipelineSpec(
-            "vits16-224", "dis-fast", "stream", overlap=True, ort_threads=1, torch_threads=1),), True))
+            "vits16-224", "dis-fast", "stream", overlap=True, ort_threads=1, torch_threads=1),)))
     for mname in cfg.motions:
-        tasks.append(Task("motion", rows.run_motion, (mname,), MOTIONS[mname].kind == "raft"))
+        tasks.append(Task("motion", rows.run_motion, (mname,)))
     if cfg.ort_options and "vits16-224" in cfg.encoders:
         for threads, opt, arena in ((1, "all", True), (usable, "all", True), (usable, "basic", True),
                                     (usable, "disable", True), (usable, "all", False)):
-            tasks.append(Task("ort", rows.run_ort_options, ("vits16-224", threads, opt, arena), True))
+            tasks.append(Task("ort", rows.run_ort_options, ("vits16-224", threads, opt, arena)))
     if "vits16-224-int8" in cfg.encoders:
-        tasks.append(Task("int8", rows.run_int8_quality, ("vits16-224-int8",), True))
+        tasks.append(Task("int8", rows.run_int8_quality, ("vits16-224-int8",)))
     if cfg.replay:
         for e, mode in (("lite", "window"), ("lite", "stream"), ("vits16-224", "window"), ("vits16-224", "stream"),
                         ("vits16-224-int8", "stream")):
             if e in cfg.encoders:
-                tasks.append(Task("replay", rows.run_replay_speed, (e, mode), _needs_export(e)))
+                tasks.append(Task("replay", rows.run_replay_speed, (e, mode)))
     if cfg.signal_samples > 0:
         sig_encoders = ["lite"] + (["vits16-224"] if "vits16-224" in cfg.encoders and not cfg.quick else [])
         for e in sig_encoders:
-            tasks.append(Task("signal", rows.run_signal_compare, (e,), _needs_export(e)))
+            tasks.append(Task("signal", rows.run_signal_compare, (e,)))
     return tasks
 
 
@@ -182,7 +177,6 @@ def run(cfg: SpeedConfig, progress: Callable[[str], None] | None = None, command
     model_dir = Path(cfg.model_dir) if cfg.model_dir is not None else Path(tmp)  # type: ignore[arg-type]
     ctx = RowContext(tuple(Path(v) for v in cfg.videos), cfg.frames, cfg.warmup, model_dir, cfg.threads,
                      cfg.torch_threads, cfg.replay_seconds)
-    export_missing = missing_export_prerequisites()
     results: list[RowResult] = []
     signals: list[SignalComparison] = []
     try:
@@ -190,9 +184,6 @@ def run(cfg: SpeedConfig, progress: Callable[[str], None] | None = None, command
         for k, task in enumerate(tasks, 1):
             if progress is not None:
                 progress(f"[{k}/{len(tasks)}] {task.title}")
-            if task.needs_export and export_missing:
-                results.append(_skipped(task, f"needs exported models: {export_missing}"))
-                continue
             try:
                 out = _run_isolated(task, ctx, cfg) if cfg.isolate else _call(task, ctx, cfg)
             except UserError as exc:
