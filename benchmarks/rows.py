@@ -31,7 +31,7 @@ class RowContext:
     warmup: int
     model_dir: Path
     threads: int = 0
-    torch_threads: int = 0  # 0: torch's default (one per core)
+    torch_threads: int = 0  # 0: [predictor] torch_threads default (1)
     replay_seconds: float = 30.0
 
 
@@ -42,13 +42,13 @@ class PipelineSpec:
     mode: str = "window"
     overlap: bool = False
     ort_threads: int | None = None  # None: the context's --threads
-    torch_threads: int = 0  # 0: torch's default
+    naive: bool = False  # also the naive baseline GRU (replay's configuration); off as in the daemon
 
     @property
     def name(self) -> str:
         tail = "overlap" if self.overlap else "seq"
         extra = "" if self.ort_threads is None else f"-ort{self.ort_threads}"
-        extra += f"-torch{self.torch_threads}" if self.torch_threads else ""
+        extra += "+naive" if self.naive else ""
         return f"{self.encoder}+{self.motion}+{self.mode}-{tail}{extra}"
 
 
@@ -86,14 +86,16 @@ def needed_frames(ctx: RowContext, spec: EncoderSpec) -> int:
 
 
 def _config(ctx: RowContext, enc: EncoderSpec, mot: MotionSpec, mode: str, threads: int,
-            store: ModelStore, rate_hz: float) -> Config:
+            store: ModelStore, rate_hz: float, naive: str = "auto") -> Config:
     models = ModelsConfig(
         encoder="lite" if enc.kind == "lite" else "onnx",
         encoder_path="" if enc.kind == "lite" else str(store.encoder(enc)),
         motion=mot.kind, dis_preset=mot.preset if mot.kind == "dis" else "fast", flow_width=mot.width,
         motion_path=str(store.motion(mot)) if mot.kind == "raft" else "", threads=threads,
     )
-    return Config(analysis=AnalysisConfig(rate_hz=rate_hz), models=models, predictor=PredictorConfig(mode=mode))  # type: ignore[arg-type]
+    predictor = PredictorConfig(mode=mode, naive=naive,  # type: ignore[arg-type]
+                                torch_threads=ctx.torch_threads or PredictorConfig.torch_threads)
+    return Config(analysis=AnalysisConfig(rate_hz=rate_hz), models=models, predictor=predictor)
 
 
 def _encoder_alone(encoder, frames: list[np.ndarray], warmup: int) -> LatencyStats:  # noqa: ANN001
@@ -145,8 +147,6 @@ def run_pipeline(spec: PipelineSpec, ctx: RowContext) -> RowResult:
     from benchmarks.overlap import FrameReader, PrefetchEncoder
     from companion.engine import Engine
 
-    if spec.torch_threads:
-        torch.set_num_threads(spec.torch_threads)
     enc, mot = ENCODERS[spec.encoder], MOTIONS[spec.motion]
     store = ModelStore(ctx.model_dir)
     threads = ctx.threads if spec.ort_threads is None else spec.ort_threads
@@ -154,15 +154,16 @@ def run_pipeline(spec: PipelineSpec, ctx: RowContext) -> RowResult:
     ctx = replace(ctx, warmup=min(ctx.warmup, enc.max_warmup))
     frames = [f for _k, _t, f in chain_frames(ctx.videos, n + ctx.warmup)]
     fps_cam = 30.0
-    engine = Engine.from_config(_config(ctx, enc, mot, spec.mode, threads, store, fps_cam))
+    engine = Engine.from_config(_config(ctx, enc, mot, spec.mode, threads, store, fps_cam,
+                                        "on" if spec.naive else "off"))
     alone = _encoder_alone(engine.encoder, frames[:n], ctx.warmup)
     prep = _preprocess_stats(engine.encoder, frames[:n])
     if spec.overlap:
         engine.encoder = PrefetchEncoder(engine.encoder)
     h, w = frames[0].shape[:2]
     mav, up = MavlinkEncodeStage(), UplinkEncodeStage(w, h, fps_cam)
-    keys = ("decode", "encoder", "motion", "predictor_comp", "predictor_naive", "extractor",
-            "mavlink_encode", "uplink_encode", "step_total", "latency")
+    keys = ("decode", "encoder", "motion", "predictor_comp") + (("predictor_naive",) if spec.naive else ()) + (
+        "extractor", "mavlink_encode", "uplink_encode", "step_total", "latency")
     rec: dict[str, list[float]] = {k: [] for k in keys}
     zs, cues = [], []
     source = chain_frames(ctx.videos, n + ctx.warmup)
@@ -201,7 +202,8 @@ def run_pipeline(spec: PipelineSpec, ctx: RowContext) -> RowResult:
                 rec["encoder"].append(r.timings["encoder"])
                 rec["motion"].append(r.timings["motion"])
                 rec["predictor_comp"].append(r.timings["predictor_comp"])
-                rec["predictor_naive"].append(r.timings["predictor_naive"])
+                if spec.naive:
+                    rec["predictor_naive"].append(r.timings["predictor_naive"])
                 rec["extractor"].append(r.timings["extractor"])
                 rec["mavlink_encode"].append(t2 - t1)
                 rec["uplink_encode"].append(t3 - t2)
@@ -218,6 +220,7 @@ def run_pipeline(spec: PipelineSpec, ctx: RowContext) -> RowResult:
             reader.close()
         if spec.overlap:
             engine.encoder.close()
+        engine.close()
     fwd = _forward_only(engine, zs, cues)
     stages = {k: summarize(v) for k, v in rec.items()}
     if prep is not None:
@@ -231,7 +234,8 @@ def run_pipeline(spec: PipelineSpec, ctx: RowContext) -> RowResult:
     metrics = {"fps": fps, "encoder_alone_fps": enc_fps, "overhead": enc_fps / fps - 1.0,
                "frames": float(n_done), "peak_rss_mb": peak_rss_mb(), "ort_threads": float(threads),
                "torch_threads": float(torch.get_num_threads())}
-    label = f"{enc.label} + {spec.motion} + GRU {spec.mode}" + (" overlapped" if spec.overlap else "")
+    label = (f"{enc.label} + {spec.motion} + GRU {spec.mode}" + (" + naive GRU" if spec.naive else "")
+             + (" overlapped" if spec.overlap else ""))
     notes = ("encoder and decode times are waits on the worker/capture threads",) if spec.overlap else ()
     return RowResult("pipeline", spec.name, label, stages, metrics, notes=notes)
 

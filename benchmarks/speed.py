@@ -105,20 +105,18 @@ class SpeedReport:
 def plan(cfg: SpeedConfig) -> list[Task]:
     usable = machine_info().usable_cpus
     tasks: list[Task] = [Task("baseline", rows.run_baseline_rss, ("imports",))]
-    for e in cfg.encoders:
+    for e in cfg.encoders:  # the daemon's configuration: compensated GRU only (naive "auto" = off)
         for mode in (("window",) if e in HEAVY else ("window", "stream")):
             tasks.append(Task("pipeline", rows.run_pipeline, (PipelineSpec(e, "dis-fast", mode),)))
-    if "vits16-224" in cfg.encoders:  # the GRU on one torch thread, leaving the other core free
-        for mode in ("window", "stream"):
-            tasks.append(Task("pipeline", rows.run_pipeline,
-                              (PipelineSpec("vits16-224", "dis-fast", mode, torch_threads=1),)))
+    if "vits16-224" in cfg.encoders:  # what the naive baseline GRU costs beside it (replay's configuration)
+        tasks.append(Task("pipeline", rows.run_pipeline, (PipelineSpec("vits16-224", "dis-fast", "window", naive=True),)))
     for e in cfg.encoders:
         if e in OVERLAP_ENCODERS:
             tasks.append(Task("pipeline", rows.run_pipeline,
-                              (PipelineSpec(e, "dis-fast", "stream", overlap=True, torch_threads=1),)))
+                              (PipelineSpec(e, "dis-fast", "stream", overlap=True),)))
     if "vits16-224" in cfg.encoders:  # encoder on one core, everything else on the other
         tasks.append(Task("pipeline", rows.run_pipeline, (PipelineSpec(
-            "vits16-224", "dis-fast", "stream", overlap=True, ort_threads=1, torch_threads=1),)))
+            "vits16-224", "dis-fast", "stream", overlap=True, ort_threads=1),)))
     for mname in cfg.motions:
         tasks.append(Task("motion", rows.run_motion, (mname,)))
     if cfg.ort_options and "vits16-224" in cfg.encoders:

@@ -60,6 +60,8 @@ class PredictorConfig:
     seed: int = field(default=0, metadata=rng(0, 2**31 - 1))
     cue_align: Literal["lagged", "current"] = "lagged"
     torch_threads: int = field(default=1, metadata=rng(1, 64))
+    naive: Literal["auto", "on", "off"] = "auto"
+    parallel: bool = True
 
 
 @dataclass(frozen=True)

@@ -133,7 +133,8 @@ class Daemon:
         self.events = EventLog(sdir / cfg.state.event_log)
         log.info("state directory %s; event log continues at #%d", sdir, self.events.next_seq)
         telemetry = cfg.mavlink.enabled and cfg.mavlink.telemetry
-        self.engine = Engine.from_config(cfg, TELEMETRY_DIMS if telemetry else 0)
+        # naive "auto" is off here: the daemon announces the compensated signal only
+        self.engine = Engine.from_config(cfg, TELEMETRY_DIMS if telemetry else 0, naive_default=False)
         log.info("models loaded: encoder %s, motion %s, telemetry cue %s", cfg.models.encoder,
                  cfg.models.motion, "on" if telemetry else "off")
         self.gate = RateGate(cfg.analysis.rate_hz)
@@ -313,6 +314,8 @@ class Daemon:
             if self.worker is not None:
                 self.worker.stop(0.3 * timeout)  # the step in flight finishes ...
                 self._take_results()  # ... and its triggers are logged and announced
+            if self.engine is not None and (self.worker is None or self.worker.idle):
+                self.engine.close()  # the naive predictor's thread, when [predictor] naive = "on"
             if self.video is not None:
                 self.video.close()
                 led = self.video.ledger()

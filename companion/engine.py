@@ -3,12 +3,20 @@
 frame -> encoder (z_t) ; (prev, frame) -> motion (m_t) ; [m_t, telemetry] -> cue
 comp predictor on [z, cue], naive predictor on z, Direct Δz -> S_t each
 S_comp -> streaming extractor -> triggers (confirmed one sample late).
+
+The naive predictor is the paper's uncompensated baseline: replay and the evaluation read it,
+the daemon never publishes it, so ``[predictor] naive = "auto"`` runs it everywhere but in the
+daemon. When it runs, it runs on a second thread while the compensated one runs (``parallel``):
+the two GRUs share nothing, torch releases the GIL in its kernels, and each result is the same
+as when they run one after the other.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
@@ -39,7 +47,7 @@ class StepResult:
     m: np.ndarray
     cue: np.ndarray
     s_comp: float
-    s_naive: float
+    s_naive: float  # NaN when the naive predictor is off
     s_direct: float
     smoothed: float
     threshold: float
@@ -62,18 +70,25 @@ class Predictor(Protocol):
     def step(self, z: np.ndarray, cue: np.ndarray | None = None) -> float: ...
 
 
-def build_predictors(cfg: Config, d_latent: int, d_cue: int) -> tuple[Predictor, Predictor]:
-    """(comp, naive) from ``[models]``: ONNX files, a trained checkpoint, or fresh seeded GRUs."""
+def naive_wanted(cfg: Config, default: bool) -> bool:
+    """``[predictor] naive``: "on" / "off", or the caller's ``default`` for "auto"."""
+    return {"on": True, "off": False}.get(cfg.predictor.naive, default)
+
+
+def build_predictors(cfg: Config, d_latent: int, d_cue: int,
+                     with_naive: bool = True) -> tuple[Predictor, Predictor | None]:
+    """(comp, naive) from ``[models]``: ONNX files, a trained checkpoint, or fresh seeded GRUs;
+    naive is None unless ``with_naive``."""
     m, p = cfg.models, cfg.predictor
     comp_model = naive_model = None
     align = p.cue_align
     if m.predictor_checkpoint:
         path = m.predictor_checkpoint
         models, meta = load_checkpoint(path)
-        missing = {"comp", "naive"} - set(models)
+        missing = ({"comp", "naive"} if with_naive else {"comp"}) - set(models)
         if missing:
             raise UserError(f"predictor checkpoint {path}: lacks model(s) {', '.join(sorted(missing))}")
-        comp_model, naive_model = models["comp"], models["naive"]
+        comp_model, naive_model = models["comp"], models.get("naive")
         for name, model in models.items():
             if model.d_latent != d_latent:
                 raise UserError(
@@ -98,7 +113,7 @@ def build_predictors(cfg: Config, d_latent: int, d_cue: int) -> tuple[Predictor,
         return make_predictor(model, p.mode, p.window, p.lr, p.lam, p.adapt, p.update_every, align)
 
     comp: Predictor = online(comp_model)
-    naive: Predictor = online(naive_model)
+    naive: Predictor | None = online(naive_model) if with_naive and naive_model is not None else None
     if m.predictor_onnx or m.predictor_onnx_naive:
         from companion.surprise.predictor_onnx import OnnxPredictor
 
@@ -111,7 +126,7 @@ def build_predictors(cfg: Config, d_latent: int, d_cue: int) -> tuple[Predictor,
             if comp.d_cue != d_cue:
                 raise UserError(f"predictor {m.predictor_onnx}: takes a {comp.d_cue}-dim cue, "
                                 f"this configuration gives {d_cue}")
-        if m.predictor_onnx_naive:
+        if m.predictor_onnx_naive and with_naive:
             naive = OnnxPredictor(m.predictor_onnx_naive, d_latent=d_latent, lam=p.lam)
     return comp, naive
 
@@ -122,14 +137,15 @@ class Engine:
         encoder: Encoder,
         motion: MotionEstimator,
         comp: Predictor,
-        naive: Predictor,
+        naive: Predictor | None,
         rate_hz: float,
         params: ExtractorParams = ExtractorParams(),
         lam: float = 0.5,
+        parallel: bool = True,
     ) -> None:
-        if comp.d_latent != encoder.dim or naive.d_latent != encoder.dim:
+        if comp.d_latent != encoder.dim or (naive is not None and naive.d_latent != encoder.dim):
             raise UserError(
-                f"predictor latent size ({comp.d_latent}/{naive.d_latent}) does not "
+                f"predictor latent size ({comp.d_latent}/{naive.d_latent if naive else '-'}) does not "
                 f"match encoder {encoder.name!r} dim {encoder.dim}"
             )
         if comp.d_cue < MOTION_DIMS:
@@ -144,17 +160,33 @@ class Engine:
         self._prev_frame: np.ndarray | None = None
         self._prev_z: np.ndarray | None = None
         self.n = 0
+        self._pool = (ThreadPoolExecutor(max_workers=1, thread_name_prefix="naive-predictor")
+                      if parallel and naive is not None else None)
+
+    def close(self) -> None:
+        """Join the naive predictor's thread (idempotent)."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
+
+    def __enter__(self) -> "Engine":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
     @classmethod
-    def from_config(cls, cfg: Config, telemetry_dims: int = 0) -> "Engine":
+    def from_config(cls, cfg: Config, telemetry_dims: int = 0, naive_default: bool = True) -> "Engine":
+        """``naive_default``: whether ``[predictor] naive = "auto"`` runs the naive baseline."""
         # The GRU is small: intra-op threads only add synchronisation (measured: 33 ms CPU per
         # online step on 1 thread vs 720 ms on 2 threads on a loaded 2-core box).
         torch.set_num_threads(cfg.predictor.torch_threads)
         encoder = build_encoder(cfg.models)
         motion = build_motion(cfg.models)
-        comp, naive = build_predictors(cfg, encoder.dim, MOTION_DIMS + telemetry_dims)
+        comp, naive = build_predictors(cfg, encoder.dim, MOTION_DIMS + telemetry_dims,
+                                       naive_wanted(cfg, naive_default))
         return cls(encoder, motion, comp, naive, cfg.analysis.rate_hz, extractor_params(cfg),
-                   cfg.predictor.lam)
+                   cfg.predictor.lam, cfg.predictor.parallel)
 
     def step(self, frame_rgb: np.ndarray, t_s: float, telemetry: np.ndarray | None = None) -> StepResult:
         """Process one analysis frame; ``telemetry`` (scaled rates) is zeros when None."""
@@ -173,15 +205,20 @@ class Engine:
         if self.telemetry_dims and telemetry is not None:
             tel = np.asarray(telemetry, np.float32).reshape(self.telemetry_dims)
         cue = np.concatenate([m, tel])
+        naive_job = None if self._pool is None or self.naive is None else self._pool.submit(self._naive_step, z)
         s_comp = self.comp.step(z, cue)
         t3 = time.perf_counter()
         tm["predictor_comp"] = t3 - t2
-        s_naive = self.naive.step(z, None)
+        s_naive = math.nan
+        if naive_job is not None:
+            s_naive, tm["predictor_naive"] = naive_job.result()
+        elif self.naive is not None:
+            s_naive, tm["predictor_naive"] = self._naive_step(z)
         t4 = time.perf_counter()
-        tm["predictor_naive"] = t4 - t3
+        tm["predictor_naive_wait"] = t4 - t3
         s_direct = 0.0 if self._prev_z is None else direct_surprise(z, self._prev_z, self.lam)
         trig = tuple(self.extractor.push(s_comp, t_s))
-        ntrig = tuple(self.naive_extractor.push(s_naive, t_s))
+        ntrig = tuple(self.naive_extractor.push(s_naive, t_s)) if self.naive is not None else ()
         tm["extractor"] = time.perf_counter() - t4
         res = StepResult(
             self.n, float(t_s), z, m, cue, s_comp, s_naive, s_direct,
@@ -191,3 +228,8 @@ class Engine:
         self._prev_z = z
         self.n += 1
         return res
+
+    def _naive_step(self, z: np.ndarray) -> tuple[float, float]:
+        t = time.perf_counter()
+        assert self.naive is not None
+        return self.naive.step(z, None), time.perf_counter() - t

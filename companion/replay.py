@@ -57,9 +57,12 @@ def extract_features(
 def triggers_by_variant(
     signals: dict[str, np.ndarray], rate_hz: float, params: ExtractorParams
 ) -> dict[str, list[Trigger]]:
+    """Triggers of every variant whose column was computed (``s_naive`` is all NaN when
+    ``[predictor] naive = "off"``)."""
     return {
         v: extract(signals[col], rate_hz, params, times=signals["t_s"])
         for v, col in VARIANT_COLUMNS.items()
+        if col in signals and not np.isnan(signals[col]).all()
     }
 
 
@@ -67,8 +70,13 @@ def run_replay(
     video: Path | str, out_dir: Path | str, config: Config, progress: bool = True
 ) -> ReplayResult:
     video, out_dir = Path(video), Path(out_dir)
-    rate = config.analysis.rate_hz
     engine = Engine.from_config(config)  # model / config errors before any decoding
+    with engine:
+        return _replay(engine, video, out_dir, config, progress)
+
+
+def _replay(engine: Engine, video: Path, out_dir: Path, config: Config, progress: bool) -> ReplayResult:
+    rate = config.analysis.rate_hz
     info = probe(video)
     log.info("replay %s: encoder=%s motion=%s rate=%.2f Hz", video, engine.encoder.name,
              engine.motion.name, rate)
@@ -89,7 +97,8 @@ def run_replay(
         raise UserError(f"video {video}: no frames decoded")
     out_dir.mkdir(parents=True, exist_ok=True)
     arr = np.asarray(rows, dtype=np.float64)
-    signals = {name: arr[:, k] for k, name in enumerate(SIGNAL_COLUMNS)}
+    signals = {name: arr[:, k] for k, name in enumerate(SIGNAL_COLUMNS)
+               if not (name == "s_naive" and engine.naive is None)}
     params = extractor_params(config)
     triggers = triggers_by_variant(signals, rate, params)
     files = {

@@ -129,6 +129,7 @@ def test_file_camera_end_stops_daemon_with_exit_0(tmp_path: Path) -> None:
     d = Daemon(cfg)
     assert d.run() == 0
     assert d.frames == 20 and d.video.ledger().captured == 20
+    assert d.engine is not None and d.engine.naive is None  # [predictor] naive = "auto": off in the daemon
 
 
 @pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="systemd-analyze is not installed")

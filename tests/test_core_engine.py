@@ -1,0 +1,73 @@
+"""Engine wiring of the naive baseline: off in the daemon's "auto", parallel == sequential."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+
+import numpy as np
+import pytest
+
+from companion.config import config_from_dict
+from companion.engine import Engine, naive_wanted
+from companion.replay import run_replay
+
+
+def _frames(n: int = 24, seed: int = 3) -> list[np.ndarray]:
+    """A textured scene panning right, with a cut half-way (different texture)."""
+    rng = np.random.default_rng(seed)
+    a = rng.integers(0, 255, (90, 400, 3), dtype=np.uint8)
+    b = rng.integers(0, 255, (90, 400, 3), dtype=np.uint8)
+    return [np.ascontiguousarray((a if k < n // 2 else b)[:, 4 * k: 4 * k + 160]) for k in range(n)]
+
+
+def _run(predictor: dict, naive_default: bool = True) -> tuple[list[float], list[float], Engine]:
+    cfg = config_from_dict({"predictor": {"hidden": 16, **predictor}, "extractor": {"warmup": 5}}, env={})
+    comp, naive = [], []
+    with Engine.from_config(cfg, naive_default=naive_default) as eng:
+        for k, f in enumerate(_frames()):
+            r = eng.step(f, k / 10.0)
+            comp.append(r.s_comp)
+            naive.append(r.s_naive)
+    return comp, naive, eng
+
+
+@pytest.mark.parametrize("mode", ["window", "stream"])
+def test_parallel_naive_gives_the_sequential_numbers(mode):
+    c_seq, n_seq, _ = _run({"mode": mode, "parallel": False, "naive": "on"})
+    c_par, n_par, eng = _run({"mode": mode, "parallel": True, "naive": "on"})
+    assert c_par == c_seq and n_par == n_seq  # bit-identical: the two GRUs share nothing
+    assert eng._pool is None  # closed by the context manager
+    assert all(math.isfinite(v) for v in n_par) and max(n_par) > 0
+
+
+def test_naive_off_leaves_the_compensated_signal_unchanged():
+    c_on, _, _ = _run({"naive": "on"})
+    c_off, n_off, eng = _run({"naive": "off"})
+    assert eng.naive is None
+    assert c_off == c_on
+    assert all(math.isnan(v) for v in n_off)
+
+
+@pytest.mark.parametrize("value,default,expected", [
+    ("auto", True, True), ("auto", False, False), ("on", False, True), ("off", True, False)])
+def test_naive_auto_follows_the_caller(value, default, expected):
+    assert naive_wanted(config_from_dict({"predictor": {"naive": value}}, env={}), default) is expected
+
+
+def test_naive_rejects_unknown_values():
+    with pytest.raises(Exception, match="naive"):
+        config_from_dict({"predictor": {"naive": "maybe"}}, env={})
+
+
+def test_replay_without_naive_has_no_naive_triggers(scene_change_video, tmp_path):
+    cfg = config_from_dict({"predictor": {"hidden": 16, "naive": "off"}, "extractor": {"warmup": 30}}, env={})
+    res = run_replay(scene_change_video, tmp_path / "o", cfg, progress=False)
+    assert set(res.triggers) == {"comp", "direct"}
+    payload = json.loads((tmp_path / "o" / "triggers.json").read_text())
+    assert set(payload["variants"]) == {"comp", "direct"}
+    with (tmp_path / "o" / "signals.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert all(r["s_naive"] == "nan" for r in rows)
+    assert any(float(r["s_comp"]) > 0 for r in rows)
