@@ -8,6 +8,11 @@ newer one and counted in ``skipped`` — the analysis runs at the rate the hardw
 every trigger still carries the time of its own frame. With ``block=True`` (a file replayed
 as fast as possible) nothing is skipped. Exceptions in the thread are re-raised by
 :meth:`check`; :meth:`stop` lets the step in flight finish and joins the thread.
+
+With ``overlap`` (``[analysis] overlap``) the encoder runs on a thread of its own, one frame
+ahead: frame ``t+1`` is encoded while flow, predictor and extractor of frame ``t`` run, so a
+step costs max(encoder, rest) instead of their sum once frames queue up. The engine's numbers
+are the same either way (the encoder is stateless; flow and predictors keep their order).
 """
 
 from __future__ import annotations
@@ -16,31 +21,40 @@ import logging
 import queue
 import threading
 import time
+from collections import deque
 from typing import Callable
 
 import numpy as np
 
 from companion.engine import Engine, StepResult
+from companion.perception.base import Encoding
 
 log = logging.getLogger(__name__)
 
 Telemetry = Callable[[float], "np.ndarray | None"]
+Encoded = tuple[float, np.ndarray, "Encoding | None", float]  # t_s, frame, encoding, encode seconds
 
 
 class AnalysisWorker:
-    def __init__(self, engine: Engine, telemetry: Telemetry, block: bool) -> None:
+    def __init__(self, engine: Engine, telemetry: Telemetry, block: bool, overlap: bool = False) -> None:
         self.engine = engine
         self.telemetry = telemetry
         self.block = block
+        self.overlap = overlap
         self._in: queue.Queue[tuple[float, np.ndarray] | None] = queue.Queue(maxsize=1)
+        self._mid: queue.Queue[Encoded | None] = queue.Queue(maxsize=1)  # encoder -> analysis
         self._out: queue.Queue[StepResult] = queue.Queue()
         self._error: BaseException | None = None
-        self._busy_since: float | None = None
+        self._started: deque[float] = deque()  # monotonic start of each frame in flight, oldest first
         self.skipped = 0
         self.steps = 0
         self._thread = threading.Thread(target=self._run, name="analysis", daemon=True)
+        self._encoder = (threading.Thread(target=self._encode_loop, name="encoder", daemon=True)
+                         if overlap else None)
 
     def start(self) -> None:
+        if self._encoder is not None:
+            self._encoder.start()
         self._thread.start()
 
     def submit(self, t_s: float, rgb: np.ndarray) -> None:
@@ -73,12 +87,14 @@ class AnalysisWorker:
     @property
     def idle(self) -> bool:
         """Nothing waiting, nothing running, every result taken."""
-        return self._in.empty() and self._busy_since is None and self._out.empty()
+        return self._in.empty() and not self._started and self._out.empty()
 
     def busy_for(self) -> float:
-        """Seconds the current step has been running (0 when idle)."""
-        since = self._busy_since
-        return 0.0 if since is None else time.monotonic() - since
+        """Seconds the oldest frame in flight has been in the engine (0 when idle)."""
+        try:
+            return time.monotonic() - self._started[0]
+        except IndexError:
+            return 0.0
 
     def check(self) -> None:
         if self._error is not None:
@@ -88,39 +104,83 @@ class AnalysisWorker:
     def drain(self, timeout_s: float) -> None:
         """Wait until the submitted frames are processed (bounded)."""
         end = time.monotonic() + timeout_s
-        while (not self._in.empty() or self._busy_since is not None) and time.monotonic() < end:
+        while (not self._in.empty() or self._started) and time.monotonic() < end:
             if not self._thread.is_alive():
                 return
             time.sleep(0.01)
 
     def stop(self, timeout_s: float) -> None:
-        """Finish the step in flight (dropping frames not started), then join."""
+        """Finish the step(s) in flight (dropping frames not started), then join."""
+        end = time.monotonic() + timeout_s
         try:
             while True:
                 self._in.get_nowait()
         except queue.Empty:
             pass
-        if self._thread.is_alive():
+        if self._thread.is_alive() or (self._encoder is not None and self._encoder.is_alive()):
             try:
                 self._in.put(None, timeout=timeout_s)
             except queue.Full:
                 pass
-            self._thread.join(timeout_s)
-            if self._thread.is_alive():
+            for th in (self._encoder, self._thread):
+                if th is not None:
+                    th.join(max(0.0, end - time.monotonic()))
+            if self._thread.is_alive() or (self._encoder is not None and self._encoder.is_alive()):
                 log.warning("analysis step still running after %.1f s", timeout_s)
 
-    def _run(self) -> None:
+    def _take(self) -> Encoded | None:
+        """The next frame for the analysis thread (encoded already when overlapping)."""
+        if self._encoder is not None:
+            return self._mid.get()
+        item = self._in.get()
+        if item is None:
+            return None
+        self._started.append(time.monotonic())
+        return item[0], item[1], None, 0.0
+
+    def _put_mid(self, item: Encoded | None) -> bool:
+        while self._thread.is_alive():
+            try:
+                self._mid.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def _encode_loop(self) -> None:
+        mine = False  # the newest entry of _started is the frame being encoded here
         try:
             while True:
                 item = self._in.get()
                 if item is None:
-                    return
+                    break
                 t_s, rgb = item
-                self._busy_since = time.monotonic()
-                res = self.engine.step(rgb, t_s, self.telemetry(t_s))
-                self.steps += 1
-                self._out.put(res)
-                self._busy_since = None
+                self._started.append(time.monotonic())
+                mine = True
+                t0 = time.perf_counter()
+                enc = self.engine.encoder.encode(rgb)
+                mine = False  # handed over: the analysis thread pops it
+                if not self._put_mid((t_s, rgb, enc, time.perf_counter() - t0)):
+                    return
         except BaseException as exc:
             self._error = exc
-            self._busy_since = None
+            if mine:
+                self._started.pop()
+        self._put_mid(None)
+
+    def _run(self) -> None:
+        try:
+            while True:
+                item = self._take()
+                if item is None:
+                    return
+                t_s, rgb, enc, enc_s = item
+                tel = self.telemetry(t_s)
+                res = (self.engine.step(rgb, t_s, tel) if enc is None
+                       else self.engine.step(rgb, t_s, tel, encoded=(enc, enc_s)))
+                self.steps += 1
+                self._out.put(res)
+                self._started.popleft()
+        except BaseException as exc:
+            self._error = exc
+            self._started.clear()

@@ -144,7 +144,7 @@ class Daemon:
             self.sdp_path.write_text(sdp_text(cfg.uplink.host, cfg.uplink.port), encoding="ascii")
         self.camera = self._source_override or Camera(cfg.camera, self.clock)
         block = cfg.analysis.when_behind == "wait" or not getattr(self.camera, "realtime", True)
-        self.worker = AnalysisWorker(self.engine, self._telemetry_at, block=block)
+        self.worker = AnalysisWorker(self.engine, self._telemetry_at, block=block, overlap=cfg.analysis.overlap)
         self.worker.start()
         self.camera.start()
         if cfg.mavlink.enabled:

@@ -26,7 +26,7 @@ import torch
 
 from companion.config import Config
 from companion.errors import UserError
-from companion.perception.base import Encoder, MotionEstimator
+from companion.perception.base import Encoder, Encoding, MotionEstimator
 from companion.perception.registry import build_encoder, build_motion
 from companion.surprise.extractor import ExtractorParams, StreamingExtractor, Trigger
 from companion.surprise.gru import GRUPredictor
@@ -188,13 +188,19 @@ class Engine:
         return cls(encoder, motion, comp, naive, cfg.analysis.rate_hz, extractor_params(cfg),
                    cfg.predictor.lam, cfg.predictor.parallel)
 
-    def step(self, frame_rgb: np.ndarray, t_s: float, telemetry: np.ndarray | None = None) -> StepResult:
-        """Process one analysis frame; ``telemetry`` (scaled rates) is zeros when None."""
+    def step(self, frame_rgb: np.ndarray, t_s: float, telemetry: np.ndarray | None = None,
+             encoded: tuple[Encoding, float] | None = None) -> StepResult:
+        """Process one analysis frame; ``telemetry`` (scaled rates) is zeros when None.
+        ``encoded``: this frame's encoding and its seconds, computed ahead on another thread."""
         tm: dict[str, float] = {}
         t0 = time.perf_counter()
-        z = self.encoder.encode(frame_rgb).pooled.astype(np.float32)
+        if encoded is None:
+            z = self.encoder.encode(frame_rgb).pooled.astype(np.float32)
+            tm["encoder"] = time.perf_counter() - t0
+        else:
+            z = encoded[0].pooled.astype(np.float32)
+            tm["encoder"] = encoded[1]
         t1 = time.perf_counter()
-        tm["encoder"] = t1 - t0
         if self._prev_frame is None:
             m = np.zeros(MOTION_DIMS, np.float32)
         else:

@@ -234,24 +234,35 @@ def test_camera_source_errors(tmp_path: Path) -> None:
 
 # ----------------------------------------------------------------------------- analysis worker
 class SlowEngine:
-    def __init__(self, delay: float, fail_at: int | None = None) -> None:
-        self.delay, self.fail_at, self.seen = delay, fail_at, []
+    """Engine double: ``delay`` s per step; the encoder (used when overlapping) can fail too."""
 
-    def step(self, rgb, t_s, telemetry=None):
+    def __init__(self, delay: float, fail_at: int | None = None, encoder_fails_at: int | None = None) -> None:
+        self.delay, self.fail_at, self.seen, self.encoded = delay, fail_at, [], []
+
+        def encode(rgb):
+            if encoder_fails_at is not None and len(self.encoded) == encoder_fails_at:
+                raise RuntimeError("encoder broke")
+            self.encoded.append(rgb)
+            return SimpleNamespace(pooled=rgb.reshape(-1)[:1])
+
+        self.encoder = SimpleNamespace(encode=encode)
+
+    def step(self, rgb, t_s, telemetry=None, encoded=None):
         import time
 
         if self.fail_at is not None and len(self.seen) == self.fail_at:
             raise RuntimeError("engine broke")
         time.sleep(self.delay)
         self.seen.append(t_s)
-        return SimpleNamespace(t_s=t_s, telemetry=telemetry)
+        return SimpleNamespace(t_s=t_s, telemetry=telemetry, encoded=encoded)
 
 
-def test_analysis_worker_keeps_newest_frame_when_behind() -> None:
+@pytest.mark.parametrize("overlap", [False, True])
+def test_analysis_worker_keeps_newest_frame_when_behind(overlap: bool) -> None:
     from companion.analysis_worker import AnalysisWorker
 
     eng = SlowEngine(0.05)
-    w = AnalysisWorker(eng, lambda t: np.array([t]), block=False)
+    w = AnalysisWorker(eng, lambda t: np.array([t]), block=False, overlap=overlap)
     w.start()
     for i in range(20):
         w.submit(i * 0.01, np.zeros((2, 2, 3), np.uint8))
@@ -261,26 +272,57 @@ def test_analysis_worker_keeps_newest_frame_when_behind() -> None:
     assert w.skipped > 0 and len(res) + w.skipped == 20
     assert eng.seen[-1] == pytest.approx(0.19)  # the newest frame is never the one dropped
     assert eng.seen == sorted(eng.seen) and res[0].telemetry[0] == res[0].t_s
+    assert all((r.encoded is not None) == overlap for r in res)  # encoded ahead only when overlapping
 
 
-def test_analysis_worker_blocking_processes_all_and_reraises() -> None:
+@pytest.mark.parametrize("overlap", [False, True])
+def test_analysis_worker_blocking_processes_all_and_reraises(overlap: bool) -> None:
     from companion.analysis_worker import AnalysisWorker
 
-    w = AnalysisWorker(SlowEngine(0.001), lambda t: None, block=True)
+    w = AnalysisWorker(SlowEngine(0.001), lambda t: None, block=True, overlap=overlap)
     w.start()
     for i in range(30):
         w.submit(i * 0.1, np.zeros((2, 2, 3), np.uint8))
     w.drain(5.0)
     assert [r.t_s for r in w.results()] == pytest.approx([i * 0.1 for i in range(30)]) and w.skipped == 0
+    assert w.idle
     w.stop(2.0)
-    bad = AnalysisWorker(SlowEngine(0.0, fail_at=2), lambda t: None, block=True)
-    bad.start()
-    for i in range(4):
-        bad.submit(float(i), np.zeros((2, 2, 3), np.uint8))
-    bad.drain(2.0)
-    with pytest.raises(RuntimeError, match="engine broke"):
-        bad.check()
-    bad.stop(1.0)
+    failing = [SlowEngine(0.0, fail_at=2)] + ([SlowEngine(0.0, encoder_fails_at=2)] if overlap else [])
+    for eng in failing:
+        bad = AnalysisWorker(eng, lambda t: None, block=True, overlap=overlap)
+        bad.start()
+        for i in range(4):
+            bad.submit(float(i), np.zeros((2, 2, 3), np.uint8))
+        bad.drain(2.0)
+        with pytest.raises(RuntimeError, match="broke"):
+            bad.check()
+        bad.stop(1.0)
+        assert not bad._thread.is_alive() and (bad._encoder is None or not bad._encoder.is_alive())
+
+
+def test_analysis_worker_overlap_gives_the_sequential_numbers() -> None:
+    """The real engine: encoder one frame ahead on its own thread == everything in one thread."""
+    from companion.analysis_worker import AnalysisWorker
+    from companion.config import config_from_dict
+    from companion.engine import Engine
+
+    rng = np.random.default_rng(5)
+    scene = rng.integers(0, 255, (90, 300, 3), dtype=np.uint8)
+    frames = [np.ascontiguousarray(scene[:, 5 * k: 5 * k + 160]) for k in range(25)]
+    out = {}
+    for overlap in (False, True):
+        cfg = config_from_dict({"predictor": {"hidden": 16}, "extractor": {"warmup": 5}}, env={})
+        with Engine.from_config(cfg, naive_default=False) as eng:
+            w = AnalysisWorker(eng, lambda t: None, block=True, overlap=overlap)
+            w.start()
+            for k, f in enumerate(frames):
+                w.submit(k / 10.0, f)
+            w.drain(30.0)
+            res = w.results()
+            w.stop(5.0)
+        w.check()
+        out[overlap] = [(r.t_s, r.s_comp, r.z.tobytes(), tuple(r.m)) for r in res]
+    assert len(out[True]) == len(frames) and out[True] == out[False]
 
 
 # ----------------------------------------------------------------------------- link over serial
