@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
-from benchmarks import rows
+from benchmarks import pipeline, rows
 from benchmarks.machine import MachineInfo, machine_info
 from benchmarks.models import ENCODERS, MOTIONS
 from benchmarks.rows import PipelineSpec, RowContext, RowResult
@@ -107,15 +107,15 @@ def plan(cfg: SpeedConfig) -> list[Task]:
     tasks: list[Task] = [Task("baseline", rows.run_baseline_rss, ("imports",))]
     for e in cfg.encoders:  # the daemon's configuration: compensated GRU only (naive "auto" = off)
         for mode in (("window",) if e in HEAVY else ("window", "stream")):
-            tasks.append(Task("pipeline", rows.run_pipeline, (PipelineSpec(e, "dis-fast", mode),)))
+            tasks.append(Task("pipeline", pipeline.run_pipeline, (PipelineSpec(e, "dis-fast", mode),)))
     if "vits16-224" in cfg.encoders:  # what the naive baseline GRU costs beside it (replay's configuration)
-        tasks.append(Task("pipeline", rows.run_pipeline, (PipelineSpec("vits16-224", "dis-fast", "window", naive=True),)))
+        tasks.append(Task("pipeline", pipeline.run_pipeline, (PipelineSpec("vits16-224", "dis-fast", "window", naive=True),)))
     for e in cfg.encoders:
         if e in OVERLAP_ENCODERS:
-            tasks.append(Task("pipeline", rows.run_pipeline,
+            tasks.append(Task("pipeline", pipeline.run_pipeline,
                               (PipelineSpec(e, "dis-fast", "stream", overlap=True),)))
     if "vits16-224" in cfg.encoders:  # encoder on one core, everything else on the other
-        tasks.append(Task("pipeline", rows.run_pipeline, (PipelineSpec(
+        tasks.append(Task("pipeline", pipeline.run_pipeline, (PipelineSpec(
             "vits16-224", "dis-fast", "stream", overlap=True, ort_threads=1),)))
     for mname in cfg.motions:
         tasks.append(Task("motion", rows.run_motion, (mname,)))
@@ -205,8 +205,9 @@ def _report(cfg: SpeedConfig, machine: MachineInfo, results: list[RowResult], si
     cfg_dict = {k: (str(v) if isinstance(v, Path) else [str(x) for x in v] if k == "videos" else v)
                 for k, v in dataclasses.asdict(cfg).items()}
     notes = ("pipeline rows run every decoded frame as an analysis frame (analysis rate = camera rate), "
-             "so e2e FPS is the highest analysis rate the machine sustains; each step runs the compensated "
-             "and the naive GRU (both with their online SGD step) as Engine.step does",
+             "so e2e FPS is the highest analysis rate the machine sustains; each step runs the compensated GRU "
+             "with its online SGD step (the daemon's configuration: [predictor] naive = auto is off there); "
+             "+naive rows add the naive baseline GRU on its own thread (replay's configuration)",
              f"load average (1 min) at the end: {os.getloadavg()[0]:.2f}")
     return SpeedReport(machine, cfg_dict, tuple(results), tuple(signals), tuple(check_targets(results)),
                        time.perf_counter() - t0, started, command, notes)

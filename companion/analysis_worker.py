@@ -32,7 +32,7 @@ from companion.perception.base import Encoding
 log = logging.getLogger(__name__)
 
 Telemetry = Callable[[float], "np.ndarray | None"]
-Encoded = tuple[float, np.ndarray, "Encoding | None", float]  # t_s, frame, encoding, encode seconds
+Encoded = tuple[float, np.ndarray, Encoding | None, float]  # t_s, frame, encoding, encode seconds
 
 
 class AnalysisWorker:

@@ -14,7 +14,7 @@ import pytest
 import torch
 
 from benchmarks.machine import parse_cpuinfo
-from benchmarks.overlap import FrameReader, PrefetchEncoder
+from benchmarks.pipeline import FrameReader
 from benchmarks.report import render, write_json
 from benchmarks.signal_compare import agreement, corr
 from benchmarks.speed import quick_config, run
@@ -23,7 +23,6 @@ from companion.cli import main as cli_main
 from companion.config import config_from_dict
 from companion.engine import Engine
 from companion.errors import UserError
-from companion.perception.encoders.lite import LiteEncoder
 from companion.surprise.predictor import OnlinePredictor, build_model
 from companion.surprise.streaming import StreamingPredictor, make_predictor
 
@@ -163,21 +162,6 @@ def test_trigger_agreement_and_correlation_by_hand() -> None:
     assert agreement([], [], 0.5)[0] == 0
     assert corr(np.array([1.0, 2.0, 3.0]), np.array([2.0, 4.0, 6.5])) == pytest.approx(4.5 / math.sqrt(2 * 10.1666667), abs=1e-6)
     assert math.isnan(corr(np.ones(3), np.arange(3.0)))
-
-
-def test_prefetch_encoder_gives_the_inner_results() -> None:
-    rng = np.random.default_rng(0)
-    frames = [rng.integers(0, 255, (144, 256, 3), dtype=np.uint8) for _ in range(4)]
-    inner = LiteEncoder()
-    pre = PrefetchEncoder(inner)
-    try:
-        pre.submit(frames[0])
-        for k, f in enumerate(frames):
-            pre.queue_next(frames[k + 1] if k + 1 < len(frames) else None)
-            np.testing.assert_array_equal(pre.encode(f).pooled, inner.encode(f).pooled)
-        np.testing.assert_array_equal(pre.encode(frames[1]).pooled, inner.encode(frames[1]).pooled)  # not prefetched
-    finally:
-        pre.close()
 
 
 def test_frame_reader_reraises_and_joins() -> None:

@@ -25,7 +25,6 @@ import torch
 
 from companion.surprise.gru import GRUPredictor
 from companion.surprise.predictor import OnlinePredictor
-from companion.surprise.score import surprise_torch
 
 PredictorMode = Literal["window", "stream"]
 MODES: tuple[str, ...] = ("window", "stream")
