@@ -137,7 +137,7 @@ def run_pipeline(spec: PipelineSpec, ctx: RowContext) -> RowResult:
     alone = _encoder_alone(engine.encoder, frames[:n], ctx.warmup)
     prep = _preprocess_stats(engine.encoder, frames[:n])
     h, w = frames[0].shape[:2]
-    stages = _STAGES + (("predictor_naive",) if spec.naive else ())
+    stages = _STAGES + (("predictor_naive",) if spec.naive else ()) + (("input_wait",) if spec.overlap else ())
     loop = _Loop(ctx, MavlinkEncodeStage(), UplinkEncodeStage(w, h, fps_cam), {k: [] for k in stages})
     with engine:
         source = chain_frames(ctx.videos, n + ctx.warmup)
@@ -160,8 +160,10 @@ def run_pipeline(spec: PipelineSpec, ctx: RowContext) -> RowResult:
              + (" overlapped" if spec.overlap else ""))
     notes = (("the daemon's AnalysisWorker with [analysis] overlap = true (encoder one frame ahead on its "
               "own thread) fed by a capture thread; the main thread submits, H.264-encodes every frame and "
-              "MAVLink-encodes each result as the daemon's frame loop does; latency = submit -> result "
-              "taken; decode = wait for the capture thread",) if spec.overlap else ())
+              "MAVLink-encodes each result as the daemon's frame loop does; latency = from the engine taking "
+              "the frame (encoder start) to the frame loop taking its result; input wait = how long the "
+              "frame waited for the engine before that (a file queues frames; a live camera drops them); "
+              "decode = wait for the capture thread",) if spec.overlap else ())
     return RowResult("pipeline", spec.name, label, st, metrics, notes=notes)
 
 
@@ -233,7 +235,9 @@ def _overlapped(engine: Any, source: Iterator[Frame], loop: _Loop) -> float:
             if r.index >= warmup:
                 loop.engine_stages(r)
                 rec["mavlink_encode"].append(time.perf_counter() - t0)
-                rec["latency"].append(t0 - submitted.pop(r.index))
+                # from the engine taking the frame (its encoder start) to the result being taken
+                rec["input_wait"].append(r.timings["input_wait"])
+                rec["latency"].append(t0 - submitted.pop(r.index) - r.timings["input_wait"])
         worker.check()
 
     reader = FrameReader(source)

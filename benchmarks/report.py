@@ -12,7 +12,7 @@ from benchmarks.speed import SpeedReport
 
 STAGE_ORDER = ("decode", "preprocess", "encoder", "motion", "predictor_comp", "predictor_naive",
                "predictor_fwd", "online_update", "extractor", "mavlink_encode", "uplink_encode",
-               "step_total", "latency", "encoder_alone")
+               "step_total", "latency", "input_wait", "encoder_alone")
 STAGE_LABELS = {
     "decode": "decode (PyAV, next frame)",
     "preprocess": "resize/preprocess (part of encoder)",
@@ -27,6 +27,7 @@ STAGE_LABELS = {
     "uplink_encode": "uplink encode (H.264)",
     "step_total": "whole step (period)",
     "latency": "frame latency",
+    "input_wait": "input wait (overlap: before the engine took it)",
     "encoder_alone": "encoder alone (same frames)",
 }
 

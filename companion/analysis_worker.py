@@ -11,8 +11,11 @@ as fast as possible) nothing is skipped. Exceptions in the thread are re-raised 
 
 With ``overlap`` (``[analysis] overlap``) the encoder runs on a thread of its own, one frame
 ahead: frame ``t+1`` is encoded while flow, predictor and extractor of frame ``t`` run, so a
-step costs max(encoder, rest) instead of their sum once frames queue up. The engine's numbers
-are the same either way (the encoder is stateless; flow and predictors keep their order).
+step costs max(encoder, rest) instead of their sum once frames queue up. The encoder starts a
+frame only once the analysis thread has taken the previous one (at most two frames in the
+engine), so a live camera's newest frame is the next one encoded. The engine's numbers are the
+same either way (the encoder is stateless; flow and predictors keep their order). Each result's
+``timings["input_wait"]`` is how long its frame waited before the engine took it.
 """
 
 from __future__ import annotations
@@ -32,7 +35,7 @@ from companion.perception.base import Encoding
 log = logging.getLogger(__name__)
 
 Telemetry = Callable[[float], "np.ndarray | None"]
-Encoded = tuple[float, np.ndarray, Encoding | None, float]  # t_s, frame, encoding, encode seconds
+Encoded = tuple[float, np.ndarray, Encoding | None, float, float]  # t_s, frame, encoding, encode s, wait s
 
 
 class AnalysisWorker:
@@ -41,11 +44,14 @@ class AnalysisWorker:
         self.telemetry = telemetry
         self.block = block
         self.overlap = overlap
-        self._in: queue.Queue[tuple[float, np.ndarray] | None] = queue.Queue(maxsize=1)
+        self._in: queue.Queue[tuple[float, np.ndarray, float] | None] = queue.Queue(maxsize=1)
         self._mid: queue.Queue[Encoded | None] = queue.Queue(maxsize=1)  # encoder -> analysis
+        self._slot = threading.Semaphore(1)  # released when the analysis thread takes a frame
         self._out: queue.Queue[StepResult] = queue.Queue()
         self._error: BaseException | None = None
         self._started: deque[float] = deque()  # monotonic start of each frame in flight, oldest first
+        self._pending = 0  # frames accepted and neither finished nor dropped
+        self._lock = threading.Lock()
         self.skipped = 0
         self.steps = 0
         self._thread = threading.Thread(target=self._run, name="analysis", daemon=True)
@@ -53,28 +59,36 @@ class AnalysisWorker:
                          if overlap else None)
 
     def start(self) -> None:
+        self._thread.start()  # first: the encoder thread runs only while the analysis thread does
         if self._encoder is not None:
             self._encoder.start()
-        self._thread.start()
 
     def submit(self, t_s: float, rgb: np.ndarray) -> None:
+        item = (t_s, rgb, time.monotonic())
+        self._count(+1)  # before the put: the worker may finish it before put() returns
         if self.block:
             while self._thread.is_alive():
                 try:
-                    self._in.put((t_s, rgb), timeout=0.1)
+                    self._in.put(item, timeout=0.1)
                     return
                 except queue.Full:
                     continue
+            self._count(-1)
             return
         try:
-            self._in.put_nowait((t_s, rgb))
+            self._in.put_nowait(item)
         except queue.Full:
             try:
                 self._in.get_nowait()  # the engine is behind: keep only the newest frame
                 self.skipped += 1
+                self._count(-1)
             except queue.Empty:
                 pass
-            self._in.put_nowait((t_s, rgb))
+            self._in.put_nowait(item)
+
+    def _count(self, d: int) -> None:
+        with self._lock:
+            self._pending += d
 
     def results(self) -> list[StepResult]:
         out = []
@@ -87,7 +101,12 @@ class AnalysisWorker:
     @property
     def idle(self) -> bool:
         """Nothing waiting, nothing running, every result taken."""
-        return self._in.empty() and not self._started and self._out.empty()
+        return self._pending == 0 and self._out.empty()
+
+    @property
+    def alive(self) -> bool:
+        """A thread of the worker is still running."""
+        return self._thread.is_alive() or (self._encoder is not None and self._encoder.is_alive())
 
     def busy_for(self) -> float:
         """Seconds the oldest frame in flight has been in the engine (0 when idle)."""
@@ -104,7 +123,7 @@ class AnalysisWorker:
     def drain(self, timeout_s: float) -> None:
         """Wait until the submitted frames are processed (bounded)."""
         end = time.monotonic() + timeout_s
-        while (not self._in.empty() or self._started) and time.monotonic() < end:
+        while self._pending > 0 and time.monotonic() < end:
             if not self._thread.is_alive():
                 return
             time.sleep(0.01)
@@ -114,10 +133,11 @@ class AnalysisWorker:
         end = time.monotonic() + timeout_s
         try:
             while True:
-                self._in.get_nowait()
+                if self._in.get_nowait() is not None:
+                    self._count(-1)
         except queue.Empty:
             pass
-        if self._thread.is_alive() or (self._encoder is not None and self._encoder.is_alive()):
+        if self.alive:
             try:
                 self._in.put(None, timeout=timeout_s)
             except queue.Full:
@@ -125,18 +145,21 @@ class AnalysisWorker:
             for th in (self._encoder, self._thread):
                 if th is not None:
                     th.join(max(0.0, end - time.monotonic()))
-            if self._thread.is_alive() or (self._encoder is not None and self._encoder.is_alive()):
+            if self.alive:
                 log.warning("analysis step still running after %.1f s", timeout_s)
 
     def _take(self) -> Encoded | None:
         """The next frame for the analysis thread (encoded already when overlapping)."""
         if self._encoder is not None:
-            return self._mid.get()
+            encoded = self._mid.get()
+            self._slot.release()
+            return encoded
         item = self._in.get()
         if item is None:
             return None
-        self._started.append(time.monotonic())
-        return item[0], item[1], None, 0.0
+        now = time.monotonic()
+        self._started.append(now)
+        return item[0], item[1], None, 0.0, now - item[2]
 
     def _put_mid(self, item: Encoded | None) -> bool:
         while self._thread.is_alive():
@@ -147,20 +170,29 @@ class AnalysisWorker:
                 continue
         return False
 
+    def _acquire_slot(self) -> bool:
+        while self._thread.is_alive():
+            if self._slot.acquire(timeout=0.1):
+                return True
+        return False
+
     def _encode_loop(self) -> None:
         mine = False  # the newest entry of _started is the frame being encoded here
         try:
             while True:
+                if not self._acquire_slot():
+                    return
                 item = self._in.get()
                 if item is None:
                     break
-                t_s, rgb = item
-                self._started.append(time.monotonic())
+                t_s, rgb, t_sub = item
+                now = time.monotonic()
+                self._started.append(now)
                 mine = True
                 t0 = time.perf_counter()
                 enc = self.engine.encoder.encode(rgb)
                 mine = False  # handed over: the analysis thread pops it
-                if not self._put_mid((t_s, rgb, enc, time.perf_counter() - t0)):
+                if not self._put_mid((t_s, rgb, enc, time.perf_counter() - t0, now - t_sub)):
                     return
         except BaseException as exc:
             self._error = exc
@@ -174,13 +206,15 @@ class AnalysisWorker:
                 item = self._take()
                 if item is None:
                     return
-                t_s, rgb, enc, enc_s = item
+                t_s, rgb, enc, enc_s, wait_s = item
                 tel = self.telemetry(t_s)
                 res = (self.engine.step(rgb, t_s, tel) if enc is None
                        else self.engine.step(rgb, t_s, tel, encoded=(enc, enc_s)))
+                res.timings["input_wait"] = wait_s
                 self.steps += 1
                 self._out.put(res)
                 self._started.popleft()
+                self._count(-1)
         except BaseException as exc:
             self._error = exc
             self._started.clear()

@@ -2,7 +2,8 @@
 
 Writes into ``out_dir``: ``signals.csv``, ``latents.npy`` (the ``z_t`` sequence), ``triggers.json``
 (per variant, batch extractor over the whole signal — identical to the streaming one) and
-``surprise.png``.
+``surprise.png``. Frames are decoded on the calling thread while the daemon's
+:class:`~companion.analysis_worker.AnalysisWorker` runs the engine (encoder one frame ahead).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from companion.analysis_worker import AnalysisWorker
 from companion.config import Config
 from companion.engine import Engine, extractor_params
 from companion.errors import UserError
@@ -82,17 +84,36 @@ def _replay(engine: Engine, video: Path, out_dir: Path, config: Config, progress
              engine.motion.name, rate)
     rows: list[tuple[float, ...]] = []
     latents: list[np.ndarray] = []
+    frame_of_step: list[int] = []
+
+    def take() -> None:
+        for r in worker.results():
+            rows.append((r.t_s, frame_of_step[r.index], r.s_comp, r.s_naive, r.s_direct,
+                         float(r.m[0]), float(r.m[1]), r.smoothed, r.threshold))
+            latents.append(r.z)
+        worker.check()
+
     gate = RateGate(rate)
     total = info.n_frames or None
-    with tqdm(total=total, unit="frame", desc=video.name, disable=not progress, leave=False) as bar:
-        for i, t, rgb in iter_frames(video):
-            bar.update(1)
-            if not gate.accept(t):
-                continue
-            r = engine.step(rgb, t)
-            rows.append((t, i, r.s_comp, r.s_naive, r.s_direct, float(r.m[0]), float(r.m[1]),
-                         r.smoothed, r.threshold))
-            latents.append(r.z)
+    # decode here, the encoder one frame ahead on its thread, the rest on the analysis thread:
+    # the daemon's worker, every frame waited for (block) -- the same numbers as one thread
+    worker = AnalysisWorker(engine, lambda _t: None, block=True, overlap=True)
+    worker.start()
+    try:
+        with tqdm(total=total, unit="frame", desc=video.name, disable=not progress, leave=False) as bar:
+            for i, t, rgb in iter_frames(video):
+                bar.update(1)
+                if not gate.accept(t):
+                    continue
+                frame_of_step.append(i)
+                worker.submit(t, rgb)
+                take()
+        while not worker.idle:
+            worker.drain(1.0)
+            take()
+    finally:
+        worker.stop(10.0)
+    take()
     if not rows:
         raise UserError(f"video {video}: no frames decoded")
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -254,7 +254,7 @@ class SlowEngine:
             raise RuntimeError("engine broke")
         time.sleep(self.delay)
         self.seen.append(t_s)
-        return SimpleNamespace(t_s=t_s, telemetry=telemetry, encoded=encoded)
+        return SimpleNamespace(t_s=t_s, telemetry=telemetry, encoded=encoded, timings={})
 
 
 @pytest.mark.parametrize("overlap", [False, True])
