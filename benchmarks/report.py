@@ -117,6 +117,8 @@ def render(report: SpeedReport) -> str:
             parts += ["", stage_table(r)]
     if by("baseline"):
         parts += ["", metric_table(by("baseline"), ["peak_rss_mb"], "runtime imports, no model")]
+    if by("gru"):
+        parts += ["", simple_table(by("gru"), "step", "GRU online step (score + SGD)")]
     if by("motion"):
         parts += ["", simple_table(by("motion"), "motion", "flow estimator (alone)", uncached=True)]
     if by("ort"):

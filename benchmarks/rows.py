@@ -248,6 +248,32 @@ def run_signal_compare(encoder: str, ctx: RowContext, n_samples: int,
     return compare(z, m, 30.0, source, ENCODERS[encoder].label, variants)
 
 
+def run_gru_step(d_latent: int, backward: str, ctx: RowContext, steps: int = 60) -> RowResult:
+    """One adapting windowed online step (L = 50, the default GRU) with PyTorch's GRU backward
+    or the batched BPTT of :mod:`companion.surprise.gru_bptt`, on a random cue sequence."""
+    import torch
+
+    from companion.surprise.predictor import OnlinePredictor, build_model
+
+    torch.set_num_threads(ctx.torch_threads or PredictorConfig.torch_threads)
+    rng = np.random.default_rng(0)
+    zs = rng.standard_normal((steps + 50, d_latent)).astype(np.float32)
+    ms = rng.standard_normal((steps + 50, 2)).astype(np.float32)
+    p = OnlinePredictor(build_model(d_latent, 2, seed=0), window=50)
+    p.fast_bptt = backward == "bptt"
+    for z, m in zip(zs[:50], ms[:50]):  # fill the window
+        p.step(z, m)
+    times = []
+    for z, m in zip(zs[50:], ms[50:]):
+        t0 = time.perf_counter()
+        p.step(z, m)
+        times.append(time.perf_counter() - t0)
+    st = summarize(times)
+    how = "batched BPTT (gru_bptt)" if p.fast_bptt else "PyTorch GRU autograd"
+    return RowResult("gru", f"gru-D{d_latent}-{backward}", f"window L=50, D={d_latent}: {how}",
+                     {"step": st}, {"fps": 1e3 / st.mean_ms, "peak_rss_mb": peak_rss_mb()})
+
+
 def run_baseline_rss(ctx: RowContext) -> RowResult:
     """Peak RSS of a process that only imports the runtime (torch, onnxruntime, OpenCV, PyAV)."""
     import torch

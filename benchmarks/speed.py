@@ -117,6 +117,9 @@ def plan(cfg: SpeedConfig) -> list[Task]:
     if "vits16-224" in cfg.encoders:  # encoder on one core, everything else on the other
         tasks.append(Task("pipeline", pipeline.run_pipeline, (PipelineSpec(
             "vits16-224", "dis-fast", "stream", overlap=True, ort_threads=1),)))
+    for d in ((24,) if cfg.quick else (24, 384)):  # lite / ViT-S latents
+        for backward in ("autograd", "bptt"):
+            tasks.append(Task("gru", rows.run_gru_step, (d, backward)))
     for mname in cfg.motions:
         tasks.append(Task("motion", rows.run_motion, (mname,)))
     if cfg.ort_options and "vits16-224" in cfg.encoders:

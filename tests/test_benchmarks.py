@@ -64,7 +64,8 @@ def test_quick_benchmark_runs_with_finite_numbers(clip: Path, tmp_path: Path) ->
             assert math.isfinite(value), (r.name, key)
     for r in pipes:
         assert r.stages["step_total"].n == 5 and r.metrics["fps"] > 0
-    assert {r.kind for r in report.rows} == {"baseline", "pipeline", "motion", "replay"}
+    assert {r.kind for r in report.rows} == {"baseline", "pipeline", "motion", "replay", "gru"}
+    assert {r.name for r in report.rows if r.kind == "gru"} == {"gru-D24-autograd", "gru-D24-bptt"}
     (sig,) = report.signals
     assert sig.n_samples == 30 and sig.exact_max_abs_diff < 1e-5
     assert all(math.isfinite(v.corr_raw) for v in sig.variants)

@@ -175,3 +175,45 @@ def test_zero_head_starts_as_the_no_change_predictor():
     assert scores[0] == 0.0
     for k in range(1, 6):
         assert scores[k] == pytest.approx(direct_surprise(zs[k], zs[k - 1]), rel=1e-5)
+
+
+# ------------------------------------------------------------------ batched BPTT of the window
+@pytest.mark.parametrize("steps,layers,d_in,hidden", [(1, 1, 3, 4), (2, 2, 5, 3), (17, 2, 7, 6), (50, 1, 26, 8)])
+def test_bptt_matches_pytorch_autograd_exactly(steps, layers, d_in, hidden):
+    """Outputs and every gradient (input, all weights and biases) against nn.GRU + autograd, float64."""
+    from companion.surprise.gru_bptt import gru_last_output
+
+    torch.manual_seed(steps + layers)
+    gru = torch.nn.GRU(d_in, hidden, num_layers=layers, batch_first=True).double()
+    x = torch.randn(1, steps, d_in, dtype=torch.float64, requires_grad=True)
+    w = torch.randn(hidden, dtype=torch.float64)  # a loss that weights every unit differently
+    ref = gru(x)[0][:, -1]
+    fast = gru_last_output(gru, x)
+    torch.testing.assert_close(fast, ref, rtol=1e-12, atol=1e-13)
+    params = [x] + list(gru.parameters())
+    g_ref = torch.autograd.grad((ref * w).sum() + ref.pow(2).sum(), params)
+    g_fast = torch.autograd.grad((fast * w).sum() + fast.pow(2).sum(), params)
+    for a, b in zip(g_fast, g_ref):
+        torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-12)
+
+
+def test_bptt_rejects_batches():
+    from companion.surprise.gru_bptt import gru_last_output
+
+    gru = torch.nn.GRU(3, 4, batch_first=True)
+    with pytest.raises(ValueError, match="one batch-first window"):
+        gru_last_output(gru, torch.zeros(2, 5, 3))
+
+
+def test_online_predictor_signal_is_the_same_with_pytorchs_backward():
+    """The adapting windowed predictor gives the same S_t with either backward (float32 rounding)."""
+    rng = np.random.default_rng(4)
+    zs = rng.standard_normal((80, 6)).cumsum(0).astype(np.float32) * 0.1
+    ms = rng.standard_normal((80, 2)).astype(np.float32)
+    runs = []
+    for fast in (True, False):
+        p = OnlinePredictor(build_model(6, 2, hidden=16, seed=1), window=20, lr=0.05)
+        p.fast_bptt = fast
+        runs.append([p.step(z, m) for z, m in zip(zs, ms)])
+    np.testing.assert_allclose(runs[0], runs[1], rtol=1e-4, atol=1e-7)
+    assert runs[0][-1] < runs[0][20]  # it did adapt (lr 0.05)

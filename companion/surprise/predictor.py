@@ -25,6 +25,7 @@ import torch
 
 from companion.errors import UserError
 from companion.surprise.gru import GRUPredictor
+from companion.surprise.gru_bptt import gru_last_output
 from companion.surprise.score import surprise_torch
 
 log = logging.getLogger(__name__)
@@ -104,6 +105,7 @@ class OnlinePredictor:
         self._z_prev: np.ndarray | None = None
         self.n = 0
         self.z_hat: np.ndarray | None = None
+        self.fast_bptt = True  # False: PyTorch's own GRU backward (the benchmark's reference)
 
     @property
     def d_cue(self) -> int:
@@ -130,11 +132,17 @@ class OnlinePredictor:
         return float(s.detach())
 
     def predict(self, cue_t: np.ndarray | None = None) -> torch.Tensor:
-        """``ẑ_t`` from the current history (requires a non-empty history)."""
+        """``ẑ_t`` from the current history (requires a non-empty history). With gradients on
+        (an adapting step) the window runs through :mod:`companion.surprise.gru_bptt` (same
+        numbers, ~3x faster back-propagation), otherwise through ``nn.GRU``'s fused forward."""
         w = align_window(np.stack(self._hist), cue_t, self.model.d_latent, self.cue_align)
         window = torch.from_numpy(w)[None]
         assert self._z_prev is not None
-        return torch.from_numpy(self._z_prev)[None] + self.model(window)
+        if torch.is_grad_enabled() and self.fast_bptt:
+            delta = self.model.head(gru_last_output(self.model.gru, window))
+        else:
+            delta = self.model(window)
+        return torch.from_numpy(self._z_prev)[None] + delta
 
     def step(self, z: np.ndarray, cue: np.ndarray | None = None) -> float:
         """Score ``z_t`` against the prediction from ``C_{t-L:t-1}``, adapt, then append ``c_t``."""
