@@ -77,18 +77,19 @@ class FrameReader:
             raise RuntimeError("capture thread did not stop")
 
 
-def _encoder_alone(encoder, frames: list[np.ndarray], warmup: int) -> LatencyStats:  # noqa: ANN001
-    for f in frames[:warmup]:
-        encoder.encode(f)
+def _encoder_alone(encoder, source: Iterator[Frame], warmup: int) -> LatencyStats:  # noqa: ANN001
+    """The encoder alone over the frames the pipeline times (decoded again, one at a time, so the
+    row's peak RSS is not inflated by a list of frames the daemon would never hold)."""
     times = []
-    for f in frames:
+    for k, (_i, _t, f) in enumerate(source):
         t0 = time.perf_counter()
         encoder.encode(f)
-        times.append(time.perf_counter() - t0)
+        if k >= warmup:
+            times.append(time.perf_counter() - t0)
     return summarize(times)
 
 
-def _preprocess_stats(encoder, frames: list[np.ndarray]) -> LatencyStats | None:  # noqa: ANN001
+def _preprocess_stats(encoder, source: Iterator[Frame]) -> LatencyStats | None:  # noqa: ANN001
     """Resize + normalise of the ONNX encoders (part of their ``encoder`` time)."""
     meta = getattr(encoder, "meta", None)
     if meta is None:
@@ -96,7 +97,7 @@ def _preprocess_stats(encoder, frames: list[np.ndarray]) -> LatencyStats | None:
     from companion.perception.encoders.onnx_dinov3 import preprocess
 
     times = []
-    for f in frames:
+    for _i, _t, f in source:
         t0 = time.perf_counter()
         preprocess(f, meta.input_size, meta.mean, meta.std)
         times.append(time.perf_counter() - t0)
@@ -130,13 +131,14 @@ def run_pipeline(spec: PipelineSpec, ctx: RowContext) -> RowResult:
     threads = ctx.threads if spec.ort_threads is None else spec.ort_threads
     n = needed_frames(ctx, enc)
     ctx = replace(ctx, warmup=min(ctx.warmup, enc.max_warmup))
-    frames = [f for _k, _t, f in chain_frames(ctx.videos, n + ctx.warmup)]
     fps_cam = 30.0
     engine = Engine.from_config(_config(ctx, enc, mot, spec.mode, threads, store, fps_cam,
                                         "on" if spec.naive else "off"))
-    alone = _encoder_alone(engine.encoder, frames[:n], ctx.warmup)
-    prep = _preprocess_stats(engine.encoder, frames[:n])
-    h, w = frames[0].shape[:2]
+    alone = _encoder_alone(engine.encoder, chain_frames(ctx.videos, n + ctx.warmup), ctx.warmup)
+    prep = _preprocess_stats(engine.encoder, chain_frames(ctx.videos, n))
+    first = chain_frames(ctx.videos, 1)
+    h, w = next(first)[2].shape[:2]
+    first.close()
     stages = _STAGES + (("predictor_naive",) if spec.naive else ()) + (("input_wait",) if spec.overlap else ())
     loop = _Loop(ctx, MavlinkEncodeStage(), UplinkEncodeStage(w, h, fps_cam), {k: [] for k in stages})
     with engine:

@@ -217,3 +217,39 @@ def test_online_predictor_signal_is_the_same_with_pytorchs_backward():
         runs.append([p.step(z, m) for z, m in zip(zs, ms)])
     np.testing.assert_allclose(runs[0], runs[1], rtol=1e-4, atol=1e-7)
     assert runs[0][-1] < runs[0][20]  # it did adapt (lr 0.05)
+
+
+def test_online_sgd_step_equals_torch_optim_sgd():
+    """One adapting step moves every parameter exactly as torch.optim.SGD(lr) would."""
+    import copy
+
+    model = build_model(5, 2, hidden=8, seed=3)
+    twin = copy.deepcopy(model)
+    p = OnlinePredictor(model, window=4, lr=0.01)
+    rng = np.random.default_rng(0)
+    zs, ms = rng.standard_normal((3, 5)).astype(np.float32), rng.standard_normal((3, 2)).astype(np.float32)
+    p.step(zs[0], ms[0])  # no history: no step
+    p.step(zs[1], ms[1])  # one SGD step on S_1
+    opt = torch.optim.SGD(twin.parameters(), lr=0.01)
+    window = torch.from_numpy(np.concatenate([zs[0], ms[0]]))[None, None]
+    z_hat = torch.from_numpy(zs[0])[None] + twin(window)
+    surprise_torch(torch.from_numpy(zs[1])[None], z_hat, 0.5)[0].backward()
+    opt.step()
+    for a, b in zip(model.parameters(), twin.parameters()):
+        torch.testing.assert_close(a, b, rtol=1e-6, atol=1e-7)
+    assert any(not torch.equal(a, b) for a, b in zip(model.parameters(), build_model(5, 2, hidden=8, seed=3).parameters()))
+
+
+def test_online_predictor_does_not_import_dynamo():
+    """torch.optim.SGD imports torch._dynamo (+72 MB resident measured); the runtime avoids it."""
+    import subprocess
+    import sys
+
+    code = ("import sys, numpy as np\n"
+            "from companion.surprise.predictor import OnlinePredictor, build_model\n"
+            "p = OnlinePredictor(build_model(4, 0, hidden=4))\n"
+            "[p.step(np.full(4, float(k), np.float32)) for k in range(3)]\n"
+            "print('torch._dynamo' in sys.modules)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "False"

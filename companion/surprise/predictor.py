@@ -22,6 +22,7 @@ from typing import Any, Callable
 
 import numpy as np
 import torch
+from torch.optim.sgd import sgd
 
 from companion.errors import UserError
 from companion.surprise.gru import GRUPredictor
@@ -99,7 +100,8 @@ class OnlinePredictor:
         self.lam = lam
         self.adapt = adapt
         self.update_every = update_every
-        self.opt = torch.optim.SGD(model.parameters(), lr=lr)
+        self.params = [p for p in model.parameters() if p.requires_grad]
+        self.lr = lr
         self.cue_align = cue_align
         self._hist: deque[np.ndarray] = deque(maxlen=window)  # c_i = [z_i, cue_i]
         self._z_prev: np.ndarray | None = None
@@ -125,9 +127,13 @@ class OnlinePredictor:
             z_hat = predict()
             s = surprise_torch(torch.from_numpy(z32)[None], z_hat, self.lam)[0]
             if do_update:
-                self.opt.zero_grad(set_to_none=True)
-                s.backward()
-                self.opt.step()
+                grads = torch.autograd.grad(s, self.params)
+                with torch.no_grad():
+                    # torch's own SGD (torch.optim.sgd.sgd, plain: no momentum / decay): the
+                    # torch.optim.SGD class would import torch._dynamo, measured +72 MB resident
+                    # and ~1 s per process, for the same update
+                    sgd(self.params, list(grads), [None] * len(grads), weight_decay=0.0, momentum=0.0,
+                        lr=self.lr, dampening=0.0, nesterov=False, maximize=False)
         self.z_hat = z_hat.detach().numpy()[0]
         return float(s.detach())
 
