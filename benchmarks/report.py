@@ -19,7 +19,7 @@ STAGE_LABELS = {
     "encoder": "encoder (incl. preprocess)",
     "motion": "flow -> m_t",
     "predictor_comp": "GRU comp: step + online update",
-    "predictor_naive": "GRU naive: step + online update (its own thread)",
+    "predictor_naive": "GRU naive: step + online update",
     "predictor_fwd": "GRU comp: predictor step (forward + score)",
     "online_update": "GRU comp: online update (backward + SGD)",
     "extractor": "extractor(s)",

@@ -210,7 +210,7 @@ def _report(cfg: SpeedConfig, machine: MachineInfo, results: list[RowResult], si
     notes = ("pipeline rows run every decoded frame as an analysis frame (analysis rate = camera rate), "
              "so e2e FPS is the highest analysis rate the machine sustains; each step runs the compensated GRU "
              "with its online SGD step (the daemon's configuration: [predictor] naive = auto is off there); "
-             "+naive rows add the naive baseline GRU on its own thread (replay's configuration)",
+             "+naive rows add the naive baseline GRU (replay's configuration)",
              f"load average (1 min) at the end: {os.getloadavg()[0]:.2f}")
     return SpeedReport(machine, cfg_dict, tuple(results), tuple(signals), tuple(check_targets(results)),
                        time.perf_counter() - t0, started, command, notes)

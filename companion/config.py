@@ -62,7 +62,6 @@ class PredictorConfig:
     cue_align: Literal["lagged", "current"] = "lagged"
     torch_threads: int = field(default=1, metadata=rng(1, 64))
     naive: Literal["auto", "on", "off"] = "auto"
-    parallel: bool = True
 
 
 @dataclass(frozen=True)

@@ -314,8 +314,6 @@ class Daemon:
             if self.worker is not None:
                 self.worker.stop(0.3 * timeout)  # the step in flight finishes ...
                 self._take_results()  # ... and its triggers are logged and announced
-            if self.engine is not None and (self.worker is None or not self.worker.alive):
-                self.engine.close()  # the naive predictor's thread, when [predictor] naive = "on"
             if self.video is not None:
                 self.video.close()
                 led = self.video.ledger()

@@ -6,9 +6,7 @@ S_comp -> streaming extractor -> triggers (confirmed one sample late).
 
 The naive predictor is the paper's uncompensated baseline: replay and the evaluation read it,
 the daemon never publishes it, so ``[predictor] naive = "auto"`` runs it everywhere but in the
-daemon. When it runs, it runs on a second thread while the compensated one runs (``parallel``):
-the two GRUs share nothing, torch releases the GIL in its kernels, and each result is the same
-as when they run one after the other.
+daemon.
 """
 
 from __future__ import annotations
@@ -16,7 +14,6 @@ from __future__ import annotations
 import logging
 import math
 import time
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
@@ -141,7 +138,6 @@ class Engine:
         rate_hz: float,
         params: ExtractorParams = ExtractorParams(),
         lam: float = 0.5,
-        parallel: bool = True,
     ) -> None:
         if comp.d_latent != encoder.dim or (naive is not None and naive.d_latent != encoder.dim):
             raise UserError(
@@ -160,20 +156,6 @@ class Engine:
         self._prev_frame: np.ndarray | None = None
         self._prev_z: np.ndarray | None = None
         self.n = 0
-        self._pool = (ThreadPoolExecutor(max_workers=1, thread_name_prefix="naive-predictor")
-                      if parallel and naive is not None else None)
-
-    def close(self) -> None:
-        """Join the naive predictor's thread (idempotent)."""
-        if self._pool is not None:
-            self._pool.shutdown(wait=True)
-            self._pool = None
-
-    def __enter__(self) -> "Engine":
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     @classmethod
     def from_config(cls, cfg: Config, telemetry_dims: int = 0, naive_default: bool = True) -> "Engine":
@@ -186,7 +168,7 @@ class Engine:
         comp, naive = build_predictors(cfg, encoder.dim, MOTION_DIMS + telemetry_dims,
                                        naive_wanted(cfg, naive_default))
         return cls(encoder, motion, comp, naive, cfg.analysis.rate_hz, extractor_params(cfg),
-                   cfg.predictor.lam, cfg.predictor.parallel)
+                   cfg.predictor.lam)
 
     def step(self, frame_rgb: np.ndarray, t_s: float, telemetry: np.ndarray | None = None,
              encoded: tuple[Encoding, float] | None = None) -> StepResult:
@@ -211,17 +193,15 @@ class Engine:
         if self.telemetry_dims and telemetry is not None:
             tel = np.asarray(telemetry, np.float32).reshape(self.telemetry_dims)
         cue = np.concatenate([m, tel])
-        naive_job = None if self._pool is None or self.naive is None else self._pool.submit(self._naive_step, z)
         s_comp = self.comp.step(z, cue)
         t3 = time.perf_counter()
         tm["predictor_comp"] = t3 - t2
         s_naive = math.nan
-        if naive_job is not None:
-            s_naive, tm["predictor_naive"] = naive_job.result()
-        elif self.naive is not None:
-            s_naive, tm["predictor_naive"] = self._naive_step(z)
+        if self.naive is not None:
+            s_naive = self.naive.step(z, None)
         t4 = time.perf_counter()
-        tm["predictor_naive_wait"] = t4 - t3
+        if self.naive is not None:
+            tm["predictor_naive"] = t4 - t3
         s_direct = 0.0 if self._prev_z is None else direct_surprise(z, self._prev_z, self.lam)
         trig = tuple(self.extractor.push(s_comp, t_s))
         ntrig = tuple(self.naive_extractor.push(s_naive, t_s)) if self.naive is not None else ()
@@ -234,8 +214,3 @@ class Engine:
         self._prev_z = z
         self.n += 1
         return res
-
-    def _naive_step(self, z: np.ndarray) -> tuple[float, float]:
-        t = time.perf_counter()
-        assert self.naive is not None
-        return self.naive.step(z, None), time.perf_counter() - t

@@ -73,8 +73,7 @@ def run_replay(
 ) -> ReplayResult:
     video, out_dir = Path(video), Path(out_dir)
     engine = Engine.from_config(config)  # model / config errors before any decoding
-    with engine:
-        return _replay(engine, video, out_dir, config, progress)
+    return _replay(engine, video, out_dir, config, progress)
 
 
 def _replay(engine: Engine, video: Path, out_dir: Path, config: Config, progress: bool) -> ReplayResult:

@@ -1,4 +1,4 @@
-"""Engine wiring of the naive baseline: off in the daemon's "auto", parallel == sequential."""
+"""Engine wiring of the naive baseline: off in the daemon's "auto", on elsewhere."""
 
 from __future__ import annotations
 
@@ -25,21 +25,19 @@ def _frames(n: int = 24, seed: int = 3) -> list[np.ndarray]:
 def _run(predictor: dict, naive_default: bool = True) -> tuple[list[float], list[float], Engine]:
     cfg = config_from_dict({"predictor": {"hidden": 16, **predictor}, "extractor": {"warmup": 5}}, env={})
     comp, naive = [], []
-    with Engine.from_config(cfg, naive_default=naive_default) as eng:
-        for k, f in enumerate(_frames()):
-            r = eng.step(f, k / 10.0)
-            comp.append(r.s_comp)
-            naive.append(r.s_naive)
+    eng = Engine.from_config(cfg, naive_default=naive_default)
+    for k, f in enumerate(_frames()):
+        r = eng.step(f, k / 10.0)
+        comp.append(r.s_comp)
+        naive.append(r.s_naive)
     return comp, naive, eng
 
 
 @pytest.mark.parametrize("mode", ["window", "stream"])
-def test_parallel_naive_gives_the_sequential_numbers(mode):
-    c_seq, n_seq, _ = _run({"mode": mode, "parallel": False, "naive": "on"})
-    c_par, n_par, eng = _run({"mode": mode, "parallel": True, "naive": "on"})
-    assert c_par == c_seq and n_par == n_seq  # bit-identical: the two GRUs share nothing
-    assert eng._pool is None  # closed by the context manager
-    assert all(math.isfinite(v) for v in n_par) and max(n_par) > 0
+def test_naive_on_runs_the_baseline(mode):
+    _, naive, eng = _run({"mode": mode, "naive": "on"})
+    assert eng.naive is not None
+    assert all(math.isfinite(v) for v in naive) and max(naive) > 0
 
 
 def test_naive_off_leaves_the_compensated_signal_unchanged():

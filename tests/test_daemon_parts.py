@@ -312,14 +312,14 @@ def test_analysis_worker_overlap_gives_the_sequential_numbers() -> None:
     out = {}
     for overlap in (False, True):
         cfg = config_from_dict({"predictor": {"hidden": 16}, "extractor": {"warmup": 5}}, env={})
-        with Engine.from_config(cfg, naive_default=False) as eng:
-            w = AnalysisWorker(eng, lambda t: None, block=True, overlap=overlap)
-            w.start()
-            for k, f in enumerate(frames):
-                w.submit(k / 10.0, f)
-            w.drain(30.0)
-            res = w.results()
-            w.stop(5.0)
+        eng = Engine.from_config(cfg, naive_default=False)
+        w = AnalysisWorker(eng, lambda t: None, block=True, overlap=overlap)
+        w.start()
+        for k, f in enumerate(frames):
+            w.submit(k / 10.0, f)
+        w.drain(30.0)
+        res = w.results()
+        w.stop(5.0)
         w.check()
         out[overlap] = [(r.t_s, r.s_comp, r.z.tobytes(), tuple(r.m)) for r in res]
     assert len(out[True]) == len(frames) and out[True] == out[False]
