@@ -24,7 +24,7 @@ from companion.errors import UserError
 from companion.perception.base import Encoder, MotionEstimator
 from companion.signals import SIGNAL_COLUMNS, VARIANT_COLUMNS
 from companion.surprise.extractor import ExtractorParams, Trigger, extract
-from companion.video import RateGate, VideoInfo, iter_analysis_frames, iter_frames, probe
+from companion.video import VideoInfo, iter_analysis_frames, probe
 
 log = logging.getLogger(__name__)
 
@@ -92,7 +92,6 @@ def _replay(engine: Engine, video: Path, out_dir: Path, config: Config, progress
             latents.append(r.z)
         worker.check()
 
-    gate = RateGate(rate)
     total = info.n_frames or None
     # decode here, the encoder one frame ahead on its thread, the rest on the analysis thread:
     # the daemon's worker, every frame waited for (block) -- the same numbers as one thread
@@ -100,10 +99,10 @@ def _replay(engine: Engine, video: Path, out_dir: Path, config: Config, progress
     worker.start()
     try:
         with tqdm(total=total, unit="frame", desc=video.name, disable=not progress, leave=False) as bar:
-            for i, t, rgb in iter_frames(video):
-                bar.update(1)
-                if not gate.accept(t):
-                    continue
+            done = 0
+            for i, t, rgb in iter_analysis_frames(video, rate):
+                bar.update(i + 1 - done)
+                done = i + 1
                 frame_of_step.append(i)
                 worker.submit(t, rgb)
                 take()

@@ -75,7 +75,12 @@ def _open(path: Path) -> av.container.InputContainer:
 
 def iter_frames(path: Path | str) -> Iterator[tuple[int, float, np.ndarray]]:
     """Yield ``(frame_index, t_s, rgb uint8)`` for every decoded frame."""
-    path = Path(path)
+    for i, t, frame in _decode(Path(path)):
+        yield i, t, frame.to_ndarray(format="rgb24")
+
+
+def _decode(path: Path) -> Iterator[tuple[int, float, av.VideoFrame]]:
+    """``(frame_index, t_s from the first frame, decoded frame)``; RGB conversion is the caller's."""
     container = _open(path)
     try:
         stream = container.streams.video[0]
@@ -87,7 +92,7 @@ def iter_frames(path: Path | str) -> Iterator[tuple[int, float, np.ndarray]]:
             for i, frame in enumerate(container.decode(stream)):
                 t = float(frame.time) if frame.time is not None else i / fps
                 t_first = t if t_first is None else t_first
-                yield i, t - t_first, frame.to_ndarray(format="rgb24")
+                yield i, t - t_first, frame
         except av.FFmpegError as exc:
             raise UserError(f"video {path}: decoding failed after frame {i} ({exc})") from None
     finally:
@@ -95,8 +100,9 @@ def iter_frames(path: Path | str) -> Iterator[tuple[int, float, np.ndarray]]:
 
 
 def iter_analysis_frames(path: Path | str, rate_hz: float) -> Iterator[tuple[int, float, np.ndarray]]:
-    """Frames of ``path`` selected at the analysis rate by :class:`RateGate`."""
+    """Frames of ``path`` selected at the analysis rate by :class:`RateGate` (only those are
+    converted to RGB: a 30 FPS file at 10 Hz skips two conversions in three)."""
     gate = RateGate(rate_hz)
-    for i, t, rgb in iter_frames(path):
+    for i, t, frame in _decode(Path(path)):
         if gate.accept(t):
-            yield i, t, rgb
+            yield i, t, frame.to_ndarray(format="rgb24")
