@@ -31,7 +31,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=int, default=0, metavar="N",
                         help="onnxruntime intra-op threads for the model rows (0 = onnxruntime's default)")
     parser.add_argument("--torch-threads", type=int, default=0, metavar="N",
-                        help="torch intra-op threads for the GRU predictors (0 = torch's default)")
+                        help="torch intra-op threads for the GRU predictors (0 = [predictor] torch_threads, 1)")
     parser.add_argument("--model-dir", type=Path, metavar="DIR",
                         help="keep / reuse the exported random-weight models here (default: a temp dir)")
     parser.add_argument("--signal-samples", type=int, metavar="N",
