@@ -31,7 +31,7 @@ def rng(lo: float | None, hi: float | None) -> dict[str, Any]:
 class AnalysisConfig:
     rate_hz: float = field(default=10.0, metadata=rng(0.5, 60.0))
     when_behind: Literal["skip", "wait"] = "skip"
-    overlap: bool = False
+    overlap: bool = True
 
 
 @dataclass(frozen=True)
