@@ -17,7 +17,6 @@ from pathlib import Path
 import numpy as np
 
 from companion.eval.annotations import Event
-from companion.eval.metrics import peak_f1
 from companion.perception.base import Encoder
 from companion.surprise.extractor import ExtractorParams, extract, smooth
 from companion.surprise.predictor import build_model
@@ -107,6 +106,8 @@ def corr(a: np.ndarray, b: np.ndarray) -> float:
 
 def agreement(trig: list[float], ref: list[float], tol_s: float) -> tuple[int, float, float, float]:
     """One-to-one matches of ``trig`` against ``ref`` within ``tol_s``: (matched, P, R, F1)."""
+    from companion.eval.metrics import peak_f1  # scipy (the [eval] extra): only the signal rows need it
+
     pf = peak_f1(trig, [Event(t, t) for t in ref], tol_s)
     return pf.n_matched, pf.precision, pf.recall, pf.f1
 
