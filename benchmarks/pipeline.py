@@ -21,6 +21,7 @@ import numpy as np
 from benchmarks.models import ENCODERS, MOTIONS, ModelStore
 from benchmarks.rows import Frame, PipelineSpec, RowContext, RowResult, _config, chain_frames, needed_frames
 from benchmarks.stats import LatencyStats, peak_rss_mb, summarize
+from companion.queues import put_while
 
 _END = object()
 
@@ -37,13 +38,7 @@ class FrameReader:
         self._thread.start()
 
     def _put(self, item: object) -> bool:
-        while not self._stop.is_set():
-            try:
-                self._q.put(item, timeout=0.1)
-                return True
-            except queue.Full:
-                continue
-        return False
+        return put_while(self._q, item, lambda: not self._stop.is_set())
 
     def _run(self) -> None:
         try:

@@ -31,6 +31,7 @@ import numpy as np
 
 from companion.engine import Engine, StepResult
 from companion.perception.base import Encoding
+from companion.queues import put_while
 
 log = logging.getLogger(__name__)
 
@@ -43,7 +44,6 @@ class AnalysisWorker:
         self.engine = engine
         self.telemetry = telemetry
         self.block = block
-        self.overlap = overlap
         self._in: queue.Queue[tuple[float, np.ndarray, float] | None] = queue.Queue(maxsize=1)
         self._mid: queue.Queue[Encoded | None] = queue.Queue(maxsize=1)  # encoder -> analysis
         self._slot = threading.Semaphore(1)  # released when the analysis thread takes a frame
@@ -67,13 +67,8 @@ class AnalysisWorker:
         item = (t_s, rgb, time.monotonic())
         self._count(+1)  # before the put: the worker may finish it before put() returns
         if self.block:
-            while self._thread.is_alive():
-                try:
-                    self._in.put(item, timeout=0.1)
-                    return
-                except queue.Full:
-                    continue
-            self._count(-1)
+            if not put_while(self._in, item, self._thread.is_alive):
+                self._count(-1)
             return
         try:
             self._in.put_nowait(item)
@@ -162,13 +157,7 @@ class AnalysisWorker:
         return item[0], item[1], None, 0.0, now - item[2]
 
     def _put_mid(self, item: Encoded | None) -> bool:
-        while self._thread.is_alive():
-            try:
-                self._mid.put(item, timeout=0.1)
-                return True
-            except queue.Full:
-                continue
-        return False
+        return put_while(self._mid, item, self._thread.is_alive)
 
     def _acquire_slot(self) -> bool:
         while self._thread.is_alive():

@@ -24,6 +24,7 @@ import numpy as np
 
 from companion.config import CameraConfig
 from companion.errors import UserError
+from companion.queues import put_while
 
 log = logging.getLogger(__name__)
 
@@ -153,12 +154,7 @@ class Camera:
 
     def _put(self, frame: CapturedFrame) -> None:
         if not self.realtime:
-            while not self._stop.is_set():
-                try:
-                    self._q.put(frame, timeout=0.1)
-                    return
-                except queue.Full:
-                    continue
+            put_while(self._q, frame, lambda: not self._stop.is_set())
             return
         while True:
             try:
