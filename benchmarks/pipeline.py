@@ -185,17 +185,21 @@ class _Loop:
         self.cues.append(r.cue)
 
 
+def _timed(source: Iterator[Frame]) -> Iterator[tuple[float, float, Frame]]:
+    """``(decode start, decode seconds, frame)`` for each frame of ``source``."""
+    while True:
+        t0 = time.perf_counter()
+        frame = next(source, None)
+        if frame is None:
+            return
+        yield t0, time.perf_counter() - t0, frame
+
+
 def _sequential(engine: Any, source: Iterator[Frame], loop: _Loop) -> float:
     """One thread: decode, step, MAVLink encode, uplink encode; latency from the decode's start."""
     rec, warmup = loop.rec, loop.ctx.warmup
     wall0, k, t_prev = 0.0, 0, time.perf_counter()
-    while True:
-        t_dec0 = time.perf_counter()
-        frame = next(source, None)
-        t_dec = time.perf_counter() - t_dec0
-        if frame is None:
-            break
-        _i, t_s, rgb = frame
+    for t_dec0, t_dec, (_i, t_s, rgb) in _timed(source):
         r = engine.step(rgb, t_s)
         t1 = time.perf_counter()
         loop.mav(r)
@@ -240,15 +244,8 @@ def _overlapped(engine: Any, source: Iterator[Frame], loop: _Loop) -> float:
     worker.start()
     wall0, k, t_prev = 0.0, 0, time.perf_counter()
     try:
-        while True:
-            t_dec0 = time.perf_counter()
-            frame = next(reader, None)
-            t_dec = time.perf_counter() - t_dec0
-            if frame is None:
-                break
-            _i, t_s, rgb = frame
-            t_sub = time.perf_counter()
-            submitted[k] = t_sub  # the engine numbers its steps 0, 1, ... in submission order
+        for _t_dec0, t_dec, (_i, t_s, rgb) in _timed(reader):
+            submitted[k] = time.perf_counter()  # the engine numbers its steps 0, 1, ... in submission order
             worker.submit(t_s, rgb)
             t1 = time.perf_counter()
             loop.up(rgb, t_s)

@@ -199,9 +199,8 @@ class Engine:
         s_naive = math.nan
         if self.naive is not None:
             s_naive = self.naive.step(z, None)
+            tm["predictor_naive"] = time.perf_counter() - t3
         t4 = time.perf_counter()
-        if self.naive is not None:
-            tm["predictor_naive"] = t4 - t3
         s_direct = 0.0 if self._prev_z is None else direct_surprise(z, self._prev_z, self.lam)
         trig = tuple(self.extractor.push(s_comp, t_s))
         ntrig = tuple(self.naive_extractor.push(s_naive, t_s)) if self.naive is not None else ()

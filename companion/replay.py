@@ -59,12 +59,12 @@ def extract_features(
 def triggers_by_variant(
     signals: dict[str, np.ndarray], rate_hz: float, params: ExtractorParams
 ) -> dict[str, list[Trigger]]:
-    """Triggers of every variant whose column was computed (``s_naive`` is all NaN when
-    ``[predictor] naive = "off"``)."""
+    """Triggers of every variant whose column is in ``signals`` (the replay leaves ``s_naive`` out
+    when ``[predictor] naive = "off"``)."""
     return {
         v: extract(signals[col], rate_hz, params, times=signals["t_s"])
         for v, col in VARIANT_COLUMNS.items()
-        if col in signals and not np.isnan(signals[col]).all()
+        if col in signals
     }
 
 
