@@ -165,19 +165,71 @@ def session_options(threads: int = 0, graph_opt: GraphOpt = "all") -> ort.Sessio
     return opts
 
 
-def open_session(path: Path | str, threads: int = 0, graph_opt: GraphOpt = "all") -> ort.InferenceSession:
-    """Open an ONNX file on the CPU provider; missing/unreadable/corrupt -> UserError."""
+#: ``[models] providers`` names -> onnxruntime execution providers; the list is in priority order.
+PROVIDERS = {"cpu": "CPUExecutionProvider", "cuda": "CUDAExecutionProvider",
+             "tensorrt": "TensorrtExecutionProvider", "openvino": "OpenVINOExecutionProvider"}
+#: What :func:`ort.InferenceSession` takes: a provider name or ``(name, options)``.
+ProviderSpec = str | tuple[str, dict[str, str]]
+CPU_ONLY: tuple[ProviderSpec, ...] = ("CPUExecutionProvider",)
+
+
+def ort_providers(names: Sequence[str], trt_cache_dir: str = "", trt_fp16: bool = False) -> tuple[ProviderSpec, ...]:
+    """``[models] providers`` -> the session's provider list; a name this onnxruntime build lacks
+    -> UserError naming the ones it has (``onnxruntime.get_available_providers()``).
+
+    The CPU provider always ends the list: onnxruntime runs there whatever an accelerator's
+    provider does not support, so naming it explicitly only makes the order visible."""
+    available = ort.get_available_providers()
+    out: list[ProviderSpec] = []
+    for name in names:
+        full = PROVIDERS.get(name)
+        if full is None:
+            raise UserError(f"[models] providers: {name!r} is not a provider name; choose from "
+                            f"{', '.join(PROVIDERS)} (this onnxruntime has {', '.join(available)})")
+        if full not in available:
+            raise UserError(f"[models] providers: {name!r} ({full}) is not available in this onnxruntime "
+                            f"{ort.__version__}; available: {', '.join(available)} (docs/models.md, Jetson)")
+        if full == "TensorrtExecutionProvider":
+            # Without an engine cache TensorRT rebuilds its engines at every start (minutes on a Jetson).
+            opts = {"trt_fp16_enable": str(trt_fp16)}
+            if trt_cache_dir:
+                opts |= {"trt_engine_cache_enable": "True",
+                         "trt_engine_cache_path": str(Path(trt_cache_dir).expanduser())}
+            out.append((full, opts))
+        elif full not in out:
+            out.append(full)
+    if "CPUExecutionProvider" not in out:
+        out.append("CPUExecutionProvider")
+    return tuple(out)
+
+
+def _provider_name(spec: ProviderSpec) -> str:
+    return spec if isinstance(spec, str) else spec[0]
+
+
+def open_session(path: Path | str, threads: int = 0, graph_opt: GraphOpt = "all",
+                 providers: Sequence[ProviderSpec] = CPU_ONLY) -> ort.InferenceSession:
+    """Open an ONNX file on ``providers`` (from :func:`ort_providers`); missing/unreadable/corrupt
+    -> UserError, and so is a provider onnxruntime could not start (it would silently fall back)."""
     p = Path(path)
     if not p.is_file():
         raise UserError(f"ONNX model {p}: no such file")
     try:
-        return ort.InferenceSession(str(p), sess_options=session_options(threads, graph_opt),
-                                    providers=["CPUExecutionProvider"])
+        session = ort.InferenceSession(str(p), sess_options=session_options(threads, graph_opt),
+                                       providers=list(providers))
     except UserError:
         raise
     except Exception as exc:  # onnxruntime raises its own Fail/InvalidProtobuf/... classes
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else exc.__class__.__name__
         raise UserError(f"ONNX model {p}: not a loadable ONNX file ({first[:200]})") from exc
+    # A provider whose libraries fail to load (CUDA/cuDNN/TensorRT missing or mismatched) is dropped
+    # by onnxruntime with only a log line: the user asked for the accelerator, so say so instead.
+    started = session.get_providers()
+    missing = [_provider_name(s) for s in providers if _provider_name(s) not in started]
+    if missing:
+        raise UserError(f"ONNX model {p}: onnxruntime could not start {', '.join(missing)} (see its log "
+                        f"above); running on {', '.join(started)}")
+    return session
 
 
 def _fmt(shape: Sequence[Any]) -> str:
@@ -224,14 +276,16 @@ def load_model(
     expect: typing.Callable[[M], tuple[Mapping[str, Shape], Mapping[str, Shape]]],
     threads: int = 0,
     graph_opt: GraphOpt = "all",
+    providers: Sequence[ProviderSpec] = CPU_ONLY,
 ) -> OnnxModel:
     """Open ``path``, parse its ``meta_cls`` metadata and check the interface ``expect(meta)``."""
     p = Path(path)
-    session = open_session(p, threads, graph_opt)
+    session = open_session(p, threads, graph_opt, providers)
     meta = parse_meta(session.get_modelmeta().custom_metadata_map, meta_cls, p)
     inputs, outputs = expect(meta)
     check_io(session, p, inputs, outputs)
-    log.info("loaded %s model %s (%s)", kind_of(meta_cls), p, getattr(meta, "arch", ""))
+    log.info("loaded %s model %s (%s) on %s", kind_of(meta_cls), p, getattr(meta, "arch", ""),
+             ", ".join(session.get_providers()))
     return OnnxModel(p, session, meta)
 
 
