@@ -46,6 +46,17 @@ class ModelsConfig:
     predictor_onnx: str = ""
     predictor_onnx_naive: str = ""
     threads: int = field(default=0, metadata=rng(0, 256))
+    # onnxruntime execution providers for the ONNX encoder and RAFT, in priority order
+    # (companion.models.onnx_session.PROVIDERS); CPU always closes the list.
+    providers: tuple[Literal["cpu", "cuda", "tensorrt", "openvino"], ...] = ("cpu",)
+    trt_cache_dir: str = ""
+    trt_fp16: bool = False
+
+    def __post_init__(self) -> None:
+        if not self.providers:
+            raise ValueError("providers must name at least one provider, e.g. [\"cpu\"]")
+        if len(set(self.providers)) != len(self.providers):
+            raise ValueError(f"providers lists a provider twice: {list(self.providers)}")
 
 
 @dataclass(frozen=True)

@@ -8,6 +8,7 @@ from typing import Any
 
 from companion.config import ModelsConfig
 from companion.errors import UserError
+from companion.models.onnx_session import ProviderSpec, ort_providers
 from companion.perception.base import Encoder, MotionEstimator
 
 ENCODERS: dict[str, str] = {
@@ -55,15 +56,20 @@ def _model_path(path: str, key: str) -> Path:
     return p
 
 
+def providers(cfg: ModelsConfig) -> tuple[ProviderSpec, ...]:
+    """The onnxruntime provider list ``[models] providers`` asks for (UserError when unavailable)."""
+    return ort_providers(cfg.providers, cfg.trt_cache_dir, cfg.trt_fp16)
+
+
 def build_encoder(cfg: ModelsConfig) -> Encoder:
     cls = _get(ENCODERS, "encoder", cfg.encoder)
     if cfg.encoder == "lite":
         return cls()
-    return cls(_model_path(cfg.encoder_path, "encoder_path"), threads=cfg.threads)
+    return cls(_model_path(cfg.encoder_path, "encoder_path"), threads=cfg.threads, providers=providers(cfg))
 
 
 def build_motion(cfg: ModelsConfig) -> MotionEstimator:
     cls = _get(MOTIONS, "motion estimator", cfg.motion)
     if cfg.motion == "dis":
         return cls(preset=cfg.dis_preset, width=cfg.flow_width)
-    return cls(_model_path(cfg.motion_path, "motion_path"), threads=cfg.threads)
+    return cls(_model_path(cfg.motion_path, "motion_path"), threads=cfg.threads, providers=providers(cfg))

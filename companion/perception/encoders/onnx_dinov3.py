@@ -9,12 +9,19 @@ resize DINOv3 was evaluated with; ``INTER_LINEAR`` when enlarging) -> ``/ 255`` 
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from companion.models.onnx_session import EncoderMeta, Shape, load_model
+from companion.models.onnx_session import (
+    CPU_ONLY,
+    EncoderMeta,
+    ProviderSpec,
+    Shape,
+    load_model,
+)
 from companion.perception.base import Encoding
 
 
@@ -49,8 +56,9 @@ class OnnxDinoEncoder:
 
     name = "onnx"
 
-    def __init__(self, path: Path | str, threads: int = 0) -> None:
-        self.model = load_model(path, EncoderMeta, expected_io, threads=threads)
+    def __init__(self, path: Path | str, threads: int = 0,
+                 providers: Sequence[ProviderSpec] = CPU_ONLY) -> None:
+        self.model = load_model(path, EncoderMeta, expected_io, threads=threads, providers=providers)
         self.meta: EncoderMeta = self.model.meta
         self.dim = self.meta.dim
         self.path = self.model.path

@@ -8,11 +8,18 @@ H and W.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
-from companion.models.onnx_session import MotionMeta, Shape, load_model
+from companion.models.onnx_session import (
+    CPU_ONLY,
+    MotionMeta,
+    ProviderSpec,
+    Shape,
+    load_model,
+)
 from companion.perception.base import global_motion
 from companion.perception.encoders.onnx_dinov3 import resize_rgb
 
@@ -33,8 +40,9 @@ class RaftOnnxMotion:
 
     name = "raft"
 
-    def __init__(self, path: Path | str, threads: int = 0) -> None:
-        self.model = load_model(path, MotionMeta, expected_io, threads=threads)
+    def __init__(self, path: Path | str, threads: int = 0,
+                 providers: Sequence[ProviderSpec] = CPU_ONLY) -> None:
+        self.model = load_model(path, MotionMeta, expected_io, threads=threads, providers=providers)
         self.meta: MotionMeta = self.model.meta
         self.path = self.model.path
 
