@@ -47,7 +47,8 @@ _GRAPH_OPT = {
 
 @dataclass(frozen=True)
 class EncoderMeta:
-    """Metadata of an exported DINOv3 encoder (``kind = encoder``)."""
+    """Metadata of an exported encoder (``kind = encoder``): DINOv3, or a pretrained CNN / ViT
+    imported from a PyPI wheel (``patch_size`` is then the feature map's stride)."""
 
     arch: str
     patch_size: int
@@ -58,6 +59,9 @@ class EncoderMeta:
     num_register_tokens: int
     checkpoint_sha256: str
     exporter: dict[str, str]
+    #: where the weights came from (package and file, cut layer); optional so that files
+    #: exported before it existed still load
+    source: str = ""
 
     @property
     def grid(self) -> tuple[int, int]:
@@ -143,6 +147,8 @@ def parse_meta(props: Mapping[str, str], meta_cls: type[M], path: Path | str) ->
     values: dict[str, Any] = {}
     for f in dataclasses.fields(meta_cls):
         key = META_PREFIX + f.name
+        if key not in props and f.default is not dataclasses.MISSING:
+            continue  # optional key: the dataclass default applies
         if key not in props:
             raise UserError(f"{path}: metadata key {key!r} is missing (re-export the file)")
         try:
