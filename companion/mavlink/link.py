@@ -67,6 +67,7 @@ class MavLink:
         self._was_up = False
         self._conn: Any = None
         self._tx = threading.Lock()
+        self._as: dict[int, Any] = {}  # component id -> its MAVLink encoder on this connection
         self._callbacks: dict[str, list[Callback]] = defaultdict(list)
         self._up_hooks: list[Callable[[], None]] = []
         self._stop = threading.Event()
@@ -118,6 +119,27 @@ class MavLink:
                 conn.mav.send(msg)
             except OSError as exc:
                 log.debug("mavlink send failed: %s", exc)
+                return False
+            self.sent += 1
+            return True
+
+    def send_as(self, msg: Any, component_id: int) -> bool:
+        """Send as another component of our system (the camera component): own sequence
+        numbers, our current system id and the link's signing state (shared, so signed
+        timestamps stay monotonic across components). False when no connection is open."""
+        with self._tx:
+            conn = self._conn
+            if conn is None:
+                return False
+            enc = self._as.get(component_id)
+            if enc is None or enc.file is not conn:  # first use, or the link was reopened
+                enc = type(conn.mav)(conn, srcSystem=conn.mav.srcSystem, srcComponent=component_id)
+                self._as[component_id] = enc
+            enc.srcSystem, enc.signing = conn.mav.srcSystem, conn.mav.signing
+            try:
+                enc.send(msg)
+            except OSError as exc:
+                log.debug("mavlink send as component %d failed: %s", component_id, exc)
                 return False
             self.sent += 1
             return True
