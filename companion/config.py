@@ -36,7 +36,7 @@ class AnalysisConfig:
 
 @dataclass(frozen=True)
 class ModelsConfig:
-    encoder: Literal["lite", "onnx"] = "lite"
+    encoder: Literal["lite", "onnx", "efficientnet-lite0", "dinov2-s"] = "lite"
     encoder_path: str = ""
     motion: Literal["dis", "raft"] = "dis"
     motion_path: str = ""

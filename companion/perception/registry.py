@@ -14,6 +14,8 @@ from companion.perception.base import Encoder, MotionEstimator
 ENCODERS: dict[str, str] = {
     "lite": "companion.perception.encoders.lite:LiteEncoder",
     "onnx": "companion.perception.encoders.onnx_dinov3:OnnxDinoEncoder",
+    "efficientnet-lite0": "companion.perception.encoders.pretrained:EfficientNetLite0Encoder",
+    "dinov2-s": "companion.perception.encoders.pretrained:Dinov2SmallEncoder",
 }
 MOTIONS: dict[str, str] = {
     "dis": "companion.perception.motion.dis:DisMotion",
@@ -47,12 +49,13 @@ def _get(table: dict[str, str], kind: str, name: str) -> Any:
         raise UserError(f"{kind} {name!r} is unavailable: {exc}") from exc
 
 
-def _model_path(path: str, key: str) -> Path:
+def _model_path(path: str, key: str, make: str = "") -> Path:
+    hint = f"; make it with `{make}`" if make else ""
     if not path:
-        raise UserError(f"[models].{key} must name an exported ONNX file for this backend")
+        raise UserError(f"[models].{key} must name an exported ONNX file for this backend{hint}")
     p = Path(path).expanduser()
     if not p.is_file():
-        raise UserError(f"[models].{key} = {path!r}: no such file")
+        raise UserError(f"[models].{key} = {path!r}: no such file{hint}")
     return p
 
 
@@ -65,7 +68,10 @@ def build_encoder(cfg: ModelsConfig) -> Encoder:
     cls = _get(ENCODERS, "encoder", cfg.encoder)
     if cfg.encoder == "lite":
         return cls()
-    return cls(_model_path(cfg.encoder_path, "encoder_path"), threads=cfg.threads, providers=providers(cfg))
+    from companion.perception.encoders.pretrained import FAMILIES, create_hint
+
+    make = create_hint(cfg.encoder) if cfg.encoder in FAMILIES else ""
+    return cls(_model_path(cfg.encoder_path, "encoder_path", make), threads=cfg.threads, providers=providers(cfg))
 
 
 def build_motion(cfg: ModelsConfig) -> MotionEstimator:

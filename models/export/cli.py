@@ -1,4 +1,4 @@
-"""``dino-explorer export dinov3|raft|predictor|int8``: make the ONNX files the vehicle runs.
+"""``dino-explorer export dinov3|efficientnet-lite0|raft|predictor|int8``: make the ONNX files the vehicle runs.
 
 Every sub-verb reads a local file the user supplies; nothing is downloaded.
 """
@@ -35,6 +35,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="variant of an official .pth (required for a .pth)")
     p.add_argument("--out", type=Path, required=True, help="output FILE.onnx")
     p.add_argument("--size", default="224", help="input size N or HxW, multiple of 16 (default 224)")
+    p.add_argument("--int8", nargs="?", const="dynamic", default="none", choices=["dynamic", "static"],
+                   help="also write FILE.int8.onnx (dynamic, or static with --calib)")
+    p.add_argument("--calib", type=Path, help="video or image folder for INT8 calibration / evaluation")
+    p.add_argument("--threads", type=int, default=0, help="onnxruntime threads for the INT8 check")
+
+    p = sub.add_parser("efficientnet-lite0",
+                       help="EfficientNet-Lite0 ImageNet weights from its PyPI wheel -> encoder ONNX")
+    p.add_argument("--out", type=Path, required=True, help="output FILE.onnx")
+    p.add_argument("--size", default="224", help="input size N or HxW, multiple of 32 (default 224, as trained)")
+    p.add_argument("--stage", choices=["head", "stride16"], default="head",
+                   help="feature map: head (1280-d, stride 32, default) or stride16 (112-d, stride 16)")
     p.add_argument("--int8", nargs="?", const="dynamic", default="none", choices=["dynamic", "static"],
                    help="also write FILE.int8.onnx (dynamic, or static with --calib)")
     p.add_argument("--calib", type=Path, help="video or image folder for INT8 calibration / evaluation")
@@ -87,6 +98,24 @@ def run_dinov3(job: Dinov3Job) -> int:
     return 0
 
 
+def run_efficientnet(args: argparse.Namespace) -> int:
+    from models.export.dinov3 import parse_size
+    from models.export.efficientnet import check_size, export_efficientnet, load_pretrained
+    from models.export.quantize import default_int8_path
+
+    if args.int8 == "static" and args.calib is None:
+        raise UserError("--int8 static needs --calib VIDEO|FOLDER")
+    size = parse_size(args.size)
+    check_size(size, args.stage)
+    meta = export_efficientnet(load_pretrained(size), args.out, args.stage)
+    print(f"wrote {args.out}: {meta.arch}, input {meta.input_size[0]}x{meta.input_size[1]}, D={meta.dim}, "
+          f"grid {meta.grid[0]}x{meta.grid[1]}; config: [models] encoder = \"efficientnet-lite0\", "
+          f"encoder_path = \"{args.out.resolve()}\"")
+    if args.int8 != "none":
+        _int8(args.out, default_int8_path(args.out), args.int8, args.calib, 64, args.threads)
+    return 0
+
+
 def main(args: argparse.Namespace) -> int:
     from models.export.common import prepare_out
 
@@ -97,6 +126,8 @@ def main(args: argparse.Namespace) -> int:
 
         return run_dinov3(Dinov3Job(args.checkpoint, args.out, args.arch, parse_size(args.size), args.int8,
                                     args.calib, args.threads))
+    if args.what == "efficientnet-lite0":
+        return run_efficientnet(args)
     if args.what == "raft":
         from models.export.raft import export_raft_checkpoint
 
