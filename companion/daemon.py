@@ -130,7 +130,7 @@ class Daemon:
         except OSError as exc:
             raise UserError(f"[state].dir {sdir}: cannot be created ({exc.strerror})") from None
         self.state_dir = sdir
-        self.events = EventLog(sdir / cfg.state.event_log)
+        self.events = EventLog(sdir / cfg.state.event_log, exclusive=True)
         log.info("state directory %s; event log continues at #%d", sdir, self.events.next_seq)
         telemetry = cfg.mavlink.enabled and cfg.mavlink.telemetry
         # naive "auto" is off here: the daemon announces the compensated signal only
@@ -247,7 +247,8 @@ class Daemon:
         cfg = self.cfg
         if self.video is None:
             fps = getattr(self.camera, "fps", 0.0) or cfg.camera.fps or 30.0
-            self.video = VideoOut(cfg.uplink, cfg.clips, self.state_dir / cfg.clips.dir, self.sdp_path, fps)
+            self.video = VideoOut(cfg.uplink, cfg.clips, self.state_dir / cfg.clips.dir, self.sdp_path, fps,
+                                  on_clip=self.events.mark_clip)
         self.video.frame(index, t_s, rgb)
         self.frames += 1
         if self.gate.accept(t_s):

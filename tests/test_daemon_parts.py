@@ -58,13 +58,17 @@ def test_event_log_sequence_continues_across_restarts(tmp_path: Path) -> None:
     assert EventLog(path).get(3).q == (1.0, 0.0, 0.0, 0.0)
 
 
-def test_event_log_ignores_torn_last_line_but_not_corruption(tmp_path: Path) -> None:
+def test_event_log_cuts_torn_last_line_and_skips_damage(tmp_path: Path) -> None:
     path = tmp_path / "events.jsonl"
     path.write_text(rec(0).to_json() + "\n" + rec(1).to_json()[:25])
-    assert EventLog(path).next_seq == 1
+    log = EventLog(path)
+    assert log.next_seq == 2  # the torn #1 is retired, never reused
+    log.close()
+    assert path.read_text().splitlines()[0] == rec(0).to_json()  # torn bytes are gone
     path.write_text("garbage\n" + rec(0).to_json() + "\n")
-    with pytest.raises(UserError, match="line 1"):
-        EventLog(path)
+    log = EventLog(path)
+    assert (log.next_seq, log.damaged, log.get(0)) == (1, 1, rec(0))
+    log.close()
 
 
 def test_fsync_happens_before_the_trigger_is_announced(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -73,6 +77,7 @@ def test_fsync_happens_before_the_trigger_is_announced(tmp_path: Path, monkeypat
     monkeypatch.setattr("companion.eventlog.os.fsync", lambda fd: (order.append("fsync"), real_fsync(fd)))
     path = tmp_path / "events.jsonl"
     log = EventLog(path)
+    order.clear()  # opening a new log fsyncs its directory
 
     def send(msg) -> None:
         on_disk = [json.loads(x)["seq"] for x in path.read_text().splitlines()]

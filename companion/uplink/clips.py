@@ -3,7 +3,9 @@ the ring of encoded frames into MP4 files in the clip directory, with count/byte
 
 A clip is scheduled when the trigger is confirmed and written once the ring holds frames past
 ``t* + w`` (or at shutdown with what there is). Files appear atomically (written under a
-``.part`` name, then renamed), so the HTTP server never serves half a clip.
+``.part`` name, fsynced, renamed, the directory fsynced), so the HTTP server never serves half
+a clip and a clip that was announced as written survives a power cut. What became of each
+clip (written / unavailable / deleted by retention) goes to ``on_state`` -- the event log.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ import os
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
+from collections.abc import Callable
 
 import av
 
@@ -50,8 +53,25 @@ def write_mp4(path: Path, frames: list[EncodedFrame], extradata: bytes, width: i
             n += 1
     finally:
         out.close()
+    fsync_path(tmp)
     os.replace(tmp, path)
+    fsync_path(path.parent)
     return n
+
+
+def fsync_path(path: Path) -> None:
+    """fsync a file or a directory (a rename is durable once its directory is)."""
+    fd = os.open(path, os.O_RDONLY | (os.O_DIRECTORY if path.is_dir() else 0))
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def clip_seq(path: Path) -> int | None:
+    """The event number in a clip's file name (``event_000042.mp4`` -> 42)."""
+    stem = path.name.removeprefix("event_").removesuffix(".mp4")
+    return int(stem) if stem.isdigit() else None
 
 
 def enforce_retention(directory: Path, max_count: int, max_bytes: int, keep: Path | None = None) -> list[Path]:
@@ -81,10 +101,16 @@ class PendingClip:
     path: Path
 
 
+def no_clip_state(seq: int, state: str, detail: str) -> None:
+    pass
+
+
 class ClipWriter:
     def __init__(self, directory: Path, width: int, height: int, fps: float, window_s: float,
-                 max_count: int, max_bytes: int) -> None:
-        self.dir = Path(directory)
+                 max_count: int, max_bytes: int,
+                 on_state: Callable[[int, str, str], None] = no_clip_state) -> None:
+        self.dir = Path(directory).resolve()  # absolute paths in the event log: any cwd finds them
+        self.on_state = on_state
         self.dir.mkdir(parents=True, exist_ok=True)
         for stale in self.dir.glob("*.part"):
             stale.unlink(missing_ok=True)
@@ -92,7 +118,7 @@ class ClipWriter:
         self.window_s = window_s
         self.max_count, self.max_bytes = max_count, max_bytes
         self.pending: list[PendingClip] = []
-        self.written: list[Path] = []
+        self.n_written = 0
 
     def path_for(self, seq: int) -> Path:
         return self.dir / clip_name(seq)
@@ -112,15 +138,22 @@ class ClipWriter:
             frames = ring.span(clip.lo, clip.hi)
             if not frames:
                 log.warning("clip #%d: no frames in the ring for [%.2f, %.2f] s", clip.seq, clip.lo, clip.hi)
+                self.on_state(clip.seq, "unavailable", "no frames in the ring for its window")
                 continue
             try:
                 n = write_mp4(clip.path, frames, extradata, self.width, self.height, self.fps)
             except (av.FFmpegError, OSError) as exc:
                 log.error("clip #%d: cannot write %s (%s)", clip.seq, clip.path, exc)
+                clip.path.with_name(clip.path.name + ".part").unlink(missing_ok=True)
+                self.on_state(clip.seq, "unavailable", f"write failed: {exc}")
                 continue
             log.info("clip #%d: %s, %d frames [%.2f, %.2f] s", clip.seq, clip.path.name, n,
                      frames[0].t_s, frames[-1].t_s)
-            self.written.append(clip.path)
+            self.on_state(clip.seq, "written", f"{n} frames, {clip.path.stat().st_size} bytes")
+            self.n_written += 1
             done.append(clip.path)
-            enforce_retention(self.dir, self.max_count, self.max_bytes, keep=clip.path)
+            for gone in enforce_retention(self.dir, self.max_count, self.max_bytes, keep=clip.path):
+                seq = clip_seq(gone)
+                if seq is not None:
+                    self.on_state(seq, "deleted", "retention")
         return done

@@ -10,12 +10,13 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
+from collections.abc import Callable
 
 import av
 import numpy as np
 
 from companion.config import ClipsConfig, UplinkConfig
-from companion.uplink.clips import ClipWriter
+from companion.uplink.clips import ClipWriter, no_clip_state
 from companion.uplink.policy import Ledger, UplinkPolicy
 from companion.uplink.ring import EncodedFrame, EncodedRing, H264Encoder
 from companion.uplink.rtp import RtpH264Sender
@@ -32,8 +33,9 @@ def even(n: int) -> int:
 
 class VideoOut:
     def __init__(self, uplink: UplinkConfig, clips: ClipsConfig, clips_dir: Path, sdp_path: Path,
-                 camera_fps: float) -> None:
+                 camera_fps: float, on_clip: Callable[[int, str, str], None] = no_clip_state) -> None:
         self.ucfg, self.ccfg = uplink, clips
+        self.on_clip = on_clip  # (seq, state, detail): the event log's clip notes
         self.clips_dir, self.sdp_path = clips_dir, sdp_path
         self.fps = camera_fps
         span = 2 * uplink.window_s + RING_MARGIN_S
@@ -49,7 +51,7 @@ class VideoOut:
         if self.ccfg.enabled:
             self.encoder = H264Encoder(w, h, self.fps, self.ccfg.bitrate, self.ucfg.codec)
             self.clips = ClipWriter(self.clips_dir, w, h, self.fps, self.ucfg.window_s,
-                                    self.ccfg.max_count, self.ccfg.max_bytes)
+                                    self.ccfg.max_count, self.ccfg.max_bytes, self.on_clip)
         if self.ucfg.enabled:
             uw, uh = even(self.ucfg.width or w), even(self.ucfg.height or h)
             self.sender = RtpH264Sender(self.ucfg.host, self.ucfg.port, uw, uh, self.fps,
