@@ -117,6 +117,15 @@ class MavlinkConfig:
     servo_hz: float = field(default=5.0, metadata=rng(0.0, 200.0))
     surprise_every: int = field(default=1, metadata=rng(0, 10_000))
     status_hz: float = field(default=1.0, metadata=rng(0.01, 50.0))
+    # MAVLink camera protocol component (companion/mavlink/camera.py); 0 = off. QGroundControl
+    # discovers cameras only at MAV_COMP_ID_CAMERA..CAMERA6 (100-105); BlueOS's camera manager is 100.
+    camera_component_id: int = field(default=101, metadata=rng(0, 105))
+
+    def __post_init__(self) -> None:
+        if 0 < self.camera_component_id < 100:
+            raise ValueError(f"camera_component_id = {self.camera_component_id} is not a camera component "
+                             "id; use 100-105 (MAV_COMP_ID_CAMERA..CAMERA6, the ones QGroundControl "
+                             "discovers) or 0 for no camera component")
 
 
 @dataclass(frozen=True)
