@@ -21,6 +21,7 @@ from __future__ import annotations
 import logging
 import math
 import os
+import shutil
 import signal
 import threading
 import time
@@ -35,6 +36,7 @@ from companion.engine import Engine
 from companion.errors import UserError
 from companion.eventlog import EventLog, EventRecord
 from companion.mavlink import messages
+from companion.mavlink.camera import CameraComponent, Storage, StreamInfo
 from companion.mavlink.commands import CommandHandler, stream_requests
 from companion.mavlink.link import MavLink, check_connection
 from companion.mavlink.telemetry import TELEMETRY_DIMS, AttitudeBuffer
@@ -70,6 +72,7 @@ class Daemon:
         self._att_lock = threading.Lock()
         self.camera: FrameSource | None = None
         self.link: MavLink | None = None
+        self.camera_component: CameraComponent | None = None  # MAVLink camera protocol
         self.server: ClipServer | None = None
         self.video: VideoOut | None = None
         self.events: EventLog | None = None
@@ -155,7 +158,8 @@ class Daemon:
             self.server = ClipServer(sdir / cfg.clips.dir, cfg.clips.http_bind, cfg.clips.http_port,
                                      cfg.clips.url_host)
             self.server.start()
-        self.announcer = Announcer(self.events, self.send)
+        self.announcer = Announcer(self.events, self.send,
+                                   self._send_capture if self.camera_component is not None else None)
         self.notifier.ready(self.status_text())
         log.info("ready")
 
@@ -165,6 +169,12 @@ class Daemon:
         self.link = link
         handler = CommandHandler(self.events, lambda: (link.system_id, link.component_id), self.time_boot_ms)
         link.on("COMMAND_LONG", lambda msg, t: [link.send(x) for x in handler.handle(msg)])
+        if m.camera_component_id:
+            cam = CameraComponent(self.events, lambda: (link.system_id, m.camera_component_id),
+                                  self.time_boot_ms, self._stream_info, self._storage)
+            self.camera_component = cam
+            link.on("COMMAND_LONG", lambda msg, t: [link.send_as(x, m.camera_component_id)
+                                                    for x in cam.handle(msg)])
         link.on("ATTITUDE", self._on_attitude)
         link.on("GLOBAL_POSITION_INT", self._on_position)
         rates = {"ATTITUDE": m.attitude_hz, "GLOBAL_POSITION_INT": m.position_hz, "SERVO_OUTPUT_RAW": m.servo_hz}
@@ -176,6 +186,29 @@ class Daemon:
         else:
             log.warning("no vehicle heartbeat on %s within %.1f s: running on flow alone "
                         "(telemetry cue zeros) until one appears", m.connection, m.wait_vehicle_s)
+
+    def _stream_info(self) -> StreamInfo | None:
+        """The live uplink as the camera component announces it (None: no uplink)."""
+        u = self.cfg.uplink
+        if not u.enabled:
+            return None
+        sender = self.video.sender if self.video is not None else None
+        w, h = (sender.width, sender.height) if sender is not None else (u.width, u.height)
+        fps = self.video.fps if self.video is not None else self.cfg.camera.fps
+        return StreamInfo(u.port, w, h, fps, u.bitrate)
+
+    def _storage(self) -> Storage:
+        try:
+            du = shutil.disk_usage(self.state_dir)
+        except OSError:
+            return Storage(0.0, 0.0, 0.0)
+        mib = 1024.0 * 1024.0
+        return Storage(du.total / mib, du.used / mib, du.free / mib)
+
+    def _send_capture(self, rec: EventRecord) -> None:
+        assert self.link is not None and self.camera_component is not None
+        for msg in self.camera_component.captured(rec):
+            self.link.send_as(msg, self.cfg.mavlink.camera_component_id)
 
     def _on_attitude(self, msg: Any, t: float) -> None:
         with self._att_lock:
@@ -196,7 +229,7 @@ class Daemon:
         assert self.camera is not None
         last_frame_t = self.clock()
         stalled = False
-        next_status = next_log = next_wd = 0.0
+        next_status = next_log = next_wd = next_cam_hb = 0.0
         fps_mark, fps_frames, self.fps = self.clock(), 0, 0.0
         wd_period = min(WATCHDOG_PERIOD_S, self.notifier.watchdog_interval_s() or WATCHDOG_PERIOD_S)
         while not self.stop_event.is_set():
@@ -235,6 +268,9 @@ class Daemon:
                     self.notifier.watchdog()
             if now - fps_mark >= 1.0:
                 self.fps, fps_mark, fps_frames = fps_frames / (now - fps_mark), now, 0
+            if self.camera_component is not None and now >= next_cam_hb:
+                next_cam_hb = now + 1.0 / cfg.mavlink.heartbeat_hz
+                self.link.send_as(self.camera_component.heartbeat(), cfg.mavlink.camera_component_id)
             if now >= next_status:
                 next_status = now + 1.0 / cfg.mavlink.status_hz
                 self._periodic_status()

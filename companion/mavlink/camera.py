@@ -1,0 +1,236 @@
+"""MAVLink camera protocol for the uplink: a camera component QGroundControl finds by itself.
+
+The component has its own id (``[mavlink] camera_component_id``, default 101 =
+MAV_COMP_ID_CAMERA2: BlueOS's camera manager takes 100, the daemon itself is 192), sends its own
+HEARTBEAT (type MAV_TYPE_CAMERA, autopilot INVALID) and answers what QGroundControl asks.
+What QGroundControl does, from its source (src/Camera/QGCCameraManager.cc,
+CameraDiscoveryStateMachine.cc, VehicleCameraControl.cc; src/VideoManager/VideoManager.cc):
+
+1. A HEARTBEAT from the vehicle's system id and a component 100-105 (newer versions: or of type
+   MAV_TYPE_CAMERA) starts discovery: MAV_CMD_REQUEST_MESSAGE(CAMERA_INFORMATION) to that
+   component; retries alternate with the legacy MAV_CMD_REQUEST_CAMERA_INFORMATION (param1 = 1).
+2. After CAMERA_INFORMATION (no definition file URI: a "basic" camera, no parameters):
+   +0.5 s CAMERA_SETTINGS, +1 s VIDEO_STREAM_INFORMATION for stream 0 (= all; only when the
+   flags have CAMERA_CAP_FLAGS_HAS_VIDEO_STREAM), +1.5 s CAMERA_CAPTURE_STATUS, +2 s
+   STORAGE_INFORMATION (storage 0); VIDEO_STREAM_STATUS for the stream it shows. Each first as
+   MAV_CMD_REQUEST_MESSAGE (param2 = stream / storage id), every other retry as the legacy
+   MAV_CMD_REQUEST_* command. A camera not heard for 5 s is dropped.
+3. For VIDEO_STREAM_TYPE_RTPUDP it listens on ``udp://0.0.0.0:<uri>`` when the URI is a bare
+   port; 4.3+ also takes a full ``udp://`` URI, but 4.0-4.2 prepend ``udp://0.0.0.0:`` to
+   whatever comes, so the URI is the bare port number -- which is also what the MAVLink spec
+   says for UDP ("port number (UDP port ground station should listen to)").
+
+Each request gets a COMMAND_ACK first, then the message (the order QGroundControl and the
+spec expect). Parameters are checked: a NaN/inf or out-of-range id is DENIED, an unknown
+message or command UNSUPPORTED; commands addressed to other components are ignored (the
+daemon's own handler at component_id answers broadcasts). The encoders are pure; the caller
+sends what :meth:`CameraComponent.handle` returns as this component.
+"""
+
+from __future__ import annotations  # noqa: I001  (MAVLINK20 is set before pymavlink loads)
+
+import logging
+import math
+from dataclasses import dataclass
+from collections.abc import Callable
+from typing import Any
+
+import companion.mavlink  # noqa: F401  (MAVLINK20 before pymavlink)
+from pymavlink.dialects.v20 import common as mav
+
+from companion.eventlog import EventLog, EventRecord
+from companion.mavlink import messages
+
+log = logging.getLogger(__name__)
+
+VENDOR, MODEL = "DINO-Explorer", "surprise uplink"
+STREAM_ID = 1  # stream ids start at 1; 0 in a request means "all"
+STREAM_NAME = "DINO uplink"
+STORAGE_ID = 1
+FLAGS = mav.CAMERA_CAP_FLAGS_HAS_VIDEO_STREAM | mav.CAMERA_CAP_FLAGS_CAPTURE_IMAGE
+MAX_INDEX = 2**31 - 1  # image_index is int32
+
+
+@dataclass(frozen=True)
+class StreamInfo:
+    """The live uplink as announced: UDP port the receiver listens on, size (0 = not known
+    yet: before the first camera frame), camera frame rate and target bit rate."""
+
+    port: int
+    width: int
+    height: int
+    fps: float
+    bitrate: int
+
+
+@dataclass(frozen=True)
+class Storage:
+    """Clip storage in MiB (the file system of the clip directory)."""
+
+    total_mib: float
+    used_mib: float
+    available_mib: float
+
+
+def _text(text: str, n: int) -> bytes:
+    return text.encode("ascii", "replace")[:n]
+
+
+def _u16(x: float) -> int:
+    return max(0, min(0xFFFF, int(x)))
+
+
+def heartbeat() -> mav.MAVLink_heartbeat_message:
+    return mav.MAVLink_heartbeat_message(mav.MAV_TYPE_CAMERA, mav.MAV_AUTOPILOT_INVALID, 0, 0,
+                                         mav.MAV_STATE_ACTIVE, 3)
+
+
+def camera_information(time_boot_ms: int, stream: StreamInfo | None,
+                       firmware_version: int = 0) -> mav.MAVLink_camera_information_message:
+    # focal length / sensor size unknown (NaN); no camera definition file: a "basic" camera
+    flags = FLAGS if stream is not None else mav.CAMERA_CAP_FLAGS_CAPTURE_IMAGE
+    w, h = (stream.width, stream.height) if stream is not None else (0, 0)
+    return mav.MAVLink_camera_information_message(
+        int(time_boot_ms) & 0xFFFFFFFF, list(_text(VENDOR, 32).ljust(32, b"\0")),
+        list(_text(MODEL, 32).ljust(32, b"\0")), firmware_version, math.nan, math.nan, math.nan,
+        _u16(w), _u16(h), 0, flags, 0, b"", 0, 0,
+    )
+
+
+def camera_settings(time_boot_ms: int) -> mav.MAVLink_camera_settings_message:
+    # image mode: the captures are the trigger events; zoom and focus not applicable (NaN)
+    return mav.MAVLink_camera_settings_message(int(time_boot_ms) & 0xFFFFFFFF, mav.CAMERA_MODE_IMAGE,
+                                               math.nan, math.nan, 0)
+
+
+def storage_information(time_boot_ms: int, st: Storage) -> mav.MAVLink_storage_information_message:
+    return mav.MAVLink_storage_information_message(
+        int(time_boot_ms) & 0xFFFFFFFF, STORAGE_ID, 1, mav.STORAGE_STATUS_READY,
+        float(st.total_mib), float(st.used_mib), float(st.available_mib), math.nan, math.nan,
+        mav.STORAGE_TYPE_OTHER, _text("DINO clips", 32),
+        mav.STORAGE_USAGE_FLAG_SET | mav.STORAGE_USAGE_FLAG_VIDEO,
+    )
+
+
+def video_stream_information(s: StreamInfo) -> mav.MAVLink_video_stream_information_message:
+    return mav.MAVLink_video_stream_information_message(
+        STREAM_ID, 1, mav.VIDEO_STREAM_TYPE_RTPUDP, mav.VIDEO_STREAM_STATUS_FLAGS_RUNNING,
+        float(s.fps), _u16(s.width), _u16(s.height), int(s.bitrate), 0, 0,
+        _text(STREAM_NAME, 32), _text(str(int(s.port)), 160), mav.VIDEO_STREAM_ENCODING_H264, 0,
+    )
+
+
+def video_stream_status(s: StreamInfo) -> mav.MAVLink_video_stream_status_message:
+    return mav.MAVLink_video_stream_status_message(
+        STREAM_ID, mav.VIDEO_STREAM_STATUS_FLAGS_RUNNING, float(s.fps), _u16(s.width), _u16(s.height),
+        int(s.bitrate), 0, 0, 0,
+    )
+
+
+def _param_id(x: float, hi: int) -> int | None:
+    """An id carried in a float parameter: a finite whole number in [0, hi], else None."""
+    if not math.isfinite(x) or x != round(x) or not 0 <= x <= hi:
+        return None
+    return int(x)
+
+
+class CameraComponent:
+    """Answers the camera protocol for one component; every call returns the messages to send."""
+
+    def __init__(self, events: EventLog, ids: Callable[[], tuple[int, int]],
+                 time_boot_ms: Callable[[], int], stream: Callable[[], StreamInfo | None],
+                 storage: Callable[[], Storage]) -> None:
+        self.events = events
+        self.ids = ids  # -> (our system id, this component's id)
+        self.time_boot_ms = time_boot_ms
+        self.stream = stream  # None: no live uplink (then no video stream is advertised)
+        self.storage = storage
+        self.requests = 0  # answered commands, for the status line and tests
+        self.denied = 0
+
+    def heartbeat(self) -> mav.MAVLink_heartbeat_message:
+        return heartbeat()
+
+    def captured(self, rec: EventRecord) -> list[Any]:
+        """A new trigger (already in the event log): its CAMERA_IMAGE_CAPTURED, sent once, from
+        this component (image_count comes with CAMERA_CAPTURE_STATUS when asked for)."""
+        return [messages.camera_image_captured(rec)]
+
+    def handle(self, msg: Any) -> list[Any]:
+        if msg.get_type() != "COMMAND_LONG":
+            return []
+        sysid, compid = self.ids()
+        if msg.target_system not in (0, sysid) or msg.target_component != compid:
+            return []
+        cmd = int(msg.command)
+        src_s, src_c = msg.get_srcSystem(), msg.get_srcComponent()
+        result, out = self._answer(cmd, float(msg.param1), float(msg.param2))
+        self.requests += 1
+        if result == mav.MAV_RESULT_DENIED:
+            self.denied += 1
+            log.info("camera: command %d (%r, %r) from %d/%d denied", cmd, msg.param1, msg.param2, src_s, src_c)
+        return [messages.command_ack(cmd, result, src_s, src_c), *out]
+
+    # ------------------------------------------------------------------ internals
+    def _answer(self, cmd: int, p1: float, p2: float) -> tuple[int, list[Any]]:
+        ok, denied = mav.MAV_RESULT_ACCEPTED, (mav.MAV_RESULT_DENIED, [])
+        if cmd == mav.MAV_CMD_REQUEST_MESSAGE:
+            msg_id = _param_id(p1, 0xFFFFFF)
+            if msg_id is None:
+                return denied
+            return self._message(msg_id, p2)
+        legacy = {  # the deprecated MAV_CMD_REQUEST_* QGroundControl sends on every other retry
+            mav.MAV_CMD_REQUEST_CAMERA_INFORMATION: (mav.MAVLINK_MSG_ID_CAMERA_INFORMATION, p1, 0.0),
+            mav.MAV_CMD_REQUEST_CAMERA_SETTINGS: (mav.MAVLINK_MSG_ID_CAMERA_SETTINGS, p1, 0.0),
+            mav.MAV_CMD_REQUEST_CAMERA_CAPTURE_STATUS: (mav.MAVLINK_MSG_ID_CAMERA_CAPTURE_STATUS, p1, 0.0),
+            mav.MAV_CMD_REQUEST_STORAGE_INFORMATION: (mav.MAVLINK_MSG_ID_STORAGE_INFORMATION, p2, p1),
+            mav.MAV_CMD_REQUEST_VIDEO_STREAM_INFORMATION: (mav.MAVLINK_MSG_ID_VIDEO_STREAM_INFORMATION, 1.0, p1),
+            mav.MAV_CMD_REQUEST_VIDEO_STREAM_STATUS: (mav.MAVLINK_MSG_ID_VIDEO_STREAM_STATUS, 1.0, p1),
+        }
+        if cmd in legacy:
+            msg_id, do_request, arg = legacy[cmd]
+            flag = _param_id(do_request, 1)
+            if flag is None:
+                return denied
+            return (ok, []) if flag == 0 else self._message(msg_id, arg)  # 0 = "no action"
+        if cmd == mav.MAV_CMD_VIDEO_START_STREAMING:  # it always runs: nothing to start
+            return (ok, []) if self._stream_arg(p1) and self.stream() is not None else denied
+        if cmd in (mav.MAV_CMD_VIDEO_STOP_STREAMING, mav.MAV_CMD_IMAGE_START_CAPTURE):
+            # the uplink and the captures follow the surprise triggers, not a ground command
+            return denied
+        return mav.MAV_RESULT_UNSUPPORTED, []
+
+    @staticmethod
+    def _stream_arg(x: float) -> bool:
+        return _param_id(x, 255) in (0, STREAM_ID)
+
+    def _message(self, msg_id: int, arg: float) -> tuple[int, list[Any]]:
+        ok, denied = mav.MAV_RESULT_ACCEPTED, (mav.MAV_RESULT_DENIED, [])
+        t = self.time_boot_ms()
+        if msg_id == mav.MAVLINK_MSG_ID_CAMERA_INFORMATION:
+            return ok, [camera_information(t, self.stream())]
+        if msg_id == mav.MAVLINK_MSG_ID_CAMERA_SETTINGS:
+            return ok, [camera_settings(t)]
+        if msg_id == mav.MAVLINK_MSG_ID_CAMERA_CAPTURE_STATUS:
+            return ok, [self._capture_status()]
+        if msg_id == mav.MAVLINK_MSG_ID_STORAGE_INFORMATION:
+            if _param_id(arg, 255) not in (0, STORAGE_ID):
+                return denied
+            return ok, [storage_information(t, self.storage())]
+        if msg_id == mav.MAVLINK_MSG_ID_CAMERA_IMAGE_CAPTURED:
+            index = _param_id(arg, MAX_INDEX)
+            rec = self.events.get(index) if index is not None else None
+            if rec is None:
+                return denied
+            return ok, [messages.camera_image_captured(rec)]
+        if msg_id in (mav.MAVLINK_MSG_ID_VIDEO_STREAM_INFORMATION, mav.MAVLINK_MSG_ID_VIDEO_STREAM_STATUS):
+            s = self.stream()
+            if s is None or not self._stream_arg(arg):
+                return denied
+            enc = video_stream_information if msg_id == mav.MAVLINK_MSG_ID_VIDEO_STREAM_INFORMATION else video_stream_status
+            return ok, [enc(s)]
+        return mav.MAV_RESULT_UNSUPPORTED, []
+
+    def _capture_status(self) -> mav.MAVLink_camera_capture_status_message:
+        return messages.camera_capture_status(self.time_boot_ms(), self.events.count,
+                                              self.storage().available_mib)
