@@ -33,7 +33,13 @@ from torch import nn
 
 from companion.errors import UserError
 from companion.models.onnx_session import EncoderMeta
-from models.export.common import export_onnx, exporter_versions, prepare_out, sha256_files, stamp_metadata
+from models.export.common import (
+    export_onnx,
+    exporter_versions,
+    prepare_out,
+    sha256_files,
+    stamp_metadata,
+)
 
 log = logging.getLogger(__name__)
 
