@@ -120,8 +120,19 @@ class MavlinkConfig:
     # MAVLink camera protocol component (companion/mavlink/camera.py); 0 = off. QGroundControl
     # discovers cameras only at MAV_COMP_ID_CAMERA..CAMERA6 (100-105); BlueOS's camera manager is 100.
     camera_component_id: int = field(default=101, metadata=rng(0, 105))
+    # Source control (companion/mavlink/guard.py): systems whose commands are answered; empty =
+    # the vehicle's own system id and 255 (GCS).
+    allowed_sysids: tuple[int, ...] = ()
+    # MAVLink 2 signing key (32-byte file or a MAVProxy passphrase); "" = no signing.
+    signing_key_file: str = ""
+    # udpin: at most this many peers receive our output, each until silent for the timeout.
+    udp_max_peers: int = field(default=8, metadata=rng(1, 64))
+    udp_peer_timeout_s: float = field(default=10.0, metadata=rng(0.5, 3600.0))
 
     def __post_init__(self) -> None:
+        bad = [s for s in self.allowed_sysids if not 1 <= s <= 255]
+        if bad:
+            raise ValueError(f"allowed_sysids: {bad[0]} is not a system id [1, 255]")
         if 0 < self.camera_component_id < 100:
             raise ValueError(f"camera_component_id = {self.camera_component_id} is not a camera component "
                              "id; use 100-105 (MAV_COMP_ID_CAMERA..CAMERA6, the ones QGroundControl "
@@ -244,7 +255,8 @@ def _parse_env(text: str, tp: Any, where: str) -> Any:
         except ValueError:
             raise UserError(f"{where} = {text!r} must be a number") from None
     if origin in (list, tuple):
-        return [s.strip() for s in text.split(",") if s.strip()]
+        item_tp = (typing.get_args(tp) or (str,))[0]
+        return [_parse_env(s.strip(), item_tp, where) for s in text.split(",") if s.strip()]
     return text
 
 

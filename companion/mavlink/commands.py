@@ -5,7 +5,10 @@
   triggers so far, continuing across restarts);
 - param1 = 263 (CAMERA_IMAGE_CAPTURED), param2 = image index: ACK ACCEPTED and that trigger
   again from the event log, or ACK DENIED when there is no such index;
-- any other message id: ACK UNSUPPORTED when addressed to us, ignored when broadcast.
+- any other message id: ACK UNSUPPORTED when addressed to us, ignored when broadcast;
+- param1 not a message id, or for 263 param2 not an image index (NaN, inf, negative, huge,
+  fractional; :func:`companion.mavlink.validate.request_message_args`): ACK DENIED. The link
+  already drops such a command (counted ``bad.COMMAND_LONG``); this is the handler's own guard.
 Any other COMMAND_LONG addressed to our component gets ACK UNSUPPORTED. The handler returns
 the messages to send, in order; the caller's sink sends them.
 """
@@ -19,7 +22,7 @@ import companion.mavlink  # noqa: F401
 from pymavlink.dialects.v20 import common as mav
 
 from companion.eventlog import EventLog
-from companion.mavlink import messages
+from companion.mavlink import messages, validate
 
 log = logging.getLogger(__name__)
 
@@ -44,12 +47,15 @@ class CommandHandler:
         ack = lambda result: messages.command_ack(msg.command, result, src_s, src_c)  # noqa: E731
         if msg.command != mav.MAV_CMD_REQUEST_MESSAGE:
             return [ack(mav.MAV_RESULT_UNSUPPORTED)] if to_us else []
-        msg_id = int(round(msg.param1))
+        args = validate.request_message_args(msg)
+        if isinstance(args, str):
+            log.debug("MAV_CMD_REQUEST_MESSAGE from %d/%d denied: %s", src_s, src_c, args)
+            return [ack(mav.MAV_RESULT_DENIED)] if to_us else []
+        msg_id, index = args
         if msg_id == mav.MAVLINK_MSG_ID_CAMERA_CAPTURE_STATUS:
             return [ack(mav.MAV_RESULT_ACCEPTED),
                     messages.camera_capture_status(self.time_boot_ms(), self.events.count)]
         if msg_id == mav.MAVLINK_MSG_ID_CAMERA_IMAGE_CAPTURED:
-            index = int(round(msg.param2))
             rec = self.events.get(index)
             if rec is None:
                 log.info("CAMERA_IMAGE_CAPTURED #%d requested but not in the event log", index)

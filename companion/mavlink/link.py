@@ -6,8 +6,18 @@ each message to the callbacks registered with :meth:`MavLink.on` and sends our H
 ``heartbeat_hz``; a serial device that is absent or unplugged is reopened every few seconds.
 The vehicle is the first heartbeat from an autopilot (autopilot != MAV_AUTOPILOT_INVALID, type
 not GCS / onboard controller); the link is up while its heartbeats keep coming. With
-``system_id = 0`` we take the vehicle's system id. Exceptions in the thread are re-raised in
-the caller by :meth:`MavLink.check`.
+``system_id = 0`` we take the vehicle's system id.
+
+No input ends or stalls the thread. Each received message goes through, in order: frame checks
+(junk, bad CRC, truncated, unsigned / wrongly signed with signing on: pymavlink's ``BAD_DATA``),
+source control (:mod:`companion.mavlink.guard`), field checks and time order
+(:mod:`companion.mavlink.validate`), then the callbacks. A message failing a step is dropped and
+counted in :attr:`MavLink.drops` (``reason.TYPE``; :meth:`MavLink.drop_summary` for the status
+line); a callback that raises is logged once per message type with its traceback, then only
+counted (``error.TYPE``). ``udpin`` sends to a bounded, expiring peer set
+(:mod:`companion.mavlink.peers`); ``signing_key_file`` turns on MAVLink 2 signing
+(:mod:`companion.mavlink.signing`). Other exceptions in the thread (bugs, not input) are
+re-raised in the caller by :meth:`MavLink.check`.
 """
 
 from __future__ import annotations
@@ -20,17 +30,17 @@ from typing import Any, Callable
 
 import companion.mavlink  # noqa: F401  (MAVLINK20 before pymavlink)
 from pymavlink import mavutil
-from pymavlink.dialects.v20 import common as mav
 
 from companion.config import MavlinkConfig
 from companion.errors import UserError
-from companion.mavlink import messages
+from companion.mavlink import messages, signing, validate
+from companion.mavlink.guard import DropCounts, Sources, frame_reason, is_autopilot_heartbeat
+from companion.mavlink.peers import PeerSet, PeerUdpIn, open_udpin
 
 log = logging.getLogger(__name__)
 
 NET_SCHEMES = ("udpin", "udpout", "tcp")
 REOPEN_S = 3.0
-NOT_VEHICLE_TYPES = (mav.MAV_TYPE_GCS, mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_TYPE_CAMERA)
 
 Callback = Callable[[Any, float], None]
 
@@ -61,8 +71,12 @@ class MavLink:
         self.clock = clock
         self.system_id = cfg.system_id or 1
         self.component_id = cfg.component_id
-        self.vehicle_sysid: int | None = None
-        self.vehicle_compid: int | None = None
+        self.sources = Sources(cfg.allowed_sysids, cfg.system_id)
+        self.drops = DropCounts()
+        self._order = validate.TimeOrder()
+        self._logged: set[str] = set()  # message types whose callback failure was logged
+        self._key = signing.load_key(cfg.signing_key_file) if cfg.signing_key_file else None
+        self.peers = PeerSet(cfg.udp_max_peers, cfg.udp_peer_timeout_s, clock)
         self._last_vehicle_hb = -float("inf")
         self._was_up = False
         self._conn: Any = None
@@ -77,6 +91,22 @@ class MavLink:
         self.received = 0
 
     # ------------------------------------------------------------------ api
+    @property
+    def vehicle_sysid(self) -> int | None:
+        return self.sources.vehicle[0] if self.sources.vehicle else None
+
+    @property
+    def vehicle_compid(self) -> int | None:
+        return self.sources.vehicle[1] if self.sources.vehicle else None
+
+    @property
+    def signing(self) -> bool:
+        return self._key is not None
+
+    def drop_summary(self) -> str:
+        """Dropped input for the status line: ``0`` or ``57(junk:40,foreign.HEARTBEAT:12,...)``."""
+        return self.drops.summary()
+
     def on(self, msg_type: str, cb: Callback) -> None:
         """Call ``cb(msg, t_s)`` in the I/O thread for every received ``msg_type``."""
         self._callbacks[msg_type].append(cb)
@@ -171,16 +201,23 @@ class MavLink:
         if self.conn_str.startswith("/") or self.conn_str.upper().startswith("COM"):
             kwargs["baud"] = self.cfg.baud
         try:
-            conn = mavutil.mavlink_connection(self.conn_str, **kwargs)
+            if self.conn_str.startswith("udpin:"):
+                conn = open_udpin(self.conn_str[len("udpin:"):], self.peers, self.system_id,
+                                  self.component_id, self.cfg.dialect)
+            else:
+                conn = mavutil.mavlink_connection(self.conn_str, **kwargs)
         except OSError as exc:
             if self.conn_str.startswith(NET_SCHEMES):
                 raise UserError(f"[mavlink].connection = {self.conn_str!r}: cannot open ({exc})") from None
             log.warning("MAVLink %s cannot be opened (%s); retrying every %.0f s",
                         self.conn_str, exc, REOPEN_S)
             return
+        if self._key is not None:
+            signing.enable(conn, self._key)
         with self._tx:
             self._conn = conn
-        log.info("MAVLink %s open as %d/%d (MAVLink 2)", self.conn_str, self.system_id, self.component_id)
+        log.info("MAVLink %s open as %d/%d (MAVLink 2, %s)", self.conn_str, self.system_id,
+                 self.component_id, "signed" if self._key is not None else "unsigned")
 
     def _run(self) -> None:
         try:
@@ -206,6 +243,11 @@ class MavLink:
                     with self._tx:
                         self._conn = None
                     continue
+                except Exception:  # noqa: BLE001  pymavlink choking on hostile bytes: drop them
+                    self._failed("parse", "junk")
+                    if isinstance(self._conn, PeerUdpIn):
+                        self._conn.reset_parser()
+                    continue
                 if msg is not None:
                     self._dispatch(msg)
         except BaseException as exc:  # handed to the main thread by check()
@@ -220,23 +262,79 @@ class MavLink:
     def _dispatch(self, msg: Any) -> None:
         mtype = msg.get_type()
         if mtype == "BAD_DATA":
+            self.drops.add(frame_reason(msg))
             return
         self.received += 1
+        if mtype == "PARAM_VALUE" and self._conn is not None:
+            # pymavlink keeps every parameter name of every sender forever; we read none
+            self._conn.param_state.clear()
         t = self.clock()
+        came_up = False
         if mtype == "HEARTBEAT":
-            self._on_heartbeat(msg, t)
-        for cb in self._callbacks.get(mtype, ()):
-            cb(msg, t)
+            verdict = self._on_heartbeat(msg, t)
+            if verdict is None:
+                return
+            came_up = verdict
+        handlers = self._callbacks.get(mtype)
+        if not self.sources.accepts(msg):
+            if handlers:
+                self.drops.add("foreign", mtype)
+            return
+        reason = validate.check(msg, (self.system_id, self.component_id))
+        if reason is not None:
+            if self.drops.add("bad", mtype) == 1:
+                log.warning("dropped a bad %s from %d/%d: %s (further ones are counted: bad.%s)",
+                            mtype, msg.get_srcSystem(), msg.get_srcComponent(), reason, mtype)
+            return
+        if isinstance(self._conn, PeerUdpIn) and self._conn.source_addr is not None:
+            self.peers.heard(self._conn.source_addr)
+        if came_up:  # after the peer is known: the stream requests must reach it
+            for hook in self._up_hooks:
+                try:
+                    hook()
+                except Exception:  # noqa: BLE001
+                    self._failed("vehicle-up hook")
+        if not handlers:
+            return
+        if mtype != "HEARTBEAT" and self.sources.from_vehicle(msg):
+            t_ms = validate.boot_ms(msg)
+            if t_ms is not None and self._order.check(mtype, t_ms) is not None:
+                self.drops.add("stale", mtype)
+                return
+        for cb in handlers:
+            try:
+                cb(msg, t)
+            except Exception:  # noqa: BLE001  one bad message must not end the link
+                self._failed(mtype)
 
-    def _on_heartbeat(self, msg: Any, t: float) -> None:
-        if msg.autopilot == mav.MAV_AUTOPILOT_INVALID or msg.type in NOT_VEHICLE_TYPES:
-            return
+    def _failed(self, kind: str, reason: str = "error") -> None:
+        """Count an exception raised while handling input; its traceback is logged the first
+        time for each kind only (an attacker repeating it must not flood the journal)."""
+        self.drops.add(reason, kind if reason == "error" else None)
+        if kind not in self._logged:
+            self._logged.add(kind)
+            log.exception("handling MAVLink %s failed; the message is dropped (further failures "
+                          "are counted only: %s in the status line)", kind,
+                          f"error.{kind}" if reason == "error" else reason)
+
+    def _on_heartbeat(self, msg: Any, t: float) -> bool | None:
+        """Bookkeeping of a HEARTBEAT: None when it is dropped (counted), else whether the
+        vehicle link just came up."""
+        reason = validate.heartbeat(msg)
+        if reason is not None:
+            self.drops.add("bad", "HEARTBEAT")
+            return None
+        if not is_autopilot_heartbeat(msg):
+            return False  # a GCS, another onboard component: callbacks may want it
         sysid, compid = msg.get_srcSystem(), msg.get_srcComponent()
-        if self.vehicle_sysid is None:
+        verdict = self.sources.lock(msg)
+        if verdict == "foreign":
+            if self.drops.add("foreign", "HEARTBEAT") == 1:
+                log.warning("ignoring autopilot %d/%d: the link is locked onto %s", sysid, compid,
+                            self.sources.vehicle or f"system {self.cfg.system_id}")
+            return None
+        if verdict == "locked":
             log.info("vehicle found: system %d component %d (type %d)", sysid, compid, msg.type)
-        elif sysid != self.vehicle_sysid:
-            return
-        self.vehicle_sysid, self.vehicle_compid = sysid, compid
         if self.cfg.system_id == 0 and self.system_id != sysid:
             self.system_id = sysid
             with self._tx:
@@ -246,5 +344,4 @@ class MavLink:
         self._last_vehicle_hb = t
         if came_up:
             self._was_up = True
-            for hook in self._up_hooks:
-                hook()
+        return came_up

@@ -72,6 +72,8 @@ class AttitudeBuffer:
                       rollspeed: float, pitchspeed: float, yawspeed: float) -> None:
         if self._t and t_s < self._t[-1]:
             return  # out of order: ignore
+        if not all(math.isfinite(v) for v in (t_s, roll, pitch, yaw, rollspeed, pitchspeed, yawspeed)):
+            return  # the link drops these first; a NaN here would poison the cue
         self._t.append(t_s)
         self._r.append((rollspeed, pitchspeed, yawspeed))
         self._euler, self._euler_t = (roll, pitch, yaw), t_s
