@@ -335,8 +335,10 @@ class Daemon:
         n = self.events.count if self.events is not None else 0
         bsr = f"{led.bsr:.3f}" if led else "-"
         skipped = self.worker.skipped if self.worker is not None else 0
+        # mav_drop: MAVLink input dropped (bad / foreign / junk / ..., companion/mavlink/guard.py)
+        mav_drop = f" mav_drop={self.link.drop_summary()}" if self.link is not None else ""
         return (f"fps={getattr(self, 'fps', 0.0):.1f} triggers={n} bsr={bsr} link={link} "
-                f"analysed={self.steps} skipped={skipped}")
+                f"analysed={self.steps} skipped={skipped}{mav_drop}")
 
     def shutdown(self) -> None:
         """Bounded: the joins below take at most 0.8 x shutdown_timeout_s plus writing clips."""
