@@ -64,6 +64,10 @@ def check_connection(conn: str) -> str:
     return conn
 
 
+def _tcp_disconnected() -> None:
+    raise ConnectionResetError("TCP peer closed the connection")
+
+
 class MavLink:
     def __init__(self, cfg: MavlinkConfig, clock: Callable[[], float] = time.monotonic) -> None:
         self.cfg = cfg
@@ -193,13 +197,15 @@ class MavLink:
                 self._conn = None
 
     # ------------------------------------------------------------------ internals
-    def _open(self) -> None:
+    def _open(self, first: bool = True) -> None:
         kwargs: dict[str, Any] = dict(
             source_system=self.system_id, source_component=self.component_id,
             dialect=self.cfg.dialect, autoreconnect=True,
         )
         if self.conn_str.startswith("/") or self.conn_str.upper().startswith("COM"):
             kwargs["baud"] = self.cfg.baud
+        if not first and self.conn_str.startswith("tcp:"):
+            kwargs["retries"] = 0  # one attempt: the I/O thread tries again every REOPEN_S
         try:
             if self.conn_str.startswith("udpin:"):
                 conn = open_udpin(self.conn_str[len("udpin:"):], self.peers, self.system_id,
@@ -207,13 +213,22 @@ class MavLink:
             else:
                 conn = mavutil.mavlink_connection(self.conn_str, **kwargs)
         except OSError as exc:
-            if self.conn_str.startswith(NET_SCHEMES):
+            if first and self.conn_str.startswith(NET_SCHEMES):
                 raise UserError(f"[mavlink].connection = {self.conn_str!r}: cannot open ({exc})") from None
             log.warning("MAVLink %s cannot be opened (%s); retrying every %.0f s",
                         self.conn_str, exc, REOPEN_S)
             return
         if self._key is not None:
             signing.enable(conn, self._key)
+        if self.conn_str.startswith("tcp:"):
+            # pymavlink reconnects a TCP link by itself inside recv() and send(), from whichever
+            # thread hits the EOF: two threads then race on its socket (AttributeError) and a
+            # sender blocks for seconds of connect retries. Hand the disconnect to the I/O thread.
+            conn.handle_eof = conn.handle_disconnect = _tcp_disconnected
+        if not first:
+            # a new connection may reach a restarted autopilot that forgot our stream requests:
+            # its next HEARTBEAT counts as the vehicle coming up (the up hooks ask again)
+            self._last_vehicle_hb = -float("inf")
         with self._tx:
             self._conn = conn
         log.info("MAVLink %s open as %d/%d (MAVLink 2, %s)", self.conn_str, self.system_id,
@@ -229,7 +244,7 @@ class MavLink:
                 if self._conn is None:
                     if now >= next_open:
                         next_open = now + REOPEN_S
-                        self._open()
+                        self._open(first=False)
                     self._stop.wait(0.1)
                     continue
                 if now >= next_hb:
@@ -241,7 +256,11 @@ class MavLink:
                 except OSError as exc:
                     log.warning("MAVLink receive failed (%s); reopening", exc)
                     with self._tx:
-                        self._conn = None
+                        conn, self._conn = self._conn, None
+                    try:
+                        conn.close()
+                    except (OSError, AttributeError):
+                        pass
                     continue
                 except Exception:  # noqa: BLE001  pymavlink choking on hostile bytes: drop them
                     self._failed("parse", "junk")
