@@ -98,6 +98,11 @@ class CameraConfig:
     reconnect_min_s: float = field(default=0.5, metadata=rng(0.01, 600.0))
     reconnect_max_s: float = field(default=10.0, metadata=rng(0.01, 3600.0))
 
+    def __post_init__(self) -> None:
+        if self.reconnect_min_s > self.reconnect_max_s:
+            raise ValueError(f"reconnect_min_s = {self.reconnect_min_s} is larger than "
+                             f"reconnect_max_s = {self.reconnect_max_s}")
+
 
 @dataclass(frozen=True)
 class MavlinkConfig:
@@ -164,6 +169,10 @@ class ClipsConfig:
     http_bind: str = "0.0.0.0"
     http_port: int = field(default=8090, metadata=rng(0, 65535))
     url_host: str = ""
+    http_token: str = ""
+    http_token_file: str = ""
+    http_max_connections: int = field(default=8, metadata=rng(1, 1024))
+    http_timeout_s: float = field(default=10.0, metadata=rng(0.1, 600.0))
 
 
 @dataclass(frozen=True)
@@ -171,6 +180,11 @@ class StateConfig:
     dir: str = ""
     event_log: str = "events.jsonl"
     shutdown_timeout_s: float = field(default=10.0, metadata=rng(0.1, 600.0))
+
+    def __post_init__(self) -> None:
+        parts = Path(self.event_log).parts
+        if not parts or self.event_log.endswith("/") or any(p in (".", "..") for p in self.event_log.split("/")):
+            raise ValueError(f"event_log = {self.event_log!r} must name a file inside the state directory")
 
 
 @dataclass(frozen=True)
@@ -263,8 +277,8 @@ def _parse_env(text: str, tp: Any, where: str) -> Any:
 def _check_range(value: Any, f: dataclasses.Field, where: str) -> None:
     lo, hi = f.metadata.get("range", (None, None))
     if isinstance(value, (int, float)) and not isinstance(value, bool):
-        if value != value:  # NaN
-            raise UserError(f"{where} = {value!r} must be a number")
+        if value != value or value in (float("inf"), float("-inf")):  # NaN, inf: never meant
+            raise UserError(f"{where} = {value!r} must be a finite number")
         if (lo is not None and value < lo) or (hi is not None and value > hi):
             raise UserError(f"{where} = {value!r} is out of range [{lo}, {hi}]")
 

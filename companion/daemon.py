@@ -42,7 +42,7 @@ from companion.mavlink.link import MavLink, check_connection
 from companion.mavlink.telemetry import TELEMETRY_DIMS, AttitudeBuffer
 from companion.sdnotify import Notifier
 from companion.surprise.extractor import Trigger
-from companion.uplink.http import ClipServer
+from companion.uplink.http import ClipServer, read_token
 from companion.uplink.rtp import sdp_text
 from companion.uplink.video_out import VideoOut
 from companion.video import RateGate
@@ -155,8 +155,10 @@ class Daemon:
         else:
             log.warning("MAVLink disabled: running on flow alone, triggers go to the event log only")
         if cfg.clips.enabled and cfg.clips.http_enabled:
-            self.server = ClipServer(sdir / cfg.clips.dir, cfg.clips.http_bind, cfg.clips.http_port,
-                                     cfg.clips.url_host)
+            c = cfg.clips
+            self.server = ClipServer(sdir / c.dir, c.http_bind, c.http_port, c.url_host,
+                                     read_token(c.http_token, c.http_token_file), c.http_max_connections,
+                                     c.http_timeout_s)
             self.server.start()
         self.announcer = Announcer(self.events, self.send,
                                    self._send_capture if self.camera_component is not None else None)
