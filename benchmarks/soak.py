@@ -165,8 +165,10 @@ class Vehicle:
 def proc_stats(pid: int) -> dict[str, float]:
     status = Path(f"/proc/{pid}/status").read_text()
     fields = dict(line.split(":", 1) for line in status.splitlines() if ":" in line)
+    ticks = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[11:13]  # utime, stime
     return {"rss_mib": int(fields["VmRSS"].split()[0]) / 1024, "threads": int(fields["Threads"]),
-            "fds": len(os.listdir(f"/proc/{pid}/fd"))}
+            "fds": len(os.listdir(f"/proc/{pid}/fd")),
+            "cpu_s": round(sum(int(t) for t in ticks) / os.sysconf("SC_CLK_TCK"), 1)}
 
 
 def disk_mib(path: Path) -> float:
@@ -213,8 +215,8 @@ def run(args: argparse.Namespace) -> dict:
     rng = random.Random(0)
     ranges_ok = ranges_gone = 0
     print(f"soak: daemon pid {proc.pid}, {args.minutes:g} min, state {state}, log {log_path}", flush=True)
-    print(f"{'t_min':>6} {'rss_MiB':>8} {'fds':>4} {'thr':>4} {'disk_MiB':>8} {'triggers':>8} {'recv':>5}",
-          flush=True)
+    print(f"{'t_min':>6} {'rss_MiB':>8} {'fds':>4} {'thr':>4} {'disk_MiB':>8} {'triggers':>8} {'recv':>5} "
+          f"{'cpu_s':>7}", flush=True)
     try:
         while time.monotonic() < end and proc.poll() is None:
             time.sleep(min(args.every, max(0.0, end - time.monotonic())))
@@ -237,7 +239,7 @@ def run(args: argparse.Namespace) -> dict:
             events.close()
             samples.append(row)
             print(f"{row['t_s'] / 60:6.1f} {row['rss_mib']:8.1f} {row['fds']:4d} {row['threads']:4d} "
-                  f"{row['disk_mib']:8.2f} {row['triggers']:8d} {row['received']:5d}", flush=True)
+                  f"{row['disk_mib']:8.2f} {row['triggers']:8d} {row['received']:5d} {row['cpu_s']:7.1f}", flush=True)
             if args.out:
                 Path(args.out).write_text(json.dumps(_result(args, samples, vehicle, None, ranges_ok,
                                                              ranges_gone, cmd), indent=1))
