@@ -227,8 +227,10 @@ class MavLink:
             conn.handle_eof = conn.handle_disconnect = _tcp_disconnected
         if not first:
             # a new connection may reach a restarted autopilot that forgot our stream requests:
-            # its next HEARTBEAT counts as the vehicle coming up (the up hooks ask again)
+            # its next HEARTBEAT counts as the vehicle coming up (the up hooks ask again), and its
+            # boot clock starts again: a step back of less than RESTART_MS is no replay then
             self._last_vehicle_hb = -float("inf")
+            self._order = validate.TimeOrder()
         with self._tx:
             self._conn = conn
         log.info("MAVLink %s open as %d/%d (MAVLink 2, %s)", self.conn_str, self.system_id,
