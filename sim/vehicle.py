@@ -53,6 +53,8 @@ class VehicleConfig:
     sysid: int = 1
     compid: int = 1
     origin: telemetry.Origin = telemetry.Origin()
+    # False: camera only, no MAVLink (a real autopilot, e.g. ArduSub SITL, does the MAVLink)
+    mavlink: bool = True
 
     def __post_init__(self) -> None:
         if not 0.05 <= self.minutes <= 240:
@@ -129,12 +131,13 @@ class Vehicle:
 
     def start(self) -> None:
         c = self.cfg
-        self.links.append(Link("gcs", "gcs", connect(c.gcs_url, c.sysid, c.compid, "--mavlink")))
-        self.links.append(Link("companion", "companion",
-                               connect(c.companion_url, c.sysid, c.compid, "--companion")))
-        for k, (host, port) in enumerate(c.extra_gcs):
-            self.links.append(Link(f"extra-gcs-{k}", "gcs",
-                                   connect(f"udpout:{host}:{port}", c.sysid, c.compid, "--extra-gcs")))
+        if c.mavlink:
+            self.links.append(Link("gcs", "gcs", connect(c.gcs_url, c.sysid, c.compid, "--mavlink")))
+            self.links.append(Link("companion", "companion",
+                                   connect(c.companion_url, c.sysid, c.compid, "--companion")))
+            for k, (host, port) in enumerate(c.extra_gcs):
+                self.links.append(Link(f"extra-gcs-{k}", "gcs",
+                                       connect(f"udpout:{host}:{port}", c.sysid, c.compid, "--extra-gcs")))
         self.schedules = {lk.name: LinkSchedule() for lk in self.links}
         self.router = Router(self.links, c.sysid, c.compid)
         source = VideoFileSource(c.video) if c.video else WorldSource(self.world)
@@ -144,9 +147,9 @@ class Vehicle:
         self.camera.start_workers()
         self.camera.wait_prefilled()
         self.boot = time.monotonic()
-        log.info("vehicle up: GCS %s, companion %s, camera rtp://%s:%d (SDP %s), %d frames at %.1f FPS",
-                 c.gcs_url, c.companion_url, c.video_host, c.video_port, c.sdp_path,
-                 self.n_frames, self.fps)
+        log.info("vehicle up: %s, camera rtp://%s:%d (SDP %s), %d frames at %.1f FPS",
+                 f"GCS {c.gcs_url}, companion {c.companion_url}" if c.mavlink else "camera only (no MAVLink)",
+                 c.video_host, c.video_port, c.sdp_path, self.n_frames, self.fps)
 
     def start_camera(self) -> None:
         assert self.camera is not None, "start() first"
