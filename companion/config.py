@@ -86,6 +86,19 @@ class ExtractorConfig:
 
 
 @dataclass(frozen=True)
+class SurpriseConfig:
+    # "excess": the extractor runs on each variant's error divided by the error expected for the
+    # current ego-motion (companion/surprise/excess.py); "paper": on the raw S_t, as in the paper.
+    mode: Literal["excess", "paper"] = "excess"
+    # excess mode: threshold floor in units of the expected surprise (replaces [extractor].tau_min)
+    excess_floor: float = field(default=3.0, metadata=rng(0.0, 1e6))
+    # excess mode: refractory interval, seconds (replaces [extractor].refractory_sec)
+    refractory_sec: float = field(default=0.5, metadata=rng(0.0, 86400.0))
+    memory_s: float = field(default=60.0, metadata=rng(1.0, 86400.0))
+    cruise_s: float = field(default=30.0, metadata=rng(0.5, 3600.0))
+
+
+@dataclass(frozen=True)
 class CameraConfig:
     source: str = "0"
     width: int = field(default=0, metadata=rng(0, 8192))
@@ -97,6 +110,7 @@ class CameraConfig:
     stall_timeout_s: float = field(default=2.0, metadata=rng(0.05, 600.0))
     reconnect_min_s: float = field(default=0.5, metadata=rng(0.01, 600.0))
     reconnect_max_s: float = field(default=10.0, metadata=rng(0.01, 3600.0))
+    first_frame_timeout_s: float = field(default=30.0, metadata=rng(0.0, 86400.0))
 
     def __post_init__(self) -> None:
         if self.reconnect_min_s > self.reconnect_max_s:
@@ -199,6 +213,7 @@ class Config:
     models: ModelsConfig = ModelsConfig()
     predictor: PredictorConfig = PredictorConfig()
     extractor: ExtractorConfig = ExtractorConfig()
+    surprise: SurpriseConfig = SurpriseConfig()
     camera: CameraConfig = CameraConfig()
     mavlink: MavlinkConfig = MavlinkConfig()
     uplink: UplinkConfig = UplinkConfig()

@@ -23,8 +23,10 @@ import torch
 
 from companion.config import Config
 from companion.errors import UserError
-from companion.perception.base import Encoder, Encoding, MotionEstimator
+from companion.perception.base import Encoder, Encoding, MotionEstimator, global_motion
 from companion.perception.registry import build_encoder, build_motion
+from companion.surprise.excess import AFFINE_DIMS, ExcessParams, ExcessScorer, flow_affine
+from companion.surprise.params import excess_params, extractor_params
 from companion.surprise.extractor import ExtractorParams, StreamingExtractor, Trigger
 from companion.surprise.gru import GRUPredictor
 from companion.surprise.predictor import OnlinePredictor, build_model, load_checkpoint
@@ -50,12 +52,11 @@ class StepResult:
     threshold: float
     triggers: tuple[Trigger, ...]
     naive_triggers: tuple[Trigger, ...]
+    # the prediction errors (comp, naive, direct) before the excess normalisation; in paper mode
+    # the same numbers as s_comp, s_naive, s_direct
+    raw: tuple[float, float, float]
+    affine: tuple[float, ...]  # the step's affine ego-motion (zeros in paper mode and at step 0)
     timings: dict[str, float] = field(default_factory=dict)
-
-
-def extractor_params(cfg: Config) -> ExtractorParams:
-    e = cfg.extractor
-    return ExtractorParams(e.sigma, e.window_sec, e.alpha, e.tau_min, e.warmup, e.refractory_sec)
 
 
 class Predictor(Protocol):
@@ -138,6 +139,7 @@ class Engine:
         rate_hz: float,
         params: ExtractorParams = ExtractorParams(),
         lam: float = 0.5,
+        excess: ExcessParams | None = None,
     ) -> None:
         if comp.d_latent != encoder.dim or (naive is not None and naive.d_latent != encoder.dim):
             raise UserError(
@@ -151,6 +153,8 @@ class Engine:
         self.rate_hz = rate_hz
         self.lam = lam
         self.telemetry_dims = comp.d_cue - MOTION_DIMS
+        # excess mode: the extractors see each error over its expected value (None: the raw S_t)
+        self.excess = (ExcessScorer(rate_hz, excess, self.telemetry_dims) if excess is not None else None)
         self.extractor = StreamingExtractor(rate_hz, params)
         self.naive_extractor = StreamingExtractor(rate_hz, params)
         self._prev_frame: np.ndarray | None = None
@@ -168,7 +172,7 @@ class Engine:
         comp, naive = build_predictors(cfg, encoder.dim, MOTION_DIMS + telemetry_dims,
                                        naive_wanted(cfg, naive_default))
         return cls(encoder, motion, comp, naive, cfg.analysis.rate_hz, extractor_params(cfg),
-                   cfg.predictor.lam)
+                   cfg.predictor.lam, excess_params(cfg))
 
     def step(self, frame_rgb: np.ndarray, t_s: float, telemetry: np.ndarray | None = None,
              encoded: tuple[Encoding, float] | None = None) -> StepResult:
@@ -185,8 +189,12 @@ class Engine:
         t1 = time.perf_counter()
         if self._prev_frame is None:
             m = np.zeros(MOTION_DIMS, np.float32)
+            affine = np.zeros(AFFINE_DIMS)
         else:
-            m = np.asarray(self.motion.estimate(self._prev_frame, frame_rgb), np.float32)
+            flow = self.motion.flow(self._prev_frame, frame_rgb)
+            m = global_motion(flow)
+            # the affine fit costs ~0.1 ms; paper mode skips it
+            affine = flow_affine(flow) if self.excess is not None else np.zeros(AFFINE_DIMS)
         t2 = time.perf_counter()
         tm["motion"] = t2 - t1
         tel = np.zeros(self.telemetry_dims, np.float32)
@@ -202,12 +210,16 @@ class Engine:
             tm["predictor_naive"] = time.perf_counter() - t3
         t4 = time.perf_counter()
         s_direct = 0.0 if self._prev_z is None else direct_surprise(z, self._prev_z, self.lam)
+        raw = (s_comp, s_naive, s_direct)
+        if self.excess is not None:
+            s_comp, s_naive, s_direct = self.excess.push(affine, tel, s_comp, s_naive, s_direct)
         trig = tuple(self.extractor.push(s_comp, t_s))
         ntrig = tuple(self.naive_extractor.push(s_naive, t_s)) if self.naive is not None else ()
         tm["extractor"] = time.perf_counter() - t4
         res = StepResult(
             self.n, float(t_s), z, m, cue, s_comp, s_naive, s_direct,
-            self.extractor.smoothed, self.extractor.threshold, trig, ntrig, tm,
+            self.extractor.smoothed, self.extractor.threshold, trig, ntrig, raw,
+            tuple(float(a) for a in affine), tm,
         )
         self._prev_frame = frame_rgb
         self._prev_z = z

@@ -10,10 +10,15 @@ from pathlib import Path
 
 import numpy as np
 
+from companion.config import Config
 from companion.errors import UserError
 from companion.surprise.extractor import ExtractorParams, extract
+from companion.surprise.params import extractor_params
 
-D = ExtractorParams()
+# defaults: the default configuration's extractor (in the default [surprise] mode = "excess"
+# the floor and refractory interval are that mode's; the paper's are --tau-min 0.005
+# --refractory-sec 0.5, for a raw S_t column such as raw_comp)
+D = extractor_params(Config())
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -37,40 +42,51 @@ def read_column(path: Path, column: str) -> tuple[np.ndarray, np.ndarray | None]
         raise UserError(f"{path}: no such file") from None
     except OSError as exc:
         raise UserError(f"{path}: cannot be read ({exc.strerror})") from None
-    with fh:
-        reader = csv.reader(fh)
-        header = next(reader, None)
-        if not header:
-            raise UserError(f"{path}: empty file, expected a header row")
-        header = [h.strip() for h in header]
-        if column not in header:
-            raise UserError(f"{path}: no column {column!r}; columns: {', '.join(header)}")
-        ci = header.index(column)
-        ti = header.index("t_s") if "t_s" in header else None
-        vals: list[float] = []
-        times: list[float] = []
-        for row_no, row in enumerate(reader):
-            if not row:
+    try:
+        with fh:
+            return _read_column(path, csv.reader(fh), column)
+    except UnicodeDecodeError as exc:
+        raise UserError(f"{path}: not a UTF-8 text CSV (byte {exc.start}: {exc.reason})") from None
+    except csv.Error as exc:  # e.g. NUL bytes: a binary file
+        raise UserError(f"{path}: not a CSV file ({exc})") from None
+
+
+def _read_column(path: Path, reader, column: str) -> tuple[np.ndarray, np.ndarray | None]:
+    header = next(reader, None)
+    if not header:
+        raise UserError(f"{path}: empty file, expected a header row")
+    header = [h.strip() for h in header]
+    if column not in header:
+        raise UserError(f"{path}: no column {column!r}; columns: {', '.join(header)}")
+    ci = header.index(column)
+    ti = header.index("t_s") if "t_s" in header else None
+    vals: list[float] = []
+    times: list[float] = []
+    for row_no, row in enumerate(reader):
+        if not row:
+            continue
+        for idx, name, out in ((ci, column, vals), (ti, "t_s", times)):
+            if idx is None:
                 continue
-            for idx, name, out in ((ci, column, vals), (ti, "t_s", times)):
-                if idx is None:
-                    continue
-                cell = row[idx].strip() if idx < len(row) else ""
-                try:
-                    v = float(cell)
-                except ValueError:
-                    v = math.nan
-                if not math.isfinite(v):
-                    raise UserError(
-                        f"{path}: data row {row_no} column {name!r} has non-numeric value {cell!r}"
-                    )
-                out.append(v)
+            cell = row[idx].strip() if idx < len(row) else ""
+            try:
+                v = float(cell)
+            except ValueError:
+                v = math.nan
+            if not math.isfinite(v):
+                raise UserError(
+                    f"{path}: data row {row_no} column {name!r} has non-numeric value {cell!r}"
+                )
+            out.append(v)
     return np.asarray(vals), (np.asarray(times) if ti is not None else None)
 
 
 def main(args: argparse.Namespace) -> int:
-    if args.rate <= 0:
-        raise UserError(f"--rate must be > 0, got {args.rate}")
+    if not (math.isfinite(args.rate) and args.rate > 0):
+        raise UserError(f"--rate must be a finite number > 0, got {args.rate}")
+    for name in ("sigma", "window_sec", "alpha", "tau_min", "refractory_sec"):
+        if not math.isfinite(getattr(args, name)):
+            raise UserError(f"--{name.replace('_', '-')} must be a finite number, got {getattr(args, name)}")
     try:
         params = ExtractorParams(args.sigma, args.window_sec, args.alpha, args.tau_min,
                                  args.warmup, args.refractory_sec)

@@ -88,7 +88,7 @@ def _replay(engine: Engine, video: Path, out_dir: Path, config: Config, progress
     def take() -> None:
         for r in worker.results():
             rows.append((r.t_s, frame_of_step[r.index], r.s_comp, r.s_naive, r.s_direct,
-                         float(r.m[0]), float(r.m[1]), r.smoothed, r.threshold))
+                         float(r.m[0]), float(r.m[1]), r.smoothed, r.threshold, *r.raw, *r.affine))
             latents.append(r.z)
         worker.check()
 
@@ -117,7 +117,7 @@ def _replay(engine: Engine, video: Path, out_dir: Path, config: Config, progress
     out_dir.mkdir(parents=True, exist_ok=True)
     arr = np.asarray(rows, dtype=np.float64)
     signals = {name: arr[:, k] for k, name in enumerate(SIGNAL_COLUMNS)
-               if not (name == "s_naive" and engine.naive is None)}
+               if not (name in ("s_naive", "raw_naive") and engine.naive is None)}
     params = extractor_params(config)
     triggers = triggers_by_variant(signals, rate, params)
     files = {
@@ -134,6 +134,7 @@ def _replay(engine: Engine, video: Path, out_dir: Path, config: Config, progress
                   "duration_s": duration, "width": info.width, "height": info.height},
         "rate_hz": rate,
         "params": params.__dict__,
+        "surprise_mode": config.surprise.mode,
         "encoder": engine.encoder.name,
         "motion": engine.motion.name,
         "variants": {v: {"triggers": [tr.to_dict() for tr in trs]} for v, trs in triggers.items()},

@@ -69,8 +69,9 @@ def test_extract_uses_index_over_rate_without_t_s(tmp_path, capsys):
     vals = np.zeros(40)
     vals[25] = 1.0
     p.write_text("score\n" + "\n".join(str(v) for v in vals) + "\n")
+    # the paper's floor: the default one is the excess mode's (a ratio, 3.0), above this signal
     rc = main(["extract", str(p), "--column", "score", "--rate", "4", "--warmup", "5",
-               "--sigma", "0.1", "--json"])
+               "--sigma", "0.1", "--tau-min", "0.005", "--json"])
     assert rc == 0
     (t,) = json.loads(capsys.readouterr().out)["triggers"]
     assert t["index"] == 25 and t["t_s"] == 25 / 4

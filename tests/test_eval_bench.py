@@ -50,6 +50,7 @@ class FakeReplay:
             for ts in self.spikes[video.stem][col]:
                 x[int(ts * RATE)] += 1.0
             arr[:, SIGNAL_COLUMNS.index(col)] = x
+            arr[:, SIGNAL_COLUMNS.index(col.replace("s_", "raw_"))] = x  # the prediction errors
         out_dir.mkdir(parents=True, exist_ok=True)
         write_signals(out_dir / "signals.csv", arr)
         z = np.ones((n, 4))

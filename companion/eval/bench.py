@@ -22,11 +22,11 @@ import numpy as np
 from tqdm import tqdm
 
 from companion.config import Config
-from companion.engine import extractor_params
+from companion.surprise.params import extractor_params
 from companion.errors import UserError
 from companion.eval.annotations import load_annotations
 from companion.eval.baselines import Policy, uniform_policies
-from companion.eval.inputs import load_latents, load_signals
+from companion.eval.inputs import load_latents, load_signals, trigger_signals
 from companion.eval.metrics import BASE_FPS, TOL_S, WINDOW_S, Score, build_reference, pool, score
 from companion.eval.plots import PANELS, plot_pareto
 from companion.eval.report import consensus_summary, markdown_report, operating_points, rows, table_json
@@ -116,8 +116,11 @@ def file_sha256(path: Path) -> str:
 
 
 def config_hash(config: Config) -> str:
+    """Hash of what the replay's columns depend on: not the extractor or the [surprise] settings,
+    which the benchmark applies to the cached prediction errors (``trigger_signals``)."""
     d = dataclasses.asdict(config)
-    d.pop("source", None)
+    for key in ("source", "extractor", "surprise"):
+        d.pop(key, None)
     return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()
 
 
@@ -159,7 +162,7 @@ def bench_video(item: VideoItem, bench: BenchConfig) -> VideoResult:
     sha = file_sha256(item.video)
     d = cached_replay(item, bench, sha)
     rate = float(json.loads((d / "triggers.json").read_text())["rate_hz"])
-    signals = load_signals(d / "signals.csv")
+    signals = trigger_signals(load_signals(d / "signals.csv"), bench.config, rate)
     latents = load_latents(d / "latents.npy", len(signals.t_s))
     policies = signal_policies(signals, rate, extractor_params(bench.config), bench.sweep_alphas)
     policies |= uniform_policies(duration, bench.periods)

@@ -10,8 +10,12 @@ from typing import Any
 
 import numpy as np
 
+from companion.config import Config
 from companion.errors import UserError
 from companion.eval.annotations import read_json
+from companion.signals import AFFINE_COLUMNS, RAW_COLUMNS, VARIANT_COLUMNS
+from companion.surprise.excess import excess_series
+from companion.surprise.params import excess_params
 
 
 def trigger_times(data: Any, source: str, variant: str = "comp") -> list[float]:
@@ -88,3 +92,20 @@ def load_latents(path: Path, n_samples: int | None = None) -> np.ndarray:
     if n_samples is not None and len(z) != n_samples:
         raise UserError(f"{path}: {len(z)} latent rows but {n_samples} analysis samples")
     return z.astype(np.float64)
+
+
+def trigger_signals(signals: Signals, config: Config, rate_hz: float) -> Signals:
+    """The replay's signals with each variant's ``s_*`` column recomputed for ``config``'s
+    ``[surprise]`` mode from the stored prediction errors (``raw_*``) and affine motion: one replay
+    serves the paper mode and every excess setting. A CSV without those columns (an older replay)
+    is returned unchanged."""
+    cols = signals.columns
+    if not all(c in cols for c in (RAW_COLUMNS["comp"], RAW_COLUMNS["direct"], *AFFINE_COLUMNS)):
+        return signals
+    raw = {v: cols[c] for v, c in RAW_COLUMNS.items() if c in cols}
+    params = excess_params(config)
+    new = raw if params is None else excess_series(raw, np.stack([cols[c] for c in AFFINE_COLUMNS], 1),
+                                                    rate_hz, params)
+    out = dict(cols)
+    out.update({VARIANT_COLUMNS[v]: x for v, x in new.items()})
+    return Signals(signals.path, out)

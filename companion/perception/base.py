@@ -38,15 +38,18 @@ class Encoder(Protocol):
 
 @runtime_checkable
 class MotionEstimator(Protocol):
-    """Ego-motion cue: ``m_t = [mean v_x / W, mean v_y / H]`` between two frames.
+    """Ego-motion between two frames as a dense optical-flow field.
 
-    W and H are the width and height of the image the flow was computed on (DESIGN.md).
+    The engine derives ``m_t = [mean v_x / W, mean v_y / H]`` from it (:func:`global_motion`, W
+    and H those of the flow image, DESIGN.md) and, in the excess mode, its affine part
+    (translation, divergence, curl, shear: :func:`companion.surprise.excess.flow_affine`).
+    Implementations also offer ``estimate(prev, curr)`` = ``global_motion(flow(prev, curr))``.
     """
 
     name: str
 
-    def estimate(self, prev_rgb: np.ndarray, curr_rgb: np.ndarray) -> np.ndarray:
-        """Return ``m_t`` as a float32 array of shape (2,)."""
+    def flow(self, prev_rgb: np.ndarray, curr_rgb: np.ndarray) -> np.ndarray:
+        """Return the flow ``(H, W, 2)`` float32 in pixels of the image it was computed on."""
         ...
 
 

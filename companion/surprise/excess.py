@@ -1,0 +1,213 @@
+"""Motion-aware normalisation: trigger on the surprise a predictor could not have expected.
+
+The paper's extractor runs on the raw prediction error ``S_t``. Two things make that error a poor
+trigger signal on its own: its scale is the encoder's (the paper's ``τ_min = 0.005`` is DINOv3's),
+and part of it is unavoidable under ego-motion (new seabed enters the view, the texture rotates
+under a yaw turn, the lamp pattern slides). Here each variant's error is divided by the error
+*expected* for the current situation, learned online:
+
+    y_t = log S_t ;  ŷ_t = w_{t-1} · [1, g_t] ;  excess r_t = exp(y_t − ŷ_t) = S_t / exp(ŷ_t)
+
+``g_t`` are non-negative ego-motion magnitudes (how far the current flow field's translation,
+divergence, curl and shear — and, on the vehicle, the ATTITUDE rates — are from their running
+median, i.e. from steady cruise). The compensated variant's model sees ``g_t``; the naive one and
+Direct Δz have only the intercept, a robust running geometric mean of their own error. ``w`` is
+fitted by recursive least squares with exponential forgetting (``memory_s``) on Huber-clipped
+residuals, so an event's large errors barely move the expectation, and the motion weights are
+kept ≥ 0 (more self-motion never makes a smaller error expected). ``ŷ_t`` uses only the past and
+the current motion: the signal stays causal and the streaming extractor's contract holds.
+
+The ratio is unit-free, so one floor (``[surprise] excess_floor``) means "this many times the
+expected surprise" for every encoder.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+AFFINE_DIMS = 6  # tx, ty, divergence, curl, two shears
+MOTION_FEATURES = 4  # |Δtranslation|, |Δdivergence|, |Δcurl|, |Δshear|
+LOG_FLOOR = 1e-12  # S_t below this (the first sample is exactly 0) carries no information
+FEATURE_GAIN = 10.0  # flow magnitudes are O(0.01) of the frame per step; O(0.1-1) is better conditioned
+
+
+def affine_basis(h: int, w: int) -> np.ndarray:
+    """Pseudo-inverse ``(3, h*w)`` of the affine design matrix ``[1, x, y]`` on an ``h × w`` grid of
+    cell centres in coordinates normalised to [-0.5, 0.5]."""
+    ys, xs = np.mgrid[0:h, 0:w].astype(np.float64)
+    xs = (xs + 0.5) / w - 0.5
+    ys = (ys + 0.5) / h - 0.5
+    a = np.stack([np.ones(h * w), xs.ravel(), ys.ravel()], axis=1)
+    return np.linalg.pinv(a)
+
+
+def affine_motion(flow_norm: np.ndarray, basis: np.ndarray | None = None) -> np.ndarray:
+    """Least-squares affine fit of a flow field given in fractions of the image per step.
+
+    ``flow_norm`` is ``(h, w, 2)`` with ``[..., 0] = v_x / W`` and ``[..., 1] = v_y / H``. Returns
+    ``[t_x, t_y, div, curl, shear_1, shear_2]`` with ``v ≈ t + J p`` in normalised coordinates:
+    ``div = J_xx + J_yy``, ``curl = J_yx − J_xy``, ``shear_1 = J_xx − J_yy``, ``shear_2 = J_xy + J_yx``.
+    A pure translation gives only ``t``; a zoom only ``div``; a rotation about the centre ``curl``.
+    """
+    if flow_norm.ndim != 3 or flow_norm.shape[2] != 2:
+        raise ValueError(f"flow must have shape (h, w, 2), got {flow_norm.shape}")
+    h, w = flow_norm.shape[:2]
+    b = affine_basis(h, w) if basis is None else basis
+    cx = b @ flow_norm[..., 0].reshape(-1).astype(np.float64)
+    cy = b @ flow_norm[..., 1].reshape(-1).astype(np.float64)
+    return np.array([cx[0], cy[0], cx[1] + cy[2], cy[1] - cx[2], cx[1] - cy[2], cx[2] + cy[1]])
+
+
+def motion_magnitudes(affine: np.ndarray, cruise: np.ndarray) -> np.ndarray:
+    """``g_t``: how far the motion is from steady cruise, grouped into four magnitudes."""
+    d = np.abs(np.asarray(affine, np.float64) - cruise)
+    return FEATURE_GAIN * np.array([d[0] + d[1], d[2], d[3], d[4] + d[5]])
+
+
+@dataclass(frozen=True)
+class ExcessParams:
+    memory_s: float = 60.0  # forgetting horizon of the expectation model
+    cruise_s: float = 30.0  # running-median horizon that defines "steady cruise"
+    clip: float = 1.0  # Huber clip of the log residual (natural log: a factor e)
+    ridge: float = 10.0  # prior precision of the weights
+    warmup: int = 50  # samples fitted unclipped, so the intercept finds the encoder's scale
+
+    def __post_init__(self) -> None:
+        for name in ("memory_s", "cruise_s", "clip", "ridge"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"excess {name} must be a finite number > 0, got {v}")
+        if self.warmup < 0:
+            raise ValueError(f"excess warmup must be >= 0, got {self.warmup}")
+
+
+class ExpectedSurprise:
+    """Online robust log-linear model of the surprise expected given features ``g`` (may be empty)."""
+
+    def __init__(self, n_features: int, rate_hz: float, params: ExcessParams = ExcessParams()) -> None:
+        if rate_hz <= 0 or not math.isfinite(rate_hz):
+            raise ValueError(f"rate_hz must be > 0, got {rate_hz}")
+        self.params = params
+        self.n_features = n_features
+        self.forget = 1.0 - 1.0 / max(2.0, params.memory_s * rate_hz)
+        p = n_features + 1
+        self.w = np.zeros(p)
+        self.cov = np.eye(p) / params.ridge
+        self.n = 0  # samples fitted
+
+    def expected_log(self, g: np.ndarray) -> float:
+        return float(self.w @ self._x(g))
+
+    def _x(self, g: np.ndarray) -> np.ndarray:
+        g = np.asarray(g, np.float64).reshape(-1)
+        if g.shape != (self.n_features,):
+            raise ValueError(f"expected {self.n_features} features, got {g.shape}")
+        return np.concatenate([[1.0], g])
+
+    def push(self, s: float, g: np.ndarray) -> float:
+        """Excess ``S / E[S | g]`` of this sample (from the model *before* it sees the sample),
+        then fit the sample. ``S <= LOG_FLOOR`` (no error at all) gives 0 and is not fitted."""
+        if not math.isfinite(s) or s < 0:
+            raise ValueError(f"surprise must be finite and >= 0, got {s}")
+        x = self._x(g)
+        if s <= LOG_FLOOR:
+            return 0.0
+        y = math.log(s)
+        if self.n == 0:
+            self.w[0] = y  # the encoder's scale: start the intercept at the first error
+            self.n = 1
+            return 1.0
+        resid = y - float(self.w @ x)
+        excess = math.exp(min(resid, 700.0))
+        e = resid if self.n < self.params.warmup else min(max(resid, -self.params.clip), self.params.clip)
+        px = self.cov @ x
+        k = px / (self.forget + float(x @ px))
+        self.w = self.w + k * e
+        self.w[1:] = np.maximum(self.w[1:], 0.0)
+        self.cov = (self.cov - np.outer(k, px)) / self.forget
+        self.n += 1
+        return excess
+
+
+class CruiseTracker:
+    """Running median of the affine motion over ``cruise_s`` seconds: what steady flight looks like."""
+
+    def __init__(self, rate_hz: float, cruise_s: float) -> None:
+        self._hist: deque[np.ndarray] = deque(maxlen=max(1, int(round(cruise_s * rate_hz))))
+
+    def push(self, affine: np.ndarray) -> np.ndarray:
+        """Add this step's affine motion; return ``g_t`` against the cruise including it."""
+        a = np.asarray(affine, np.float64)
+        self._hist.append(a)
+        cruise = np.median(np.stack(self._hist), axis=0)
+        return motion_magnitudes(a, cruise)
+
+
+AFFINE_GRID_W = 32  # the flow is averaged onto at most this many columns before the fit
+
+
+def flow_affine(flow_px: np.ndarray) -> np.ndarray:
+    """Affine motion of a flow field in pixels of the image it was computed on (``(H, W, 2)``)."""
+    import cv2
+
+    if flow_px.ndim != 3 or flow_px.shape[2] != 2:
+        raise ValueError(f"flow must have shape (H, W, 2), got {flow_px.shape}")
+    h, w = flow_px.shape[:2]
+    norm = flow_px.astype(np.float32) / np.array([w, h], np.float32)
+    gw = min(w, AFFINE_GRID_W)
+    gh = max(1, int(round(h * gw / w)))
+    small = cv2.resize(norm, (gw, gh), interpolation=cv2.INTER_AREA) if (gw, gh) != (w, h) else norm
+    return affine_motion(small, _basis(gh, gw))
+
+
+_BASES: dict[tuple[int, int], np.ndarray] = {}
+
+
+def _basis(h: int, w: int) -> np.ndarray:
+    b = _BASES.get((h, w))
+    if b is None:
+        b = _BASES[(h, w)] = affine_basis(h, w)
+    return b
+
+
+class ExcessScorer:
+    """The three variants' excess: compensated (ego-motion magnitudes and telemetry rates as
+    features), naive and Direct Δz (intercept only)."""
+
+    def __init__(self, rate_hz: float, params: ExcessParams = ExcessParams(), telemetry_dims: int = 0) -> None:
+        self.params = params
+        self.telemetry_dims = telemetry_dims
+        self.cruise = CruiseTracker(rate_hz, params.cruise_s)
+        self.comp = ExpectedSurprise(MOTION_FEATURES + telemetry_dims, rate_hz, params)
+        self.naive = ExpectedSurprise(0, rate_hz, params)
+        self.direct = ExpectedSurprise(0, rate_hz, params)
+        self._none = np.zeros(0)
+
+    def push(self, affine: np.ndarray, telemetry: np.ndarray, s_comp: float, s_naive: float,
+             s_direct: float) -> tuple[float, float, float]:
+        """Excess of each variant for one step; ``s_naive`` NaN (naive off) stays NaN."""
+        g = self.cruise.push(affine)
+        if self.telemetry_dims:
+            g = np.concatenate([g, np.abs(np.asarray(telemetry, np.float64).reshape(self.telemetry_dims))])
+        r_naive = math.nan if math.isnan(s_naive) else self.naive.push(s_naive, self._none)
+        return self.comp.push(s_comp, g), r_naive, self.direct.push(s_direct, self._none)
+
+
+def excess_series(raw: dict[str, np.ndarray], affine: np.ndarray, rate_hz: float,
+                  params: ExcessParams = ExcessParams()) -> dict[str, np.ndarray]:
+    """Batch form over a replay's columns: ``raw`` = {"comp", "direct"[, "naive"]} errors ``(N,)``,
+    ``affine`` ``(N, 6)``; returns the same keys as excess. Runs :class:`ExcessScorer` sample by
+    sample, so it equals the engine's streaming values (no telemetry offline)."""
+    n = len(raw["comp"])
+    naive = raw.get("naive", np.full(n, np.nan))
+    sc = ExcessScorer(rate_hz, params)
+    out = np.array([sc.push(affine[i], np.zeros(0), float(raw["comp"][i]), float(naive[i]),
+                            float(raw["direct"][i])) for i in range(n)])
+    res = {"comp": out[:, 0], "direct": out[:, 2]}
+    if "naive" in raw:
+        res["naive"] = out[:, 1]
+    return res

@@ -1,0 +1,22 @@
+"""The signal stages' parameters from the typed config (torch-free, for evaluation tools too)."""
+
+from __future__ import annotations
+
+from companion.config import Config
+from companion.surprise.excess import ExcessParams
+from companion.surprise.extractor import ExtractorParams
+
+
+def extractor_params(cfg: Config) -> ExtractorParams:
+    """The extractor's parameters; in ``[surprise] mode = "excess"`` the floor and the refractory
+    interval are the excess mode's own (the signal is a unit-free ratio there)."""
+    e, s = cfg.extractor, cfg.surprise
+    if s.mode == "excess":
+        return ExtractorParams(e.sigma, e.window_sec, e.alpha, s.excess_floor, e.warmup, s.refractory_sec)
+    return ExtractorParams(e.sigma, e.window_sec, e.alpha, e.tau_min, e.warmup, e.refractory_sec)
+
+
+def excess_params(cfg: Config) -> ExcessParams | None:
+    """``None`` in paper mode: the extractor then runs on the raw prediction errors."""
+    s = cfg.surprise
+    return ExcessParams(memory_s=s.memory_s, cruise_s=s.cruise_s) if s.mode == "excess" else None
