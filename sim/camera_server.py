@@ -85,10 +85,11 @@ class CameraServer:
         self.source = source
         self.host, self.port, self.sdp_path = host, port, sdp_path
         self.bitrate = bitrate
-        self.prefill = max(1, min(prefill, source.n_frames))
+        self._q: queue.Queue[np.ndarray | None] = queue.Queue(maxsize=max(2, int(source.fps)))
+        # never more than the queue holds: below 15 FPS wait_prefilled() would wait its 30 s out
+        self.prefill = max(1, min(prefill, source.n_frames, self._q.maxsize))
         self.stats = CameraStats()
         self.t0: float | None = None
-        self._q: queue.Queue[np.ndarray | None] = queue.Queue(maxsize=max(2, int(source.fps)))
         self._stop = threading.Event()
         self._go = threading.Event()
         self._errors: list[BaseException] = []
