@@ -53,6 +53,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              f"(default {DEMO_ONLINE_LR}, the paper's)")
     parser.add_argument("--tau-min", type=float, default=DEMO_TAU_MIN,
                         help=f"threshold floor of the daemon's extractor (default {DEMO_TAU_MIN}, the paper's)")
+    parser.add_argument("--autopilot", choices=("sim", "ardusub"), default="sim",
+                        help="who routes the MAVLink: the simulated vehicle (default) or the real ArduSub "
+                             "SITL firmware (daemon on its SERIAL1, ground station on SERIAL0; the "
+                             "simulated vehicle then only streams the camera)")
+    parser.add_argument("--ardusub", type=Path, default=None, metavar="PATH",
+                        help="ArduSub SITL binary for --autopilot ardusub (default: $DINO_EXPLORER_ARDUSUB, "
+                             "else ../shared/ardusub/ardusub next to the checkout)")
     parser.add_argument("--daemon-config", type=Path, default=None,
                         help="daemon TOML to start from (its camera/MAVLink/uplink/state keys are "
                              "replaced by the loopback wiring)")
@@ -169,13 +176,22 @@ def main(args: argparse.Namespace) -> int:
         raise UserError(f"--online-lr {args.online_lr} is out of range [0, 1]")
     if args.tau_min < 0:
         raise UserError(f"--tau-min {args.tau_min} must be >= 0")
+    autopilot = None
+    if args.autopilot == "ardusub":
+        from sim.ardusub import find_binary
+
+        autopilot, why = find_binary(args.ardusub)
+        if autopilot is None:
+            raise UserError(f"--autopilot ardusub: {why} (or pass --ardusub PATH)")
+    elif args.ardusub is not None:
+        raise UserError("--ardusub needs --autopilot ardusub")
     daemon.setdefault("predictor", {})["lr"] = args.online_lr
     daemon.setdefault("extractor", {})["tau_min"] = args.tau_min
     cfg = LoopbackConfig(
         out_dir=args.out, seed=args.seed, minutes=args.seconds / 60.0, scenario=args.scenario,
         width=args.width, height=args.height, daemon=daemon,
         extra_gcs=tuple(check_hostport(x, "--extra-gcs") for x in args.extra_gcs),
-        drop_image_indices=tuple(args.drop_image_index),
+        drop_image_indices=tuple(args.drop_image_index), autopilot=autopilot,
     )
     stop = threading.Event()
     old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -194,5 +210,8 @@ def main(args: argparse.Namespace) -> int:
     print(f"daemon: weight-free encoder {res.daemon_config.models.encoder!r} + {res.daemon_config.models.motion!r} "
           f"flow, GRU predictors untrained (online SGD, lr {res.daemon_config.predictor.lr}), "
           f"threshold floor tau_min {res.daemon_config.extractor.tau_min}")
+    if autopilot is not None:
+        print(f"autopilot: ArduSub SITL {autopilot} routed every MAVLink message (daemon on SERIAL1, "
+              f"ground station on SERIAL0); the vehicle sat still, so its ATTITUDE cue was ~0")
     print(f"files: {res.out_dir}/ (dive/, clips/, ground.jsonl, demo_result.json{', surprise.png' if png else ''})")
     return 0

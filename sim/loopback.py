@@ -87,6 +87,9 @@ class LoopbackConfig:
     record_capture: bool = False
     settle_s: float = 20.0
     progress: bool = True
+    # the real ArduSub SITL binary (sim.ardusub): it routes the MAVLink, the daemon on its SERIAL1
+    # and the ground station on its SERIAL0; the simulated vehicle then only streams the camera
+    autopilot: Path | None = None
 
 
 @dataclass(frozen=True)
@@ -103,11 +106,11 @@ class LoopbackResult:
     captured: Path | None  # the recording of what the daemon captured, when asked for
 
 
-def daemon_config(cfg: LoopbackConfig, cam_sdp: Path, mav_port: int, up_port: int, up_sdp: Path) -> Config:
+def daemon_config(cfg: LoopbackConfig, cam_sdp: Path, mav_conn: str, up_port: int, up_sdp: Path) -> Config:
     base: dict[str, dict[str, Any]] = {k: dict(v) for k, v in cfg.daemon.items()}
     overrides = {
         "camera": {"source": str(cam_sdp)},
-        "mavlink": {"connection": f"udpin:{HOST}:{mav_port}"},
+        "mavlink": {"connection": mav_conn},
         "uplink": {"host": HOST, "port": up_port, "sdp_path": str(up_sdp)},
         "clips": {"http_bind": HOST, "http_port": 0, "url_host": HOST},
         "state": {"dir": str(cfg.out_dir / "state")},
@@ -125,7 +128,7 @@ def run_loopback(cfg: LoopbackConfig, stop: threading.Event | None = None,
     stop = stop or threading.Event()
     out = Path(cfg.out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    for stale in ("state", "clips"):  # our own outputs of a previous run (the event log continues otherwise)
+    for stale in ("state", "clips", "ardusub"):  # our own outputs of a previous run (the event log continues otherwise)
         shutil.rmtree(out / stale, ignore_errors=True)
     (out / "ground.jsonl").unlink(missing_ok=True)
     world = World(seed=cfg.seed, minutes=cfg.minutes, scenario=load_scenario(cfg.scenario),
@@ -136,17 +139,29 @@ def run_loopback(cfg: LoopbackConfig, stop: threading.Event | None = None,
     cam_port, up_port = free_udp_ports(2, cfg.port_base + 100, pairs=True)
     cam_sdp, up_sdp = out / "camera.sdp", out / "uplink.sdp"
     up_sdp.write_text(sdp_text(HOST, up_port), encoding="ascii")
-    dcfg = daemon_config(cfg, cam_sdp, comp_port, up_port, up_sdp)
+    sitl = None
+    gcs_url, comp_conn = f"udpin:{HOST}:{gcs_port}", f"udpin:{HOST}:{comp_port}"
+    if cfg.autopilot is not None:
+        from sim.ardusub import ArduSub
+
+        if cfg.drop_image_indices:
+            raise UserError("--drop-image-index drops in the simulated vehicle's router; the real autopilot has none")
+        if cfg.extra_gcs:
+            raise UserError("--extra-gcs forwards from the simulated vehicle's router; with the real autopilot "
+                            "connect QGroundControl / MAVProxy to its SERIAL2 (printed at start) instead")
+        sitl = ArduSub(cfg.autopilot, out / "ardusub")
+        gcs_url, comp_conn = f"tcp:{HOST}:{sitl.gcs_port}", f"tcp:{HOST}:{sitl.companion_port}"
+    dcfg = daemon_config(cfg, cam_sdp, comp_conn, up_port, up_sdp)
 
     ground = GroundStation(GroundConfig(
-        mavlink_url=f"udpin:{HOST}:{gcs_port}", sdp_path=up_sdp, jsonl_path=out / "ground.jsonl",
+        mavlink_url=gcs_url, sdp_path=up_sdp, jsonl_path=out / "ground.jsonl",
         clips_dir=out / "clips", camera_fps=cfg.fps, view=on_refresh is not None), on_refresh)
     vehicle = Vehicle(VehicleConfig(
         gcs_url=f"udpout:{HOST}:{gcs_port}", companion_url=f"udpout:{HOST}:{comp_port}",
         extra_gcs=cfg.extra_gcs, seed=cfg.seed, minutes=cfg.minutes, scenario=cfg.scenario,
         video=dive["video"], width=cfg.width, height=cfg.height, fps=cfg.fps, video_port=cam_port,
         sdp_path=cam_sdp, auto_camera=False, linger_s=24 * 3600.0,
-        drop_image_indices=cfg.drop_image_indices), world)
+        drop_image_indices=cfg.drop_image_indices, mavlink=sitl is None), world)
     from companion.camera import Camera
     from sim.capture_tap import CaptureTap
 
@@ -169,7 +184,14 @@ def run_loopback(cfg: LoopbackConfig, stop: threading.Event | None = None,
 
     threads: dict[str, threading.Thread] = {}
     try:
-        ground.start()
+        if sitl is not None:
+            sitl.start()
+            log.info("ArduSub SITL: ground station on SERIAL0 (tcp:%d), daemon on SERIAL1 (tcp:%d); "
+                     "MAVProxy / QGroundControl can join on SERIAL2: tcp:%s:%d", sitl.gcs_port,
+                     sitl.companion_port, HOST, sitl.serial2_port)
+        ground.start()  # SERIAL0's first client: the autopilot's main loop starts now
+        if sitl is not None:
+            sitl.wait_listening(sitl.companion_port)
         vehicle.start()  # writes the camera SDP the daemon's camera opens
         # rebase only when recording: a replay of the recording then starts its analysis slots
         # where the daemon did (the daemon's telemetry cue needs its own clock otherwise)
@@ -212,6 +234,8 @@ def run_loopback(cfg: LoopbackConfig, stop: threading.Event | None = None,
         vehicle.close()
         result = ground.result()
         ground.close()
+        if sitl is not None:
+            sitl.stop()
         alive = [n for n, t in threads.items() if t.is_alive()]
         if alive:
             log.error("threads still running after shutdown: %s", ", ".join(alive))

@@ -45,6 +45,16 @@ RESTART_AT_S = 12.0  # camera time of the autopilot's restart
 DOWN_S = 4.0
 DROP_INDEX = 1
 SITL_HOME = (-35.363, 149.165)  # ArduPilot's default SITL home
+SCENARIO = """
+[dive]
+calm_s = 8.0
+tail_s = 3.0
+[events]
+rate_per_min = 8.0
+min_gap_s = 4.0
+[maneuvers]
+rate_per_min = 0.0
+"""
 MAX_GAP_S = 1.0  # AttitudeBuffer: no ATTITUDE within 1 s of the frame -> zero cue
 
 
@@ -273,3 +283,40 @@ def test_trigger_pose_from_the_autopilot(run: Run) -> None:
     assert caps, "no trigger carried a position"
     for c in caps:
         assert abs(c["lat"] / 1e7 - SITL_HOME[0]) < 0.01 and abs(c["lon"] / 1e7 - SITL_HOME[1]) < 0.01
+
+
+def test_demo_with_the_real_autopilot(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """``dino-explorer demo --autopilot ardusub``: the loopback demo with ArduSub routing the MAVLink."""
+    import argparse
+
+    from sim import demo
+
+    daemon_toml = tmp_path / "daemon.toml"
+    daemon_toml.write_text('[predictor]\nhidden = 32\nlayers = 1\nwindow = 16\n[extractor]\nwarmup = 50\n'
+                           '[models]\nflow_width = 160\n')
+    scenario = tmp_path / "scenario.toml"
+    scenario.write_text(SCENARIO)
+    parser = argparse.ArgumentParser()
+    demo.add_arguments(parser)
+    args = parser.parse_args(["--autopilot", "ardusub", "--ardusub", str(BINARY), "--seconds", "25", "--seed", "4",
+                              "--width", "160", "--height", "96", "--no-view", "--out", str(tmp_path / "demo"),
+                              "--daemon-config", str(daemon_toml), "--scenario", str(scenario)])
+    assert demo.main(args) == 0
+    out = capsys.readouterr().out
+    assert "autopilot: ArduSub SITL" in out and "SYNTHETIC" in out
+    summary = json.loads((tmp_path / "demo" / "demo_result.json").read_text())
+    msgs = [json.loads(x) for x in (tmp_path / "demo" / "ground.jsonl").read_text().splitlines()]
+    hb = {tuple(d["_src"]): d for d in msgs if d["mavpackettype"] == "HEARTBEAT"}
+    assert hb[(1, 1)]["type"] == 12 and hb[(1, 1)]["autopilot"] == 3  # submarine, ArduPilot
+    # the simulator says so in its STATUSTEXT and sends no PARAM_VALUE; the firmware does
+    texts = [d["text"] for d in msgs if d["mavpackettype"] == "STATUSTEXT" and tuple(d["_src"]) == (1, 1)]
+    assert "ArduPilot Ready" in texts and not any("simulated ArduSub" in t for t in texts)
+    assert any(d["mavpackettype"] == "PARAM_VALUE" and tuple(d["_src"]) == (1, 1) for d in msgs)
+    assert sum(d["mavpackettype"] == "NAMED_VALUE_FLOAT" and tuple(d["_src"]) == (1, 192) for d in msgs) > 50
+    from companion.eventlog import EventLog
+
+    log = EventLog(tmp_path / "demo" / "state" / "events.jsonl")
+    n = log.count
+    log.close()
+    assert n >= 1 and summary["triggers_received"] == n and not summary["missing_indices"]
+    assert (tmp_path / "demo" / "ardusub" / "ardusub.log").read_text().count("Starting sketch 'ArduSub'") == 1
