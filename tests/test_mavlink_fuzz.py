@@ -239,7 +239,8 @@ def test_fuzzed_mavlink_never_stops_the_daemon(tmp_path: Path) -> None:
 
         d = link.drops.as_dict()
         print(f"\nfuzz: {len(frames_out)} frames in {t_end - t_start:.1f} s {kinds}\ndrops: {d}\n"
-              f"steps during the fuzz: {steps}\nstatus: {daemon.status_text()}")
+              f"steps during the fuzz: {steps}\ndaemon heartbeats: {len(during)}, largest gap {gaps.max():.2f} s"
+              f"\nstatus: {daemon.status_text()}")
         # frames that can only ever be dropped are counted (UDP on loopback may lose a few under load)
         frame_level = d.get("junk", 0) + d.get("crc", 0) + d.get("truncated", 0)
         assert frame_level >= 0.95 * (kinds["junk_plain"] + kinds["junk_random"] + kinds["bad_crc"]

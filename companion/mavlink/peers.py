@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import errno
 import logging
+import threading
 import time
 from collections import OrderedDict
 from typing import Any, Callable
@@ -35,7 +36,8 @@ MAX_FRAMES_PER_DATAGRAM = 64
 
 class PeerSet:
     """Addresses to send to: bounded (``max_peers``), each expiring ``timeout_s`` after it was
-    last heard. Pure bookkeeping; ``clock`` gives seconds."""
+    last heard. Bookkeeping only; ``clock`` gives seconds. Thread-safe: the I/O thread adds
+    peers while any thread's send reads them."""
 
     def __init__(self, max_peers: int, timeout_s: float, clock: Callable[[], float] = time.monotonic) -> None:
         if max_peers < 1 or not timeout_s > 0:
@@ -44,6 +46,7 @@ class PeerSet:
         self.timeout_s = timeout_s
         self.clock = clock
         self._heard: OrderedDict[Address, float] = OrderedDict()  # oldest first
+        self._lock = threading.Lock()
         self.added = 0
         self.evicted = 0
         self.expired = 0
@@ -51,23 +54,26 @@ class PeerSet:
     def heard(self, addr: Address) -> bool:
         """``addr`` sent something we accept; True when it is a new peer."""
         now = self.clock()
-        if addr in self._heard:
+        with self._lock:
+            if addr in self._heard:
+                self._heard[addr] = now
+                self._heard.move_to_end(addr)
+                return False
+            self._expire(now)
+            while len(self._heard) >= self.max_peers:
+                old, _t = self._heard.popitem(last=False)
+                self.evicted += 1
+                log.info("udpin peer %s:%d dropped: more than %d peers", old[0], old[1], self.max_peers)
             self._heard[addr] = now
-            self._heard.move_to_end(addr)
-            return False
-        self._expire(now)
-        while len(self._heard) >= self.max_peers:
-            old, _t = self._heard.popitem(last=False)
-            self.evicted += 1
-            log.info("udpin peer %s:%d dropped: more than %d peers", old[0], old[1], self.max_peers)
-        self._heard[addr] = now
-        self.added += 1
+            self.added += 1
         log.info("udpin peer %s:%d added", addr[0], addr[1])
         return True
 
     def active(self) -> list[Address]:
-        self._expire(self.clock())
-        return list(self._heard)
+        now = self.clock()
+        with self._lock:
+            self._expire(now)
+            return list(self._heard)
 
     def __len__(self) -> int:
         return len(self.active())
