@@ -5,8 +5,13 @@ an ``.sdp`` file describing an RTP stream (opened with FFmpeg's ``file,rtp,udp``
 BGR -> RGB happens once, here. Timestamps are the daemon clock at capture (seconds); a file
 played with ``realtime = false`` is stamped with its own presentation times instead and never
 drops a frame (for tests and replays). When a live source stops delivering, the thread reports
-a drop, retries with exponential back-off (``reconnect_min_s`` doubling to ``reconnect_max_s``)
-and reports when the source is back. Worker exceptions are re-raised by :meth:`Camera.check`.
+one drop, retries with exponential back-off (``reconnect_min_s`` doubling to ``reconnect_max_s``,
+reset only by a frame) and reports the source back only when a frame arrives again -- a stream
+that opens (an ``.sdp`` file always does) but sends nothing is still down. A source that is
+unusable is an error, not an end: a file from which no frame decodes (:class:`UserError`, exit
+2), a live source that gave no frame within ``first_frame_timeout_s`` of the start
+(:class:`~companion.errors.RetryableError`, exit 1: systemd restarts it). Worker exceptions are
+re-raised by :meth:`Camera.check`.
 """
 
 from __future__ import annotations
@@ -23,7 +28,7 @@ from typing import Callable, Protocol
 import numpy as np
 
 from companion.config import CameraConfig
-from companion.errors import UserError
+from companion.errors import RetryableError, UserError
 from companion.queues import put_while
 
 log = logging.getLogger(__name__)
@@ -101,8 +106,9 @@ class Camera:
 
     @property
     def finished(self) -> bool:
-        """True when a (non-looping) file has ended and every frame was taken."""
-        return self._finished.is_set() and self._q.empty()
+        """True when a (non-looping) file has ended and every frame was taken; never while an
+        error is waiting for :meth:`check` (the thread ending on an error is not an end)."""
+        return self._finished.is_set() and self._q.empty() and self._error is None
 
     def events(self) -> list[tuple[str, str]]:
         """Drain ``(kind, text)`` notices: kind ``drop`` or ``back``."""
@@ -175,38 +181,53 @@ class Camera:
         finally:
             self._finished.set()
 
+    def _no_first_frame(self, started: float) -> None:
+        """A live source that never gave a frame since the start is unusable: say so and stop."""
+        limit = self.cfg.first_frame_timeout_s
+        if limit > 0 and self.captured == 0 and self.clock() - started >= limit:
+            raise RetryableError(f"[camera].source = {self.cfg.source!r}: no frame within {limit:g} s of the "
+                                 "start (is the camera connected and streaming? [camera] first_frame_timeout_s)")
+
+    def _down(self, down_since: float | None, text: str) -> float:
+        """The source is not delivering: one drop notice per outage; returns since when."""
+        if down_since is None:
+            self._event("drop", text)
+            return self.clock()
+        return down_since
+
     def _loop(self) -> None:
         import cv2
 
         backoff = self.cfg.reconnect_min_s
         index = 0
-        down_since: float | None = None
-        t_origin = self.clock()
+        down_since: float | None = None  # None: delivering (or not started yet)
+        t_origin = started = self.clock()
         pts_offset = 0.0
         while not self._stop.is_set():
             cap = self._open()
             if cap is None:
                 if self.kind == "file":
                     raise UserError(f"[camera].source = {self.cfg.source!r}: cannot be opened as a video")
-                if down_since is None:
-                    down_since = self.clock()
-                    self._event("drop", f"cannot open {self.cfg.source}; retrying")
+                self._no_first_frame(started)
+                down_since = self._down(down_since, f"cannot open {self.cfg.source}; retrying")
                 self._stop.wait(backoff)
                 backoff = min(backoff * 2, self.cfg.reconnect_max_s)
                 continue
-            if down_since is not None:
-                self._event("back", f"{self.cfg.source} is back after {self.clock() - down_since:.1f} s")
-                down_since = None
-            backoff = self.cfg.reconnect_min_s
             fps = cap.get(cv2.CAP_PROP_FPS) or self.cfg.fps or 30.0
             self.fps = fps
             file_start = self.clock()
             last_pts = -1.0
+            pass_frames = 0
             try:
                 while not self._stop.is_set():
                     ok, bgr = cap.read()
                     if not ok or bgr is None:
                         break
+                    if down_since is not None:  # back only when a frame arrives
+                        self._event("back", f"{self.cfg.source} is back after {self.clock() - down_since:.1f} s")
+                        down_since = None
+                    backoff = self.cfg.reconnect_min_s
+                    pass_frames += 1
                     rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
                     if self.size is None:
                         self.size = (rgb.shape[1], rgb.shape[0])
@@ -232,12 +253,15 @@ class Camera:
             if self._stop.is_set():
                 return
             if self.kind == "file":
+                if pass_frames == 0:  # opens, but nothing decodes (and a loop would spin)
+                    raise UserError(f"[camera].source = {self.cfg.source!r}: no frame could be decoded "
+                                    "(not a video, or a damaged one)")
                 if not self.cfg.loop:
                     log.info("camera: end of %s after %d frames", self.cfg.source, index)
                     return
                 pts_offset += last_pts + 1.0 / fps
                 continue
-            down_since = self.clock()
-            self._event("drop", f"{self.cfg.source} stopped delivering frames; reconnecting")
+            self._no_first_frame(started)
+            down_since = self._down(down_since, f"{self.cfg.source} is not delivering frames; reconnecting")
             self._stop.wait(backoff)
             backoff = min(backoff * 2, self.cfg.reconnect_max_s)

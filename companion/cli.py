@@ -67,7 +67,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(module.main(args) or 0)
     except UserError as exc:
         print(f"dino-explorer: error: {exc}", file=sys.stderr)
-        return 2
+        return getattr(exc, "exit_code", 2)
     except KeyboardInterrupt:
         return 130
 

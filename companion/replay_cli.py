@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import tempfile
 from pathlib import Path
 
 from companion.config import load_config
+from companion.errors import UserError
 from companion.replay import run_replay, with_rate
 
 
@@ -17,8 +19,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
+def writable_dir(path: Path) -> Path:
+    """Create ``path`` and prove a file can be written there, before minutes of decoding."""
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=path):
+            pass
+    except OSError as exc:
+        raise UserError(f"--out {path}: cannot be written ({exc.strerror or exc})") from None
+    return path
+
+
 def main(args: argparse.Namespace) -> int:
     cfg = with_rate(load_config(args.config), args.rate)
+    writable_dir(args.out)
     res = run_replay(args.video, args.out, cfg, progress=not args.no_progress)
     span = res.n_samples / res.rate_hz
     print(f"replayed {res.video.path} ({res.video.width}x{res.video.height} @ {res.video.fps:g} fps): "

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -11,6 +12,8 @@ import av
 import numpy as np
 
 from companion.errors import UserError
+
+log = logging.getLogger(__name__)
 
 
 class RateGate:
@@ -80,23 +83,44 @@ def iter_frames(path: Path | str) -> Iterator[tuple[int, float, np.ndarray]]:
 
 
 def _decode(path: Path) -> Iterator[tuple[int, float, av.VideoFrame]]:
-    """``(frame_index, t_s from the first frame, decoded frame)``; RGB conversion is the caller's."""
+    """``(frame_index, t_s from the first frame, decoded frame)``; RGB conversion is the caller's.
+
+    A truncated or damaged file gives what decodes, with a warning that compares it with what
+    the container promised (its frame count or duration); an error before any frame is a
+    :class:`UserError`."""
     container = _open(path)
     try:
         stream = container.streams.video[0]
         stream.thread_type = "AUTO"
         fps = float(stream.average_rate or 30.0)
+        expected = int(stream.frames or 0)
+        duration = float(stream.duration * stream.time_base) if stream.duration and stream.time_base else (
+            container.duration / 1e6 if container.duration else 0.0)
         t_first: float | None = None
-        i = -1
+        i, t_last, error = -1, 0.0, ""
         try:
             for i, frame in enumerate(container.decode(stream)):
                 t = float(frame.time) if frame.time is not None else i / fps
                 t_first = t if t_first is None else t_first
-                yield i, t - t_first, frame
+                t_last = t - t_first
+                yield i, t_last, frame
         except av.FFmpegError as exc:
-            raise UserError(f"video {path}: decoding failed after frame {i} ({exc})") from None
+            if i < 0:
+                raise UserError(f"video {path}: no frame could be decoded ({exc})") from None
+            error = f"; decoding stopped: {exc}"
+        _warn_short(path, i + 1, t_last + 1.0 / fps, expected, duration, error)
     finally:
         container.close()
+
+
+def _warn_short(path: Path, decoded: int, span_s: float, expected: int, duration_s: float, error: str) -> None:
+    """Say so when fewer frames decoded than the container lists (or its duration implies)."""
+    short_count = expected > 0 and decoded < expected
+    short_time = expected == 0 and duration_s > 0 and span_s < 0.98 * duration_s
+    if short_count or short_time or error:
+        promised = f"{expected} frames" if expected else f"{duration_s:.2f} s"
+        log.warning("video %s: only %d frames (%.2f s) decoded of the %s the container lists%s -- truncated "
+                    "or damaged; using what decoded", path, decoded, span_s, promised, error)
 
 
 def iter_analysis_frames(path: Path | str, rate_hz: float) -> Iterator[tuple[int, float, np.ndarray]]:
