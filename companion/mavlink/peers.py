@@ -32,6 +32,7 @@ log = logging.getLogger(__name__)
 
 Address = tuple[str, int]
 MAX_FRAMES_PER_DATAGRAM = 64
+LOG_CHANGES = 20  # peer changes logged at INFO; later ones at DEBUG (a spoofer must not flood the journal)
 
 
 class PeerSet:
@@ -63,10 +64,10 @@ class PeerSet:
             while len(self._heard) >= self.max_peers:
                 old, _t = self._heard.popitem(last=False)
                 self.evicted += 1
-                log.info("udpin peer %s:%d dropped: more than %d peers", old[0], old[1], self.max_peers)
+                self._log("udpin peer %s:%d dropped: more than %d peers", old[0], old[1], self.max_peers)
             self._heard[addr] = now
             self.added += 1
-        log.info("udpin peer %s:%d added", addr[0], addr[1])
+        self._log("udpin peer %s:%d added", addr[0], addr[1])
         return True
 
     def active(self) -> list[Address]:
@@ -85,7 +86,11 @@ class PeerSet:
                 break
             del self._heard[addr]
             self.expired += 1
-            log.info("udpin peer %s:%d expired (silent for %.0f s)", addr[0], addr[1], self.timeout_s)
+            self._log("udpin peer %s:%d expired (silent for %.0f s)", addr[0], addr[1], self.timeout_s)
+
+    def _log(self, fmt: str, *args: object) -> None:
+        changes = self.added + self.evicted + self.expired
+        log.log(logging.INFO if changes <= LOG_CHANGES else logging.DEBUG, fmt, *args)
 
 
 class PeerUdpIn(mavutil.mavudp):
