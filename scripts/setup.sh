@@ -1,0 +1,109 @@
+#!/usr/bin/env bash
+# One command from a fresh Debian/Ubuntu machine with Python 3.11 to a running demo:
+#   1. system packages (apt, with sudo when not root): ffmpeg, systemd, libsystemd-dev, pkg-config,
+#      gcc (systemd-python builds from source) and, when this Python lacks them, its venv/headers;
+#   2. .venv (python3.11), the pinned torch + torchvision pair, this project with EVERY extra in
+#      pyproject.toml (pip install -e), the [tool.dino-explorer] no-deps packages with --no-deps;
+#   3. `python -m pip check` (fatal; only the dependencies a no-deps package declares may be absent);
+#   4. the loopback demo (`dino-explorer demo`, a 90 s synthetic dive).
+# Re-running it is safe: apt and pip skip what is there, the venv is reused.
+#
+# usage: scripts/setup.sh [--demo-seconds N] [--no-view] [--no-demo]
+#   --demo-seconds N  length of the demo dive (default 90; CI uses a short one)
+#   --no-view         no live ground-station view (for logs without a terminal)
+#   --no-demo         install only
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+DEMO_SECONDS=90
+DEMO=1
+VIEW=()
+while [ $# -gt 0 ]; do
+  case "$1" in
+    --demo-seconds) DEMO_SECONDS="${2:?--demo-seconds needs a number}"; shift 2 ;;
+    --no-view) VIEW=(--no-view); shift ;;
+    --no-demo) DEMO=0; shift ;;
+    -h|--help) sed -n '2,16p' "$0"; exit 0 ;;
+    *) echo "setup.sh: unknown argument '$1' (see --help)" >&2; exit 2 ;;
+  esac
+done
+
+PY=python3.11
+SUDO=()
+if [ "$(id -u)" -ne 0 ]; then
+  command -v sudo >/dev/null || { echo "setup.sh: run as root or install sudo (apt packages are needed)" >&2; exit 1; }
+  SUDO=(sudo)
+fi
+
+# ---------------------------------------------------------------- 1. system packages
+if command -v apt-get >/dev/null 2>&1; then
+  pkgs=(ffmpeg systemd libsystemd-dev pkg-config gcc)
+  if ! command -v "$PY" >/dev/null 2>&1; then
+    pkgs+=(python3.11 python3.11-venv python3.11-dev)
+  else
+    "$PY" -c 'import ensurepip' 2>/dev/null || pkgs+=(python3.11-venv)
+    "$PY" -c 'import os, sys, sysconfig; sys.exit(not os.path.isfile(os.path.join(sysconfig.get_paths()["include"], "Python.h")))' \
+      || pkgs+=(python3.11-dev)
+  fi
+  echo "setup.sh: apt-get install ${pkgs[*]}"
+  "${SUDO[@]}" env DEBIAN_FRONTEND=noninteractive apt-get update -qq
+  "${SUDO[@]}" env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends "${pkgs[@]}" >/dev/null
+else
+  for tool in ffmpeg pkg-config gcc "$PY"; do
+    command -v "$tool" >/dev/null || { echo "setup.sh: no apt-get here; install $tool (and libsystemd's headers) first" >&2; exit 1; }
+  done
+fi
+command -v "$PY" >/dev/null || { echo "setup.sh: $PY is still missing (Debian 12 has it; Ubuntu 22.04: deadsnakes)" >&2; exit 1; }
+
+# ---------------------------------------------------------------- 2. venv and packages
+[ -x .venv/bin/python ] || "$PY" -m venv .venv
+. .venv/bin/activate
+# the pinned pair first (the export extra pins torch 2.14.1; RAFT's export needs torchvision)
+python -m pip install -q torch==2.14.1 torchvision==0.29.1
+read -r EXTRAS NODEPS < <(python - <<'EOF'
+import tomllib
+with open("pyproject.toml", "rb") as f:
+    data = tomllib.load(f)
+extras = ",".join(data["project"].get("optional-dependencies", {}))
+nodeps = " ".join(data.get("tool", {}).get("dino-explorer", {}).get("no-deps", []))
+print(extras or "-", nodeps or "-")
+EOF
+)
+echo "setup.sh: pip install -e '.[$EXTRAS]'"
+python -m pip install -q -e ".[$EXTRAS]"
+if [ "$NODEPS" != "-" ]; then
+  echo "setup.sh: pip install --no-deps $NODEPS"
+  # shellcheck disable=SC2086  # a list of requirement specifiers
+  python -m pip install -q --no-deps $NODEPS
+fi
+
+# ---------------------------------------------------------------- 3. consistency (fatal)
+python - "$NODEPS" <<'EOF'
+"""`pip check`, fatal; a --no-deps package may only lack the dependencies it declares."""
+import re
+import subprocess
+import sys
+
+nodeps = {re.split(r"[<>=!~ \[]", s, maxsplit=1)[0].lower().replace("_", "-")
+          for s in sys.argv[1].split() if s != "-"}
+out = subprocess.run([sys.executable, "-m", "pip", "check"], capture_output=True, text=True)
+bad = []
+for line in out.stdout.splitlines() + out.stderr.splitlines():
+    m = re.match(r"(\S+) \S+ requires (\S+), which is not installed\.", line)
+    if m and m.group(1).lower().replace("_", "-") in nodeps:
+        continue
+    if line.strip() and line.strip() != "No broken requirements found.":
+        bad.append(line)
+if bad or (out.returncode and not nodeps):
+    print("setup.sh: pip check failed:\n  " + "\n  ".join(bad or [out.stdout]), file=sys.stderr)
+    sys.exit(1)
+print("setup.sh: pip check ok")
+EOF
+dino-explorer --help >/dev/null
+
+# ---------------------------------------------------------------- 4. the demo
+if [ "$DEMO" -eq 1 ]; then
+  echo "setup.sh: dino-explorer demo --seconds $DEMO_SECONDS ${VIEW[*]}  (synthetic dive on loopback)"
+  dino-explorer demo --seconds "$DEMO_SECONDS" --out demo_out "${VIEW[@]}"
+fi
+echo "setup.sh: done. Tests: .venv/bin/python -m pytest -q"
