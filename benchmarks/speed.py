@@ -34,7 +34,7 @@ log = logging.getLogger(__name__)
 CLIPS_DIR = Path(__file__).resolve().parent.parent.parent / "shared" / "data" / "noaa-rov-clips"
 DEFAULT_VIDEOS = (CLIPS_DIR / "coral_trimmed.mp4", CLIPS_DIR / "shrimp_trimmed.mp4")
 HEAVY = ("vitb16-224", "vitl16-512")  # encoder-bound: one (default) predictor mode is enough
-OVERLAP_ENCODERS = ("lite", "vits16-224", "vits16-224-int8")
+OVERLAP_ENCODERS = ("lite", "vits16-224", "vits16-224-int8", "effl0-224", "dinov2s-l7")
 
 
 @dataclass(frozen=True)
@@ -126,11 +126,12 @@ def plan(cfg: SpeedConfig) -> list[Task]:
         for threads, opt, arena in ((1, "all", True), (usable, "all", True), (usable, "basic", True),
                                     (usable, "disable", True), (usable, "all", False)):
             tasks.append(Task("ort", rows.run_ort_options, ("vits16-224", threads, opt, arena)))
-    if "vits16-224-int8" in cfg.encoders:
-        tasks.append(Task("int8", rows.run_int8_quality, ("vits16-224-int8",)))
+    for e in cfg.encoders:
+        if ENCODERS[e].int8:
+            tasks.append(Task("int8", rows.run_int8_quality, (e,)))
     if cfg.replay:
         for e, mode in (("lite", "window"), ("lite", "stream"), ("vits16-224", "window"), ("vits16-224", "stream"),
-                        ("vits16-224-int8", "stream")):
+                        ("vits16-224-int8", "stream"), ("effl0-224", "stream"), ("dinov2s-l7", "stream")):
             if e in cfg.encoders:
                 tasks.append(Task("replay", rows.run_replay_speed, (e, mode)))
     if cfg.signal_samples > 0:
