@@ -310,3 +310,52 @@ def test_stream_timestamp_guard_against_forged_frames() -> None:
     for guard, want in ((False, ["ATTITUDE", "BAD_DATA", "BAD_DATA"]), (True, ["ATTITUDE", "BAD_DATA", "ATTITUDE"])):
         p = parser(guard)
         assert [p.parse_char(f).get_type() for f in frames] == want
+
+
+@pytest.mark.integration
+def test_signing_peer_with_a_lagging_clock_catches_up(tmp_path: Path) -> None:
+    """An autopilot with the key whose signing clock is an hour behind (ArduPilot without GPS
+    resumes from its saved timestamp): its frames are dropped, but on udpin it is made a peer so
+    it receives our signed frames, adopts our newer timestamp (as the MAVLink C library does) and
+    is then heard -- no deadlock."""
+    key_file = tmp_path / "signing.key"
+    key_file.write_bytes(KEY)  # the raw 32-byte form
+    key_file.chmod(0o600)
+    link, port = start_link(signing_key_file=str(key_file))
+    lagging = Peer(port, key=KEY, link_id=3)
+    lagging.timestamp -= 3600 * 100_000  # one hour in 10 us units
+    try:
+        lagging.send(hb())
+        assert wait(lambda: link.drops.get("oldstamp") == 1)
+        assert link.vehicle_sysid is None
+        time.sleep(0.2)
+        dec = mav.MAVLink(None)
+        dec.signing.secret_key = KEY
+        frames = [m for d in lagging_datagrams(lagging) for m in dec.parse_buffer(d) or []]
+        assert frames and all(m.get_signed() for m in frames)  # it hears us, signed
+        lagging.timestamp = max(lagging.timestamp, dec.signing.timestamp)  # adopts our clock
+        lagging.send(hb())
+        assert wait(lambda: link.link_up) and link.vehicle_sysid == 7
+        wrong = Peer(port, key=hashlib.sha256(b"guess").digest(), link_id=4)
+        wrong.timestamp -= 3600 * 100_000
+        wrong.send(hb(), src=(8, 1))
+        assert wait(lambda: link.drops.get("badsig") == 1)  # a wrong key is never "oldstamp"
+        assert wrong.sock.getsockname() not in link.peers.active()
+        wrong.close()
+    finally:
+        link.stop()
+        lagging.close()
+
+
+def lagging_datagrams(peer: Peer) -> list[bytes]:
+    out = []
+    peer.sock.setblocking(False)
+    try:
+        while True:
+            try:
+                out.append(peer.sock.recv(65536))
+            except BlockingIOError:
+                break
+    finally:
+        peer.sock.settimeout(0.05)
+    return out

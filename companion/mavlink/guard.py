@@ -17,7 +17,8 @@ Without signing a source id is only a claim; ``[mavlink] signing_key_file`` make
 
 :class:`DropCounts` counts dropped messages as ``reason.TYPE`` (``bad.ATTITUDE``,
 ``foreign.COMMAND_LONG``, ``stale.ATTITUDE``, ``error.COMMAND_LONG`` for a callback that raised)
-or as a frame-level reason (``junk``, ``crc``, ``truncated``, ``unsigned``, ``badsig``).
+or as a frame-level reason (``junk``, ``crc``, ``truncated``, ``unsigned``, ``badsig``;
+``oldstamp``: signed with our key but a minute or more behind our signing clock, see signing.py).
 """
 
 from __future__ import annotations

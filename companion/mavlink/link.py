@@ -283,7 +283,12 @@ class MavLink:
     def _dispatch(self, msg: Any) -> None:
         mtype = msg.get_type()
         if mtype == "BAD_DATA":
-            self.drops.add(frame_reason(msg))
+            reason = frame_reason(msg)
+            if reason == "badsig" and getattr(self._conn.mav, "signing_failure", "") == "clock":
+                reason = "oldstamp"  # the key is right, its clock lags: let it hear us (signing.py)
+                if isinstance(self._conn, PeerUdpIn) and self._conn.source_addr is not None:
+                    self.peers.heard(self._conn.source_addr)
+            self.drops.add(reason)
             return
         self.received += 1
         if mtype == "PARAM_VALUE" and self._conn is not None:

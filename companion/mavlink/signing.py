@@ -16,6 +16,14 @@ the timestamp of a (link id, system, component) stream *before* it compares the 
 one forged frame with a wrong key and a huge timestamp that names the vehicle's stream makes
 pymavlink reject every genuine frame of that stream afterwards ("old timestamp"). The guard
 restores the previous timestamp when the signature does not match.
+
+It also tells the two failures apart (``parser.signing_failure``): ``"key"`` (the signature is
+wrong) or ``"clock"`` (a correct signature on the first frame of a stream whose timestamp is more
+than a minute behind ours: pymavlink's rule for new streams). The second is an autopilot that
+holds the key but whose signing clock lags (ArduPilot without GPS resumes from its last saved
+timestamp); it catches up from the first signed frame it receives from us, so on ``udpin`` the
+link makes it a peer even though its frames are still dropped (``oldstamp``) -- otherwise neither
+side would ever hear the other.
 """
 
 from __future__ import annotations
@@ -79,6 +87,7 @@ def guard_stream_timestamps(parser: Any) -> None:
     leaves the stream's last timestamp as it was (see the module doc)."""
     original = parser.check_signature
     stamps = parser.signing.stream_timestamps
+    parser.signing_failure = ""
 
     def check_signature(msgbuf: bytearray, src_system: int, src_component: int) -> bool:
         key = (msgbuf[-13], src_system, src_component)
@@ -89,9 +98,17 @@ def guard_stream_timestamps(parser: Any) -> None:
                 stamps.pop(key, None)
             else:
                 stamps[key] = before
+            keyed = signature_matches(parser.signing.secret_key, msgbuf)
+            parser.signing_failure = "clock" if keyed and before is _MISSING else "key"
         return ok
 
     parser.check_signature = check_signature
+
+
+def signature_matches(secret_key: bytes, msgbuf: bytes | bytearray) -> bool:
+    """The 6-byte signature of a signed MAVLink 2 frame, as the spec (and pymavlink) define it:
+    the first 48 bits of SHA-256(key + frame up to the signature)."""
+    return hashlib.sha256(bytes(secret_key) + bytes(msgbuf[:-6])).digest()[:6] == bytes(msgbuf[-6:])
 
 
 def enable(conn: Any, key: bytes) -> None:
