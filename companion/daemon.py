@@ -39,6 +39,7 @@ from companion.mavlink import messages
 from companion.mavlink.camera import CameraComponent, Storage, StreamInfo
 from companion.mavlink.commands import CommandHandler, stream_requests
 from companion.mavlink.link import MavLink, check_connection
+from companion.mavlink.signing import load_key
 from companion.mavlink.telemetry import TELEMETRY_DIMS, AttitudeBuffer
 from companion.sdnotify import Notifier
 from companion.surprise.extractor import Trigger
@@ -125,6 +126,8 @@ class Daemon:
         # cheap checks first: a typo fails before the models load
         if cfg.mavlink.enabled:
             check_connection(cfg.mavlink.connection)
+            if cfg.mavlink.signing_key_file:
+                load_key(cfg.mavlink.signing_key_file)
         if self._source_override is None:
             classify(cfg.camera.source)
         sdir = state_dir(cfg)
