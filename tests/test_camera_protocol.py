@@ -17,10 +17,10 @@ from pathlib import Path
 import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
-from pymavlink.dialects.v20 import common as mav  # noqa: E402
+from pymavlink.dialects.v20 import common as mav
 
-from companion.eventlog import EventLog, EventRecord  # noqa: E402
-from companion.mavlink.camera import CameraComponent, Storage, StreamInfo  # noqa: E402
+from companion.eventlog import EventLog, EventRecord
+from companion.mavlink.camera import CameraComponent, Storage, StreamInfo
 
 SYSID, CAM = 1, 101
 GCS = (255, 190)
