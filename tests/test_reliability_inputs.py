@@ -117,8 +117,8 @@ def _daemon_toml(tmp_path: Path, extra: str) -> Path:
     ("[state]\ndir = '{state}'\nevent_log = '.'", ["event_log", "'.'", "file"]),
     ("[state]\ndir = '{state}'\nevent_log = 'logs/'", ["event_log", "file"]),
     ("[camera]\nreconnect_min_s = 20.0\nreconnect_max_s = 5.0", ["reconnect_min_s", "reconnect_max_s", "larger"]),
-    ("[clips]\nhttp_enabled = true\nhttp_bind = '127.0.0.1'\nhttp_port = 0\nhttp_token = 'short'\n"
-     "[camera]\nsource = '{video}'", ["http_token", "16-128"]),
+    (("[clips]\nhttp_enabled = true\nhttp_bind = '127.0.0.1'\nhttp_port = 0\nhttp_token = 'short'\n"
+      "[camera]\nsource = '{video}'"), ["http_token", "16-128"]),
 ])
 def test_bad_config_is_one_line_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture, toml: str,
                                        must: list[str]) -> None:
