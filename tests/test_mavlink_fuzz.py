@@ -22,6 +22,12 @@ from companion.daemon import Daemon  # noqa: E402
 from tests.daemon_support import ListSource, daemon_config, make_video, video_frames  # noqa: E402
 
 VEHICLE = (7, 1)
+CAMERA_COMPID = 101  # [mavlink] camera_component_id default
+CAMERA_COMMANDS = (mav.MAV_CMD_REQUEST_MESSAGE, mav.MAV_CMD_REQUEST_CAMERA_INFORMATION,
+                   mav.MAV_CMD_REQUEST_CAMERA_SETTINGS, mav.MAV_CMD_REQUEST_CAMERA_CAPTURE_STATUS,
+                   mav.MAV_CMD_REQUEST_STORAGE_INFORMATION, mav.MAV_CMD_REQUEST_VIDEO_STREAM_INFORMATION,
+                   mav.MAV_CMD_REQUEST_VIDEO_STREAM_STATUS, mav.MAV_CMD_IMAGE_START_CAPTURE,
+                   mav.MAV_CMD_DO_DIGICAM_CONTROL)
 GCS = (255, 190)
 N_MESSAGES = 14_000
 BURST, BURST_GAP_S = 100, 0.08  # ~1,200 frames/s
@@ -77,7 +83,9 @@ class Fuzzer:
         cls = TYPES[self.rng.integers(len(TYPES))]
         args = [self.value(t) for t in cls.fieldtypes]
         if cls is mav.MAVLink_command_long_message and self.rng.random() < 0.5:
-            args[0], args[1], args[2] = VEHICLE[0], 192, mav.MAV_CMD_REQUEST_MESSAGE  # aimed at us
+            # aimed at the daemon (192) or its camera component (101), with commands they answer
+            args[0], args[1] = VEHICLE[0], (192, CAMERA_COMPID)[self.rng.integers(2)]
+            args[2] = CAMERA_COMMANDS[self.rng.integers(len(CAMERA_COMMANDS))]
         return cls(*args)
 
     def mutate(self, frame: bytes) -> bytes:
