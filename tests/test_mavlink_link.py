@@ -359,3 +359,27 @@ def lagging_datagrams(peer: Peer) -> list[bytes]:
     finally:
         peer.sock.settimeout(0.05)
     return out
+
+
+@pytest.mark.integration
+def test_time_order_starts_afresh_when_the_vehicle_comes_back() -> None:
+    """An autopilot restarted within RESTART_MS of boot: its new telemetry (clock near 0) is
+    heard once its heartbeat is back after a gap, not dropped as stale."""
+    link, port = start_link(link_timeout_s=0.3)
+    rec = Recorder(link, "ATTITUDE")
+    v = Peer(port)
+    try:
+        v.send(hb())
+        assert wait(lambda: link.link_up)
+        v.send(attitude(5000))
+        v.send(attitude(4000))  # 1 s back without a restart: stale
+        assert wait(lambda: link.drops.get("stale.ATTITUDE") == 1)
+        assert wait(lambda: not link.link_up, 2.0)  # the autopilot reboots: heartbeat gap
+        v.send(hb())
+        assert wait(lambda: link.link_up)
+        v.send(attitude(1200))
+        assert wait(lambda: rec.n("ATTITUDE") == 2)
+        assert [m.time_boot_ms for m in rec.got["ATTITUDE"]] == [5000, 1200]
+    finally:
+        link.stop()
+        v.close()

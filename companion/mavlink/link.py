@@ -370,4 +370,7 @@ class MavLink:
         self._last_vehicle_hb = t
         if came_up:
             self._was_up = True
+            # back after a heartbeat gap (an autopilot restart takes longer than link_timeout_s):
+            # its boot clock may have started again
+            self._order = validate.TimeOrder()
         return came_up
