@@ -24,7 +24,7 @@ VERBS: dict[str, tuple[str, str]] = {
     "sim": ("sim.cli", "simulator: synthetic dives (world) and an ArduSub-like vehicle"),
     "ground": ("sim.ground_cli", "ground-station listener with a live terminal view"),
     "demo": ("sim.demo", "one-command loopback demo: vehicle + daemon + ground station"),
-    "export": ("models.export.cli", "export DINOv3 / RAFT / the GRU predictor to ONNX"),
+    "export": ("models.export.cli", "export DINOv3, the PyPI pretrained encoders, RAFT, the GRU predictor to ONNX"),
     "train": ("models.export.train_cli", "pre-train the naive and compensated predictors"),
     "metrics": ("companion.eval.metrics_cli", "score one trigger list against annotations"),
     "bench": ("companion.eval.bench_cli", "replay benchmark over a folder of annotated videos"),
