@@ -54,9 +54,9 @@ class Fuzzer:
         self.rng = np.random.default_rng(seed)
         self._enc: dict[tuple[int, int], mav.MAVLink] = {}
 
-    def pack(self, msg, src) -> bytes:
+    def pack(self, msg, src, v1: bool = False) -> bytes:
         enc = self._enc.setdefault(src, mav.MAVLink(None, srcSystem=src[0], srcComponent=src[1]))
-        return msg.pack(enc)
+        return msg.pack(enc, force_mavlink1=v1)
 
     def value(self, ftype: str):
         r = self.rng
@@ -109,7 +109,8 @@ class Fuzzer:
         while len(out) < n:
             k = self.rng.random()
             if k < 0.30:
-                kind, data = "random", self.pack(self.random_message(), self.source())
+                # one in five as MAVLink 1 (pymavlink parses both; unsigned either way)
+                kind, data = "random", self.pack(self.random_message(), self.source(), self.rng.random() < 0.2)
             elif k < 0.42:
                 t_ms += 1
                 rates = [0.1, 0.0, -0.1]
