@@ -91,11 +91,13 @@ class SurpriseConfig:
     # current ego-motion (companion/surprise/excess.py); "paper": on the raw S_t, as in the paper.
     mode: Literal["excess", "paper"] = "excess"
     # excess mode: threshold floor in units of the expected surprise (replaces [extractor].tau_min)
-    excess_floor: float = field(default=3.0, metadata=rng(0.0, 1e6))
+    excess_floor: float = field(default=2.5, metadata=rng(0.0, 1e6))
     # excess mode: refractory interval, seconds (replaces [extractor].refractory_sec)
-    refractory_sec: float = field(default=0.5, metadata=rng(0.0, 86400.0))
+    refractory_sec: float = field(default=5.0, metadata=rng(0.0, 86400.0))
     memory_s: float = field(default=60.0, metadata=rng(1.0, 86400.0))
     cruise_s: float = field(default=30.0, metadata=rng(0.5, 3600.0))
+    # prior precision of the expectation model's weights (lower: learns a new motion faster)
+    ridge: float = field(default=1.0, metadata=rng(1e-6, 1e6))
 
 
 @dataclass(frozen=True)

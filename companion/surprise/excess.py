@@ -73,7 +73,9 @@ class ExcessParams:
     memory_s: float = 60.0  # forgetting horizon of the expectation model
     cruise_s: float = 30.0  # running-median horizon that defines "steady cruise"
     clip: float = 1.0  # Huber clip of the log residual (natural log: a factor e)
-    ridge: float = 10.0  # prior precision of the weights
+    # prior precision of the weights: low, so that the first maneuvers of a dive already teach the
+    # motion weights (tuning dives: 1 instead of 10 cut maneuver false alarms 5 -> 1, docs/eval.md)
+    ridge: float = 1.0
     warmup: int = 50  # samples fitted unclipped, so the intercept finds the encoder's scale
 
     def __post_init__(self) -> None:

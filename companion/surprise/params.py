@@ -19,4 +19,4 @@ def extractor_params(cfg: Config) -> ExtractorParams:
 def excess_params(cfg: Config) -> ExcessParams | None:
     """``None`` in paper mode: the extractor then runs on the raw prediction errors."""
     s = cfg.surprise
-    return ExcessParams(memory_s=s.memory_s, cruise_s=s.cruise_s) if s.mode == "excess" else None
+    return ExcessParams(memory_s=s.memory_s, cruise_s=s.cruise_s, ridge=s.ridge) if s.mode == "excess" else None
