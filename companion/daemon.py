@@ -130,6 +130,8 @@ class Daemon:
                 load_key(cfg.mavlink.signing_key_file)
         if self._source_override is None:
             classify(cfg.camera.source)
+        c = cfg.clips
+        token = read_token(c.http_token, c.http_token_file) if c.enabled and c.http_enabled else ""
         sdir = state_dir(cfg)
         try:
             sdir.mkdir(parents=True, exist_ok=True)
@@ -157,11 +159,9 @@ class Daemon:
             self._start_link()
         else:
             log.warning("MAVLink disabled: running on flow alone, triggers go to the event log only")
-        if cfg.clips.enabled and cfg.clips.http_enabled:
-            c = cfg.clips
-            self.server = ClipServer(sdir / c.dir, c.http_bind, c.http_port, c.url_host,
-                                     read_token(c.http_token, c.http_token_file), c.http_max_connections,
-                                     c.http_timeout_s)
+        if c.enabled and c.http_enabled:
+            self.server = ClipServer(sdir / c.dir, c.http_bind, c.http_port, c.url_host, token,
+                                     c.http_max_connections, c.http_timeout_s)
             self.server.start()
         self.announcer = Announcer(self.events, self.send,
                                    self._send_capture if self.camera_component is not None else None)

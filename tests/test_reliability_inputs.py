@@ -220,6 +220,7 @@ def test_truncated_mp4_gives_what_decodes_with_a_warning(tmp_path: Path, caplog:
     assert f"only {n_half} frames" in msg and "of the 90 frames the container lists" in msg
 
 
+@pytest.mark.slow
 def test_truncated_mp4_replay_states_the_warning(tmp_path: Path) -> None:
     full = _faststart_mp4(tmp_path / "full.mp4")
     half = tmp_path / "half.mp4"
