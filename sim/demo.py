@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import signal
 import threading
 from pathlib import Path
@@ -20,18 +21,14 @@ import numpy as np
 
 from companion.eval.annotations import parse_annotations
 from companion.eval.metrics import TOL_S, bandwidth, build_reference, consensus_scores, false_alarms, peak_f1
+from sim.demo_goals import DemoGoals, as_dict, evaluate, lines, replay_baselines
 from sim.loopback import LoopbackConfig, LoopbackResult, run_loopback
 from sim.mav import check_hostport
 
 log = logging.getLogger(__name__)
 
-# The demo runs the paper's online rate and threshold floor. (An earlier version used 0.01 and
-# 0.001 to work around an untrained GRU's random initial prediction and a lite-encoder scale
-# below tau_min; both were fixed in the engine — zero-initialised head, lite SCALE = 5 — and on
-# the default 90 s dive the paper's values then gave peak F1 80 % vs 33 % for 0.01 / 0.001,
-# see docs/sim_vehicle.md.)
-DEMO_ONLINE_LR = 0.001
-DEMO_TAU_MIN = 0.005
+# The demo runs the daemon's default configuration; --online-lr, --tau-min and --daemon-config
+# change it (the paper-faithful pipeline: a --daemon-config with [surprise] mode = "paper").
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -48,11 +45,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="drop the first copy of this CAMERA_IMAGE_CAPTURED in the vehicle's "
                              "router, to watch the ground station recover it")
     parser.add_argument("--no-view", action="store_true", help="no live ground-station view")
-    parser.add_argument("--online-lr", type=float, default=DEMO_ONLINE_LR,
+    parser.add_argument("--online-lr", type=float, default=None,
                         help="online SGD rate of the (untrained) GRU predictors in the daemon "
-                             f"(default {DEMO_ONLINE_LR}, the paper's)")
-    parser.add_argument("--tau-min", type=float, default=DEMO_TAU_MIN,
-                        help=f"threshold floor of the daemon's extractor (default {DEMO_TAU_MIN}, the paper's)")
+                             "(default: the configuration's, the paper's 0.001)")
+    parser.add_argument("--tau-min", type=float, default=None,
+                        help="threshold floor of the daemon's extractor in its [surprise] mode's units "
+                             "(default: the configuration's; excess mode: [surprise] excess_floor)")
+    parser.add_argument("--no-baselines", action="store_true",
+                        help="skip the replay of the dive for the naive / Direct Δz / uniform baselines")
     parser.add_argument("--autopilot", choices=("sim", "ardusub"), default="sim",
                         help="who routes the MAVLink: the simulated vehicle (default) or the real ArduSub "
                              "SITL firmware (daemon on its SERIAL1, ground station on SERIAL0; the "
@@ -107,6 +107,16 @@ def summarise(res: LoopbackResult) -> dict[str, Any]:
         "tolerance_s": TOL_S,
         "camera_frames_late": res.vehicle.camera_frames_late,
     }
+
+
+def demo_goals(res: LoopbackResult) -> DemoGoals:
+    """Goals 1-3 of the detection issue on this dive: live triggers vs replayed baselines."""
+    ann = parse_annotations(res.annotations, "annotations", res.duration_s)
+    ref = build_reference(ann)
+    live = sorted(to_dive_time(t.t_s, res) for t in res.ground.triggers)
+    base = replay_baselines(res.dive["video"], res.out_dir / "replay", res.daemon_config)
+    warm_s = res.daemon_config.extractor.warmup / res.daemon_config.analysis.rate_hz
+    return evaluate(live, base.get("naive", []), base["direct"], ref, res.duration_s, warm_s)
 
 
 def pct(x: float | None) -> str:
@@ -172,10 +182,10 @@ def main(args: argparse.Namespace) -> int:
             raise UserError(f"--daemon-config {args.daemon_config}: cannot be read ({exc.strerror})") from None
         except tomllib.TOMLDecodeError as exc:
             raise UserError(f"--daemon-config {args.daemon_config}: invalid TOML ({exc})") from None
-    if not 0.0 <= args.online_lr <= 1.0:
+    if args.online_lr is not None and not 0.0 <= args.online_lr <= 1.0:
         raise UserError(f"--online-lr {args.online_lr} is out of range [0, 1]")
-    if args.tau_min < 0:
-        raise UserError(f"--tau-min {args.tau_min} must be >= 0")
+    if args.tau_min is not None and not (args.tau_min >= 0 and math.isfinite(args.tau_min)):
+        raise UserError(f"--tau-min {args.tau_min} must be a finite number >= 0")
     autopilot = None
     if args.autopilot == "ardusub":
         from sim.ardusub import find_binary
@@ -185,8 +195,12 @@ def main(args: argparse.Namespace) -> int:
             raise UserError(f"--autopilot ardusub: {why} (or pass --ardusub PATH)")
     elif args.ardusub is not None:
         raise UserError("--ardusub needs --autopilot ardusub")
-    daemon.setdefault("predictor", {})["lr"] = args.online_lr
-    daemon.setdefault("extractor", {})["tau_min"] = args.tau_min
+    if args.online_lr is not None:
+        daemon.setdefault("predictor", {})["lr"] = args.online_lr
+    if args.tau_min is not None:
+        mode = daemon.get("surprise", {}).get("mode", "excess")
+        key = ("surprise", "excess_floor") if mode == "excess" else ("extractor", "tau_min")
+        daemon.setdefault(key[0], {})[key[1]] = args.tau_min
     cfg = LoopbackConfig(
         out_dir=args.out, seed=args.seed, minutes=args.seconds / 60.0, scenario=args.scenario,
         width=args.width, height=args.height, daemon=daemon,
@@ -203,13 +217,19 @@ def main(args: argparse.Namespace) -> int:
     summary = summarise(res)
     png = plot(res, res.out_dir / "surprise.png")
     summary["plot"] = str(png) if png else None
+    goals = None
+    if not args.no_baselines:
+        goals = demo_goals(res)
+        summary["goals"] = as_dict(goals)
     (res.out_dir / "demo_result.json").write_text(json.dumps(summary, indent=2, default=str))
-    summary["daemon_online_lr"] = args.online_lr
-    summary["daemon_tau_min"] = args.tau_min
     print(table(summary))
-    print(f"daemon: weight-free encoder {res.daemon_config.models.encoder!r} + {res.daemon_config.models.motion!r} "
-          f"flow, GRU predictors untrained (online SGD, lr {res.daemon_config.predictor.lr}), "
-          f"threshold floor tau_min {res.daemon_config.extractor.tau_min}")
+    if goals is not None:
+        print("\n".join(lines(goals)))
+    dc = res.daemon_config
+    floor = (f"excess floor {dc.surprise.excess_floor} x expected" if dc.surprise.mode == "excess"
+             else f"tau_min {dc.extractor.tau_min}")
+    print(f"daemon: encoder {dc.models.encoder!r} + {dc.models.motion!r} flow, GRU predictors untrained "
+          f"(online SGD, lr {dc.predictor.lr}), [surprise] mode {dc.surprise.mode!r}, threshold {floor}")
     if autopilot is not None:
         print(f"autopilot: ArduSub SITL {autopilot} routed every MAVLink message (daemon on SERIAL1, "
               f"ground station on SERIAL0); the vehicle sat still, so its ATTITUDE cue was ~0")

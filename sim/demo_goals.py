@@ -1,0 +1,104 @@
+"""The demo's own dive scored against the baselines and the detection goals (issue 11, goals 1-3).
+
+The compensated triggers are the ones the ground station received live. The baselines come from
+a replay of the dive's video with the daemon's configuration and the naive predictor on: the
+naive (uncompensated) and Direct Δz variants through the same extractor, and a uniform periodic
+trigger at the period whose BSR is closest to the live triggers' (a matched budget, as in
+``dino-explorer bench``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from companion.config import Config
+from companion.eval.baselines import uniform_triggers
+from companion.eval.metrics import (
+    Reference,
+    bandwidth,
+    consensus_scores,
+    false_alarms,
+    peak_f1,
+)
+
+PERIODS_S: tuple[float, ...] = (3.0, 4.0, 6.0, 8.0, 10.0, 12.0, 16.0, 20.0, 30.0, 45.0, 60.0)
+
+
+@dataclass(frozen=True)
+class VariantScore:
+    triggers: int
+    peak_f1: float
+    spcr: float | None
+    bsr: float
+    false_alarms: int
+    false_in_maneuvers: int
+
+
+@dataclass(frozen=True)
+class DemoGoals:
+    comp: VariantScore
+    naive: VariantScore
+    direct: VariantScore
+    uniform: VariantScore
+    uniform_period_s: float
+    minutes_after_warmup: float
+    goal1: bool
+    goal2: bool
+    goal3: bool
+
+
+def variant_score(trig: Sequence[float], ref: Reference, duration_s: float) -> VariantScore:
+    fa = false_alarms(trig, ref)
+    return VariantScore(len(trig), peak_f1(trig, ref.peak_events).f1, consensus_scores(trig, ref).spcr_p1,
+                        bandwidth(duration_s, trig).bsr, fa.n_false, fa.n_false_maneuver)
+
+
+def evaluate(comp: Sequence[float], naive: Sequence[float], direct: Sequence[float], ref: Reference,
+             duration_s: float, warmup_s: float) -> DemoGoals:
+    c = variant_score(comp, ref, duration_s)
+    period = min(PERIODS_S, key=lambda p: abs(bandwidth(duration_s, uniform_triggers(duration_s, p)).bsr - c.bsr))
+    u = variant_score(uniform_triggers(duration_s, period), ref, duration_s)
+    n, d = variant_score(naive, ref, duration_s), variant_score(direct, ref, duration_s)
+    minutes = max(duration_s - warmup_s, 0.0) / 60.0
+    return DemoGoals(
+        c, n, d, u, period, minutes,
+        goal1=(c.peak_f1 >= u.peak_f1 + 0.10 and c.peak_f1 >= n.peak_f1 and c.peak_f1 >= d.peak_f1
+               and (c.spcr or 0.0) >= 0.80 and c.bsr >= 0.50),
+        goal2=c.false_in_maneuvers <= 0.55 * n.false_in_maneuvers,
+        goal3=minutes > 0 and c.false_alarms / minutes <= 1.0,
+    )
+
+
+def replay_baselines(video: Path, out_dir: Path, cfg: Config) -> dict[str, list[float]]:
+    """Trigger times (dive clock) of every variant in a replay of ``video`` with ``cfg``, naive on."""
+    from companion.replay import run_replay
+
+    cfg = dataclasses.replace(cfg, predictor=dataclasses.replace(cfg.predictor, naive="on"))
+    res = run_replay(video, out_dir, cfg, progress=False)
+    return {v: [t.t_s for t in trs] for v, trs in res.triggers.items()}
+
+
+def lines(g: DemoGoals) -> list[str]:
+    def pct(x: float | None) -> str:
+        return "n/a" if x is None else f"{100 * x:.1f} %"
+
+    ok = {True: "PASS", False: "FAIL"}
+    per_min = g.comp.false_alarms / g.minutes_after_warmup if g.minutes_after_warmup else float("nan")
+    return [
+        "goals on this dive (baselines: a replay of the dive video with the same configuration):",
+        f"  1 {ok[g.goal1]}  peak F1 live {pct(g.comp.peak_f1)} vs uniform every {g.uniform_period_s:g} s "
+        f"{pct(g.uniform.peak_f1)} (+10 needed), naive {pct(g.naive.peak_f1)}, Direct Δz {pct(g.direct.peak_f1)}; "
+        f"SPCR {pct(g.comp.spcr)} (>= 80 %), BSR {pct(g.comp.bsr)} (>= 50 %)",
+        f"  2 {ok[g.goal2]}  false alarms during maneuvers: live {g.comp.false_in_maneuvers} vs naive "
+        f"{g.naive.false_in_maneuvers} (<= 0.55 x)",
+        f"  3 {ok[g.goal3]}  false alarms after the warm-up: {g.comp.false_alarms} in "
+        f"{g.minutes_after_warmup:.1f} min = {per_min:.2f}/min (<= 1)",
+    ]
+
+
+def as_dict(g: DemoGoals) -> dict[str, Any]:
+    return dataclasses.asdict(g)
