@@ -148,6 +148,18 @@ def trigger_lines(lines: list[str]) -> dict[int, re.Match]:
     return out
 
 
+def check_lines(lines: list[str], recs: list) -> None:
+    """One printed line per logged trigger, each field as in the event log."""
+    printed = trigger_lines(lines)
+    assert sorted(printed) == [r.seq for r in recs], (sorted(printed), lines[-30:])
+    for rec in recs:
+        m = printed[rec.seq]
+        assert m.group(2) == f"{rec.time_boot_ms / 1000.0:.3f}"
+        assert (m.group(4), m.group(5)) == (f"{rec.score:.4g}", f"{rec.threshold:.4g}")
+        assert int(m.group(6)) == rec.seq and m.group(7) == (rec.file_url or "-")
+        assert m.group(3) == utc_text(rec.time_utc_us)
+
+
 @pytest.mark.integration
 @pytest.mark.timeout(120)
 def test_real_mavproxy_session_prints_the_event_log(tmp_path: Path) -> None:
@@ -222,14 +234,7 @@ def test_real_mavproxy_session_prints_the_event_log(tmp_path: Path) -> None:
         assert console.wait_for(lambda ln: ln.startswith("DINO trigger #2 ") and ln.endswith("(recovered)"), 10.0)
         assert console.wait_for(lambda ln: "DINO: trigger #2 missing, requesting it" in ln, 1.0)
 
-        printed = trigger_lines(console.lines)
-        assert sorted(printed) == list(range(n)), (sorted(printed), console.lines[-30:])
-        for rec in recs:
-            m = printed[rec.seq]
-            assert m.group(2) == f"{rec.time_boot_ms / 1000.0:.3f}"
-            assert (m.group(4), m.group(5)) == (f"{rec.score:.4g}", f"{rec.threshold:.4g}")
-            assert int(m.group(6)) == rec.seq and m.group(7) == (rec.file_url or "-")
-            assert m.group(3) == utc_text(rec.time_utc_us)
+        check_lines(console.lines, recs)
 
         # the clips: the list, and one download equal to the daemon's file
         console.send("dino clips")
@@ -251,5 +256,81 @@ def test_real_mavproxy_session_prints_the_event_log(tmp_path: Path) -> None:
                 t.join(20.0)
         vehicle.close()
     # EOF on stdin ends the session; mavproxy.py exits 1 after every clean shutdown (its last line)
+    assert rc == 1 and "Unloading module dino" in console.lines, console.lines[-20:]
+    assert not any("Traceback" in ln for ln in console.lines), "\n".join(console.lines)
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(150)
+def test_real_mavproxy_through_ardusub(tmp_path: Path) -> None:
+    """MAVProxy on the real autopilot's SERIAL0, the daemon on SERIAL1: ArduSub routes it all."""
+    script = mavproxy_script()
+    if script is None:
+        pytest.skip("mavproxy.py not found next to the Python interpreter or on PATH")
+    from sim.ardusub import ArduSub, find_binary
+
+    binary, why = find_binary()
+    if binary is None:
+        pytest.skip(why)
+    from companion.daemon import Daemon
+    from companion.eventlog import EventLog
+    from tests.daemon_support import (
+        ListSource,
+        daemon_config,
+        make_video,
+        video_frames,
+        wait_analysis,
+    )
+
+    video = make_video(tmp_path / "dive.mp4", seconds=12.0, fps=10, change_every_s=2.0)
+    with ArduSub(binary, tmp_path / "sitl") as sitl:
+        # MAVProxy first: SERIAL0 waits for its first client before the autopilot's loop runs
+        console = Console([sys.executable, str(script), f"--master=tcp:127.0.0.1:{sitl.gcs_port}", "--no-state",
+                           "--default-modules=", "--cmd=module load companion.ground.mavproxy_dino"], tmp_path)
+        stop = threading.Event()
+        th = None
+        try:
+            assert console.wait_for(lambda ln: "Loaded module companion.ground.mavproxy_dino" in ln, 30.0)
+            sitl.wait_listening(sitl.companion_port)
+            cfg = daemon_config(tmp_path, video,
+                                mavlink={"enabled": True, "connection": f"tcp:127.0.0.1:{sitl.companion_port}",
+                                         "wait_vehicle_s": 20.0},
+                                uplink={"window_s": 1.0}, analysis={"rate_hz": 5.0, "when_behind": "wait"})
+            daemon = Daemon(cfg, ListSource(video_frames(video), fps=10, realtime=True))
+            daemon._source_override.clock = daemon.clock
+            th = threading.Thread(target=daemon.run, args=(stop,), daemon=True)
+            th.start()
+            end = time.monotonic() + 30.0
+            while not (daemon.link is not None and daemon.link.link_up) and time.monotonic() < end:
+                time.sleep(0.05)
+            assert daemon.link is not None and daemon.link.link_up, "the daemon never saw the autopilot"
+            src = daemon._source_override
+            src.release.set()
+            end = time.monotonic() + 30.0
+            while src.delivered < len(src._frames) and time.monotonic() < end:
+                time.sleep(0.1)
+            wait_analysis(daemon)
+            log = EventLog(tmp_path / "state" / "events.jsonl")
+            recs = list(log.iter_records())
+            log.close()
+            assert len(recs) >= 2, f"expected triggers from the scene changes, got {len(recs)}"
+            last = recs[-1].seq
+            assert console.wait_for(lambda ln: ln.startswith(f"DINO trigger #{last} "), 10.0), console.lines[-20:]
+            check_lines(console.lines, recs)
+            assert "Detected vehicle 1:192 on link 0" in console.lines  # routed by the autopilot
+            console.send("dino request 0")  # answered through the autopilot, a copy: not printed again
+            assert console.wait_for(lambda ln: ln == "DINO: requested trigger #0 from 1/192", 5.0)
+            console.send("dino status")
+            status = console.wait_for(lambda ln: ln.startswith("DINO S="), 10.0)
+            assert status and f"triggers={len(recs)} missing=[] lost=0" in status[-1], status
+            assert re.search(r"S=[-\d.e]+ thr=[-\d.e]+", status[-1]), status[-1]
+            time.sleep(1.0)
+            check_lines(console.lines, recs)
+            assert not any("request refused" in ln for ln in console.lines)
+        finally:
+            rc = console.close()
+            stop.set()
+            if th is not None:
+                th.join(20.0)
     assert rc == 1 and "Unloading module dino" in console.lines, console.lines[-20:]
     assert not any("Traceback" in ln for ln in console.lines), "\n".join(console.lines)
