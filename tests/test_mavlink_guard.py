@@ -171,6 +171,23 @@ def test_peer_set_bounded_and_expiring() -> None:
         PeerSet(0, 1.0)
 
 
+def test_peer_set_keeps_the_vehicle_under_a_flood_of_new_peers() -> None:
+    now = [0.0]
+    p = PeerSet(max_peers=3, timeout_s=10.0, clock=lambda: now[0])
+    router = ("127.0.0.1", 14550)
+    p.heard(router, vehicle=True)
+    for port in range(1000, 1100):  # spoofed GCS heartbeats from 100 new ports
+        now[0] += 0.01
+        p.heard(("127.0.0.1", port))
+    assert p.active() == [router, ("127.0.0.1", 1098), ("127.0.0.1", 1099)] and p.evicted == 98
+    now[0] = 11.0  # ... but the vehicle's address still expires when it falls silent
+    assert router not in p.active()
+    solo = PeerSet(max_peers=1, timeout_s=10.0, clock=lambda: now[0])
+    solo.heard(router, vehicle=True)
+    solo.heard(("127.0.0.1", 1))
+    assert solo.active() == [("127.0.0.1", 1)]
+
+
 def test_signing_key_file(tmp_path) -> None:
     raw = bytes(range(32))
     (tmp_path / "raw").write_bytes(raw)

@@ -220,7 +220,7 @@ def test_udpin_sends_to_a_bounded_expiring_peer_set() -> None:
                 p.raw(os.urandom(40))
             else:
                 p.send(gcs_hb(), src=(42, 190))  # a source the daemon does not listen to
-        for p in gcs:  # allowed (255): admitted in turn; the first one is pushed out (max 3)
+        for p in gcs:  # allowed (255): admitted in turn; the oldest GCS ones are pushed out (max 3)
             p.send(gcs_hb(), src=(255, 190))
             time.sleep(0.05)
         assert wait(lambda: link.peers.added == 5)
@@ -230,8 +230,9 @@ def test_udpin_sends_to_a_bounded_expiring_peer_set() -> None:
         time.sleep(0.3)  # 20 Hz heartbeat: ~6 to each peer
         got = {id(p): p.drain() for p in everyone}
         assert all(not got[id(p)] for p in junk), "a peer that sent nothing acceptable received output"
-        assert not got[id(v)] and not got[id(gcs[0])]  # the least recently heard were dropped
-        assert all(len(got[id(p)]) >= 2 for p in gcs[1:])
+        # the least recently heard GCS peers were dropped; the vehicle's address is kept
+        assert not got[id(gcs[0])] and not got[id(gcs[1])]
+        assert all(len(got[id(p)]) >= 2 for p in (v, gcs[2], gcs[3]))
         assert link.peers.evicted == 2
         time.sleep(1.2)  # everyone silent for longer than udp_peer_timeout_s
         assert link.peers.active() == [] and link.peers.expired == 3

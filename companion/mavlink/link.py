@@ -313,7 +313,7 @@ class MavLink:
                             mtype, msg.get_srcSystem(), msg.get_srcComponent(), reason, mtype)
             return
         if isinstance(self._conn, PeerUdpIn) and self._conn.source_addr is not None:
-            self.peers.heard(self._conn.source_addr)
+            self.peers.heard(self._conn.source_addr, vehicle=self.sources.from_vehicle(msg))
         if came_up:  # after the peer is known: the stream requests must reach it
             for hook in self._up_hooks:
                 try:

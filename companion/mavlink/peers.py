@@ -38,7 +38,9 @@ LOG_CHANGES = 20  # peer changes logged at INFO; later ones at DEBUG (a spoofer 
 class PeerSet:
     """Addresses to send to: bounded (``max_peers``), each expiring ``timeout_s`` after it was
     last heard. Bookkeeping only; ``clock`` gives seconds. Thread-safe: the I/O thread adds
-    peers while any thread's send reads them."""
+    peers while any thread's send reads them. The vehicle's address (``heard(addr, vehicle=True)``,
+    the sender of its latest accepted message) is never pushed out for room, only expired: a
+    flood of new (spoofed, unsigned) GCS addresses cannot cut the daemon off from the vehicle."""
 
     def __init__(self, max_peers: int, timeout_s: float, clock: Callable[[], float] = time.monotonic) -> None:
         if max_peers < 1 or not timeout_s > 0:
@@ -48,21 +50,27 @@ class PeerSet:
         self.clock = clock
         self._heard: OrderedDict[Address, float] = OrderedDict()  # oldest first
         self._lock = threading.Lock()
+        self.vehicle: Address | None = None
         self.added = 0
         self.evicted = 0
         self.expired = 0
 
-    def heard(self, addr: Address) -> bool:
-        """``addr`` sent something we accept; True when it is a new peer."""
+    def heard(self, addr: Address, vehicle: bool = False) -> bool:
+        """``addr`` sent something we accept (from the vehicle); True when it is a new peer."""
         now = self.clock()
         with self._lock:
+            if vehicle:
+                self.vehicle = addr
             if addr in self._heard:
                 self._heard[addr] = now
                 self._heard.move_to_end(addr)
                 return False
             self._expire(now)
             while len(self._heard) >= self.max_peers:
-                old, _t = self._heard.popitem(last=False)
+                old = next((a for a in self._heard if a != self.vehicle), None)
+                if old is None:  # only the vehicle is left (max_peers = 1): it goes too
+                    old = next(iter(self._heard))
+                del self._heard[old]
                 self.evicted += 1
                 self._log("udpin peer %s:%d dropped: more than %d peers", old[0], old[1], self.max_peers)
             self._heard[addr] = now
