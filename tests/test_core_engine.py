@@ -11,6 +11,7 @@ import pytest
 
 from companion.config import config_from_dict
 from companion.engine import Engine, naive_wanted
+from companion.errors import UserError
 from companion.replay import run_replay
 
 
@@ -22,7 +23,8 @@ def _frames(n: int = 24, seed: int = 3) -> list[np.ndarray]:
     return [np.ascontiguousarray((a if k < n // 2 else b)[:, 4 * k: 4 * k + 160]) for k in range(n)]
 
 
-def _run(predictor: dict, naive_default: bool = True) -> tuple[list[float], list[float], Engine]:
+def _run(predictor: dict, naive_default: bool = True,
+         raw: list | None = None) -> tuple[list[float], list[float], Engine]:
     cfg = config_from_dict({"predictor": {"hidden": 16, **predictor}, "extractor": {"warmup": 5}}, env={})
     comp, naive = [], []
     eng = Engine.from_config(cfg, naive_default=naive_default)
@@ -30,14 +32,20 @@ def _run(predictor: dict, naive_default: bool = True) -> tuple[list[float], list
         r = eng.step(f, k / 10.0)
         comp.append(r.s_comp)
         naive.append(r.s_naive)
+        if raw is not None:
+            raw.append(r.raw)
     return comp, naive, eng
 
 
 @pytest.mark.parametrize("mode", ["window", "stream"])
 def test_naive_on_runs_the_baseline(mode):
-    _, naive, eng = _run({"mode": mode, "naive": "on"})
+    raw: list = []
+    _, naive, eng = _run({"mode": mode, "naive": "on"}, raw=raw)
     assert eng.naive is not None
-    assert all(math.isfinite(v) for v in naive) and max(naive) > 0
+    assert all(math.isfinite(v) for v in naive)
+    # the naive error peaks at the cut (frame 12: the texture changes), as the Direct Δz does
+    raw_naive = [r[1] for r in raw]
+    assert int(np.argmax(raw_naive)) == 12 == int(np.argmax([r[2] for r in raw]))
 
 
 def test_naive_off_leaves_the_compensated_signal_unchanged():
@@ -55,7 +63,7 @@ def test_naive_auto_follows_the_caller(value, default, expected):
 
 
 def test_naive_rejects_unknown_values():
-    with pytest.raises(Exception, match="naive"):
+    with pytest.raises(UserError, match=r"\[predictor\]\.naive = 'maybe' is not valid; choose one of 'auto', 'on', 'off'"):
         config_from_dict({"predictor": {"naive": "maybe"}}, env={})
 
 
