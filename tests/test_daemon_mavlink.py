@@ -104,7 +104,10 @@ def test_daemon_over_loopback_udp(tmp_path: Path) -> None:
     video = make_video(tmp_path / "dive.mp4", seconds=8.0, fps=10, change_every_s=2.0)
     cfg = daemon_config(tmp_path, video, mavlink={"enabled": True, "connection": f"udpin:127.0.0.1:{port}",
                                                   "wait_vehicle_s": 5.0, "heartbeat_hz": 4.0},
-                         camera={"stall_timeout_s": 0.5})
+                         camera={"stall_timeout_s": 0.5},
+                         # the paper's extractor with daemon_config's short refractory: this test needs
+                         # several triggers in 8 s (the excess default waits 5 s between triggers)
+                         surprise={"mode": "paper"})
     frames = video_frames(video)
     peer = Peer(port, drop_index=1)
     peer.thread.start()
