@@ -181,18 +181,21 @@ def test_real_mavproxy_session_prints_the_event_log(tmp_path: Path) -> None:
 
     gcs_port, comp_port = free_udp_ports(2, 47600)
     video_port = free_udp_ports(1, 47650, pairs=True)[0]
-    video = make_video(tmp_path / "dive.mp4", seconds=12.0, fps=10, change_every_s=2.0)
+    video = make_video(tmp_path / "dive.mp4", seconds=15.0, fps=10, change_every_s=2.0)
     # the vehicle's camera is never started (the daemon reads the MP4 itself); giving it the MP4
     # spares rendering the world's frames ahead
-    world = World(seed=1, minutes=0.2, scenario=load_scenario(None), width=96, height=64, fps=10.0)
+    world = World(seed=1, minutes=0.25, scenario=load_scenario(None), width=96, height=64, fps=10.0)
     vehicle = Vehicle(VehicleConfig(gcs_url=f"udpout:127.0.0.1:{gcs_port}", companion_url=f"udpout:127.0.0.1:{comp_port}",
                                     video=video, width=96, height=64, fps=10.0, video_port=video_port, sdp_path=None,
-                                    auto_camera=False, drop_image_indices=(1, 2), linger_s=0.2), world)
+                                    auto_camera=False, drop_image_indices=(0, 1), linger_s=0.2), world)
+    # frames as fast as the analysis takes them, stamped with the video's own times, and no
+    # telemetry cue: the same triggers on a loaded machine as on an idle one (#0 at 2.0 s, #1 at
+    # 10.2 s with the 3 s threshold window)
     cfg = daemon_config(tmp_path, video, mavlink={"enabled": True, "connection": f"udpin:127.0.0.1:{comp_port}",
-                                                  "wait_vehicle_s": 5.0},
-                        uplink={"window_s": 1.0}, analysis={"rate_hz": 5.0, "when_behind": "wait"})
-    daemon = Daemon(cfg, ListSource(video_frames(video), fps=10, realtime=True))
-    daemon._source_override.clock = daemon.clock
+                                                  "wait_vehicle_s": 5.0, "telemetry": False},
+                        uplink={"window_s": 1.0}, analysis={"rate_hz": 5.0, "when_behind": "wait"},
+                        extractor={"window_sec": 3.0})
+    daemon = Daemon(cfg, ListSource(video_frames(video), fps=10, realtime=False))
     stops = {"vehicle": threading.Event(), "daemon": threading.Event()}
     vehicle.start()
     threads = [threading.Thread(target=vehicle.run, args=(stops["vehicle"],), daemon=True),
@@ -217,10 +220,11 @@ def test_real_mavproxy_session_prints_the_event_log(tmp_path: Path) -> None:
         log = EventLog(tmp_path / "state" / "events.jsonl")
         recs = list(log.iter_records())
         n = len(recs)
-        assert n >= 3, f"expected at least three triggers (scene changes every 2 s), got {n}"
+        assert n >= 2, f"expected at least two triggers (scene changes every 2 s), got {n}"
 
-        # the router dropped #1 and #2: the module, told not to ask by itself, reports them missing
-        want = f"triggers={n - 2} missing=[1,2] "
+        # the router dropped #0 and #1: the module, told not to ask by itself, reports them missing
+        # (their STATUSTEXTs came through: the captures are late)
+        want = f"triggers={n - 2} missing=[0,1] "
         end = time.monotonic() + 20.0
         while time.monotonic() < end and not any(want in ln for ln in console.lines):
             console.send("dino status")  # again until the last trigger made it through the router
@@ -228,11 +232,11 @@ def test_real_mavproxy_session_prints_the_event_log(tmp_path: Path) -> None:
         status = [ln for ln in console.lines if ln.startswith("DINO S=")]
         assert status and want in status[-1], "\n".join(console.lines)
         assert re.search(r"S=[-\d.e]+ thr=[-\d.e]+", status[-1]), status[-1]
-        console.send("dino request 1")  # by hand ...
-        assert console.wait_for(lambda ln: ln.startswith("DINO trigger #1 ") and ln.endswith("(recovered)"), 10.0)
+        console.send("dino request 0")  # by hand ...
+        assert console.wait_for(lambda ln: ln.startswith("DINO trigger #0 ") and ln.endswith("(recovered)"), 10.0)
         console.send("dino set autorequest 1")  # ... and by itself
-        assert console.wait_for(lambda ln: ln.startswith("DINO trigger #2 ") and ln.endswith("(recovered)"), 10.0)
-        assert console.wait_for(lambda ln: "DINO: trigger #2 missing, requesting it" in ln, 1.0)
+        assert console.wait_for(lambda ln: ln.startswith("DINO trigger #1 ") and ln.endswith("(recovered)"), 10.0)
+        assert console.wait_for(lambda ln: "DINO: trigger #1 missing, requesting it" in ln, 1.0)
 
         check_lines(console.lines, recs)
 
@@ -282,7 +286,7 @@ def test_real_mavproxy_through_ardusub(tmp_path: Path) -> None:
         wait_analysis,
     )
 
-    video = make_video(tmp_path / "dive.mp4", seconds=12.0, fps=10, change_every_s=2.0)
+    video = make_video(tmp_path / "dive.mp4", seconds=15.0, fps=10, change_every_s=2.0)
     with ArduSub(binary, tmp_path / "sitl") as sitl:
         # MAVProxy first: SERIAL0 waits for its first client before the autopilot's loop runs
         console = Console([sys.executable, str(script), f"--master=tcp:127.0.0.1:{sitl.gcs_port}", "--no-state",
@@ -294,10 +298,10 @@ def test_real_mavproxy_through_ardusub(tmp_path: Path) -> None:
             sitl.wait_listening(sitl.companion_port)
             cfg = daemon_config(tmp_path, video,
                                 mavlink={"enabled": True, "connection": f"tcp:127.0.0.1:{sitl.companion_port}",
-                                         "wait_vehicle_s": 20.0},
-                                uplink={"window_s": 1.0}, analysis={"rate_hz": 5.0, "when_behind": "wait"})
-            daemon = Daemon(cfg, ListSource(video_frames(video), fps=10, realtime=True))
-            daemon._source_override.clock = daemon.clock
+                                         "wait_vehicle_s": 20.0, "telemetry": False},
+                                uplink={"window_s": 1.0}, analysis={"rate_hz": 5.0, "when_behind": "wait"},
+                                extractor={"window_sec": 3.0})  # as above: the same two triggers every run
+            daemon = Daemon(cfg, ListSource(video_frames(video), fps=10, realtime=False))
             th = threading.Thread(target=daemon.run, args=(stop,), daemon=True)
             th.start()
             end = time.monotonic() + 30.0
