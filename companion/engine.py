@@ -55,7 +55,7 @@ class StepResult:
     # the prediction errors (comp, naive, direct) before the excess normalisation; in paper mode
     # the same numbers as s_comp, s_naive, s_direct
     raw: tuple[float, float, float]
-    affine: tuple[float, ...]  # the step's affine ego-motion (zeros in paper mode and at step 0)
+    affine: tuple[float, ...]  # the step's affine ego-motion (zeros at step 0)
     timings: dict[str, float] = field(default_factory=dict)
 
 
@@ -193,8 +193,8 @@ class Engine:
         else:
             flow = self.motion.flow(self._prev_frame, frame_rgb)
             m = global_motion(flow)
-            # the affine fit costs ~0.1 ms; paper mode skips it
-            affine = flow_affine(flow) if self.excess is not None else np.zeros(AFFINE_DIMS)
+            # ~0.1 ms; computed in paper mode too, so that a replay's columns serve every mode
+            affine = flow_affine(flow)
         t2 = time.perf_counter()
         tm["motion"] = t2 - t1
         tel = np.zeros(self.telemetry_dims, np.float32)

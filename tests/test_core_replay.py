@@ -131,3 +131,24 @@ def test_replay_on_real_rov_footage(tmp_path):
     assert (s[1:, :3] > 0).all()
     # the ROV passes the slope slowly: per-step global motion well under 5 % of the frame
     assert np.abs(s[:, 3:]).max() < 0.05
+
+
+def test_one_replay_serves_every_surprise_mode(scene_change_video, tmp_path):
+    """The prediction errors and affine motion do not depend on [surprise]: a paper-mode replay's
+    columns, re-scored for the excess mode (what ``bench`` does with its cache), equal the
+    excess-mode replay's streaming signals."""
+    from companion.config import config_from_dict
+    from companion.eval.inputs import load_signals, trigger_signals
+
+    cfgs = {m: config_from_dict({"surprise": {"mode": m}, "extractor": {"warmup": 30},
+                                 "predictor": {"hidden": 16, "naive": "on"}}, env={}) for m in ("paper", "excess")}
+    sig = {m: load_signals(run_replay(scene_change_video, tmp_path / m, c, progress=False).files["signals"])
+           for m, c in cfgs.items()}
+    for col in ("raw_comp", "raw_naive", "raw_direct", "a_tx", "a_ty", "a_div", "a_curl"):
+        np.testing.assert_array_equal(sig["paper"].column(col), sig["excess"].column(col))
+    assert np.abs(sig["paper"].column("a_tx")).max() > 0  # the pan is in the affine motion
+    np.testing.assert_array_equal(sig["paper"].column("s_comp"), sig["paper"].column("raw_comp"))
+    rescored = trigger_signals(sig["paper"], cfgs["excess"], 10.0)
+    for col in ("s_comp", "s_naive", "s_direct"):
+        # the CSV keeps 9 significant digits
+        np.testing.assert_allclose(rescored.column(col), sig["excess"].column(col), rtol=1e-6)
