@@ -10,6 +10,7 @@ encoder and parser, as on the wire.
 
 from __future__ import annotations
 
+import itertools
 import math
 import os
 from pathlib import Path
@@ -44,7 +45,8 @@ def record(seq: int, clips: Path) -> EventRecord:
     clip.write_bytes(b"clip")  # on disk: the log re-announces its file_url
     return EventRecord(seq=seq, t_s=10.0 + seq, time_boot_ms=10_000 + 1000 * seq, time_utc_us=1_700_000_000_000_000,
                        score=3.5, raw=0.2, threshold=2.0, sample_index=100 + seq, confirmed_t_s=10.5 + seq,
-                       lat=473977420, lon=85455940, alt_mm=-5000, relative_alt_mm=-5000, q=(1.0, 0.0, 0.0, 0.0), clip=str(clip),
+                       lat=473977420, lon=85455940, alt_mm=-5000, relative_alt_mm=-5000, q=(1.0, 0.0, 0.0, 0.0),
+                       clip=str(clip),
                        file_url=f"http://127.0.0.1:8090/event_{seq:06d}.mp4")
 
 
@@ -168,3 +170,41 @@ def test_without_uplink_no_stream_is_advertised(tmp_path: Path) -> None:
         assert res == mav.MAV_RESULT_DENIED and out == []
     finally:
         events.close()
+
+
+def test_send_as_signs_with_the_link_and_numbers_its_own_sequence(tmp_path: Path) -> None:
+    """The camera component's frames over a signed link: signed with the link's key, signing
+    timestamps increasing across both components, sequence numbers per component."""
+    from companion.mavlink import messages
+    from companion.mavlink.camera import heartbeat
+    from tests.test_mavlink_link import KEY, Peer, hb, start_link, wait
+
+    key_file = tmp_path / "signing.key"
+    key_file.write_text("deep-sea-secret\n")
+    key_file.chmod(0o600)
+    link, port = start_link(signing_key_file=str(key_file))
+    peer = Peer(port, key=KEY, link_id=1)
+    try:
+        peer.send(hb())
+        assert wait(lambda: link.link_up)
+        peer.received(0.2, key=KEY)  # what was sent before
+        for _ in range(3):
+            assert link.send_as(heartbeat(), CAM)
+            assert link.send(messages.heartbeat())
+        got = [m for m in peer.received(0.5, key=KEY) if m.get_type() == "HEARTBEAT"]
+        cams = [m for m in got if m.get_srcComponent() == CAM]
+        own = [m for m in got if m.get_srcComponent() == 192]
+        assert len(cams) == 3 and len(own) >= 3 and all(m.get_signed() for m in got)
+        assert all(m.type == mav.MAV_TYPE_CAMERA for m in cams) and {m.get_srcSystem() for m in got} == {7}
+        seqs = [m.get_seq() for m in cams]
+        assert [(b - a) % 256 for a, b in itertools.pairwise(seqs)] == [1, 1]  # no gaps: its own counter
+
+        def stamp(m) -> int:
+            return int.from_bytes(m.get_msgbuf()[-12:-6], "little")  # link id, timestamp (6), signature (6)
+
+        stamps = [stamp(m) for m in got]
+        assert stamps == sorted(stamps) and len(set(stamps)) == len(stamps)
+        link.check()
+    finally:
+        link.stop()
+        peer.close()
