@@ -208,3 +208,26 @@ def test_send_as_signs_with_the_link_and_numbers_its_own_sequence(tmp_path: Path
     finally:
         link.stop()
         peer.close()
+
+
+def test_each_capture_goes_out_once_from_the_component_that_owns_it(tmp_path: Path) -> None:
+    from companion.announce import Announcer
+
+    for with_camera in (False, True):
+        events = EventLog(tmp_path / f"events_{with_camera}.jsonl")
+        cam = CameraComponent(events, lambda: (SYSID, CAM), lambda: 0, lambda: STREAM, lambda: STORAGE)
+        own: list = []
+        camera: list = []
+        def to_camera(rec, cam=cam, camera=camera) -> None:
+            camera.extend(cam.captured(rec))
+
+        ann = Announcer(events, own.append, to_camera if with_camera else None)
+        ann.announce(record(0, tmp_path))
+        assert events.count == 1  # logged before it is announced
+        kinds_own = [m.get_type() for m in own]
+        kinds_cam = [m.get_type() for m in camera]
+        if with_camera:  # STATUSTEXT stays with the daemon's component, the capture is the camera's
+            assert kinds_own == ["STATUSTEXT"] and kinds_cam == ["CAMERA_IMAGE_CAPTURED"]
+        else:
+            assert kinds_own == ["STATUSTEXT", "CAMERA_IMAGE_CAPTURED"] and kinds_cam == []
+        events.close()
