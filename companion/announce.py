@@ -9,7 +9,8 @@ when the daemon runs one).
 from __future__ import annotations
 
 import logging
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 from companion.eventlog import EventLog, EventRecord
 from companion.mavlink import messages

@@ -152,7 +152,7 @@ class EventLog:
             raise UserError(f"event log {self.path}: is a directory, expected a file name")
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            fh = open(self.path, "ab")  # noqa: SIM115 - held until close()
+            fh = open(self.path, "ab")
         except OSError as exc:
             raise UserError(f"event log {self.path}: cannot be opened for append ({exc.strerror})") from None
         try:
@@ -163,7 +163,7 @@ class EventLog:
             if exclusive:
                 raise UserError(f"event log {self.path}: in use by another process "
                                 "(two daemons on one state directory?)") from None
-            fh = open(self.path, "rb")  # noqa: SIM115 - held until close()
+            fh = open(self.path, "rb")
             self.readonly = True
         self._fh = fh
         self._size = os.fstat(fh.fileno()).st_size

@@ -2,17 +2,17 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Mapping, Sequence
 
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from companion.signals import VARIANT_COLUMNS as COLUMNS  # noqa: E402
-from companion.surprise.extractor import Trigger  # noqa: E402
+from companion.signals import VARIANT_COLUMNS as COLUMNS
+from companion.surprise.extractor import Trigger
 
 COLOURS = {"comp": "tab:blue", "naive": "tab:red", "direct": "tab:gray"}
 LABELS = {"comp": "compensated", "naive": "naive", "direct": "Direct Δz"}
@@ -31,7 +31,7 @@ def plot_traces(
     fig, axes = plt.subplots(len(variants), 1, figsize=(12, 2.4 * len(variants)), sharex=True)
     axes = np.atleast_1d(axes)
     t = np.asarray(signals["t_s"])
-    for ax, v in zip(axes, variants):
+    for ax, v in zip(axes, variants, strict=True):
         ax.plot(t, signals[COLUMNS[v]], color=COLOURS[v], lw=0.8, label=LABELS[v])
         if v == "comp" and "thr_comp" in signals:
             ax.plot(t, signals["thr_comp"], color="k", lw=0.6, ls="--", label="threshold τ")

@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import queue
-from typing import Callable, TypeVar
+from collections.abc import Callable
+from typing import TypeVar
 
 T = TypeVar("T")
 
 
-def put_while(q: "queue.Queue[T]", item: T, go_on: Callable[[], bool], poll_s: float = 0.1) -> bool:
+def put_while(q: queue.Queue[T], item: T, go_on: Callable[[], bool], poll_s: float = 0.1) -> bool:
     """Put ``item`` into the bounded ``q``, waiting for room while ``go_on()`` holds; False when
     it stopped holding first (a stop was requested, or the consumer thread ended)."""
     while go_on():

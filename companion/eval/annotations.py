@@ -29,9 +29,10 @@ import csv
 import json
 import math
 from collections import defaultdict
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import Any
 
 from companion.errors import UserError
 
@@ -85,7 +86,7 @@ class Annotations:
         reviewers who marked nothing), else everyone who appears in ``phase1``."""
         return self.declared_reviewers or tuple(sorted({iv.reviewer for iv in self.phase1}))
 
-    def consensus(self) -> list["Event"]:
+    def consensus(self) -> list[Event]:
         return consensus_events(self.phase1, len(self.reviewers))
 
     def to_dict(self) -> dict[str, Any]:

@@ -14,15 +14,15 @@ import dataclasses
 import hashlib
 import json
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 from tqdm import tqdm
 
 from companion.config import Config
-from companion.surprise.params import extractor_params
 from companion.errors import UserError
 from companion.eval.annotations import load_annotations
 from companion.eval.baselines import Policy, uniform_policies
@@ -33,6 +33,7 @@ from companion.eval.report import consensus_summary, markdown_report, operating_
 from companion.eval.scenedetect_baseline import DEFAULT_THRESHOLDS, scenedetect_policies
 from companion.eval.sweep import DEFAULT_ALPHAS, fronts, signal_policies
 from companion.surprise.extractor import round_half_up
+from companion.surprise.params import extractor_params
 from companion.video import probe
 
 log = logging.getLogger(__name__)
@@ -88,7 +89,7 @@ def find_videos(data_dir: Path) -> list[VideoItem]:
     data_dir = Path(data_dir)
     if not data_dir.is_dir():
         raise UserError(f"bench: {data_dir} is not a directory")
-    folders = [data_dir] + sorted(p for p in data_dir.iterdir() if p.is_dir() and p.name != "cache")
+    folders = [data_dir, *sorted(p for p in data_dir.iterdir() if p.is_dir() and p.name != "cache")]
     items = []
     for folder in folders:
         videos = sorted(p for p in folder.iterdir() if p.suffix.lower() in VIDEO_SUFFIXES and p.is_file())

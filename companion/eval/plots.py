@@ -2,16 +2,17 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.pyplot as plt
 
-from companion.eval.baselines import METHODS  # noqa: E402
-from companion.eval.sweep import pareto_front  # noqa: E402
+from companion.eval.baselines import METHODS
+from companion.eval.sweep import pareto_front
 
 PANELS: tuple[tuple[str, str], ...] = (
     ("peak_f1", "(a) Validated peak F1"), ("spcr_p1", "(b) Phase 1 SPCR"),
@@ -28,16 +29,16 @@ def plot_pareto(
 ) -> Path:
     """Every sweep point (faint) and each method's Pareto front (line); operating points starred."""
     fig, axes = plt.subplots(2, 2, figsize=(11, 8.5))
-    for ax, (key, name) in zip(axes.flat, PANELS):
+    for ax, (key, name) in zip(axes.flat, PANELS, strict=True):
         for method in METHODS:
             pts = [(100 * r["bsr"], 100 * r[key]) for r in rows
                    if r["method"] == method and r.get("bsr") is not None and r.get(key) is not None]
             if not pts:
                 continue
             colour, marker = STYLE[method]
-            ax.scatter(*zip(*pts), color=colour, marker=marker, alpha=0.3, s=18)
+            ax.scatter(*zip(*pts, strict=True), color=colour, marker=marker, alpha=0.3, s=18)
             front = pareto_front(pts)
-            ax.plot(*zip(*front), color=colour, marker=marker, label=METHODS[method][0], lw=1.5, ms=5)
+            ax.plot(*zip(*front, strict=True), color=colour, marker=marker, label=METHODS[method][0], lw=1.5, ms=5)
         for r in operating:
             if r.get("bsr") is not None and r.get(key) is not None:
                 ax.scatter([100 * r["bsr"]], [100 * r[key]], marker="*", s=160, color=STYLE[r["method"]][0],

@@ -6,7 +6,8 @@ Ratios stay fractions in [0, 1] in JSON and become percentages (one decimal) in 
 
 from __future__ import annotations
 
-from typing import Any, Mapping, Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 from companion.eval.baselines import Policy
 from companion.eval.metrics import Score, fpsr
@@ -85,7 +86,7 @@ def markdown_consensus(summary: Mapping[str, Any]) -> str:
 
 
 def table_json(rs: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
-    keys = ("method", "label", "setting", "knob", "value", "n_triggers", "n_events") + tuple(k for _, k in TABLE_COLUMNS)
+    keys = ("method", "label", "setting", "knob", "value", "n_triggers", "n_events", *(k for _, k in TABLE_COLUMNS))
     return [{k: r.get(k) for k in keys} for r in rs]
 
 

@@ -10,8 +10,8 @@ the cut's time in seconds.
 from __future__ import annotations
 
 import logging
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import cv2
 
@@ -27,7 +27,7 @@ DEFAULT_THRESHOLDS: dict[str, tuple[float, ...]] = {
 DEFAULT_SETTING: dict[str, float] = {"adaptive": 3.0, "content": 27.0}
 
 
-def _detector(method: str, threshold: float, min_scene_len: int):  # noqa: ANN202 - scenedetect type
+def _detector(method: str, threshold: float, min_scene_len: int):
     import scenedetect
 
     if method == "adaptive":
@@ -72,4 +72,4 @@ def scenedetect_policies(
     for k, det in enumerate(detectors):
         cuts[k] += det.post_process(stream.position)
     log.info("scenedetect %s: %d frames, downscale %.1f", video, n, factor)
-    return {p: sorted({float(c.seconds) for c in cs}) for p, cs in zip(policies, cuts)}
+    return {p: sorted({float(c.seconds) for c in cs}) for p, cs in zip(policies, cuts, strict=True)}

@@ -6,8 +6,8 @@ the peak selection (``extract_from_smoothed``), so the triggers equal ``extract`
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import replace
-from typing import Callable, Mapping, Sequence
 
 import numpy as np
 

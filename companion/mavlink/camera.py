@@ -227,7 +227,8 @@ class CameraComponent:
             s = self.stream()
             if s is None or not self._stream_arg(arg):
                 return denied
-            enc = video_stream_information if msg_id == mav.MAVLINK_MSG_ID_VIDEO_STREAM_INFORMATION else video_stream_status
+            info = msg_id == mav.MAVLINK_MSG_ID_VIDEO_STREAM_INFORMATION
+            enc = video_stream_information if info else video_stream_status
             return ok, [enc(s)]
         return mav.MAV_RESULT_UNSUPPORTED, []
 

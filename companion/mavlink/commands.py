@@ -16,11 +16,12 @@ the messages to send, in order; the caller's sink sends them.
 from __future__ import annotations
 
 import logging
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
-import companion.mavlink  # noqa: F401
 from pymavlink.dialects.v20 import common as mav
 
+import companion.mavlink  # noqa: F401
 from companion.eventlog import EventLog
 from companion.mavlink import messages, validate
 

@@ -27,8 +27,9 @@ import threading
 from collections import Counter
 from typing import Any
 
-import companion.mavlink  # noqa: F401  (MAVLINK20 before pymavlink)
 from pymavlink.dialects.v20 import common as mav
+
+import companion.mavlink  # noqa: F401  (MAVLINK20 before pymavlink)
 
 GCS_SYSID = 255
 NOT_VEHICLE_TYPES = frozenset({mav.MAV_TYPE_GCS, mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_TYPE_CAMERA})

@@ -26,11 +26,12 @@ import logging
 import threading
 import time
 from collections import defaultdict
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
-import companion.mavlink  # noqa: F401  (MAVLINK20 before pymavlink)
 from pymavlink import mavutil
 
+import companion.mavlink  # noqa: F401  (MAVLINK20 before pymavlink)
 from companion.config import MavlinkConfig
 from companion.errors import UserError
 from companion.mavlink import messages, signing, validate
@@ -264,7 +265,7 @@ class MavLink:
                     except (OSError, AttributeError):
                         pass
                     continue
-                except Exception:  # noqa: BLE001  pymavlink choking on hostile bytes: drop them
+                except Exception:
                     self._failed("parse", "junk")
                     if isinstance(self._conn, PeerUdpIn):
                         self._conn.reset_parser()
@@ -318,7 +319,7 @@ class MavLink:
             for hook in self._up_hooks:
                 try:
                     hook()
-                except Exception:  # noqa: BLE001
+                except Exception:
                     self._failed("vehicle-up hook")
         if not handlers:
             return
@@ -330,7 +331,7 @@ class MavLink:
         for cb in handlers:
             try:
                 cb(msg, t)
-            except Exception:  # noqa: BLE001  one bad message must not end the link
+            except Exception:
                 self._failed(mtype)
 
     def _failed(self, kind: str, reason: str = "error") -> None:

@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import math
 
-import companion.mavlink  # noqa: F401  (MAVLINK20 before pymavlink)
 from pymavlink.dialects.v20 import common as mav
 
+import companion.mavlink  # noqa: F401  (MAVLINK20 before pymavlink)
 from companion.eventlog import EventRecord
 
 NAME_LEN, TEXT_LEN, URL_LEN = 10, 50, 205
@@ -73,7 +73,9 @@ def camera_capture_status(time_boot_ms: int, image_count: int,
     )
 
 
-def command_ack(command: int, result: int, target_system: int, target_component: int) -> mav.MAVLink_command_ack_message:
+def command_ack(
+    command: int, result: int, target_system: int, target_component: int
+) -> mav.MAVLink_command_ack_message:
     return mav.MAVLink_command_ack_message(command, result, 0, 0, target_system, target_component)
 
 

@@ -23,10 +23,12 @@ import logging
 import threading
 import time
 from collections import OrderedDict
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
+
+from pymavlink import mavutil
 
 import companion.mavlink  # noqa: F401  (MAVLINK20 before pymavlink)
-from pymavlink import mavutil
 
 log = logging.getLogger(__name__)
 

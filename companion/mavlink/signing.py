@@ -34,9 +34,9 @@ import stat
 from pathlib import Path
 from typing import Any
 
-import companion.mavlink  # noqa: F401  (MAVLINK20 before pymavlink)
 from pymavlink.dialects.v20 import common as mav
 
+import companion.mavlink  # noqa: F401  (MAVLINK20 before pymavlink)
 from companion.errors import UserError
 
 log = logging.getLogger(__name__)

@@ -28,8 +28,9 @@ from __future__ import annotations
 import math
 from typing import Any
 
-import companion.mavlink  # noqa: F401  (MAVLINK20 before pymavlink)
 from pymavlink.dialects.v20 import common as mav
+
+import companion.mavlink  # noqa: F401  (MAVLINK20 before pymavlink)
 
 MAX_RATE_RAD_S = 40.0
 MAX_ANGLE_RAD = 2 * math.pi

@@ -17,9 +17,10 @@ import dataclasses
 import json
 import logging
 import typing
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal, Mapping, Sequence, TypeVar
+from typing import Any, Literal, TypeVar
 
 import numpy as np
 import onnxruntime as ort
@@ -124,7 +125,7 @@ def _convert(raw: str, tp: Any) -> Any:
         args = typing.get_args(tp)
         if not isinstance(value, list) or len(value) != len(args):
             raise ValueError(f"expected a list of {len(args)}, got {raw!r}")
-        return tuple(_convert(json.dumps(v), a) for v, a in zip(value, args))
+        return tuple(_convert(json.dumps(v), a) for v, a in zip(value, args, strict=True))
     if tp is float:
         if not isinstance(value, (int, float)) or isinstance(value, bool):
             raise ValueError(f"expected a number, got {raw!r}")
@@ -256,7 +257,7 @@ def check_io(session: ort.InferenceSession, path: Path | str, inputs: Mapping[st
                 raise UserError(f"{path}: {role[:-1]} {arg.name!r} has type {arg.type}, expected tensor(float)")
             shape = list(arg.shape)
             ok = len(shape) == len(exp) and all(
-                e is None or (isinstance(g, int) and g == e) for g, e in zip(shape, exp))
+                e is None or (isinstance(g, int) and g == e) for g, e in zip(shape, exp, strict=True))
             if not ok:
                 raise UserError(f"{path}: {role[:-1]} {arg.name!r} has shape {_fmt(shape)}, "
                                 f"expected {_fmt(exp)}")
@@ -273,7 +274,7 @@ class OnnxModel:
 
     def run(self, feeds: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
         outs = self.session.run(self.output_names, dict(feeds))
-        return dict(zip(self.output_names, outs))
+        return dict(zip(self.output_names, outs, strict=True))
 
 
 def load_model(

@@ -15,8 +15,8 @@ from fractions import Fraction
 import av
 import numpy as np
 
-from companion.uplink.rtp import CLOCK_HZ, CODECS, encoder_options, to_video_frame
 from companion.errors import UserError
+from companion.uplink.rtp import CLOCK_HZ, CODECS, encoder_options, to_video_frame
 
 
 @dataclass(frozen=True)

@@ -15,9 +15,9 @@ Receive with ``ffplay -protocol_whitelist file,rtp,udp -i uplink.sdp`` or
 from __future__ import annotations
 
 import logging
+from collections.abc import Iterable
 from fractions import Fraction
 from pathlib import Path
-from typing import Iterable
 
 import av
 import numpy as np

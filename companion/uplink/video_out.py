@@ -9,8 +9,8 @@ clips with what the ring holds and closes the stream.
 from __future__ import annotations
 
 import logging
-from pathlib import Path
 from collections.abc import Callable
+from pathlib import Path
 
 import av
 import numpy as np

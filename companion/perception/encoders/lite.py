@@ -4,7 +4,8 @@ Needs no download and is deterministic. The frame is resized to ``width × heigh
 256 × 144, a 16 × 9 grid of 16-pixel cells), blurred with a Gaussian of σ = 1.5 px and converted
 to CIE L*a*b* (a perceptual colour space). The blur matters: without it the texture features
 followed H.264 artefacts — frame-to-frame surprise on an encoded simulator clip was 3.6× that on
-the same frames before encoding, with spikes at keyframes; with it, 1.4×. Each cell gets a 24-dim descriptor, every entry scaled by fixed constants to O(0.1–1):
+the same frames before encoding, with spikes at keyframes; with it, 1.4×. Each cell gets a 24-dim
+descriptor, every entry scaled by fixed constants to O(0.1–1):
 
 ====  ===============================================================
  0-2  mean L*/100, a*/64, b*/64
@@ -44,7 +45,7 @@ def _orientation_energy(l_chan: np.ndarray, cell: int, gh: int, gw: int) -> np.n
     ang = np.mod(np.arctan2(gy, gx), np.pi)
     b = np.minimum((ang * (N_BINS / np.pi)).astype(np.int32), N_BINS - 1)
     # per-bin magnitude images, then cell sums via reshape
-    onehot = np.zeros(mag.shape + (N_BINS,), np.float32)
+    onehot = np.zeros((*mag.shape, N_BINS), np.float32)
     np.put_along_axis(onehot, b[..., None], mag[..., None], axis=2)
     sums = onehot.reshape(gh, cell, gw, cell, N_BINS).sum(axis=(1, 3))
     return np.sqrt(sums / (cell * cell)) / 4.0
