@@ -26,6 +26,7 @@ Crash consistency (kill -9 or a power cut at any point):
 
 from __future__ import annotations
 
+import errno
 import fcntl
 import json
 import logging
@@ -150,21 +151,26 @@ class EventLog:
         self.damaged = 0  # lines skipped on open
         if self.path.is_dir():
             raise UserError(f"event log {self.path}: is a directory, expected a file name")
+        fh: BinaryIO | None
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             fh = open(self.path, "ab")
         except OSError as exc:
-            raise UserError(f"event log {self.path}: cannot be opened for append ({exc.strerror})") from None
-        try:
-            fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-            self.readonly = False
-        except OSError:
-            fh.close()
-            if exclusive:
-                raise UserError(f"event log {self.path}: in use by another process "
-                                "(two daemons on one state directory?)") from None
+            if exc.errno not in (errno.EACCES, errno.EPERM, errno.EROFS) or exclusive or not self.path.is_file():
+                raise UserError(f"event log {self.path}: cannot be opened for append ({exc.strerror})") from None
+            fh = None  # someone else's log (e.g. the daemon's, read by a tool): read it only
+        self.readonly = fh is None
+        if fh is not None:
+            try:
+                fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                fh.close()
+                if exclusive:
+                    raise UserError(f"event log {self.path}: in use by another process "
+                                    "(two daemons on one state directory?)") from None
+                self.readonly = True
+        if self.readonly:
             fh = open(self.path, "rb")
-            self.readonly = True
         self._fh = fh
         self._size = os.fstat(fh.fileno()).st_size
         self.next_seq = self._open()
@@ -174,7 +180,6 @@ class EventLog:
         last_seq, good_end, open_clips = -1, 0, {}
         bad: list[tuple[int, int]] = []  # (line_no, start) of invalid complete lines
         with open(self.path, "rb") as fh:
-            n = 0
             for n, (start, end, raw) in enumerate(_lines(fh, 0), 1):
                 item = parse_line(raw) if raw is not None else None
                 if raw is not None and not raw.strip():

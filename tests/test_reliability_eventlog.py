@@ -184,3 +184,25 @@ def test_clip_writer_reports_every_clip_state(tmp_path: Path) -> None:
     w.poll(ring, extra, final=True)
     assert states == [(0, "unavailable"), (1, "written"), (2, "written"), (3, "written"), (1, "deleted")]
     assert sorted(p.name for p in (tmp_path / "clips").iterdir()) == ["event_000002.mp4", "event_000003.mp4"]
+
+
+def test_a_log_without_write_permission_is_read_only(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    path = tmp_path / "events.jsonl"
+    w = EventLog(path)
+    w.append(rec(0))
+    w.close()
+    real_open = open
+
+    def no_write(file, mode="r", *a, **kw):  # as for a tool reading the daemon's log (root ignores modes)
+        if "a" in mode or "w" in mode:
+            raise PermissionError(13, "Permission denied", str(file))
+        return real_open(file, mode, *a, **kw)
+
+    monkeypatch.setattr("companion.eventlog.open", no_write, raising=False)
+    r = EventLog(path)
+    assert r.readonly and r.get(0) == rec(0) and r.count == 1
+    r.close()
+    with pytest.raises(UserError, match="cannot be opened for append"):
+        EventLog(path, exclusive=True)
+    with pytest.raises(UserError, match="cannot be opened for append"):
+        EventLog(tmp_path / "new.jsonl")  # nothing to read either
