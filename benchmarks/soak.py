@@ -4,8 +4,8 @@
 
 It generates a dive (textured scenes with an abrupt change every ``--change-every`` seconds,
 so triggers keep coming), starts ``dino-explorer run`` on it in its own process (camera file
-looped at real time, MAVLink to a vehicle played by this script, RTP uplink and HTTP clips on
-127.0.0.1), and every ``--every`` seconds samples the daemon's RSS, open fds, threads, the state
+looped at real time -- with ``--fast`` as fast as the daemon goes, for many more triggers --
+MAVLink to a vehicle played by this script, RTP uplink and HTTP clips on 127.0.0.1), and every ``--every`` seconds samples the daemon's RSS, open fds, threads, the state
 directory's disk use and the trigger count. The vehicle side sends HEARTBEAT + ATTITUDE and,
 each sample, asks MAV_CMD_REQUEST_MESSAGE for an old trigger and fetches a byte range of a
 clip, so the recovery answer and the clip server are exercised throughout. At the end it stops
@@ -74,7 +74,7 @@ def free_port(kind: int) -> int:
         return s.getsockname()[1]
 
 
-def config_text(video: Path, state: Path, mav_port: int, rtp_port: int, http_port: int) -> str:
+def config_text(video: Path, state: Path, mav_port: int, rtp_port: int, http_port: int, fast: bool) -> str:
     return f"""
 [analysis]
 rate_hz = 5.0
@@ -91,7 +91,7 @@ refractory_sec = 1.0
 [camera]
 source = "{video}"
 loop = true
-realtime = true
+realtime = {"false" if fast else "true"}
 [mavlink]
 connection = "udpout:127.0.0.1:{mav_port}"
 wait_vehicle_s = 5.0
@@ -197,7 +197,7 @@ def run(args: argparse.Namespace) -> dict:
     mav_port, rtp_port, http_port = free_port(socket.SOCK_DGRAM), free_port(socket.SOCK_DGRAM), \
         free_port(socket.SOCK_STREAM)
     conf = work / "soak.toml"
-    conf.write_text(config_text(video, state, mav_port, rtp_port, http_port))
+    conf.write_text(config_text(video, state, mav_port, rtp_port, http_port, args.fast))
     rtp_sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     rtp_sink.bind(("127.0.0.1", rtp_port))
     rtp_sink.settimeout(0.2)
@@ -314,6 +314,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--loop-seconds", type=float, default=60.0, help="length of the looped dive, s (default 60)")
     p.add_argument("--work", type=Path, default=None, help="working directory (default: a new temp dir)")
     p.add_argument("--out", type=Path, default=None, help="write the samples and summary as JSON")
+    p.add_argument("--fast", action="store_true",
+                   help="play the dive as fast as the daemon can (camera.realtime = false): many more "
+                        "triggers per minute, to see whether memory follows their number")
     args = p.parse_args(argv)
     if not (args.minutes > 0 and args.every > 0 and args.change_every > 0 and args.loop_seconds > 0):
         p.error("--minutes, --every, --change-every and --loop-seconds must be > 0")
