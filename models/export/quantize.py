@@ -141,6 +141,10 @@ def quantize_encoder(src: Path, out: Path, mode: Mode = "dynamic", calib: Path |
     prep = [preprocess(f, meta.input_size, meta.mean, meta.std) for f in used]
     if mode not in ("dynamic", "static"):
         raise UserError(f"INT8 mode {mode!r} unknown; choose dynamic or static")
+    if mode == "dynamic" and not _has_ops(src, {"MatMul", "Gemm"}):
+        # a CNN (EfficientNet-Lite0): the file would come out unchanged and "INT8" would be a lie
+        raise UserError(f"{src}: has no MatMul/Gemm for dynamic INT8 to quantize (a convolutional encoder); "
+                        "keep it fp32 or try --mode static --calib VIDEO (check the printed cosine)")
     with tempfile.TemporaryDirectory() as tmp:
         pre = Path(tmp) / "pre.onnx"
         quant_pre_process(str(src), str(pre), skip_symbolic_shape=True)
@@ -165,6 +169,12 @@ def quantize_encoder(src: Path, out: Path, mode: Mode = "dynamic", calib: Path |
     n_calib = len(used) if mode == "static" else 0
     return QuantReport(mode, out, n_calib, len(evals), source, float(np.mean(cos)), float(np.min(cos)),
                        _median_ms(fp32, x, runs), _median_ms(int8, x, runs))
+
+
+def _has_ops(path: Path, ops: set[str]) -> bool:
+    import onnx
+
+    return any(n.op_type in ops for n in onnx.load(str(path), load_external_data=False).graph.node)
 
 
 def default_int8_path(fp32: Path) -> Path:
