@@ -157,3 +157,28 @@ def test_params_are_checked():
         ExcessParams(memory_s=0.0)
     with pytest.raises(ValueError, match="clip"):
         ExcessParams(clip=math.inf)
+
+
+def test_telemetry_rates_teach_the_compensated_model_without_flow():
+    """On the vehicle the ATTITUDE rates are features too: yaw bursts seen only in telemetry (the
+    flow says cruise) are learned like the flow's."""
+    rng = np.random.default_rng(4)
+    n = 1600
+    sc = ExcessScorer(10.0, ExcessParams(), telemetry_dims=3)
+    naive = ExcessScorer(10.0, ExcessParams(), telemetry_dims=0)
+    cruise = np.array([0.0, 0.02, 0.0, 0.0, 0.0, 0.0])
+    peaks_c, peaks_n = [], []
+    out_c, out_n = np.zeros(n), np.zeros(n)
+    for i in range(n):
+        k = (i - 300) % 200 if i >= 300 else 999
+        bump = np.sin(np.pi * k / 30) if k < 30 else 0.0
+        s = 0.01 * math.exp(rng.normal(0, 0.15) + 2.5 * bump)
+        tel = np.array([0.0, 0.0, 0.3 * bump])  # yaw rate, scaled to [-1, 1]
+        out_c[i] = sc.push(cruise, tel, s, math.nan, s)[0]
+        out_n[i] = naive.push(cruise, np.zeros(0), s, math.nan, s)[0]
+    for start in range(300, n, 200):
+        peaks_c.append(out_c[start:start + 30].max())
+        peaks_n.append(out_n[start:start + 30].max())
+    assert min(peaks_n) > 5.0  # without the rates every burst is a large excess
+    assert max(peaks_c[2:]) < 2.5 < peaks_c[0]  # the first is a surprise, later ones are expected
+    assert sc.comp.w[-1] > 0 and np.allclose(sc.comp.w[1:5], 0.0)  # learned on the yaw rate only
