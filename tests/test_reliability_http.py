@@ -196,3 +196,9 @@ def test_token(tmp_path: Path) -> None:
                       (("has space in it 0123", ""), "16-128"), (("", str(tmp_path / "none")), "cannot be read")]:
         with pytest.raises(UserError, match=msg):
             read_token(*args)
+
+
+def test_a_file_url_longer_than_mavlink_holds_is_refused(tmp_path: Path) -> None:
+    with pytest.raises(UserError, match=r"file_url would be \d+ characters, CAMERA_IMAGE_CAPTURED holds 205"):
+        ClipServer(tmp_path, "127.0.0.1", 0, url_host="h" * 100, token="t" * 100)
+    ClipServer(tmp_path, "127.0.0.1", 0, url_host="h" * 20, token="t" * 100).stop()

@@ -39,6 +39,7 @@ from companion.errors import UserError
 
 log = logging.getLogger(__name__)
 
+FILE_URL_MAX = 205  # CAMERA_IMAGE_CAPTURED.file_url: char[205]
 TOKEN_RE = re.compile(r"^[A-Za-z0-9._~-]{16,128}$")  # URL-safe: it may travel in the file_url query
 _RANGE_RE = re.compile(r"^bytes=(\d*)-(\d*)$")
 
@@ -243,6 +244,11 @@ class ClipServer:
         self.exposed = bind in ("0.0.0.0", "::", "")
         host = url_host or (socket.gethostname() if self.exposed else bind)
         self.base_url = f"http://{host}:{self.port}/"
+        longest = len(self.url_for("event_999999.mp4"))
+        if longest > FILE_URL_MAX:  # CAMERA_IMAGE_CAPTURED.file_url would be cut: a URL that fails
+            self.httpd.server_close()
+            raise UserError(f"[clips] file_url would be {longest} characters, CAMERA_IMAGE_CAPTURED holds "
+                            f"{FILE_URL_MAX}: shorten url_host or http_token")
         self._thread = threading.Thread(target=self.httpd.serve_forever, kwargs={"poll_interval": 0.2},
                                         name="clip-http", daemon=True)
 
