@@ -226,3 +226,28 @@ def test_dynamic_int8_of_the_cnn_is_refused_not_faked(random_export, tmp_path: P
     with pytest.raises(UserError, match="no MatMul/Gemm for dynamic INT8"):
         quantize_encoder(out, tmp_path / "q.int8.onnx", "dynamic")
     assert not (tmp_path / "q.int8.onnx").exists()
+
+
+@needs_weights
+@pytest.mark.slow
+def test_replay_runs_the_pretrained_encoder_from_config(scene_change_video: Path, tmp_path: Path) -> None:
+    """``[models] encoder = "efficientnet-lite0"`` through the replay verb: z_t are the file's
+    1280-d pooled features of the frames (checked against the encoder on one frame)."""
+    from companion.config import config_from_dict
+    from companion.replay import run_replay
+    from companion.video import iter_frames
+
+    model = tmp_path / "lite0.onnx"
+    eff.export_efficientnet(eff.load_pretrained((64, 96)), model)
+    cfg = config_from_dict({"models": {"encoder": "efficientnet-lite0", "encoder_path": str(model), "threads": 1},
+                            "analysis": {"rate_hz": 5.0}, "extractor": {"warmup": 5},
+                            "predictor": {"hidden": 16, "layers": 1, "window": 8}}, "<test>", env={})
+    run_replay(scene_change_video, tmp_path / "out", cfg, progress=False)
+    z = np.load(tmp_path / "out" / "latents.npy")
+    assert z.shape == (50, 1280)  # 10 s at 5 Hz
+    first = next(rgb for _i, _t, rgb in iter_frames(scene_change_video))
+    enc = EfficientNetLite0Encoder(model, threads=1)
+    np.testing.assert_allclose(z[0], enc.encode(first).pooled, rtol=1e-4, atol=1e-4)
+    # the cut at 8.0 s (sample 40) is the largest change of the pretrained z_t
+    steps = np.linalg.norm(np.diff(z, axis=0), axis=1)
+    assert int(np.argmax(steps)) + 1 in (40, 41)
