@@ -6,7 +6,7 @@ ArduSub (ArduPilot's firmware for the SITL board, ``../shared/ardusub`` or
 between them is routed by the autopilot's own MAVLink routing. One run (module fixture, ~50 s)
 feeds the tests below:
 
-- a 30 s video with a scene change every 3 s: triggers (STATUSTEXT, CAMERA_IMAGE_CAPTURED) and
+- a 30 s video with a scene change every 4 s: triggers (STATUSTEXT, CAMERA_IMAGE_CAPTURED) and
   SURPRISE reach the ground station from 1/192;
 - the ground station drops the first copy of ``image_index`` 1 on purpose: it must notice the gap
   and get it back with MAV_CMD_REQUEST_MESSAGE, routed by the autopilot both ways;
@@ -80,7 +80,7 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> Run:
     from sim.ground import GroundConfig, GroundStation
 
     tmp = tmp_path_factory.mktemp("ardusub")
-    video = make_video(tmp / "dive.mp4", seconds=VIDEO_S, fps=15, size=(96, 64), change_every_s=3.0)
+    video = make_video(tmp / "dive.mp4", seconds=VIDEO_S, fps=15, size=(96, 64), change_every_s=4.0)
     sitl = ArduSub(BINARY, tmp / "sitl")  # type: ignore[arg-type]
     sitl.start()
     dropped: list[int] = []
@@ -101,6 +101,11 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> Run:
     cfg = daemon_config(
         tmp, video,
         camera={"realtime": True},
+        # no online SGD: the zero-initialised GRU then predicts z_t = z_{t-1}, so every scene change
+        # triggers whatever the machine's load (an adapting GRU learns the rhythm of the changes)
+        predictor={"adapt": False},
+        extractor={"window_sec": 3.0},  # shorter than the 4 s between changes: each spike stands alone
+        surprise={"mode": "paper"},  # the paper's extractor on the raw S_t (refractory 1 s, not 5 s)
         mavlink={"enabled": True, "connection": f"tcp:127.0.0.1:{sitl.companion_port}",
                  "wait_vehicle_s": 20.0, "attitude_hz": 10.0, "position_hz": 2.0, "servo_hz": 0.0},
         clips={"enabled": False},
