@@ -91,8 +91,15 @@ class ArduSub:
     """One SITL process: :meth:`start`, :meth:`stop`, :meth:`restart` (same instance, same ports,
     same working directory: parameters persist in its ``eeprom.bin``, stream requests do not)."""
 
-    def __init__(self, binary: Path, workdir: Path, instance: int | None = None, speedup: float = 1.0,
-                 defaults: Path | None = None, model: str = "vectored") -> None:
+    def __init__(
+        self,
+        binary: Path,
+        workdir: Path,
+        instance: int | None = None,
+        speedup: float = 1.0,
+        defaults: Path | None = None,
+        model: str = "vectored",
+    ) -> None:
         self.binary = Path(binary)
         self.workdir = Path(workdir)
         self.instance = free_instance() if instance is None else instance
@@ -122,23 +129,32 @@ class ArduSub:
         if self.alive:
             raise RuntimeError("ArduSub SITL already running")
         self.workdir.mkdir(parents=True, exist_ok=True)
-        self._log = open(self.log_path, "ab")  # noqa: SIM115  (open as long as the process; closed in stop())
-        self.proc = subprocess.Popen(self.command(), cwd=self.workdir, stdin=subprocess.DEVNULL,
-                                     stdout=self._log, stderr=subprocess.STDOUT)
+        self._log = open(self.log_path, "ab")  # open as long as the process runs; closed in stop()
+        self.proc = subprocess.Popen(
+            self.command(), cwd=self.workdir, stdin=subprocess.DEVNULL, stdout=self._log, stderr=subprocess.STDOUT
+        )
         self.starts += 1
-        log.info("ArduSub SITL instance %d started (pid %d): GCS tcp:%d, companion tcp:%d",
-                 self.instance, self.proc.pid, self.gcs_port, self.companion_port)
+        log.info(
+            "ArduSub SITL instance %d started (pid %d): GCS tcp:%d, companion tcp:%d",
+            self.instance,
+            self.proc.pid,
+            self.gcs_port,
+            self.companion_port,
+        )
         self.wait_listening(self.gcs_port, timeout_s)
 
     def wait_listening(self, port: int, timeout_s: float = LISTEN_TIMEOUT_S) -> None:
         end = time.monotonic() + timeout_s
         while port not in listening_ports():
             if not self.alive:
-                raise UserError(f"ArduSub SITL exited with {self.proc.returncode if self.proc else '?'} "
-                                f"before listening on {port} (log: {self.log_path})")
+                raise UserError(
+                    f"ArduSub SITL exited with {self.proc.returncode if self.proc else '?'} "
+                    f"before listening on {port} (log: {self.log_path})"
+                )
             if time.monotonic() > end:
-                raise UserError(f"ArduSub SITL is not listening on TCP {port} after {timeout_s:.0f} s "
-                                f"(log: {self.log_path})")
+                raise UserError(
+                    f"ArduSub SITL is not listening on TCP {port} after {timeout_s:.0f} s (log: {self.log_path})"
+                )
             time.sleep(0.05)
 
     @property

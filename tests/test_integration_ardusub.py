@@ -37,8 +37,7 @@ from sim.ardusub import ArduSub, find_binary
 from tests.daemon_support import daemon_config, make_video
 
 BINARY, WHY = find_binary()
-pytestmark = [pytest.mark.integration, pytest.mark.timeout(240),
-              pytest.mark.skipif(BINARY is None, reason=WHY)]
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(240), pytest.mark.skipif(BINARY is None, reason=WHY)]
 
 VIDEO_S = 30.0
 RESTART_AT_S = 12.0  # camera time of the autopilot's restart
@@ -89,25 +88,39 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> Run:
         """The project's ground station, losing the first copy of one trigger on purpose."""
 
         def handle(self, msg: Any, now: float) -> None:
-            if (msg.get_type() == "CAMERA_IMAGE_CAPTURED" and int(msg.image_index) == DROP_INDEX
-                    and not dropped):
+            if msg.get_type() == "CAMERA_IMAGE_CAPTURED" and int(msg.image_index) == DROP_INDEX and not dropped:
                 dropped.append(DROP_INDEX)
                 return
             super().handle(msg, now)
 
     jsonl = tmp / "ground.jsonl"
-    ground = DroppingGround(GroundConfig(mavlink_url=f"tcp:127.0.0.1:{sitl.gcs_port}", jsonl_path=jsonl,
-                                         window_s=None, max_tries=8, retry_s=1.0, view=False))
+    ground = DroppingGround(
+        GroundConfig(
+            mavlink_url=f"tcp:127.0.0.1:{sitl.gcs_port}",
+            jsonl_path=jsonl,
+            window_s=None,
+            max_tries=8,
+            retry_s=1.0,
+            view=False,
+        )
+    )
     cfg = daemon_config(
-        tmp, video,
+        tmp,
+        video,
         camera={"realtime": True},
         # no online SGD: the zero-initialised GRU then predicts z_t = z_{t-1}, so every scene change
         # triggers whatever the machine's load (an adapting GRU learns the rhythm of the changes)
         predictor={"adapt": False},
         extractor={"window_sec": 3.0},  # shorter than the 4 s between changes: each spike stands alone
         surprise={"mode": "paper"},  # the paper's extractor on the raw S_t (refractory 1 s, not 5 s)
-        mavlink={"enabled": True, "connection": f"tcp:127.0.0.1:{sitl.companion_port}",
-                 "wait_vehicle_s": 20.0, "attitude_hz": 10.0, "position_hz": 2.0, "servo_hz": 0.0},
+        mavlink={
+            "enabled": True,
+            "connection": f"tcp:127.0.0.1:{sitl.companion_port}",
+            "wait_vehicle_s": 20.0,
+            "attitude_hz": 10.0,
+            "position_hz": 2.0,
+            "servo_hz": 0.0,
+        },
         clips={"enabled": False},
     )
     daemon = Daemon(cfg)
@@ -128,8 +141,9 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> Run:
         def body() -> None:
             try:
                 fn()
-            except BaseException as exc:  # noqa: BLE001  re-raised in the test thread
+            except BaseException as exc:
                 errors.append(exc)
+
         return body
 
     ground.start()
@@ -144,10 +158,16 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> Run:
             link = daemon.link
             if link is not None:
                 if not hooked:
-                    link.on("ATTITUDE", lambda m, t: rec.attitude.append(
-                        (t, m.get_srcSystem(), m.get_srcComponent(), m.rollspeed, m.pitchspeed, m.yawspeed)))
-                    link.on("COMMAND_ACK", lambda m, t: rec.acks.append(
-                        (t, m.get_srcSystem(), m.get_srcComponent(), m.command, m.result)))
+                    link.on(
+                        "ATTITUDE",
+                        lambda m, t: rec.attitude.append(
+                            (t, m.get_srcSystem(), m.get_srcComponent(), m.rollspeed, m.pitchspeed, m.yawspeed)
+                        ),
+                    )
+                    link.on(
+                        "COMMAND_ACK",
+                        lambda m, t: rec.acks.append((t, m.get_srcSystem(), m.get_srcComponent(), m.command, m.result)),
+                    )
                     hooked = True
                 if not rec.states or rec.states[-1][1] != link.state:
                     rec.states.append((daemon.clock(), link.state))
@@ -215,11 +235,13 @@ def test_triggers_and_surprise_routed_by_the_autopilot(run: Run) -> None:
 def test_dropped_trigger_recovered_through_the_autopilot(run: Run) -> None:
     assert run.dropped == [DROP_INDEX]
     assert DROP_INDEX in run.result.recovered
-    requests = [d for d in _ground_messages(run, "GROUND") if d.get("event") == "request"
-                and d["image_index"] == DROP_INDEX]
+    requests = [
+        d for d in _ground_messages(run, "GROUND") if d.get("event") == "request" and d["image_index"] == DROP_INDEX
+    ]
     assert requests, "the ground station never asked for the dropped index"
-    acks = [d for d in _ground_messages(run, "COMMAND_ACK") if d["command"] == 512
-            and tuple(d["_src"]) in _daemon_ids(run)]
+    acks = [
+        d for d in _ground_messages(run, "COMMAND_ACK") if d["command"] == 512 and tuple(d["_src"]) in _daemon_ids(run)
+    ]
     assert any(a["result"] == 0 for a in acks)  # MAV_RESULT_ACCEPTED from the daemon, via the autopilot
     rec = run.daemon.events.get(DROP_INDEX)
     again = [c for c in _ground_messages(run, "CAMERA_IMAGE_CAPTURED") if c["image_index"] == DROP_INDEX]
@@ -272,8 +294,7 @@ def test_autopilot_attitude_fused_into_the_cue(run: Run) -> None:
                 candidates.append(np.zeros(3))  # no sample near the frame (the outage): zeros
                 continue
             rates = np.array([a[3:6] for a in att[:n]])
-            candidates.append(np.clip(np.array([np.interp(t, times, rates[:, k]) for k in range(3)]) / math.pi,
-                                      -1, 1))
+            candidates.append(np.clip(np.array([np.interp(t, times, rates[:, k]) for k in range(3)]) / math.pi, -1, 1))
         if not candidates:
             continue
         assert any(np.allclose(values, c, rtol=1e-5, atol=1e-12) for c in candidates), (t, values, candidates)
@@ -297,15 +318,36 @@ def test_demo_with_the_real_autopilot(tmp_path: Path, capsys: pytest.CaptureFixt
     from sim import demo
 
     daemon_toml = tmp_path / "daemon.toml"
-    daemon_toml.write_text('[predictor]\nhidden = 32\nlayers = 1\nwindow = 16\n[extractor]\nwarmup = 50\n'
-                           '[models]\nflow_width = 160\n')
+    daemon_toml.write_text(
+        "[predictor]\nhidden = 32\nlayers = 1\nwindow = 16\n[extractor]\nwarmup = 50\n[models]\nflow_width = 160\n"
+    )
     scenario = tmp_path / "scenario.toml"
     scenario.write_text(SCENARIO)
     parser = argparse.ArgumentParser()
     demo.add_arguments(parser)
-    args = parser.parse_args(["--autopilot", "ardusub", "--ardusub", str(BINARY), "--seconds", "25", "--seed", "4",
-                              "--width", "160", "--height", "96", "--no-view", "--out", str(tmp_path / "demo"),
-                              "--daemon-config", str(daemon_toml), "--scenario", str(scenario)])
+    args = parser.parse_args(
+        [
+            "--autopilot",
+            "ardusub",
+            "--ardusub",
+            str(BINARY),
+            "--seconds",
+            "25",
+            "--seed",
+            "4",
+            "--width",
+            "160",
+            "--height",
+            "96",
+            "--no-view",
+            "--out",
+            str(tmp_path / "demo"),
+            "--daemon-config",
+            str(daemon_toml),
+            "--scenario",
+            str(scenario),
+        ]
+    )
     assert demo.main(args) == 0
     out = capsys.readouterr().out
     assert "autopilot: ArduSub SITL" in out and "SYNTHETIC" in out

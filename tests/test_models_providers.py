@@ -20,9 +20,9 @@ MISSING = [alias for alias, full in PROVIDERS.items() if full not in AVAILABLE]
 
 
 def test_default_is_cpu_and_runs(tmp_path: Path) -> None:
-    cfg = config_from_dict({"models": {"encoder": "onnx",
-                                       "encoder_path": str(_encoder_graph(tmp_path / "e.onnx", ENC_META))}},
-                           env={})
+    cfg = config_from_dict(
+        {"models": {"encoder": "onnx", "encoder_path": str(_encoder_graph(tmp_path / "e.onnx", ENC_META))}}, env={}
+    )
     assert cfg.models.providers == ("cpu",)
     enc = build_encoder(cfg.models)
     assert enc.model.session.get_providers() == ["CPUExecutionProvider"]
@@ -40,9 +40,16 @@ def test_cpu_always_closes_the_list() -> None:
 @pytest.mark.skipif(not MISSING, reason="every provider alias is available in this onnxruntime build")
 def test_unavailable_provider_names_the_available_ones(tmp_path: Path) -> None:
     alias = MISSING[0]
-    cfg = config_from_dict({"models": {"encoder": "onnx", "providers": [alias, "cpu"],
-                                       "encoder_path": str(_encoder_graph(tmp_path / "e.onnx", ENC_META))}},
-                           env={})
+    cfg = config_from_dict(
+        {
+            "models": {
+                "encoder": "onnx",
+                "providers": [alias, "cpu"],
+                "encoder_path": str(_encoder_graph(tmp_path / "e.onnx", ENC_META)),
+            }
+        },
+        env={},
+    )
     with pytest.raises(UserError) as err:
         build_encoder(cfg.models)
     msg = str(err.value)
@@ -72,8 +79,10 @@ def test_provider_list_bounds_and_env() -> None:
 @pytest.mark.skipif("TensorrtExecutionProvider" not in AVAILABLE, reason="no TensorRT in this onnxruntime")
 def test_tensorrt_options(tmp_path: Path) -> None:
     (spec, *_rest) = ort_providers(["tensorrt"], str(tmp_path), trt_fp16=True)
-    assert spec == ("TensorrtExecutionProvider", {"trt_fp16_enable": "True", "trt_engine_cache_enable": "True",
-                                                  "trt_engine_cache_path": str(tmp_path)})
+    assert spec == (
+        "TensorrtExecutionProvider",
+        {"trt_fp16_enable": "True", "trt_engine_cache_enable": "True", "trt_engine_cache_path": str(tmp_path)},
+    )
 
 
 def test_dropped_provider_is_an_error(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -88,5 +97,6 @@ def test_dropped_provider_is_an_error(tmp_path: Path, monkeypatch: pytest.Monkey
 
     monkeypatch.setattr(onnx_session.ort, "InferenceSession", fake)
     with pytest.raises(UserError, match=r"could not start CUDAExecutionProvider .*running on CPUExecutionProvider"):
-        OnnxDinoEncoder(_encoder_graph(tmp_path / "e.onnx", ENC_META),
-                        providers=("CUDAExecutionProvider", "CPUExecutionProvider"))
+        OnnxDinoEncoder(
+            _encoder_graph(tmp_path / "e.onnx", ENC_META), providers=("CUDAExecutionProvider", "CPUExecutionProvider")
+        )
