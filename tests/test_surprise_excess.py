@@ -182,3 +182,17 @@ def test_telemetry_rates_teach_the_compensated_model_without_flow():
     assert min(peaks_n) > 5.0  # without the rates every burst is a large excess
     assert max(peaks_c[2:]) < 2.5 < peaks_c[0]  # the first is a surprise, later ones are expected
     assert sc.comp.w[-1] > 0 and np.allclose(sc.comp.w[1:5], 0.0)  # learned on the yaw rate only
+
+
+def test_covariance_stays_bounded_without_excitation():
+    """Hours of steady cruise (motion features ~0) must not wind the forgetting covariance up."""
+    m = ExpectedSurprise(4, rate_hz=10.0, params=ExcessParams(memory_s=10.0))
+    g = np.zeros(4)
+    for _ in range(20_000):  # ~33 min at 10 Hz with a 10 s memory: 0.99**20000 = 1e-87 unbounded
+        m.push(0.01, g)
+    assert np.isfinite(m.cov).all() and np.trace(m.cov) <= 5 / 1.0 + 1e-9
+    # and it still learns a maneuver afterwards
+    first = m.push(0.2, np.array([0.0, 0.0, 1.0, 0.0]))
+    for _ in range(30):
+        m.push(0.2, np.array([0.0, 0.0, 1.0, 0.0]))
+    assert m.push(0.2, np.array([0.0, 0.0, 1.0, 0.0])) < first / 5

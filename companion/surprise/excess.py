@@ -99,6 +99,7 @@ class ExpectedSurprise:
         p = n_features + 1
         self.w = np.zeros(p)
         self.cov = np.eye(p) / params.ridge
+        self._cov_cap = p / params.ridge  # trace of the prior covariance
         self.n = 0  # samples fitted
 
     def expected_log(self, g: np.ndarray) -> float:
@@ -131,6 +132,11 @@ class ExpectedSurprise:
         self.w = self.w + k * e
         self.w[1:] = np.maximum(self.w[1:], 0.0)
         self.cov = (self.cov - np.outer(k, px)) / self.forget
+        # forgetting inflates the covariance of directions the data do not excite (no maneuver
+        # for an hour: x 1/forget per step, overflow within a long dive); keep it within the prior
+        tr = float(np.trace(self.cov))
+        if tr > self._cov_cap:
+            self.cov *= self._cov_cap / tr
         self.n += 1
         return excess
 
@@ -139,7 +145,7 @@ class CruiseTracker:
     """Running median of the affine motion over ``cruise_s`` seconds: what steady flight looks like."""
 
     def __init__(self, rate_hz: float, cruise_s: float) -> None:
-        self._hist: deque[np.ndarray] = deque(maxlen=max(1, int(round(cruise_s * rate_hz))))
+        self._hist: deque[np.ndarray] = deque(maxlen=max(1, round(cruise_s * rate_hz)))
 
     def push(self, affine: np.ndarray) -> np.ndarray:
         """Add this step's affine motion; return ``g_t`` against the cruise including it."""
@@ -161,7 +167,7 @@ def flow_affine(flow_px: np.ndarray) -> np.ndarray:
     h, w = flow_px.shape[:2]
     norm = flow_px.astype(np.float32) / np.array([w, h], np.float32)
     gw = min(w, AFFINE_GRID_W)
-    gh = max(1, int(round(h * gw / w)))
+    gh = max(1, round(h * gw / w))
     small = cv2.resize(norm, (gw, gh), interpolation=cv2.INTER_AREA) if (gw, gh) != (w, h) else norm
     return affine_motion(small, _basis(gh, gw))
 
