@@ -142,7 +142,8 @@ class ModelStore:
             log.info("exporting EfficientNet-Lite0 (the wheel's ImageNet weights) to %s", fp32)
             export_efficientnet(load_pretrained((spec.size, spec.size)), fp32)
             return fp32
-        raise UserError(f"needs {fp32.name} in {self.folder}: {PRETRAINED[spec.arch][1].replace('DIR', str(self.folder))}")
+        make = PRETRAINED[spec.arch][1].replace("DIR", str(self.folder))
+        raise UserError(f"needs {fp32.name} in {self.folder}: {make}")
 
     def encoder(self, spec: EncoderSpec) -> Path:
         fp32 = (self.pretrained(spec) if spec.kind == "pretrained"
