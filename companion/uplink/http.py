@@ -106,11 +106,11 @@ class _Server(ThreadingHTTPServer):
             self.slots.release()
             raise
 
-    def process_request_thread(self, request, client_address) -> None:
+    def finish_request(self, request, client_address) -> None:  # on the request's thread
         try:
-            super().process_request_thread(request, client_address)
+            super().finish_request(request, client_address)
         finally:
-            self.slots.release()
+            self.slots.release()  # before the socket is closed: a client that saw the end may come again
 
     def handle_error(self, request, client_address) -> None:  # instead of a traceback on stderr
         exc = sys.exc_info()[1]
