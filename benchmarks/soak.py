@@ -321,6 +321,7 @@ def main(argv: list[str] | None = None) -> int:
     if not (args.minutes > 0 and args.every > 0 and args.change_every > 0 and args.loop_seconds > 0):
         p.error("--minutes, --every, --change-every and --loop-seconds must be > 0")
     os.nice(max(0, 19 - os.nice(0)))  # never compete with anything else (the daemon inherits it)
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))  # stop the daemon too (run's finally)
     res = run(args)
     print(json.dumps(res["summary"], indent=1))
     return 0 if res["summary"]["daemon_rc"] == 0 and not res["summary"]["announced_missing_from_log"] else 1
