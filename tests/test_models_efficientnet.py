@@ -115,8 +115,12 @@ def test_stride16_cut_is_the_last_112_channel_block(tmp_path: Path) -> None:
     ref = seen["x"].numpy()
     out = tmp_path / "s16.onnx"
     meta = eff.export_efficientnet(loaded, out, "stride16")
-    assert (meta.arch, meta.patch_size, meta.dim, meta.grid) == ("efficientnet-lite0-stride16", 16, 112,
-                                                                 (H // 16, W // 16))
+    assert (meta.arch, meta.patch_size, meta.dim, meta.grid) == (
+        "efficientnet-lite0-stride16",
+        16,
+        112,
+        (H // 16, W // 16),
+    )
     got = OnnxDinoEncoder(out).model.run({"pixel_values": x})
     np.testing.assert_allclose(got["patches"][0], ref[0].transpose(1, 2, 0), atol=1e-4 * np.abs(ref).max())
 
@@ -138,8 +142,18 @@ def test_registry_names_the_command_for_a_missing_file(tmp_path: Path) -> None:
 
 
 def test_source_key_is_optional_other_keys_are_not() -> None:
-    meta = EncoderMeta(arch="a", patch_size=32, input_size=(64, 64), mean=(0.5,) * 3, std=(0.5,) * 3, dim=8,
-                       num_register_tokens=0, checkpoint_sha256="0" * 64, exporter={}, source="pkg==1:w.pth")
+    meta = EncoderMeta(
+        arch="a",
+        patch_size=32,
+        input_size=(64, 64),
+        mean=(0.5,) * 3,
+        std=(0.5,) * 3,
+        dim=8,
+        num_register_tokens=0,
+        checkpoint_sha256="0" * 64,
+        exporter={},
+        source="pkg==1:w.pth",
+    )
     props = encode_meta(meta)
     assert parse_meta(props, EncoderMeta, "f.onnx").source == "pkg==1:w.pth"
     del props["dino_explorer.source"]
@@ -206,11 +220,19 @@ def test_pretrained_features_separate_real_scenes_random_ones_do_not() -> None:
     frames, labels = _noaa_frames(4)
     same = (labels[:, None] == labels[None]) & ~np.eye(len(labels), dtype=bool)
     other = labels[:, None] != labels[None]
-    x = np.stack([((cv2.resize(f, (224, 224), interpolation=cv2.INTER_AREA).astype(np.float32) - 127) / 128)
-                  .transpose(2, 0, 1) for f in frames])
+    x = np.stack(
+        [
+            ((cv2.resize(f, (224, 224), interpolation=cv2.INTER_AREA).astype(np.float32) - 127) / 128).transpose(
+                2, 0, 1
+            )
+            for f in frames
+        ]
+    )
     gaps = {}
-    for name, model in (("pretrained", eff.build_lite0((224, 224), eff.weights_file())),
-                        ("random", eff.random_init((224, 224)).model)):
+    for name, model in (
+        ("pretrained", eff.build_lite0((224, 224), eff.weights_file())),
+        ("random", eff.random_init((224, 224)).model),
+    ):
         z = torch_head(model, x).mean(axis=(2, 3))
         z /= np.linalg.norm(z, axis=1, keepdims=True)
         s = z @ z.T
@@ -239,9 +261,16 @@ def test_replay_runs_the_pretrained_encoder_from_config(scene_change_video: Path
 
     model = tmp_path / "lite0.onnx"
     eff.export_efficientnet(eff.load_pretrained((64, 96)), model)
-    cfg = config_from_dict({"models": {"encoder": "efficientnet-lite0", "encoder_path": str(model), "threads": 1},
-                            "analysis": {"rate_hz": 5.0}, "extractor": {"warmup": 5},
-                            "predictor": {"hidden": 16, "layers": 1, "window": 8}}, "<test>", env={})
+    cfg = config_from_dict(
+        {
+            "models": {"encoder": "efficientnet-lite0", "encoder_path": str(model), "threads": 1},
+            "analysis": {"rate_hz": 5.0},
+            "extractor": {"warmup": 5},
+            "predictor": {"hidden": 16, "layers": 1, "window": 8},
+        },
+        "<test>",
+        env={},
+    )
     run_replay(scene_change_video, tmp_path / "out", cfg, progress=False)
     z = np.load(tmp_path / "out" / "latents.npy")
     assert z.shape == (50, 1280)  # 10 s at 5 Hz

@@ -39,11 +39,15 @@ class _FamilyEncoder(OnnxDinoEncoder):
         super().__init__(path, threads=threads, **session)
         prefix, command = FAMILIES[self.name]
         if not self.meta.arch.startswith(prefix):
-            raise UserError(f"{self.path}: holds a {self.meta.arch!r} encoder, not {prefix!r} "
-                            f"([models] encoder = {self.name!r}); make one with `{command}`")
+            raise UserError(
+                f"{self.path}: holds a {self.meta.arch!r} encoder, not {prefix!r} "
+                f"([models] encoder = {self.name!r}); make one with `{command}`"
+            )
         if self.meta.checkpoint_sha256.startswith("random"):
-            raise UserError(f"{self.path}: has random weights ({self.meta.source or 'benchmark export'}); "
-                            f"make the pretrained file with `{command}`")
+            raise UserError(
+                f"{self.path}: has random weights ({self.meta.source or 'benchmark export'}); "
+                f"make the pretrained file with `{command}`"
+            )
 
 
 class EfficientNetLite0Encoder(_FamilyEncoder):
