@@ -21,7 +21,7 @@ from companion.analysis_worker import AnalysisWorker
 from companion.config import Config
 from companion.engine import Engine, extractor_params
 from companion.errors import UserError
-from companion.perception.base import Encoder, MotionEstimator
+from companion.perception.base import Encoder, MotionEstimator, global_motion
 from companion.signals import SIGNAL_COLUMNS, VARIANT_COLUMNS
 from companion.surprise.extractor import ExtractorParams, Trigger, extract
 from companion.video import VideoInfo, iter_analysis_frames, probe
@@ -48,7 +48,7 @@ def extract_features(
     prev = None
     for _i, t, rgb in iter_analysis_frames(video_path, rate_hz):
         zs.append(encoder.encode(rgb).pooled.astype(np.float32))
-        ms.append(np.zeros(2, np.float32) if prev is None else motion.estimate(prev, rgb))
+        ms.append(np.zeros(2, np.float32) if prev is None else global_motion(motion.flow(prev, rgb)))
         ts.append(t)
         prev = rgb
     if not zs:

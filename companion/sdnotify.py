@@ -33,7 +33,7 @@ def _fallback_notify(state: str) -> bool:
 
 def _systemd_notify() -> Callable[[str], bool] | None:
     try:
-        from systemd import daemon  # type: ignore[import-not-found]
+        from systemd import daemon
     except ImportError:
         return None
     fn = getattr(daemon, "notify", None)

@@ -54,7 +54,7 @@ def probe(path: Path | str) -> VideoInfo:
     try:
         stream = container.streams.video[0]
         fps = float(stream.average_rate or stream.guessed_rate or 0.0)
-        duration = float(stream.duration * stream.time_base) if stream.duration else (
+        duration = float(stream.duration * stream.time_base) if stream.duration and stream.time_base else (
             container.duration / 1e6 if container.duration else 0.0
         )
         return VideoInfo(path, stream.codec_context.width, stream.codec_context.height, fps,

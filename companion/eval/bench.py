@@ -136,7 +136,9 @@ def cached_replay(item: VideoItem, bench: BenchConfig, video_sha: str) -> Path:
         return d
     replay = bench.replay
     if replay is None:
-        from companion.replay import run_replay as replay
+        from companion.replay import run_replay
+
+        replay = run_replay
     replay(item.video, d, bench.config, progress=bench.progress)
     key_file.write_text(json.dumps(key))
     return d

@@ -7,6 +7,7 @@ import json
 import sys
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -45,7 +46,7 @@ class MetricsJob:
 def run(job: MetricsJob) -> Score:
     ann = load_annotations(job.annotations, job.duration_s)
     trig = load_trigger_times(job.triggers, job.variant)
-    kwargs = {}
+    kwargs: dict[str, Any] = {}
     if job.latents is not None:
         assert job.rate_hz is not None
         z = load_latents(job.latents)

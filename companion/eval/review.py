@@ -17,6 +17,7 @@ import logging
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Literal
 
 import av
 import numpy as np
@@ -45,7 +46,7 @@ class ReviewExport:
 
 def plan_review(triggers: Sequence[float], ann: Annotations, tol: float = 0.0) -> list[ReviewItem]:
     """Which reviewers must judge which trigger (pure; clip names are assigned here)."""
-    items = []
+    items: list[ReviewItem] = []
     for t in sorted(triggers):
         outside = tuple(
             r for r in ann.reviewers
@@ -56,7 +57,7 @@ def plan_review(triggers: Sequence[float], ann: Annotations, tol: float = 0.0) -
     return items
 
 
-def _codec() -> str:
+def _codec() -> Literal["libx264", "mpeg4"]:  # literal names: PyAV types the stream as video
     return "libx264" if "libx264" in av.codecs_available else "mpeg4"
 
 

@@ -10,7 +10,7 @@ the cut's time in seconds.
 from __future__ import annotations
 
 import logging
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import cv2
@@ -38,7 +38,7 @@ def _detector(method: str, threshold: float, min_scene_len: int):
 
 
 def scenedetect_policies(
-    video: Path, thresholds: dict[str, Sequence[float]] | None = None, min_scene_len: int = 15
+    video: Path, thresholds: Mapping[str, Sequence[float]] | None = None, min_scene_len: int = 15
 ) -> dict[Policy, list[float]]:
     """Cut times (s) for every detector and threshold, from one decode of ``video``."""
     try:

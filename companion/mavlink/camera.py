@@ -173,7 +173,8 @@ class CameraComponent:
 
     # ------------------------------------------------------------------ internals
     def _answer(self, cmd: int, p1: float, p2: float) -> tuple[int, list[Any]]:
-        ok, denied = mav.MAV_RESULT_ACCEPTED, (mav.MAV_RESULT_DENIED, [])
+        ok = mav.MAV_RESULT_ACCEPTED
+        denied: tuple[int, list[Any]] = (mav.MAV_RESULT_DENIED, [])
         if cmd == mav.MAV_CMD_REQUEST_MESSAGE:
             msg_id = _param_id(p1, 0xFFFFFF)
             if msg_id is None:
@@ -205,7 +206,8 @@ class CameraComponent:
         return _param_id(x, 255) in (0, STREAM_ID)
 
     def _message(self, msg_id: int, arg: float) -> tuple[int, list[Any]]:
-        ok, denied = mav.MAV_RESULT_ACCEPTED, (mav.MAV_RESULT_DENIED, [])
+        ok = mav.MAV_RESULT_ACCEPTED
+        denied: tuple[int, list[Any]] = (mav.MAV_RESULT_DENIED, [])
         t = self.time_boot_ms()
         if msg_id == mav.MAVLINK_MSG_ID_CAMERA_INFORMATION:
             return ok, [camera_information(t, self.stream())]

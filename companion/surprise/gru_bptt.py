@@ -33,7 +33,7 @@ class GRULayerBPTT(torch.autograd.Function):
     """One GRU layer over a sequence: ``x (L, in) -> h (L, H)`` from ``h_0 = 0``."""
 
     @staticmethod
-    def forward(ctx: Any, x: torch.Tensor, w_ih: torch.Tensor, w_hh: torch.Tensor,  # type: ignore[override]
+    def forward(ctx: Any, x: torch.Tensor, w_ih: torch.Tensor, w_hh: torch.Tensor,
                 b_ih: torch.Tensor, b_hh: torch.Tensor) -> torch.Tensor:
         steps, hid = x.shape[0], w_hh.shape[1]
         gi = torch.addmm(b_ih, x, w_ih.t())  # (L, 3H): the input projections of every step at once
@@ -58,7 +58,7 @@ class GRULayerBPTT(torch.autograd.Function):
         return hs[1:].clone()
 
     @staticmethod
-    def backward(ctx: Any, d_out: torch.Tensor) -> tuple[torch.Tensor | None, ...]:  # type: ignore[override]
+    def backward(ctx: Any, d_out: torch.Tensor) -> tuple[torch.Tensor | None, ...]:
         x, w_ih, w_hh, hs, rz, ns, ghn = ctx.saved_tensors
         steps, hid = x.shape[0], w_hh.shape[1]
         r, z = rz[:, :hid], rz[:, hid:]

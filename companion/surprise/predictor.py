@@ -101,7 +101,7 @@ class OnlinePredictor:
         self.lam = lam
         self.adapt = adapt
         self.update_every = update_every
-        self.params = [p for p in model.parameters() if p.requires_grad]
+        self.params: list[torch.Tensor] = [p for p in model.parameters() if p.requires_grad]
         self.lr = lr
         self.cue_align = cue_align
         self._hist: deque[np.ndarray] = deque(maxlen=window)  # c_i = [z_i, cue_i]

@@ -79,7 +79,7 @@ def enforce_retention(directory: Path, max_count: int, max_bytes: int, keep: Pat
     clips = sorted(directory.glob("event_*.mp4"))
     sizes = {p: p.stat().st_size for p in clips}
     total = sum(sizes.values())
-    deleted = []
+    deleted: list[Path] = []
     for p in clips:
         if len(clips) - len(deleted) <= max_count and total <= max_bytes:
             break

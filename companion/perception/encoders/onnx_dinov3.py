@@ -39,7 +39,7 @@ def resize_rgb(frame_rgb: np.ndarray, height: int, width: int) -> np.ndarray:
 def preprocess(frame_rgb: np.ndarray, input_size: tuple[int, int], mean: tuple[float, float, float],
                std: tuple[float, float, float]) -> np.ndarray:
     """Frame -> (1, 3, H, W) float32 normalised pixel values."""
-    img = resize_rgb(frame_rgb, *input_size).astype(np.float32) / 255.0
+    img: np.ndarray = resize_rgb(frame_rgb, *input_size).astype(np.float32) / 255.0
     img = (img - np.asarray(mean, np.float32)) / np.asarray(std, np.float32)
     return np.ascontiguousarray(img.transpose(2, 0, 1)[None])
 

@@ -24,7 +24,7 @@ class DisMotion:
             raise ValueError(f"DIS preset {preset!r} unknown; choose one of {', '.join(PRESETS)}")
         self.preset = preset
         self.width = width
-        self._dis = cv2.DISOpticalFlow_create(PRESETS[preset])
+        self._dis = cv2.DISOpticalFlow.create(PRESETS[preset])
         # (rgb, grey) of the last ``curr`` frame: the next call's ``prev`` is normally that very
         # array, so each frame is converted once (identity check; frames are never mutated)
         self._last: tuple[np.ndarray, np.ndarray] | None = None
@@ -40,7 +40,8 @@ class DisMotion:
         g_prev = last[1] if last is not None and last[0] is prev_rgb else self._grey(prev_rgb)
         g_curr = self._grey(curr_rgb)
         self._last = (curr_rgb, g_curr)
-        return self._dis.calc(g_prev, g_curr, None)
+        # None: OpenCV allocates the flow; its stubs type the argument as a required array
+        return self._dis.calc(g_prev, g_curr, None)  # type: ignore[call-overload]
 
     def estimate(self, prev_rgb: np.ndarray, curr_rgb: np.ndarray) -> np.ndarray:
         return global_motion(self.flow(prev_rgb, curr_rgb))
