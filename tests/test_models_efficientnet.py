@@ -209,6 +209,7 @@ def _noaa_frames(per_clip: int) -> tuple[list[np.ndarray], np.ndarray]:
     return frames, np.array(labels)
 
 
+@pytest.mark.slow
 @needs_weights
 @pytest.mark.skipif(len(list(NOAA.glob("*.mp4"))) < 2, reason="NOAA clips not in ../shared")
 def test_pretrained_features_separate_real_scenes_random_ones_do_not() -> None:
