@@ -179,7 +179,7 @@ class AnalysisWorker:
                 self._started.append(now)
                 mine = True
                 t0 = time.perf_counter()
-                enc = self.engine.encoder.encode(rgb)
+                enc = self.engine.encode(rgb)
                 mine = False  # handed over: the analysis thread pops it
                 if not self._put_mid((t_s, rgb, enc, time.perf_counter() - t0, now - t_sub)):
                     return
@@ -198,7 +198,7 @@ class AnalysisWorker:
                 t_s, rgb, enc, enc_s, wait_s = item
                 tel = self.telemetry(t_s)
                 res = (self.engine.step(rgb, t_s, tel) if enc is None
-                       else self.engine.step(rgb, t_s, tel, encoded=(enc, enc_s)))
+                       else self.engine.step_encoded(rgb, enc, enc_s, t_s, tel))
                 res.timings["input_wait"] = wait_s
                 self.steps += 1
                 self._out.put(res)

@@ -15,8 +15,6 @@ import logging
 import math
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Protocol
 
 import numpy as np
 import torch
@@ -26,16 +24,12 @@ from companion.errors import UserError
 from companion.perception.base import Encoder, Encoding, MotionEstimator, global_motion
 from companion.perception.registry import build_encoder, build_motion
 from companion.surprise.excess import AFFINE_DIMS, ExcessParams, ExcessScorer, flow_affine
-from companion.surprise.params import excess_params, extractor_params
 from companion.surprise.extractor import ExtractorParams, StreamingExtractor, Trigger
-from companion.surprise.gru import GRUPredictor
-from companion.surprise.predictor import OnlinePredictor, build_model, load_checkpoint
+from companion.surprise.params import excess_params, extractor_params
+from companion.surprise.predictors import MOTION_DIMS, Predictor, build_predictors, naive_wanted
 from companion.surprise.score import direct_surprise
-from companion.surprise.streaming import make_predictor
 
 log = logging.getLogger(__name__)
-
-MOTION_DIMS = 2
 
 
 @dataclass(frozen=True)
@@ -57,76 +51,6 @@ class StepResult:
     raw: tuple[float, float, float]
     affine: tuple[float, ...]  # the step's affine ego-motion (zeros at step 0)
     timings: dict[str, float] = field(default_factory=dict)
-
-
-class Predictor(Protocol):
-    """What the engine needs of a predictor (online GRU or inference-only ONNX)."""
-
-    d_latent: int
-    d_cue: int
-
-    def step(self, z: np.ndarray, cue: np.ndarray | None = None) -> float: ...
-
-
-def naive_wanted(cfg: Config, default: bool) -> bool:
-    """``[predictor] naive``: "on" / "off", or the caller's ``default`` for "auto"."""
-    return {"on": True, "off": False}.get(cfg.predictor.naive, default)
-
-
-def build_predictors(cfg: Config, d_latent: int, d_cue: int,
-                     with_naive: bool = True) -> tuple[Predictor, Predictor | None]:
-    """(comp, naive) from ``[models]``: ONNX files, a trained checkpoint, or fresh seeded GRUs;
-    naive is None unless ``with_naive``."""
-    m, p = cfg.models, cfg.predictor
-    comp_model = naive_model = None
-    align = p.cue_align
-    if m.predictor_checkpoint:
-        path = m.predictor_checkpoint
-        models, meta = load_checkpoint(path)
-        missing = ({"comp", "naive"} if with_naive else {"comp"}) - set(models)
-        if missing:
-            raise UserError(f"predictor checkpoint {path}: lacks model(s) {', '.join(sorted(missing))}")
-        comp_model, naive_model = models["comp"], models.get("naive")
-        for name, model in models.items():
-            if model.d_latent != d_latent:
-                raise UserError(
-                    f"predictor checkpoint {path}: model {name!r} expects D={model.d_latent} "
-                    f"latents, the encoder gives D={d_latent}; train it for this encoder"
-                )
-        if comp_model.d_cue != d_cue:
-            raise UserError(
-                f"predictor checkpoint {path}: comp model takes a {comp_model.d_cue}-dim cue, this "
-                f"configuration gives {d_cue} (motion {MOTION_DIMS} + telemetry {d_cue - MOTION_DIMS})"
-            )
-        if meta.get("cue_align", align) != align:
-            log.info("predictor checkpoint %s was trained with cue_align=%s; using it", path,
-                     meta["cue_align"])
-            align = meta["cue_align"]
-    else:
-        log.info("no predictor checkpoint: GRUs start from seed %d (online adaptation only)", p.seed)
-        comp_model = build_model(d_latent, d_cue, p.hidden, p.layers, p.seed, zero_head=True)
-        naive_model = build_model(d_latent, 0, p.hidden, p.layers, p.seed, zero_head=True)
-
-    def online(model: GRUPredictor) -> OnlinePredictor:
-        return make_predictor(model, p.mode, p.window, p.lr, p.lam, p.adapt, p.update_every, align)
-
-    comp: Predictor = online(comp_model)
-    naive: Predictor | None = online(naive_model) if with_naive and naive_model is not None else None
-    if m.predictor_onnx or m.predictor_onnx_naive:
-        from companion.surprise.predictor_onnx import OnnxPredictor
-
-        for key in ("predictor_onnx", "predictor_onnx_naive"):
-            path = getattr(m, key)
-            if path and not Path(path).is_file():
-                raise UserError(f"[models].{key} = {path!r}: no such file")
-        if m.predictor_onnx:
-            comp = OnnxPredictor(m.predictor_onnx, d_latent=d_latent, lam=p.lam)
-            if comp.d_cue != d_cue:
-                raise UserError(f"predictor {m.predictor_onnx}: takes a {comp.d_cue}-dim cue, "
-                                f"this configuration gives {d_cue}")
-        if m.predictor_onnx_naive and with_naive:
-            naive = OnnxPredictor(m.predictor_onnx_naive, d_latent=d_latent, lam=p.lam)
-    return comp, naive
 
 
 class Engine:
@@ -162,7 +86,7 @@ class Engine:
         self.n = 0
 
     @classmethod
-    def from_config(cls, cfg: Config, telemetry_dims: int = 0, naive_default: bool = True) -> "Engine":
+    def from_config(cls, cfg: Config, telemetry_dims: int = 0, naive_default: bool = True) -> Engine:
         """``naive_default``: whether ``[predictor] naive = "auto"`` runs the naive baseline."""
         # The GRU is small: intra-op threads only add synchronisation (measured: 33 ms CPU per
         # online step on 1 thread vs 720 ms on 2 threads on a loaded 2-core box).
@@ -174,18 +98,21 @@ class Engine:
         return cls(encoder, motion, comp, naive, cfg.analysis.rate_hz, extractor_params(cfg),
                    cfg.predictor.lam, excess_params(cfg))
 
-    def step(self, frame_rgb: np.ndarray, t_s: float, telemetry: np.ndarray | None = None,
-             encoded: tuple[Encoding, float] | None = None) -> StepResult:
-        """Process one analysis frame; ``telemetry`` (scaled rates) is zeros when None.
-        ``encoded``: this frame's encoding and its seconds, computed ahead on another thread."""
-        tm: dict[str, float] = {}
+    def encode(self, frame_rgb: np.ndarray) -> Encoding:
+        """The encoder stage alone (stateless: another thread may run it a frame ahead)."""
+        return self.encoder.encode(frame_rgb)
+
+    def step(self, frame_rgb: np.ndarray, t_s: float, telemetry: np.ndarray | None = None) -> StepResult:
+        """Process one analysis frame; ``telemetry`` (scaled rates) is zeros when None."""
         t0 = time.perf_counter()
-        if encoded is None:
-            z = self.encoder.encode(frame_rgb).pooled.astype(np.float32)
-            tm["encoder"] = time.perf_counter() - t0
-        else:
-            z = encoded[0].pooled.astype(np.float32)
-            tm["encoder"] = encoded[1]
+        encoding = self.encode(frame_rgb)
+        return self.step_encoded(frame_rgb, encoding, time.perf_counter() - t0, t_s, telemetry)
+
+    def step_encoded(self, frame_rgb: np.ndarray, encoding: Encoding, encode_s: float, t_s: float,
+                     telemetry: np.ndarray | None = None) -> StepResult:
+        """:meth:`step` on this frame's :meth:`encode` result, which took ``encode_s`` seconds."""
+        tm: dict[str, float] = {"encoder": encode_s}
+        z = encoding.pooled.astype(np.float32)
         t1 = time.perf_counter()
         if self._prev_frame is None:
             m = np.zeros(MOTION_DIMS, np.float32)

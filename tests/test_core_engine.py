@@ -10,9 +10,10 @@ import numpy as np
 import pytest
 
 from companion.config import config_from_dict
-from companion.engine import Engine, naive_wanted
+from companion.engine import Engine
 from companion.errors import UserError
 from companion.replay import run_replay
+from companion.surprise.predictors import naive_wanted
 
 
 def _frames(n: int = 24, seed: int = 3) -> list[np.ndarray]:

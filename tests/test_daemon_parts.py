@@ -242,24 +242,25 @@ class SlowEngine:
     """Engine double: ``delay`` s per step; the encoder (used when overlapping) can fail too."""
 
     def __init__(self, delay: float, fail_at: int | None = None, encoder_fails_at: int | None = None) -> None:
-        self.delay, self.fail_at, self.seen, self.encoded = delay, fail_at, [], []
+        self.delay, self.fail_at, self.encoder_fails_at, self.seen, self.encoded = delay, fail_at, encoder_fails_at, [], []
 
-        def encode(rgb):
-            if encoder_fails_at is not None and len(self.encoded) == encoder_fails_at:
-                raise RuntimeError("encoder broke")
-            self.encoded.append(rgb)
-            return SimpleNamespace(pooled=rgb.reshape(-1)[:1])
+    def encode(self, rgb):
+        if self.encoder_fails_at is not None and len(self.encoded) == self.encoder_fails_at:
+            raise RuntimeError("encoder broke")
+        self.encoded.append(rgb)
+        return SimpleNamespace(pooled=rgb.reshape(-1)[:1])
 
-        self.encoder = SimpleNamespace(encode=encode)
+    def step(self, rgb, t_s, telemetry=None):
+        return self.step_encoded(rgb, None, 0.0, t_s, telemetry)
 
-    def step(self, rgb, t_s, telemetry=None, encoded=None):
+    def step_encoded(self, rgb, encoding, encode_s, t_s, telemetry=None):
         import time
 
         if self.fail_at is not None and len(self.seen) == self.fail_at:
             raise RuntimeError("engine broke")
         time.sleep(self.delay)
         self.seen.append(t_s)
-        return SimpleNamespace(t_s=t_s, telemetry=telemetry, encoded=encoded, timings={})
+        return SimpleNamespace(t_s=t_s, telemetry=telemetry, encoded=encoding, timings={})
 
 
 @pytest.mark.parametrize("overlap", [False, True])
