@@ -1,9 +1,10 @@
 """Typed, bounded configuration loaded from TOML (``tomllib``) with environment overrides.
 
 Every section is a frozen dataclass; each field may carry ``metadata={"range": (lo, hi)}``.
-Loading rejects unknown sections/keys (naming the valid ones), wrong types, out-of-range
-values and invalid ``Literal`` choices with a :class:`~companion.errors.UserError` that names
-the file, the key and the value. Environment variables ``DINO_EXPLORER_<SECTION>_<KEY>``
+Loading (:mod:`companion.tomlconfig`, the loader the simulator's scenarios use too) rejects
+unknown sections/keys (naming the valid ones), wrong types, out-of-range values and invalid
+``Literal`` choices with a :class:`~companion.errors.UserError` that names the file, the key
+and the value. Environment variables ``DINO_EXPLORER_<SECTION>_<KEY>``
 (upper case) override file values, parsed as the field's type.
 """
 
@@ -19,13 +20,10 @@ from pathlib import Path
 from typing import Any, Literal
 
 from companion.errors import UserError
+from companion.tomlconfig import Where, build, rng
 
 ENV_PREFIX = "DINO_EXPLORER_"
 DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "config" / "default.toml"
-
-
-def rng(lo: float | None, hi: float | None) -> dict[str, Any]:
-    return {"range": (lo, hi)}
 
 
 @dataclass(frozen=True)
@@ -226,109 +224,6 @@ class Config:
     source: str = "<defaults>"
 
 
-# ---------------------------------------------------------------------------- machinery
-
-
-def _type_name(tp: Any) -> str:
-    if typing.get_origin(tp) is Literal:
-        return "one of " + ", ".join(repr(a) for a in typing.get_args(tp))
-    return getattr(tp, "__name__", str(tp))
-
-
-def _coerce(value: Any, tp: Any, where: str) -> Any:
-    """Check ``value`` against the field type ``tp``; ints are accepted for floats."""
-    origin = typing.get_origin(tp)
-    if origin is Literal:
-        choices = typing.get_args(tp)
-        if value not in choices:
-            raise UserError(f"{where} = {value!r} is not valid; choose {_type_name(tp)}")
-        return value
-    if origin in (list, tuple):
-        (item_tp, *_rest) = typing.get_args(tp) or (Any,)
-        if not isinstance(value, list):
-            raise UserError(f"{where} = {value!r} must be a list")
-        return tuple(_coerce(v, item_tp, f"{where}[{i}]") for i, v in enumerate(value))
-    if tp is bool:
-        if not isinstance(value, bool):
-            raise UserError(f"{where} = {value!r} must be true or false")
-        return value
-    if tp is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise UserError(f"{where} = {value!r} must be an integer")
-        return value
-    if tp is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise UserError(f"{where} = {value!r} must be a number")
-        return float(value)
-    if tp is str:
-        if not isinstance(value, str):
-            raise UserError(f"{where} = {value!r} must be a string")
-        return value
-    raise TypeError(f"unsupported config type {tp!r} at {where}")
-
-
-def _parse_env(text: str, tp: Any, where: str) -> Any:
-    origin = typing.get_origin(tp)
-    if tp is bool:
-        low = text.strip().lower()
-        if low in ("1", "true", "yes", "on"):
-            return True
-        if low in ("0", "false", "no", "off"):
-            return False
-        raise UserError(f"{where} = {text!r} must be true or false")
-    if tp is int:
-        try:
-            return int(text)
-        except ValueError:
-            raise UserError(f"{where} = {text!r} must be an integer") from None
-    if tp is float:
-        try:
-            return float(text)
-        except ValueError:
-            raise UserError(f"{where} = {text!r} must be a number") from None
-    if origin in (list, tuple):
-        item_tp = (typing.get_args(tp) or (str,))[0]
-        return [_parse_env(s.strip(), item_tp, where) for s in text.split(",") if s.strip()]
-    return text
-
-
-def _check_range(value: Any, f: dataclasses.Field, where: str) -> None:
-    lo, hi = f.metadata.get("range", (None, None))
-    if isinstance(value, (int, float)) and not isinstance(value, bool):
-        if value != value or value in (float("inf"), float("-inf")):  # NaN, inf: never meant
-            raise UserError(f"{where} = {value!r} must be a finite number")
-        if (lo is not None and value < lo) or (hi is not None and value > hi):
-            raise UserError(f"{where} = {value!r} is out of range [{lo}, {hi}]")
-
-
-def build_section(cls: type, data: Mapping[str, Any], where: str, env: Mapping[str, str]) -> Any:
-    hints = typing.get_type_hints(cls)
-    fields = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - set(fields))
-    if unknown:
-        raise UserError(
-            f"{where}: unknown key {unknown[0]!r}; valid keys: {', '.join(sorted(fields))}"
-        )
-    section = where.rsplit("[", 1)[-1].rstrip("]")
-    values: dict[str, Any] = {}
-    for name, f in fields.items():
-        key_where = f"{where}.{name}"
-        env_name = f"{ENV_PREFIX}{section}_{name}".upper()
-        if env_name in env:
-            value = _coerce(_parse_env(env[env_name], hints[name], env_name), hints[name], env_name)
-            _check_range(value, f, env_name)
-        elif name in data:
-            value = _coerce(data[name], hints[name], key_where)
-            _check_range(value, f, key_where)
-        else:
-            continue
-        values[name] = value
-    try:
-        return cls(**values)
-    except (ValueError, TypeError) as exc:
-        raise UserError(f"{where}: {exc}") from exc
-
-
 def config_from_dict(
     data: Mapping[str, Any], source: str = "<dict>", env: Mapping[str, str] | None = None
 ) -> Config:
@@ -345,7 +240,7 @@ def config_from_dict(
         raw = data.get(name, {})
         if not isinstance(raw, dict):
             raise UserError(f"{source}: [{name}] must be a table, got {raw!r}")
-        kwargs[name] = build_section(hints[name], raw, f"{source} [{name}]", env)
+        kwargs[name] = build(hints[name], raw, Where(source, "section"), (name,), env, ENV_PREFIX)
     return Config(**kwargs)
 
 

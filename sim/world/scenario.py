@@ -3,25 +3,27 @@
 A scenario is a tree of frozen dataclasses. The packaged ``sim/scenarios/default.toml`` holds
 every key with its documented default; a user file is merged over it and only needs the keys it
 changes. Validation is derived from the dataclasses below (field types and ``lo``/``hi``
-metadata): an unknown key, a wrong type or a value out of range raises
-:class:`companion.errors.UserError` naming the file, the dotted key and the valid keys/range.
+metadata) by the project's one TOML loader (:mod:`companion.tomlconfig`): an unknown key, a
+wrong type or a value out of range raises :class:`companion.errors.UserError` naming the file,
+the dotted key and the valid keys/range.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
 import tomllib
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from companion.errors import UserError
+from companion.tomlconfig import Where, build, leaf_keys, rng
 
 DEFAULT_SCENARIO = Path(__file__).resolve().parent.parent / "scenarios" / "default.toml"
 
-HABITATS: tuple[str, ...] = ("sand", "gravel", "shells", "reef")
+StartHabitat = Literal["sand", "gravel", "shells", "reef", "random"]
+HABITATS: tuple[str, ...] = tuple(h for h in typing.get_args(StartHabitat) if h != "random")
 EVENT_KINDS: dict[str, str] = {  # kind -> the paper's category
     "habitat": "spatial",
     "object": "spatial",
@@ -36,7 +38,7 @@ Range = tuple[float, float]
 
 
 def _f(lo: float, hi: float) -> Any:
-    return field(metadata={"lo": lo, "hi": hi})
+    return field(metadata=rng(lo, hi))  # required (no default): default.toml holds every value
 
 
 @dataclass(frozen=True)
@@ -46,7 +48,7 @@ class DiveCfg:
     cruise_speed_mps: float = _f(0.05, 1.6)
     altitude_m: float = _f(1.0, 6.0)
     seabed_depth_m: float = _f(3.0, 200.0)
-    start_habitat: str = field(metadata={"choices": HABITATS + ("random",)})
+    start_habitat: StartHabitat = field(metadata={})
 
 
 @dataclass(frozen=True)
@@ -193,66 +195,6 @@ def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def _is_number(value: Any) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool)
-
-
-def _check_value(src: str, key: str, hint: Any, meta: typing.Mapping[str, Any], value: Any) -> Any:
-    lo, hi = meta.get("lo"), meta.get("hi")
-    where = f"{src}: {key}"
-    if hint is str:
-        choices = meta["choices"]
-        if value not in choices:
-            raise UserError(f"{where} = {value!r} is not one of {', '.join(choices)}")
-        return value
-    if hint is int:
-        if not isinstance(value, int) or isinstance(value, bool):
-            raise UserError(f"{where} must be an integer, got {value!r}")
-        values: tuple[float, ...] = (value,)
-        result: Any = value
-    elif hint is float:
-        if not _is_number(value) or not math.isfinite(value):
-            raise UserError(f"{where} must be a number, got {value!r}")
-        values = (float(value),)
-        result = float(value)
-    else:  # Range
-        if not (isinstance(value, list) and len(value) == 2 and all(_is_number(v) for v in value)):
-            raise UserError(f"{where} must be a [min, max] pair of numbers, got {value!r}")
-        if value[0] > value[1]:
-            raise UserError(f"{where} = {value!r}: min is larger than max")
-        values = (float(value[0]), float(value[1]))
-        result = values
-    for v in values:
-        if not (lo <= v <= hi):
-            raise UserError(f"{where} = {value!r} is out of range [{lo}, {hi}]")
-    return result
-
-
-def _build(cls: type, data: Any, src: str, prefix: str) -> Any:
-    name = prefix.rstrip(".") or "<top level>"
-    if not isinstance(data, dict):
-        raise UserError(f"{src}: {name} must be a table, got {data!r}")
-    hints = typing.get_type_hints(cls)
-    fields = [f for f in dataclasses.fields(cls) if not f.metadata.get("internal")]
-    valid = [f.name for f in fields]
-    for key in data:
-        if key not in valid:
-            raise UserError(
-                f"{src}: unknown key '{prefix}{key}'; valid keys in {name}: {', '.join(valid)}"
-            )
-    kwargs: dict[str, Any] = {}
-    for f in fields:
-        key = f"{prefix}{f.name}"
-        if f.name not in data:
-            raise UserError(f"{src}: missing key {key!r}")
-        hint = hints[f.name]
-        if dataclasses.is_dataclass(hint):
-            kwargs[f.name] = _build(hint, data[f.name], src, key + ".")
-        else:
-            kwargs[f.name] = _check_value(src, key, hint, f.metadata, data[f.name])
-    return cls(**kwargs)
-
-
 def _read_toml(path: Path) -> dict[str, Any]:
     try:
         with path.open("rb") as fh:
@@ -270,7 +212,7 @@ def load_scenario(path: str | Path | None = None) -> Scenario:
     if path is not None:
         src = str(path)
         data = _merge(data, _read_toml(Path(path)))
-    scn = _build(Scenario, data, src, "")
+    scn = build(Scenario, data, Where(src))
     if sum(dataclasses.astuple(scn.events.weights)) <= 0 and scn.events.rate_per_min > 0:
         raise UserError(f"{src}: events.weights are all 0 but events.rate_per_min > 0")
     if sum(dataclasses.astuple(scn.maneuvers.weights)) <= 0 and scn.maneuvers.rate_per_min > 0:
@@ -278,15 +220,6 @@ def load_scenario(path: str | Path | None = None) -> Scenario:
     return dataclasses.replace(scn, source=src)
 
 
-def scenario_keys(cls: type = Scenario, prefix: str = "") -> list[str]:
+def scenario_keys() -> list[str]:
     """Every dotted leaf key of a scenario (for docs and tests)."""
-    hints = typing.get_type_hints(cls)
-    keys: list[str] = []
-    for f in dataclasses.fields(cls):
-        if f.metadata.get("internal"):
-            continue
-        if dataclasses.is_dataclass(hints[f.name]):
-            keys += scenario_keys(hints[f.name], f"{prefix}{f.name}.")
-        else:
-            keys.append(f"{prefix}{f.name}")
-    return keys
+    return leaf_keys(Scenario)
