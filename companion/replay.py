@@ -11,7 +11,7 @@ from __future__ import annotations
 import csv
 import json
 import logging
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +24,7 @@ from companion.errors import UserError
 from companion.perception.base import Encoder, MotionEstimator, global_motion
 from companion.signals import SIGNAL_COLUMNS, VARIANT_COLUMNS
 from companion.surprise.extractor import ExtractorParams, Trigger, extract
+from companion.tomlconfig import override
 from companion.video import VideoInfo, iter_analysis_frames, probe
 
 log = logging.getLogger(__name__)
@@ -155,8 +156,5 @@ def write_signals(path: Path, arr: np.ndarray) -> None:
 
 
 def with_rate(config: Config, rate_hz: float | None) -> Config:
-    if rate_hz is None:
-        return config
-    if not 0.5 <= rate_hz <= 60.0:
-        raise UserError(f"--rate {rate_hz} is out of range [0.5, 60.0]")
-    return replace(config, analysis=replace(config.analysis, rate_hz=float(rate_hz)))
+    """``--rate``: ``[analysis] rate_hz`` for this run, checked against that field's bounds."""
+    return config if rate_hz is None else override(config, "analysis.rate_hz", rate_hz, "--rate")

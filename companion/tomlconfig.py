@@ -23,11 +23,15 @@ import math
 import typing
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal, TypeVar
 
 from companion.errors import UserError
 
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
+
 KeyPath = tuple[str, ...]
+T = TypeVar("T", bound="DataclassInstance")
 
 
 def rng(lo: float | None, hi: float | None) -> dict[str, Any]:
@@ -186,6 +190,26 @@ def build(
         return cls(**values)
     except (ValueError, TypeError) as exc:
         raise UserError(f"{where(path)}: {exc}") from exc
+
+
+def override(obj: T, key: str, value: Any, where: str) -> T:
+    """The dataclass tree ``obj`` with its dotted ``key`` set to ``value``, checked as a file
+    value of that field would be (type, bounds, ``__post_init__``); errors name ``where`` (the
+    command-line flag). The bounds live in one place: the field."""
+    head, _, rest = key.partition(".")
+    fields = {f.name: f for f in dataclasses.fields(obj)}
+    if head not in fields:
+        raise KeyError(f"{type(obj).__name__} has no field {head!r}")
+    if rest:
+        new: Any = override(getattr(obj, head), rest, value, where)
+    else:
+        tp = typing.get_type_hints(type(obj))[head]
+        new = _coerce(list(value) if isinstance(value, tuple) else value, tp, where)
+        _check_range(new, fields[head], where)
+    try:
+        return dataclasses.replace(obj, **{head: new})
+    except (ValueError, TypeError) as exc:
+        raise UserError(f"{where}: {exc}") from exc
 
 
 def leaf_keys(cls: type, prefix: str = "") -> list[str]:

@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 from typing import Literal
 
 import pytest
 
 from companion.errors import UserError
-from companion.tomlconfig import Where, build, leaf_keys, rng
+from companion.tomlconfig import Where, build, leaf_keys, override, rng
 
 
 @dataclass(frozen=True)
@@ -94,3 +95,33 @@ def test_environment_overrides_win_and_are_checked() -> None:
 
 def test_leaf_keys_skip_internal_fields() -> None:
     assert leaf_keys(Outer) == ["inner.span", "inner.kind", "n", "x", "ids"]
+
+
+def test_override_checks_the_field_and_names_the_flag() -> None:
+    base = Outer(Inner((1.0, 2.0)))
+    assert override(base, "n", 5, "--n") == Outer(Inner((1.0, 2.0)), n=5)
+    assert override(base, "inner.span", (0, 4), "--span").inner == Inner((0.0, 4.0))
+    assert base.n == 3  # frozen: a new tree
+    for key, value, message in [
+        ("n", 0, "--n = 0 is out of range [1, 5]"),
+        ("n", 2.5, "--n = 2.5 must be an integer"),
+        ("n", 4, "--n: n = 4 is reserved"),
+        ("x", float("nan"), "--x = nan must be a finite number"),
+        ("inner.span", (3, 1), "--span = [3, 1]: min is larger than max"),
+        ("inner.kind", "z", "--kind = 'z' is not valid; choose one of 'a', 'b'"),
+    ]:
+        with pytest.raises(UserError) as err:
+            override(base, key, value, message.split(" ")[0].rstrip(":"))
+        assert str(err.value) == message
+    with pytest.raises(KeyError):
+        override(base, "inner.nope", 1, "--nope")
+
+
+def test_replay_rate_flag_takes_the_config_fields_bounds() -> None:
+    from companion.config import Config
+    from companion.replay import with_rate
+
+    assert with_rate(Config(), 2).analysis.rate_hz == 2.0 and with_rate(Config(), None) == Config()
+    for bad, message in [(61, "--rate = 61.0 is out of range [0.5, 60.0]"), (0.4, "out of range [0.5, 60.0]")]:
+        with pytest.raises(UserError, match=re.escape(message)):
+            with_rate(Config(), bad)
