@@ -18,9 +18,10 @@ import dataclasses
 import json
 import logging
 import sys
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 from companion.config import Config, SurpriseConfig
 from companion.eval.bench import BenchConfig, run
@@ -94,8 +95,10 @@ def goals(doc: dict[str, Any], dives: Sequence[Dive], alpha: float) -> dict[str,
     def at(rows: list[dict[str, Any]], method: str) -> dict[str, Any]:
         return next(r for r in rows if r["method"] == method and abs(r["value"] - alpha) < 1e-9)
 
-    heavy = [d.name for d in dives if d.kind == "maneuvers"]
-    quiet = [d.name for d in dives if d.kind == "quiet"]
+    # bench names a simulator folder's video "<folder>_dive"
+    key = {n: n for n in doc["per_video"]} | {n.removesuffix("_dive"): n for n in doc["per_video"]}
+    heavy = [key[d.name] for d in dives if d.kind == "maneuvers"]
+    quiet = [key[d.name] for d in dives if d.kind == "quiet"]
     man_c = sum(at(doc["per_video"][n], "comp")["n_false_maneuver"] for n in heavy)
     man_n = sum(at(doc["per_video"][n], "naive")["n_false_maneuver"] for n in heavy)
     dur = {v["name"]: v["duration_s"] for v in doc["videos"]}

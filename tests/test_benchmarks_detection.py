@@ -17,7 +17,7 @@ def _row(method: str, value: float, **kw: float) -> dict:
 def _doc(comp_man: int, naive_man: int, quiet_false: int) -> dict:
     per = {
         "mix": [_row("comp", 2.5, n_false=1), _row("naive", 2.5, n_false=2)],
-        "heavy": [_row("comp", 2.5, n_false_maneuver=comp_man), _row("naive", 2.5, n_false_maneuver=naive_man)],
+        "heavy_dive": [_row("comp", 2.5, n_false_maneuver=comp_man), _row("naive", 2.5, n_false_maneuver=naive_man)],
         "quiet": [_row("comp", 2.5, n_false=quiet_false), _row("naive", 2.5, n_false=5)],
     }
     ops = [_row("comp", 2.5, peak_f1=0.70, spcr_p1=0.9, bsr=0.8, n_triggers=20),
