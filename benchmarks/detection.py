@@ -144,9 +144,10 @@ def ablation_table(rows: list[tuple[str, dict[str, Any]]]) -> str:
     return "\n".join(out)
 
 
-def run_set(name: str, out: Path, base: Config, with_ablation: bool) -> dict[str, Any]:
-    dives = SETS[name]
-    data = out / "dives" / name
+def run_set(name: str, out: Path, base: Config, with_ablation: bool,
+            only: Sequence[str] = ()) -> dict[str, Any]:
+    dives = tuple(d for d in SETS[name] if not only or d.name in only)
+    data = out / "dives" / name if not only else out / "dives" / f"{name}-{'-'.join(only)}"
     for d in dives:
         render(d, data)
     results: dict[str, Any] = {}
@@ -169,6 +170,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--encoder", default="", help="[models] encoder (default: the configuration's)")
     p.add_argument("--encoder-path", default="", help="[models] encoder_path for ONNX encoders")
     p.add_argument("--no-ablation", action="store_true")
+    p.add_argument("--only", default="", help="comma-separated dive names of the set (a costly encoder)")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
     base = Config()
@@ -179,7 +181,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     base = dataclasses.replace(base, predictor=dataclasses.replace(base.predictor, naive="on"))
     assert isinstance(base.surprise, SurpriseConfig)
     sets = ("tune", "holdout") if args.set == "all" else (args.set,)
-    doc = {s: run_set(s, args.out, base, not args.no_ablation) for s in sets}
+    only = tuple(x for x in args.only.split(",") if x)
+    unknown = set(only) - {d.name for s in sets for d in SETS[s]}
+    if unknown:
+        p.error(f"--only: no dive {sorted(unknown)[0]!r} in {', '.join(sets)}")
+    doc = {s: run_set(s, args.out, base, not args.no_ablation, only) for s in sets}
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "detection.json").write_text(json.dumps(doc, indent=2, default=str))
     return 0
