@@ -49,6 +49,7 @@ def clip(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return _video(tmp_path_factory.mktemp("bench") / "clip.mp4")
 
 
+@pytest.mark.slow  # ~16 s on a loaded 2-core box
 def test_quick_benchmark_runs_with_finite_numbers(clip: Path, tmp_path: Path) -> None:
     cfg = quick_config(videos=(clip,), frames=5, warmup=1, isolate=False, torch_threads=1, signal_samples=30)
     report = run(cfg)

@@ -18,7 +18,9 @@ from companion.surprise.extractor import ExtractorParams, extract
 def replayed(scene_change_video, tmp_path_factory):
     out = tmp_path_factory.mktemp("replay")
     cfg_path = out / "cfg.toml"
-    cfg_path.write_text("[extractor]\nwarmup = 30\n[predictor]\nhidden = 64\n")
+    # hidden 16: what is checked here is the replay's plumbing; hidden 64 made this fixture 92 s
+    # of the quick loop on a loaded 2-core box (16: 5 s), with the same assertions passing
+    cfg_path.write_text("[extractor]\nwarmup = 30\n[predictor]\nhidden = 16\n")
     rc = main(["replay", str(scene_change_video), "--out", str(out / "o"), "--config", str(cfg_path),
                "--no-progress"])
     assert rc == 0
@@ -114,6 +116,7 @@ def test_unreadable_video_and_bad_config_are_one_line(tmp_path, capsys):
     assert "nowhere.onnx" in capsys.readouterr().err
 
 
+@pytest.mark.slow  # reads ../shared (absent on a plain clone); 22 s on a loaded 2-core box
 def test_replay_on_real_rov_footage(tmp_path):
     """NOAA clip (shared/data): the real-video path gives finite, plausible values."""
     from pathlib import Path
