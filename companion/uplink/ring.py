@@ -15,8 +15,7 @@ from fractions import Fraction
 import av
 import numpy as np
 
-from companion.errors import UserError
-from companion.uplink.rtp import CLOCK_HZ, CODECS, encoder_options, to_video_frame
+from companion.uplink.rtp import CLOCK_HZ, encoder_options, h264_codec, to_video_frame
 
 
 @dataclass(frozen=True)
@@ -40,9 +39,7 @@ class EncodedFrame:
 
 class H264Encoder:
     def __init__(self, width: int, height: int, fps: float, bitrate: int, codec: str = "libx264") -> None:
-        if codec not in CODECS or codec not in av.codecs_available:
-            raise UserError(f"video codec {codec!r} is not available; valid choices: {', '.join(CODECS)}")
-        cc = av.CodecContext.create(codec, "w")
+        cc = av.CodecContext.create(h264_codec(codec), "w")
         cc.width, cc.height, cc.pix_fmt = width, height, "yuv420p"
         cc.time_base = Fraction(1, CLOCK_HZ)
         cc.framerate = Fraction(fps).limit_denominator(1001)
@@ -64,8 +61,13 @@ class H264Encoder:
         pts = max(int(round(t_s * CLOCK_HZ)), self._last_pts + 1)
         self._last_pts = pts
         frame = to_video_frame(frame_rgb, self.width, self.height, pts)
-        return tuple(EncodedPacket(int(p.pts), int(p.dts), bool(p.is_keyframe), bytes(p))
-                     for p in self.cc.encode(frame))
+        return tuple(_packet(p) for p in self.cc.encode(frame))
+
+
+def _packet(p: av.Packet) -> EncodedPacket:
+    if p.pts is None or p.dts is None:  # an encoder's packets are stamped; a clip needs both
+        raise RuntimeError("H.264 encoder returned a packet without pts/dts")
+    return EncodedPacket(p.pts, p.dts, bool(p.is_keyframe), bytes(p))
 
 
 class EncodedRing:

@@ -15,9 +15,11 @@ Receive with ``ffplay -protocol_whitelist file,rtp,udp -i uplink.sdp`` or
 from __future__ import annotations
 
 import logging
+import typing
 from collections.abc import Iterable
 from fractions import Fraction
 from pathlib import Path
+from typing import Literal
 
 import av
 import numpy as np
@@ -29,7 +31,18 @@ log = logging.getLogger(__name__)
 DEFAULT_PORT = 5600
 PAYLOAD_TYPE = 96
 CLOCK_HZ = 90_000
-CODECS = ("libx264", "h264_v4l2m2m")
+Codec = Literal["libx264", "h264_v4l2m2m"]  # literal names: PyAV then types the encoder as video
+CODECS: tuple[Codec, ...] = typing.get_args(Codec)
+
+
+def h264_codec(codec: str) -> Codec:
+    """``codec`` as one of :data:`CODECS` that this FFmpeg build has, or a one-line error."""
+    for name in CODECS:
+        if codec == name:
+            if name not in av.codecs_available:
+                raise UserError(f"video codec {codec!r} is not available in this FFmpeg build")
+            return name
+    raise UserError(f"video codec {codec!r} is not supported; valid choices: {', '.join(CODECS)}")
 
 
 def sdp_text(host: str, port: int, payload_type: int = PAYLOAD_TYPE) -> str:
@@ -62,13 +75,10 @@ def make_video_stream(
     bitrate: int,
 ) -> av.video.stream.VideoStream:
     """An H.264 encoder stream with a 90 kHz time base (shared by the RTP sender and the ring)."""
-    if codec not in CODECS:
-        raise UserError(f"video codec {codec!r} is not supported; valid choices: {', '.join(CODECS)}")
-    if codec not in av.codecs_available:
-        raise UserError(f"video codec {codec!r} is not available in this FFmpeg build")
+    name = h264_codec(codec)
     if width % 2 or height % 2:
         raise UserError(f"video size {width}x{height} must have even width and height for H.264")
-    stream = container.add_stream(codec, rate=Fraction(fps).limit_denominator(1001),
+    stream = container.add_stream(name, rate=Fraction(fps).limit_denominator(1001),
                                   options=encoder_options(codec, fps))
     stream.width, stream.height = width, height
     stream.pix_fmt = "yuv420p"
