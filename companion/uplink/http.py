@@ -123,8 +123,10 @@ class _ClipHandler(BaseHTTPRequestHandler):
     sys_version = ""
 
     def setup(self) -> None:
-        self.timeout = self.server.owner.timeout_s  # StreamRequestHandler applies it to the socket
         super().setup()
+        # per server (StreamRequestHandler.timeout is a class attribute): reads and writes of
+        # this connection give up after it
+        self.connection.settimeout(self.server.owner.timeout_s)
 
     def log_message(self, format: str, *args) -> None:
         log.debug("http %s: " + format, self.client_address[0], *args)
@@ -265,7 +267,8 @@ class ClipServer:
 
     def start(self) -> None:
         self._thread.start()
-        where = ("every network this computer is on" if self.exposed else f"{self.httpd.server_address[0]} only")
+        addr = self.httpd.socket.getsockname()[0]  # = server_address[0], typed str (AF_INET)
+        where = "every network this computer is on" if self.exposed else f"{addr} only"
         log.info("serving clips from %s at %s (reachable from %s; %s)", self.dir, self.base_url, where,
                  "token required" if self.token else "no token")
 
