@@ -169,10 +169,9 @@ class EventLog:
                     raise UserError(f"event log {self.path}: in use by another process "
                                     "(two daemons on one state directory?)") from None
                 self.readonly = True
-        if self.readonly:
-            fh = open(self.path, "rb")
-        self._fh = fh
-        self._size = os.fstat(fh.fileno()).st_size
+        # (readonly is set whenever fh is None; the second test tells mypy)
+        self._fh: BinaryIO = open(self.path, "rb") if self.readonly or fh is None else fh
+        self._size = os.fstat(self._fh.fileno()).st_size
         self.next_seq = self._open()
 
     # ------------------------------------------------------------------ open: scan and repair
