@@ -307,11 +307,11 @@ class MavLink:
             if handlers:
                 self.drops.add("foreign", mtype)
             return
-        reason = validate.check(msg, (self.system_id, self.component_id))
-        if reason is not None:
+        problem = validate.check(msg, (self.system_id, self.component_id))
+        if problem is not None:
             if self.drops.add("bad", mtype) == 1:
                 log.warning("dropped a bad %s from %d/%d: %s (further ones are counted: bad.%s)",
-                            mtype, msg.get_srcSystem(), msg.get_srcComponent(), reason, mtype)
+                            mtype, msg.get_srcSystem(), msg.get_srcComponent(), problem, mtype)
             return
         if isinstance(self._conn, PeerUdpIn) and self._conn.source_addr is not None:
             self.peers.heard(self._conn.source_addr, vehicle=self.sources.from_vehicle(msg))
