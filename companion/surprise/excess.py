@@ -165,7 +165,7 @@ def flow_affine(flow_px: np.ndarray) -> np.ndarray:
     if flow_px.ndim != 3 or flow_px.shape[2] != 2:
         raise ValueError(f"flow must have shape (H, W, 2), got {flow_px.shape}")
     h, w = flow_px.shape[:2]
-    norm = flow_px.astype(np.float32) / np.array([w, h], np.float32)
+    norm: np.ndarray = flow_px.astype(np.float32) / np.array([w, h], np.float32)
     gw = min(w, AFFINE_GRID_W)
     gh = max(1, round(h * gw / w))
     small = cv2.resize(norm, (gw, gh), interpolation=cv2.INTER_AREA) if (gw, gh) != (w, h) else norm
