@@ -43,7 +43,7 @@ log = logging.getLogger(__name__)
 NET_SCHEMES = ("udpin", "udpout", "tcp")
 REOPEN_S = 3.0
 
-Callback = Callable[[Any, float], None]
+Callback = Callable[[Any, float], object]  # (message, receive time); the result is ignored
 
 
 def check_connection(conn: str) -> str:
@@ -88,7 +88,7 @@ class MavLink:
         self._tx = threading.Lock()
         self._as: dict[int, Any] = {}  # component id -> its MAVLink encoder on this connection
         self._callbacks: dict[str, list[Callback]] = defaultdict(list)
-        self._up_hooks: list[Callable[[], None]] = []
+        self._up_hooks: list[Callable[[], object]] = []
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._error: BaseException | None = None
@@ -116,7 +116,7 @@ class MavLink:
         """Call ``cb(msg, t_s)`` in the I/O thread for every received ``msg_type``."""
         self._callbacks[msg_type].append(cb)
 
-    def on_vehicle_up(self, hook: Callable[[], None]) -> None:
+    def on_vehicle_up(self, hook: Callable[[], object]) -> None:
         """Call ``hook()`` each time the vehicle link comes up (first heartbeat, or after a loss)."""
         self._up_hooks.append(hook)
 
