@@ -55,8 +55,7 @@ class AnalysisWorker:
         self.skipped = 0
         self.steps = 0
         self._thread = threading.Thread(target=self._run, name="analysis", daemon=True)
-        self._encoder = (threading.Thread(target=self._encode_loop, name="encoder", daemon=True)
-                         if overlap else None)
+        self._encoder = threading.Thread(target=self._encode_loop, name="encoder", daemon=True) if overlap else None
 
     def start(self) -> None:
         self._thread.start()  # first: the encoder thread runs only while the analysis thread does
@@ -197,8 +196,11 @@ class AnalysisWorker:
                     return
                 t_s, rgb, enc, enc_s, wait_s = item
                 tel = self.telemetry(t_s)
-                res = (self.engine.step(rgb, t_s, tel) if enc is None
-                       else self.engine.step_encoded(rgb, enc, enc_s, t_s, tel))
+                res = (
+                    self.engine.step(rgb, t_s, tel)
+                    if enc is None
+                    else self.engine.step_encoded(rgb, enc, enc_s, t_s, tel)
+                )
                 res.timings["input_wait"] = wait_s
                 self.steps += 1
                 self._out.put(res)

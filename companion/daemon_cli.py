@@ -9,8 +9,9 @@ from companion.config import DEFAULT_CONFIG, load_config
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--config", "-c", default=None,
-                        help=f"TOML configuration (default: built-in defaults, see {DEFAULT_CONFIG})")
+    parser.add_argument(
+        "--config", "-c", default=None, help=f"TOML configuration (default: built-in defaults, see {DEFAULT_CONFIG})"
+    )
 
 
 def main(args: argparse.Namespace) -> int:

@@ -74,9 +74,7 @@ def _read_column(path: Path, reader, column: str) -> tuple[np.ndarray, np.ndarra
             except ValueError:
                 v = math.nan
             if not math.isfinite(v):
-                raise UserError(
-                    f"{path}: data row {row_no} column {name!r} has non-numeric value {cell!r}"
-                )
+                raise UserError(f"{path}: data row {row_no} column {name!r} has non-numeric value {cell!r}")
             out.append(v)
     return np.asarray(vals), (np.asarray(times) if ti is not None else None)
 
@@ -88,14 +86,14 @@ def main(args: argparse.Namespace) -> int:
         if not math.isfinite(getattr(args, name)):
             raise UserError(f"--{name.replace('_', '-')} must be a finite number, got {getattr(args, name)}")
     try:
-        params = ExtractorParams(args.sigma, args.window_sec, args.alpha, args.tau_min,
-                                 args.warmup, args.refractory_sec)
+        params = ExtractorParams(
+            args.sigma, args.window_sec, args.alpha, args.tau_min, args.warmup, args.refractory_sec
+        )
     except ValueError as exc:
         raise UserError(str(exc)) from None
     values, times = read_column(args.csv, args.column)
     trigs = extract(values, args.rate, params, times=times)
-    out = [{"index": t.index, "t_s": t.t_s, "score": t.score, "raw": t.raw, "threshold": t.threshold}
-           for t in trigs]
+    out = [{"index": t.index, "t_s": t.t_s, "score": t.score, "raw": t.raw, "threshold": t.threshold} for t in trigs]
     if args.json:
         print(json.dumps({"triggers": out}))
     else:

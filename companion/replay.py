@@ -30,7 +30,6 @@ from companion.video import VideoInfo, iter_analysis_frames, probe
 log = logging.getLogger(__name__)
 
 
-
 @dataclass(frozen=True)
 class ReplayResult:
     out_dir: Path
@@ -69,9 +68,7 @@ def triggers_by_variant(
     }
 
 
-def run_replay(
-    video: Path | str, out_dir: Path | str, config: Config, progress: bool = True
-) -> ReplayResult:
+def run_replay(video: Path | str, out_dir: Path | str, config: Config, progress: bool = True) -> ReplayResult:
     video, out_dir = Path(video), Path(out_dir)
     engine = Engine.from_config(config)  # model / config errors before any decoding
     return _replay(engine, video, out_dir, config, progress)
@@ -80,16 +77,28 @@ def run_replay(
 def _replay(engine: Engine, video: Path, out_dir: Path, config: Config, progress: bool) -> ReplayResult:
     rate = config.analysis.rate_hz
     info = probe(video)
-    log.info("replay %s: encoder=%s motion=%s rate=%.2f Hz", video, engine.encoder.name,
-             engine.motion.name, rate)
+    log.info("replay %s: encoder=%s motion=%s rate=%.2f Hz", video, engine.encoder.name, engine.motion.name, rate)
     rows: list[tuple[float, ...]] = []
     latents: list[np.ndarray] = []
     frame_of_step: list[int] = []
 
     def take() -> None:
         for r in worker.results():
-            rows.append((r.t_s, frame_of_step[r.index], r.s_comp, r.s_naive, r.s_direct,
-                         float(r.m[0]), float(r.m[1]), r.smoothed, r.threshold, *r.raw, *r.affine))
+            rows.append(
+                (
+                    r.t_s,
+                    frame_of_step[r.index],
+                    r.s_comp,
+                    r.s_naive,
+                    r.s_direct,
+                    float(r.m[0]),
+                    float(r.m[1]),
+                    r.smoothed,
+                    r.threshold,
+                    *r.raw,
+                    *r.affine,
+                )
+            )
             latents.append(r.z)
         worker.check()
 
@@ -117,8 +126,11 @@ def _replay(engine: Engine, video: Path, out_dir: Path, config: Config, progress
         raise UserError(f"video {video}: no frames decoded")
     out_dir.mkdir(parents=True, exist_ok=True)
     arr = np.asarray(rows, dtype=np.float64)
-    signals = {name: arr[:, k] for k, name in enumerate(SIGNAL_COLUMNS)
-               if not (name in ("s_naive", "raw_naive") and engine.naive is None)}
+    signals = {
+        name: arr[:, k]
+        for k, name in enumerate(SIGNAL_COLUMNS)
+        if not (name in ("s_naive", "raw_naive") and engine.naive is None)
+    }
     params = extractor_params(config)
     triggers = triggers_by_variant(signals, rate, params)
     files = {
@@ -131,8 +143,14 @@ def _replay(engine: Engine, video: Path, out_dir: Path, config: Config, progress
     np.save(files["latents"], np.stack(latents))
     duration = info.duration_s or float(arr[-1, 0] + 1.0 / (info.fps or 30.0))
     payload = {
-        "video": {"path": str(video), "fps": info.fps, "n_frames": info.n_frames,
-                  "duration_s": duration, "width": info.width, "height": info.height},
+        "video": {
+            "path": str(video),
+            "fps": info.fps,
+            "n_frames": info.n_frames,
+            "duration_s": duration,
+            "width": info.width,
+            "height": info.height,
+        },
         "rate_hz": rate,
         "params": params.__dict__,
         "surprise_mode": config.surprise.mode,

@@ -35,12 +35,16 @@ def main(args: argparse.Namespace) -> int:
     writable_dir(args.out)
     res = run_replay(args.video, args.out, cfg, progress=not args.no_progress)
     span = res.n_samples / res.rate_hz
-    print(f"replayed {res.video.path} ({res.video.width}x{res.video.height} @ {res.video.fps:g} fps): "
-          f"{res.n_samples} analysis samples at {res.rate_hz:g} Hz ({span:.1f} s)")
+    print(
+        f"replayed {res.video.path} ({res.video.width}x{res.video.height} @ {res.video.fps:g} fps): "
+        f"{res.n_samples} analysis samples at {res.rate_hz:g} Hz ({span:.1f} s)"
+    )
     warm = cfg.extractor.warmup
     if res.n_samples <= warm + 1:
-        print(f"note: the extractor's warm-up is {warm} samples, the video gives {res.n_samples}: "
-              "no trigger can fire (lower [extractor].warmup for short clips)")
+        print(
+            f"note: the extractor's warm-up is {warm} samples, the video gives {res.n_samples}: "
+            "no trigger can fire (lower [extractor].warmup for short clips)"
+        )
     for variant, trs in res.triggers.items():
         times = ", ".join(f"{t.t_s:.1f}" for t in trs[:12]) + (" ..." if len(trs) > 12 else "")
         print(f"  {variant:6s} {len(trs):3d} triggers  {times}")

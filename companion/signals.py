@@ -5,9 +5,24 @@ from __future__ import annotations
 # s_* are the signals each variant's extractor runs on: in [surprise] mode = "excess" each error
 # over its expected value, in "paper" mode the raw S_t; raw_* are the prediction errors themselves.
 SIGNAL_COLUMNS = (
-    "t_s", "frame_index", "s_comp", "s_naive", "s_direct", "m_x", "m_y", "smooth_comp", "thr_comp",
-    "raw_comp", "raw_naive", "raw_direct",
-    "a_tx", "a_ty", "a_div", "a_curl", "a_sh1", "a_sh2",
+    "t_s",
+    "frame_index",
+    "s_comp",
+    "s_naive",
+    "s_direct",
+    "m_x",
+    "m_y",
+    "smooth_comp",
+    "thr_comp",
+    "raw_comp",
+    "raw_naive",
+    "raw_direct",
+    "a_tx",
+    "a_ty",
+    "a_div",
+    "a_curl",
+    "a_sh1",
+    "a_sh2",
 )
 RAW_COLUMNS = {"comp": "raw_comp", "naive": "raw_naive", "direct": "raw_direct"}
 # the affine ego-motion of each step (companion.surprise.excess.affine_motion), for recomputing

@@ -54,11 +54,14 @@ def probe(path: Path | str) -> VideoInfo:
     try:
         stream = container.streams.video[0]
         fps = float(stream.average_rate or stream.guessed_rate or 0.0)
-        duration = float(stream.duration * stream.time_base) if stream.duration and stream.time_base else (
-            container.duration / 1e6 if container.duration else 0.0
+        duration = (
+            float(stream.duration * stream.time_base)
+            if stream.duration and stream.time_base
+            else (container.duration / 1e6 if container.duration else 0.0)
         )
-        return VideoInfo(path, stream.codec_context.width, stream.codec_context.height, fps,
-                         int(stream.frames or 0), duration)
+        return VideoInfo(
+            path, stream.codec_context.width, stream.codec_context.height, fps, int(stream.frames or 0), duration
+        )
     finally:
         container.close()
 
@@ -94,8 +97,11 @@ def _decode(path: Path) -> Iterator[tuple[int, float, av.VideoFrame]]:
         stream.thread_type = "AUTO"
         fps = float(stream.average_rate or 30.0)
         expected = int(stream.frames or 0)
-        duration = float(stream.duration * stream.time_base) if stream.duration and stream.time_base else (
-            container.duration / 1e6 if container.duration else 0.0)
+        duration = (
+            float(stream.duration * stream.time_base)
+            if stream.duration and stream.time_base
+            else (container.duration / 1e6 if container.duration else 0.0)
+        )
         t_first: float | None = None
         i, t_last, error = -1, 0.0, ""
         try:
@@ -119,8 +125,15 @@ def _warn_short(path: Path, decoded: int, span_s: float, expected: int, duration
     short_time = expected == 0 and duration_s > 0 and span_s < 0.98 * duration_s
     if short_count or short_time or error:
         promised = f"{expected} frames" if expected else f"{duration_s:.2f} s"
-        log.warning("video %s: only %d frames (%.2f s) decoded of the %s the container lists%s -- truncated "
-                    "or damaged; using what decoded", path, decoded, span_s, promised, error)
+        log.warning(
+            "video %s: only %d frames (%.2f s) decoded of the %s the container lists%s -- truncated "
+            "or damaged; using what decoded",
+            path,
+            decoded,
+            span_s,
+            promised,
+            error,
+        )
 
 
 def iter_analysis_frames(path: Path | str, rate_hz: float) -> Iterator[tuple[int, float, np.ndarray]]:

@@ -96,9 +96,7 @@ class Annotations:
                 {"reviewer": i.reviewer, "start_s": i.start_s, "end_s": i.end_s, "category": i.category}
                 for i in self.phase1
             ],
-            "phase2": [
-                {"reviewer": v.reviewer, "trigger_s": v.trigger_s, "verdict": v.verdict} for v in self.phase2
-            ],
+            "phase2": [{"reviewer": v.reviewer, "trigger_s": v.trigger_s, "verdict": v.verdict} for v in self.phase2],
             "maneuvers": [{"start_s": m.start_s, "end_s": m.end_s, "kind": m.kind} for m in self.maneuvers],
         }
 
@@ -286,6 +284,4 @@ def confirmed_triggers(phase2: Sequence[Verdict]) -> list[float]:
         key = round(v.trigger_s, 3)
         votes[key].append(v.verdict)
         times.setdefault(key, v.trigger_s)
-    return sorted(
-        times[k] for k, vs in votes.items() if sum(x == "agree" for x in vs) >= strict_majority(len(vs))
-    )
+    return sorted(times[k] for k, vs in votes.items() if sum(x == "agree" for x in vs) >= strict_majority(len(vs)))

@@ -103,8 +103,10 @@ def find_videos(data_dir: Path) -> list[VideoItem]:
             else:
                 log.warning("bench: %s has no %s (nor a lone annotations.json beside it); skipped", v, own.name)
     if not items:
-        raise UserError(f"bench: no video in {data_dir} (or its subfolders) has NAME.annotations.json "
-                        "or a lone annotations.json beside it")
+        raise UserError(
+            f"bench: no video in {data_dir} (or its subfolders) has NAME.annotations.json "
+            "or a lone annotations.json beside it"
+        )
     return items
 
 
@@ -174,8 +176,18 @@ def bench_video(item: VideoItem, bench: BenchConfig) -> VideoResult:
     ref = build_reference(ann, bench.tol_s)
     context = max(1, round_half_up(bench.context_s * rate))
     scores = {
-        p: score(t, ref, duration, camera_fps=fps, tol=bench.tol_s, base_fps=bench.base_fps,
-                 window_s=bench.window_s, latents=latents, latent_times=signals.t_s, context=context)
+        p: score(
+            t,
+            ref,
+            duration,
+            camera_fps=fps,
+            tol=bench.tol_s,
+            base_fps=bench.base_fps,
+            window_s=bench.window_s,
+            latents=latents,
+            latent_times=signals.t_s,
+            context=context,
+        )
         for p, t in policies.items()
     }
     return VideoResult(item.name, duration, fps, scores)
@@ -195,14 +207,20 @@ def run(bench: BenchConfig) -> dict[str, Any]:
     ops = operating_points(pooled, alpha)
     doc = {
         "videos": [{"name": r.name, "duration_s": r.duration_s, "camera_fps": r.camera_fps} for r in results],
-        "operating_alpha": alpha, "tol_s": bench.tol_s, "base_fps": bench.base_fps, "window_s": bench.window_s,
-        "operating_points": table_json(ops), "consensus": consensus_summary(pooled, alpha),
+        "operating_alpha": alpha,
+        "tol_s": bench.tol_s,
+        "base_fps": bench.base_fps,
+        "window_s": bench.window_s,
+        "operating_points": table_json(ops),
+        "consensus": consensus_summary(pooled, alpha),
         "fronts": {key: fronts(pooled, key) for key, _ in PANELS},  # per method: [(bsr, value)]
-        "pooled": pooled, "per_video": per_video,
+        "pooled": pooled,
+        "per_video": per_video,
     }
     (bench.out_dir / "results.json").write_text(json.dumps(doc, indent=2, default=_json_default))
-    (bench.out_dir / "table.json").write_text(json.dumps(
-        {"operating_points": doc["operating_points"], "consensus": doc["consensus"]}, indent=2))
+    (bench.out_dir / "table.json").write_text(
+        json.dumps({"operating_points": doc["operating_points"], "consensus": doc["consensus"]}, indent=2)
+    )
     title = f"Benchmark over {len(results)} video(s): {', '.join(r.name for r in results)}"
     (bench.out_dir / "table.md").write_text(markdown_report(pooled, per_video, alpha, title) + "\n")
     plot_pareto(pooled, bench.out_dir / "pareto.png", operating=ops)

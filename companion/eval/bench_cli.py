@@ -35,12 +35,24 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", type=Path, default=None, help="TOML config for replay/extractor (default: built-in)")
     p.add_argument("--rate", type=float, default=None, help="analysis rate in Hz (default: config)")
     p.add_argument("--alphas", type=_floats, default=DEFAULT_ALPHAS, help=f"α sweep (default {_csv(DEFAULT_ALPHAS)})")
-    p.add_argument("--periods", type=_floats, default=DEFAULT_PERIODS,
-                   help=f"Uniform Δt sweep in s (default {_csv(DEFAULT_PERIODS)})")
-    p.add_argument("--adaptive-thresholds", type=_floats, default=DEFAULT_THRESHOLDS["adaptive"],
-                   help=f"PySceneDetect AdaptiveDetector sweep (default {_csv(DEFAULT_THRESHOLDS['adaptive'])})")
-    p.add_argument("--content-thresholds", type=_floats, default=DEFAULT_THRESHOLDS["content"],
-                   help=f"PySceneDetect ContentDetector sweep (default {_csv(DEFAULT_THRESHOLDS['content'])})")
+    p.add_argument(
+        "--periods",
+        type=_floats,
+        default=DEFAULT_PERIODS,
+        help=f"Uniform Δt sweep in s (default {_csv(DEFAULT_PERIODS)})",
+    )
+    p.add_argument(
+        "--adaptive-thresholds",
+        type=_floats,
+        default=DEFAULT_THRESHOLDS["adaptive"],
+        help=f"PySceneDetect AdaptiveDetector sweep (default {_csv(DEFAULT_THRESHOLDS['adaptive'])})",
+    )
+    p.add_argument(
+        "--content-thresholds",
+        type=_floats,
+        default=DEFAULT_THRESHOLDS["content"],
+        help=f"PySceneDetect ContentDetector sweep (default {_csv(DEFAULT_THRESHOLDS['content'])})",
+    )
     p.add_argument("--no-scenedetect", action="store_true", help="skip the PySceneDetect baselines")
     p.add_argument("--tol", type=float, default=TOL_S, help="match tolerance in s (default 2)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -51,15 +63,25 @@ def main(args: argparse.Namespace) -> int:
         raise UserError(f"--tol must be >= 0, got {args.tol}")
     cfg = with_rate(load_config(args.config), args.rate)
     bench = BenchConfig(
-        args.data_dir, args.out, cfg, alphas=args.alphas, periods=args.periods, scenedetect=not args.no_scenedetect,
+        args.data_dir,
+        args.out,
+        cfg,
+        alphas=args.alphas,
+        periods=args.periods,
+        scenedetect=not args.no_scenedetect,
         sd_thresholds=(("adaptive", args.adaptive_thresholds), ("content", args.content_thresholds)),
-        tol_s=args.tol, progress=not args.no_progress,
+        tol_s=args.tol,
+        progress=not args.no_progress,
     )
     doc = run(bench)
     print(f"{len(doc['videos'])} video(s); operating points (pooled, %):")
     for r in doc["operating_points"]:
-        print(f"  {r['label']:26s} {r['setting']:16s} BSR {pct(r['bsr']):>5s}  F1 {pct(r['peak_f1']):>5s}  "
-              f"SPCR {pct(r['spcr_p1']):>5s}  TCR {pct(r['tcr_p1']):>5s}  LER {pct(r['ler']):>5s}")
-    print(f"wrote {args.out / 'results.json'}, {args.out / 'table.md'}, {args.out / 'table.json'}, "
-          f"{args.out / 'pareto.png'}")
+        print(
+            f"  {r['label']:26s} {r['setting']:16s} BSR {pct(r['bsr']):>5s}  F1 {pct(r['peak_f1']):>5s}  "
+            f"SPCR {pct(r['spcr_p1']):>5s}  TCR {pct(r['tcr_p1']):>5s}  LER {pct(r['ler']):>5s}"
+        )
+    print(
+        f"wrote {args.out / 'results.json'}, {args.out / 'table.md'}, {args.out / 'table.json'}, "
+        f"{args.out / 'pareto.png'}"
+    )
     return 0

@@ -104,8 +104,7 @@ def trigger_signals(signals: Signals, config: Config, rate_hz: float) -> Signals
         return signals
     raw = {v: cols[c] for v, c in RAW_COLUMNS.items() if c in cols}
     params = excess_params(config)
-    new = raw if params is None else excess_series(raw, np.stack([cols[c] for c in AFFINE_COLUMNS], 1),
-                                                    rate_hz, params)
+    new = raw if params is None else excess_series(raw, np.stack([cols[c] for c in AFFINE_COLUMNS], 1), rate_hz, params)
     out = dict(cols)
     out.update({VARIANT_COLUMNS[v]: x for v, x in new.items()})
     return Signals(signals.path, out)

@@ -110,10 +110,17 @@ def consensus_scores(triggers: Sequence[float], ref: Reference, tol: float = TOL
     trig_p12 = trig_p1 | mc.any(axis=1)
     n_ev, n_new, n_t = len(ref.p1_events), len(p2_events), len(triggers)
     return Consensus(
-        n_events=n_ev, n_events_hit=ev_hit, n_p2_new=n_new, n_p2_new_hit=p2_hit, n_triggers=n_t,
-        n_triggers_p1=int(trig_p1.sum()), n_triggers_p1p2=int(trig_p12.sum()),
-        spcr_p1=ratio(ev_hit, n_ev), spcr_p1p2=ratio(ev_hit + p2_hit, n_ev + n_new),
-        tcr_p1=ratio(int(trig_p1.sum()), n_t), tcr_p1p2=ratio(int(trig_p12.sum()), n_t),
+        n_events=n_ev,
+        n_events_hit=ev_hit,
+        n_p2_new=n_new,
+        n_p2_new_hit=p2_hit,
+        n_triggers=n_t,
+        n_triggers_p1=int(trig_p1.sum()),
+        n_triggers_p1p2=int(trig_p12.sum()),
+        spcr_p1=ratio(ev_hit, n_ev),
+        spcr_p1p2=ratio(ev_hit + p2_hit, n_ev + n_new),
+        tcr_p1=ratio(int(trig_p1.sum()), n_t),
+        tcr_p1p2=ratio(int(trig_p12.sum()), n_t),
         dr=ratio(n_new, n_ev),
     )
 
@@ -205,8 +212,11 @@ def window_mask(times: np.ndarray, triggers: Sequence[float], window_s: float = 
 
 
 def transmit_mask(
-    duration_s: float, triggers: Sequence[float], camera_fps: float = CAMERA_FPS,
-    base_fps: float = BASE_FPS, window_s: float = WINDOW_S,
+    duration_s: float,
+    triggers: Sequence[float],
+    camera_fps: float = CAMERA_FPS,
+    base_fps: float = BASE_FPS,
+    window_s: float = WINDOW_S,
 ) -> np.ndarray:
     """Which camera frames the policy sends (base stream ∪ trigger windows)."""
     n = n_raw_frames(duration_s, camera_fps)
@@ -219,8 +229,11 @@ def transmit_mask(
 
 
 def bandwidth(
-    duration_s: float, triggers: Sequence[float], camera_fps: float = CAMERA_FPS,
-    base_fps: float = BASE_FPS, window_s: float = WINDOW_S,
+    duration_s: float,
+    triggers: Sequence[float],
+    camera_fps: float = CAMERA_FPS,
+    base_fps: float = BASE_FPS,
+    window_s: float = WINDOW_S,
 ) -> Bandwidth:
     mask = transmit_mask(duration_s, triggers, camera_fps, base_fps, window_s)
     n_tx = int(mask.sum())
@@ -262,8 +275,12 @@ def latent_change_energy(latents: np.ndarray, context: int) -> np.ndarray:
 
 
 def ler(
-    latents: np.ndarray, times: np.ndarray, triggers: Sequence[float], context: int,
-    r_low: float = BASE_FPS / CAMERA_FPS, window_s: float = WINDOW_S,
+    latents: np.ndarray,
+    times: np.ndarray,
+    triggers: Sequence[float],
+    context: int,
+    r_low: float = BASE_FPS / CAMERA_FPS,
+    window_s: float = WINDOW_S,
 ) -> LatentEnergy:
     e = latent_change_energy(latents, context)
     w = np.where(window_mask(times, triggers, window_s), 1.0, r_low)
@@ -287,10 +304,16 @@ class Score:
     def to_dict(self) -> dict[str, Any]:
         c, p, b, f = self.consensus, self.peak, self.bandwidth, self.false_alarms
         out: dict[str, Any] = asdict(c) | {
-            "peak_matched": p.n_matched, "peak_events": p.n_events, "peak_precision": p.precision,
-            "peak_recall": p.recall, "peak_f1": p.f1,
-            "n_raw": b.n_raw, "n_tx": b.n_tx, "bsr": b.bsr,
-            "n_false": f.n_false, "n_false_maneuver": f.n_false_maneuver,
+            "peak_matched": p.n_matched,
+            "peak_events": p.n_events,
+            "peak_precision": p.precision,
+            "peak_recall": p.recall,
+            "peak_f1": p.f1,
+            "n_raw": b.n_raw,
+            "n_tx": b.n_tx,
+            "bsr": b.bsr,
+            "n_false": f.n_false,
+            "n_false_maneuver": f.n_false_maneuver,
         }
         if self.energy is not None:
             out |= {"e_total": self.energy.e_total, "e_captured": self.energy.e_captured, "ler": self.energy.ler}
@@ -298,9 +321,17 @@ class Score:
 
 
 def score(
-    triggers: Sequence[float], ref: Reference, duration_s: float, *, camera_fps: float = CAMERA_FPS,
-    tol: float = TOL_S, base_fps: float = BASE_FPS, window_s: float = WINDOW_S,
-    latents: np.ndarray | None = None, latent_times: np.ndarray | None = None, context: int | None = None,
+    triggers: Sequence[float],
+    ref: Reference,
+    duration_s: float,
+    *,
+    camera_fps: float = CAMERA_FPS,
+    tol: float = TOL_S,
+    base_fps: float = BASE_FPS,
+    window_s: float = WINDOW_S,
+    latents: np.ndarray | None = None,
+    latent_times: np.ndarray | None = None,
+    context: int | None = None,
 ) -> Score:
     """All metrics for one trigger list. LER needs ``latents`` with their sample times and ``context``."""
     trig = sorted(float(t) for t in triggers)
@@ -310,8 +341,11 @@ def score(
             raise ValueError("LER needs latent_times and context together with latents")
         energy = ler(latents, latent_times, trig, context, base_fps / camera_fps, window_s)
     return Score(
-        consensus_scores(trig, ref, tol), peak_f1(trig, ref.peak_events, tol),
-        bandwidth(duration_s, trig, camera_fps, base_fps, window_s), false_alarms(trig, ref, tol), energy,
+        consensus_scores(trig, ref, tol),
+        peak_f1(trig, ref.peak_events, tol),
+        bandwidth(duration_s, trig, camera_fps, base_fps, window_s),
+        false_alarms(trig, ref, tol),
+        energy,
     )
 
 
@@ -326,9 +360,11 @@ def pool(scores: Sequence[Score]) -> Score:
     cs = [s.consensus for s in scores]
     n = {f.name: total(cs, f.name) for f in fields(Consensus) if f.name.startswith("n_")}
     cons = Consensus(
-        **n, spcr_p1=ratio(n["n_events_hit"], n["n_events"]),
+        **n,
+        spcr_p1=ratio(n["n_events_hit"], n["n_events"]),
         spcr_p1p2=ratio(n["n_events_hit"] + n["n_p2_new_hit"], n["n_events"] + n["n_p2_new"]),
-        tcr_p1=ratio(n["n_triggers_p1"], n["n_triggers"]), tcr_p1p2=ratio(n["n_triggers_p1p2"], n["n_triggers"]),
+        tcr_p1=ratio(n["n_triggers_p1"], n["n_triggers"]),
+        tcr_p1p2=ratio(n["n_triggers_p1p2"], n["n_triggers"]),
         dr=ratio(n["n_p2_new"], n["n_events"]),
     )
     ps = [s.peak for s in scores]

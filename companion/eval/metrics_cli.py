@@ -50,16 +50,31 @@ def run(job: MetricsJob) -> Score:
     if job.latents is not None:
         assert job.rate_hz is not None
         z = load_latents(job.latents)
-        kwargs = {"latents": z, "latent_times": np.arange(len(z)) / job.rate_hz,
-                  "context": max(1, round_half_up(job.context_s * job.rate_hz))}
-    return score(trig, build_reference(ann, job.tol_s), job.duration_s, camera_fps=job.camera_fps,
-                 tol=job.tol_s, base_fps=job.base_fps, window_s=job.window_s, **kwargs)
+        kwargs = {
+            "latents": z,
+            "latent_times": np.arange(len(z)) / job.rate_hz,
+            "context": max(1, round_half_up(job.context_s * job.rate_hz)),
+        }
+    return score(
+        trig,
+        build_reference(ann, job.tol_s),
+        job.duration_s,
+        camera_fps=job.camera_fps,
+        tol=job.tol_s,
+        base_fps=job.base_fps,
+        window_s=job.window_s,
+        **kwargs,
+    )
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--annotations", type=Path, required=True, help="annotation JSON (phase1/phase2/maneuvers)")
-    parser.add_argument("--triggers", type=Path, required=True,
-                        help="triggers.json of replay (per variant) or {\"triggers\": [{\"t_s\": ...}]}")
+    parser.add_argument(
+        "--triggers",
+        type=Path,
+        required=True,
+        help='triggers.json of replay (per variant) or {"triggers": [{"t_s": ...}]}',
+    )
     parser.add_argument("--duration-s", type=float, required=True, help="video duration in seconds")
     parser.add_argument("--camera-fps", type=float, default=CAMERA_FPS, help="camera frame rate (default 30)")
     parser.add_argument("--tol", type=float, default=TOL_S, help="match tolerance in seconds (default 2)")
@@ -75,15 +90,25 @@ def _pct(v: float | None) -> str:
 
 
 def main(args: argparse.Namespace) -> int:
-    job = MetricsJob(args.annotations, args.triggers, args.duration_s, args.camera_fps, args.tol,
-                     args.variant, args.latents, args.rate, args.context_s)
+    job = MetricsJob(
+        args.annotations,
+        args.triggers,
+        args.duration_s,
+        args.camera_fps,
+        args.tol,
+        args.variant,
+        args.latents,
+        args.rate,
+        args.context_s,
+    )
     result = run(job).to_dict()
     if args.json:
         json.dump(result, sys.stdout, indent=2)
         sys.stdout.write("\n")
     else:
         keys = ("spcr_p1", "spcr_p1p2", "tcr_p1", "tcr_p1p2", "dr", "peak_f1", "bsr") + (
-            ("ler",) if "ler" in result else ())
+            ("ler",) if "ler" in result else ()
+        )
         print(f"events {result['n_events']}  triggers {result['n_triggers']}  false alarms {result['n_false']}")
         print("  ".join(f"{k} {_pct(result[k])}" for k in keys))
     return 0

@@ -15,24 +15,36 @@ from companion.eval.baselines import METHODS
 from companion.eval.sweep import pareto_front
 
 PANELS: tuple[tuple[str, str], ...] = (
-    ("peak_f1", "(a) Validated peak F1"), ("spcr_p1", "(b) Phase 1 SPCR"),
-    ("tcr_p1", "(c) Phase 1 TCR"), ("ler", "(d) Latent energy retention (LER)"),
+    ("peak_f1", "(a) Validated peak F1"),
+    ("spcr_p1", "(b) Phase 1 SPCR"),
+    ("tcr_p1", "(c) Phase 1 TCR"),
+    ("ler", "(d) Latent energy retention (LER)"),
 )
 STYLE: dict[str, tuple[str, str]] = {
-    "comp": ("tab:blue", "o"), "naive": ("tab:red", "s"), "direct": ("tab:gray", "^"),
-    "uniform": ("black", "x"), "adaptive": ("tab:green", "d"), "content": ("tab:olive", "v"),
+    "comp": ("tab:blue", "o"),
+    "naive": ("tab:red", "s"),
+    "direct": ("tab:gray", "^"),
+    "uniform": ("black", "x"),
+    "adaptive": ("tab:green", "d"),
+    "content": ("tab:olive", "v"),
 }
 
 
 def plot_pareto(
-    rows: Sequence[Mapping[str, Any]], path: Path, title: str = "", operating: Sequence[Mapping[str, Any]] = (),
+    rows: Sequence[Mapping[str, Any]],
+    path: Path,
+    title: str = "",
+    operating: Sequence[Mapping[str, Any]] = (),
 ) -> Path:
     """Every sweep point (faint) and each method's Pareto front (line); operating points starred."""
     fig, axes = plt.subplots(2, 2, figsize=(11, 8.5))
     for ax, (key, name) in zip(axes.flat, PANELS, strict=True):
         for method in METHODS:
-            pts = [(100 * r["bsr"], 100 * r[key]) for r in rows
-                   if r["method"] == method and r.get("bsr") is not None and r.get(key) is not None]
+            pts = [
+                (100 * r["bsr"], 100 * r[key])
+                for r in rows
+                if r["method"] == method and r.get("bsr") is not None and r.get(key) is not None
+            ]
             if not pts:
                 continue
             colour, marker = STYLE[method]
@@ -41,8 +53,15 @@ def plot_pareto(
             ax.plot(*zip(*front, strict=True), color=colour, marker=marker, label=METHODS[method][0], lw=1.5, ms=5)
         for r in operating:
             if r.get("bsr") is not None and r.get(key) is not None:
-                ax.scatter([100 * r["bsr"]], [100 * r[key]], marker="*", s=160, color=STYLE[r["method"]][0],
-                           edgecolor="black", zorder=5)
+                ax.scatter(
+                    [100 * r["bsr"]],
+                    [100 * r[key]],
+                    marker="*",
+                    s=160,
+                    color=STYLE[r["method"]][0],
+                    edgecolor="black",
+                    zorder=5,
+                )
         ax.set_title(name, fontsize=10)
         ax.set_xlabel("BSR (%)")
         ax.set_ylabel(f"{name.split(') ')[1]} (%)")

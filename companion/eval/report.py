@@ -14,17 +14,31 @@ from companion.eval.metrics import Score, fpsr
 from companion.eval.scenedetect_baseline import DEFAULT_SETTING
 
 TABLE_COLUMNS: tuple[tuple[str, str], ...] = (
-    ("BSR", "bsr"), ("Peak F1", "peak_f1"), ("SPCR P1", "spcr_p1"), ("TCR P1", "tcr_p1"), ("LER", "ler"),
+    ("BSR", "bsr"),
+    ("Peak F1", "peak_f1"),
+    ("SPCR P1", "spcr_p1"),
+    ("TCR P1", "tcr_p1"),
+    ("LER", "ler"),
 )
 CONSENSUS_COLUMNS: tuple[tuple[str, str], ...] = (
-    ("SPCR P1", "spcr_p1"), ("SPCR P1+P2", "spcr_p1p2"), ("TCR P1", "tcr_p1"), ("TCR P1+P2", "tcr_p1p2"),
-    ("FPSR", "fpsr"), ("FPSR (maneuvers)", "fpsr_maneuver"), ("DR", "dr"),
+    ("SPCR P1", "spcr_p1"),
+    ("SPCR P1+P2", "spcr_p1p2"),
+    ("TCR P1", "tcr_p1"),
+    ("TCR P1+P2", "tcr_p1p2"),
+    ("FPSR", "fpsr"),
+    ("FPSR (maneuvers)", "fpsr_maneuver"),
+    ("DR", "dr"),
 )
 
 
 def row(policy: Policy, s: Score) -> dict[str, Any]:
-    return {"method": policy.method, "label": policy.label, "setting": policy.setting,
-            "knob": policy.knob, "value": policy.value} | s.to_dict()
+    return {
+        "method": policy.method,
+        "label": policy.label,
+        "setting": policy.setting,
+        "knob": policy.knob,
+        "value": policy.value,
+    } | s.to_dict()
 
 
 def rows(scores: Mapping[Policy, Score]) -> list[dict[str, Any]]:
@@ -63,9 +77,14 @@ def consensus_summary(rs: Sequence[Mapping[str, Any]], alpha: float) -> dict[str
     if naive is not None:
         f = fpsr(comp["n_false"], naive["n_false"])
         fm = fpsr(comp["n_false_maneuver"], naive["n_false_maneuver"])
-        out |= {"fpsr": f.fpsr, "fpsr_maneuver": fm.fpsr, "n_false_comp": f.n_false_comp,
-                "n_false_naive": f.n_false_naive, "n_false_maneuver_comp": fm.n_false_comp,
-                "n_false_maneuver_naive": fm.n_false_naive}
+        out |= {
+            "fpsr": f.fpsr,
+            "fpsr_maneuver": fm.fpsr,
+            "n_false_comp": f.n_false_comp,
+            "n_false_naive": f.n_false_naive,
+            "n_false_maneuver_comp": fm.n_false_comp,
+            "n_false_maneuver_naive": fm.n_false_naive,
+        }
     return out
 
 
@@ -91,11 +110,19 @@ def table_json(rs: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
 
 
 def markdown_report(
-    pooled: Sequence[Mapping[str, Any]], per_video: Mapping[str, Sequence[Mapping[str, Any]]], alpha: float,
+    pooled: Sequence[Mapping[str, Any]],
+    per_video: Mapping[str, Sequence[Mapping[str, Any]]],
+    alpha: float,
     title: str = "Benchmark",
 ) -> str:
-    parts = [f"# {title}", "", "## Operating points (all videos pooled)", "",
-             markdown_table(operating_points(pooled, alpha)), ""]
+    parts = [
+        f"# {title}",
+        "",
+        "## Operating points (all videos pooled)",
+        "",
+        markdown_table(operating_points(pooled, alpha)),
+        "",
+    ]
     summary = consensus_summary(pooled, alpha)
     if summary is not None:
         parts += ["## Consensus summary (compensated; FPSR vs naive)", "", markdown_consensus(summary), ""]

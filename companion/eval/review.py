@@ -49,7 +49,8 @@ def plan_review(triggers: Sequence[float], ann: Annotations, tol: float = 0.0) -
     items: list[ReviewItem] = []
     for t in sorted(triggers):
         outside = tuple(
-            r for r in ann.reviewers
+            r
+            for r in ann.reviewers
             if not any(iv.reviewer == r and iv.start_s - tol <= t <= iv.end_s + tol for iv in ann.phase1)
         )
         if outside:
@@ -96,8 +97,12 @@ def _close(c: av.container.OutputContainer, s: av.video.stream.VideoStream) -> N
 
 
 def export_review(
-    video: Path, ann: Annotations, triggers: Sequence[float], out_dir: Path,
-    window_s: float = 3.0, tol: float = 0.0,
+    video: Path,
+    ann: Annotations,
+    triggers: Sequence[float],
+    out_dir: Path,
+    window_s: float = 3.0,
+    tol: float = 0.0,
 ) -> ReviewExport:
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

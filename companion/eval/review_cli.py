@@ -19,7 +19,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     e = sub.add_parser("export", help="clips ±3 s around triggers outside reviewers' Phase 1 intervals + a CSV form")
     e.add_argument("--video", type=Path, required=True, help="the video the triggers came from")
     e.add_argument("--annotations", type=Path, required=True, help="annotation JSON with the Phase 1 intervals")
-    e.add_argument("--triggers", type=Path, required=True, help="triggers.json of replay or {\"triggers\": [...]}")
+    e.add_argument("--triggers", type=Path, required=True, help='triggers.json of replay or {"triggers": [...]}')
     e.add_argument("--variant", default="comp", help="variant in a replay triggers.json (default comp)")
     e.add_argument("--out", type=Path, required=True, help="folder for the clips and review_form.csv")
     e.add_argument("--window", type=float, default=3.0, help="clip half-width in s (default 3)")
@@ -40,8 +40,10 @@ def main(args: argparse.Namespace) -> int:
         triggers = load_trigger_times(args.triggers, args.variant)
         res = export_review(args.video, ann, triggers, args.out, args.window, args.tol)
         rows = sum(len(it.reviewers) for it in res.items)
-        print(f"{len(res.items)} of {len(triggers)} triggers need review ({rows} form rows); "
-              f"wrote {len(res.items)} clips and {res.form}")
+        print(
+            f"{len(res.items)} of {len(triggers)} triggers need review ({rows} form rows); "
+            f"wrote {len(res.items)} clips and {res.form}"
+        )
         return 0
     ann = load_annotations(args.annotations)
     verdicts, blank = read_form(args.form)
@@ -50,6 +52,7 @@ def main(args: argparse.Namespace) -> int:
     doc = read_json(args.annotations)  # keep every other key of the file as it was
     doc["phase2"] = merged.to_dict()["phase2"]
     Path(out).write_text(json.dumps(doc, indent=2) + "\n")
-    print(f"merged {len(verdicts)} verdicts ({blank} blank rows skipped) into {out}: "
-          f"{len(merged.phase2)} phase2 entries")
+    print(
+        f"merged {len(verdicts)} verdicts ({blank} blank rows skipped) into {out}: {len(merged.phase2)} phase2 entries"
+    )
     return 0

@@ -45,8 +45,9 @@ def scenedetect_policies(
         import scenedetect
         from scenedetect.scene_manager import compute_downscale_factor
     except ImportError as exc:  # pragma: no cover - depends on the install
-        raise UserError(f"the PySceneDetect baseline needs the 'scenedetect' package ({exc}); "
-                        "install the 'eval' extra") from None
+        raise UserError(
+            f"the PySceneDetect baseline needs the 'scenedetect' package ({exc}); install the 'eval' extra"
+        ) from None
     grid = DEFAULT_THRESHOLDS if thresholds is None else thresholds
     policies = [Policy(m, float(t)) for m, ts in grid.items() for t in ts]
     detectors = [_detector(p.method, p.value, min_scene_len) for p in policies]
@@ -63,8 +64,9 @@ def scenedetect_policies(
             break
         if factor > 1.0:
             h, w = frame.shape[:2]
-            frame = cv2.resize(frame, (max(1, round(w / factor)), max(1, round(h / factor))),
-                               interpolation=cv2.INTER_LINEAR)  # SceneManager default
+            frame = cv2.resize(
+                frame, (max(1, round(w / factor)), max(1, round(h / factor))), interpolation=cv2.INTER_LINEAR
+            )  # SceneManager default
         position = stream.position
         for k, det in enumerate(detectors):
             cuts[k] += det.process_frame(position, frame)

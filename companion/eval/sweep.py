@@ -32,7 +32,10 @@ def alpha_sweep(
 
 
 def signal_policies(
-    signals: Signals, rate_hz: float, params: ExtractorParams, alphas: Sequence[float],
+    signals: Signals,
+    rate_hz: float,
+    params: ExtractorParams,
+    alphas: Sequence[float],
     variants: Sequence[str] = tuple(VARIANT_COLUMNS),
 ) -> dict[Policy, list[float]]:
     """α-sweep of every surprise variant (``comp``, ``naive``, ``direct``) of one replay."""
@@ -58,7 +61,9 @@ def pareto_front(
 
 
 def fronts(
-    rows: Sequence[Mapping[str, object]], y_key: str, x_key: str = "bsr",
+    rows: Sequence[Mapping[str, object]],
+    y_key: str,
+    x_key: str = "bsr",
     group: Callable[[Mapping[str, object]], str] = lambda r: str(r["method"]),
 ) -> dict[str, list[tuple[float, float]]]:
     """Per-method Pareto front of ``y_key`` against ``x_key`` over the result rows."""

@@ -71,9 +71,10 @@ def utc_text(time_utc_us: int) -> str:
 def trigger_line(cap: Capture, text: TriggerText | None, recovered: bool) -> str:
     """The console line of one trigger: time (daemon clock and UTC), score, threshold, index, clip."""
     score, thr = (text.score, text.threshold) if text is not None else ("?", "?")
-    return (f"DINO trigger #{cap.index} t={cap.time_boot_ms / 1000.0:.3f}s utc={utc_text(cap.time_utc_us)} "
-            f"S={score} thr={thr} image={cap.index} clip={cap.file_url or '-'}"
-            + (" (recovered)" if recovered else ""))
+    return (
+        f"DINO trigger #{cap.index} t={cap.time_boot_ms / 1000.0:.3f}s utc={utc_text(cap.time_utc_us)} "
+        f"S={score} thr={thr} image={cap.index} clip={cap.file_url or '-'}" + (" (recovered)" if recovered else "")
+    )
 
 
 class DinoState:
@@ -133,8 +134,9 @@ class DinoState:
         if not (0 <= index <= MAX_INDEX and t_ms >= 0 and t_us >= 0):
             self.dropped += 1
             return None
-        cap = Capture(int(index), int(t_ms), int(t_us), text_of(msg.file_url),
-                      (msg.get_srcSystem(), msg.get_srcComponent()))
+        cap = Capture(
+            int(index), int(t_ms), int(t_us), text_of(msg.file_url), (msg.get_srcSystem(), msg.get_srcComponent())
+        )
         self._start(cap.index)
         if cap.index < self.tracker.first_index:  # before we joined: only ever asked for by hand
             new = cap.index not in self.captures
@@ -170,9 +172,11 @@ class DinoState:
         heard = "never" if self.last_heard is None else f"{now - self.last_heard:.1f}s ago"
         missing = self.tracker.missing()
         miss = ",".join(str(i) for i in missing[:10]) + ("..." if len(missing) > 10 else "")
-        return (f"DINO S={fmt(self.surprise)} thr={fmt(self.threshold)} BSR={fmt(self.bsr)} "
-                f"triggers={len(self.captures)} missing=[{miss}] lost={len(self.tracker.lost)} "
-                f"heard {heard}")
+        return (
+            f"DINO S={fmt(self.surprise)} thr={fmt(self.threshold)} BSR={fmt(self.bsr)} "
+            f"triggers={len(self.captures)} missing=[{miss}] lost={len(self.tracker.lost)} "
+            f"heard {heard}"
+        )
 
     def clip_lines(self) -> list[str]:
         return [f"DINO clip #{c.index} {c.file_url or '(no clip)'}" for _, c in sorted(self.captures.items())]

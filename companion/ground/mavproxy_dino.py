@@ -51,17 +51,23 @@ USAGE = "usage: dino <status|clips|get N|request N|set NAME VALUE>"
 class DinoModule(mp_module.MPModule):
     def __init__(self, mpstate: Any) -> None:
         super().__init__(mpstate, "dino", "DINO-Explorer triggers, surprise and clips")
-        self.dino_settings = mp_settings.MPSettings([
-            ("compid", int, 192), ("camcompid", int, 101), ("autorequest", bool, True),
-            ("clipdir", str, "dino_clips"), ("status_s", float, 5.0),
-        ])
+        self.dino_settings = mp_settings.MPSettings(
+            [
+                ("compid", int, 192),
+                ("camcompid", int, 101),
+                ("autorequest", bool, True),
+                ("clipdir", str, "dino_clips"),
+                ("status_s", float, 5.0),
+            ]
+        )
         self.state = DinoState(IndexTracker())
         self.sysid: int | None = None  # the daemon's system, from its first message
         self.fetcher: ClipFetcher | None = None  # started by the first ``dino get``
         self._reported = 0  # fetch results printed so far
         self._next_status = 0.0
-        self.add_command("dino", self.cmd_dino, "DINO-Explorer daemon",
-                         ["<status|clips|get|request>", "set (DINOSETTING)"])
+        self.add_command(
+            "dino", self.cmd_dino, "DINO-Explorer daemon", ["<status|clips|get|request>", "set (DINOSETTING)"]
+        )
         self.add_completion_function("(DINOSETTING)", self.dino_settings.completion)
 
     # ------------------------------------------------------------------ output
@@ -95,16 +101,23 @@ class DinoModule(mp_module.MPModule):
                 self._show_status()
         elif mtype == "CAMERA_CAPTURE_STATUS" and self._ours(m, (comp, cam)):
             self.state.on_capture_count(int(m.image_count))
-        elif mtype == "COMMAND_ACK" and m.command == mavlink.MAV_CMD_REQUEST_MESSAGE \
-                and self._ours(m, (comp, cam)) and m.result != mavlink.MAV_RESULT_ACCEPTED:
-            self.say_line(f"DINO: request refused by {m.get_srcSystem()}/{m.get_srcComponent()} "
-                          f"(result {m.result}): no such trigger")
+        elif (
+            mtype == "COMMAND_ACK"
+            and m.command == mavlink.MAV_CMD_REQUEST_MESSAGE
+            and self._ours(m, (comp, cam))
+            and m.result != mavlink.MAV_RESULT_ACCEPTED
+        ):
+            self.say_line(
+                f"DINO: request refused by {m.get_srcSystem()}/{m.get_srcComponent()} "
+                f"(result {m.result}): no such trigger"
+            )
 
     def _show_status(self) -> None:
         s = self.state
 
         def f(v: float | None) -> str:
             return "-" if v is None else f"{v:.3g}"
+
         self.console.set_status("DINO", f"DINO S={f(s.surprise)}/{f(s.threshold)}", row=4)
 
     # ------------------------------------------------------------------ periodic
@@ -120,7 +133,7 @@ class DinoModule(mp_module.MPModule):
                 self._request(mavlink.MAVLINK_MSG_ID_CAMERA_CAPTURE_STATUS, 0)
         if self.fetcher is not None:
             results = list(self.fetcher.results)
-            for r in results[self._reported:]:
+            for r in results[self._reported :]:
                 if r.path is not None:
                     self.say_line(f"DINO clip #{r.index} saved: {r.path} ({r.path.stat().st_size} bytes)")
                 else:
@@ -128,9 +141,19 @@ class DinoModule(mp_module.MPModule):
             self._reported = len(results)
 
     def _request(self, msg_id: int, param2: int) -> None:
-        self.master.mav.command_long_send(self.sysid or 0, self.dino_settings.compid,
-                                          mavlink.MAV_CMD_REQUEST_MESSAGE, 0, float(msg_id),
-                                          float(param2), 0, 0, 0, 0, 0)
+        self.master.mav.command_long_send(
+            self.sysid or 0,
+            self.dino_settings.compid,
+            mavlink.MAV_CMD_REQUEST_MESSAGE,
+            0,
+            float(msg_id),
+            float(param2),
+            0,
+            0,
+            0,
+            0,
+            0,
+        )
 
     # ------------------------------------------------------------------ commands
     def cmd_dino(self, args: list[str]) -> None:

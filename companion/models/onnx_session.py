@@ -173,8 +173,12 @@ def session_options(threads: int = 0, graph_opt: GraphOpt = "all") -> ort.Sessio
 
 
 #: ``[models] providers`` names -> onnxruntime execution providers; the list is in priority order.
-PROVIDERS = {"cpu": "CPUExecutionProvider", "cuda": "CUDAExecutionProvider",
-             "tensorrt": "TensorrtExecutionProvider", "openvino": "OpenVINOExecutionProvider"}
+PROVIDERS = {
+    "cpu": "CPUExecutionProvider",
+    "cuda": "CUDAExecutionProvider",
+    "tensorrt": "TensorrtExecutionProvider",
+    "openvino": "OpenVINOExecutionProvider",
+}
 #: What :func:`ort.InferenceSession` takes: a provider name or ``(name, options)``.
 ProviderSpec = str | tuple[str, dict[str, str]]
 CPU_ONLY: tuple[ProviderSpec, ...] = ("CPUExecutionProvider",)
@@ -191,17 +195,23 @@ def ort_providers(names: Sequence[str], trt_cache_dir: str = "", trt_fp16: bool 
     for name in names:
         full = PROVIDERS.get(name)
         if full is None:
-            raise UserError(f"[models] providers: {name!r} is not a provider name; choose from "
-                            f"{', '.join(PROVIDERS)} (this onnxruntime has {', '.join(available)})")
+            raise UserError(
+                f"[models] providers: {name!r} is not a provider name; choose from "
+                f"{', '.join(PROVIDERS)} (this onnxruntime has {', '.join(available)})"
+            )
         if full not in available:
-            raise UserError(f"[models] providers: {name!r} ({full}) is not available in this onnxruntime "
-                            f"{ort.__version__}; available: {', '.join(available)} (docs/models.md, Jetson)")
+            raise UserError(
+                f"[models] providers: {name!r} ({full}) is not available in this onnxruntime "
+                f"{ort.__version__}; available: {', '.join(available)} (docs/models.md, Jetson)"
+            )
         if full == "TensorrtExecutionProvider":
             # Without an engine cache TensorRT rebuilds its engines at every start (minutes on a Jetson).
             opts = {"trt_fp16_enable": str(trt_fp16)}
             if trt_cache_dir:
-                opts |= {"trt_engine_cache_enable": "True",
-                         "trt_engine_cache_path": str(Path(trt_cache_dir).expanduser())}
+                opts |= {
+                    "trt_engine_cache_enable": "True",
+                    "trt_engine_cache_path": str(Path(trt_cache_dir).expanduser()),
+                }
             out.append((full, opts))
         elif full not in out:
             out.append(full)
@@ -214,16 +224,18 @@ def _provider_name(spec: ProviderSpec) -> str:
     return spec if isinstance(spec, str) else spec[0]
 
 
-def open_session(path: Path | str, threads: int = 0, graph_opt: GraphOpt = "all",
-                 providers: Sequence[ProviderSpec] = CPU_ONLY) -> ort.InferenceSession:
+def open_session(
+    path: Path | str, threads: int = 0, graph_opt: GraphOpt = "all", providers: Sequence[ProviderSpec] = CPU_ONLY
+) -> ort.InferenceSession:
     """Open an ONNX file on ``providers`` (from :func:`ort_providers`); missing/unreadable/corrupt
     -> UserError, and so is a provider onnxruntime could not start (it would silently fall back)."""
     p = Path(path)
     if not p.is_file():
         raise UserError(f"ONNX model {p}: no such file")
     try:
-        session = ort.InferenceSession(str(p), sess_options=session_options(threads, graph_opt),
-                                       providers=list(providers))
+        session = ort.InferenceSession(
+            str(p), sess_options=session_options(threads, graph_opt), providers=list(providers)
+        )
     except UserError:
         raise
     except Exception as exc:  # onnxruntime raises its own Fail/InvalidProtobuf/... classes
@@ -234,8 +246,10 @@ def open_session(path: Path | str, threads: int = 0, graph_opt: GraphOpt = "all"
     started = session.get_providers()
     missing = [_provider_name(s) for s in providers if _provider_name(s) not in started]
     if missing:
-        raise UserError(f"ONNX model {p}: onnxruntime could not start {', '.join(missing)} (see its log "
-                        f"above); running on {', '.join(started)}")
+        raise UserError(
+            f"ONNX model {p}: onnxruntime could not start {', '.join(missing)} (see its log "
+            f"above); running on {', '.join(started)}"
+        )
     return session
 
 
@@ -243,11 +257,11 @@ def _fmt(shape: Sequence[Any]) -> str:
     return "(" + ", ".join("?" if d is None or isinstance(d, str) else str(d) for d in shape) + ")"
 
 
-def check_io(session: ort.InferenceSession, path: Path | str, inputs: Mapping[str, Shape],
-             outputs: Mapping[str, Shape]) -> None:
+def check_io(
+    session: ort.InferenceSession, path: Path | str, inputs: Mapping[str, Shape], outputs: Mapping[str, Shape]
+) -> None:
     """Exact input/output names (and order), float32 element type and shapes, else UserError."""
-    for role, got_args, want in (("inputs", session.get_inputs(), inputs),
-                                 ("outputs", session.get_outputs(), outputs)):
+    for role, got_args, want in (("inputs", session.get_inputs(), inputs), ("outputs", session.get_outputs(), outputs)):
         names = [a.name for a in got_args]
         if names != list(want):
             raise UserError(f"{path}: {role} are {names}, expected {list(want)}")
@@ -257,10 +271,10 @@ def check_io(session: ort.InferenceSession, path: Path | str, inputs: Mapping[st
                 raise UserError(f"{path}: {role[:-1]} {arg.name!r} has type {arg.type}, expected tensor(float)")
             shape = list(arg.shape)
             ok = len(shape) == len(exp) and all(
-                e is None or (isinstance(g, int) and g == e) for g, e in zip(shape, exp, strict=True))
+                e is None or (isinstance(g, int) and g == e) for g, e in zip(shape, exp, strict=True)
+            )
             if not ok:
-                raise UserError(f"{path}: {role[:-1]} {arg.name!r} has shape {_fmt(shape)}, "
-                                f"expected {_fmt(exp)}")
+                raise UserError(f"{path}: {role[:-1]} {arg.name!r} has shape {_fmt(shape)}, expected {_fmt(exp)}")
 
 
 class OnnxModel:
@@ -291,8 +305,13 @@ def load_model(
     meta = parse_meta(session.get_modelmeta().custom_metadata_map, meta_cls, p)
     inputs, outputs = expect(meta)
     check_io(session, p, inputs, outputs)
-    log.info("loaded %s model %s (%s) on %s", kind_of(meta_cls), p, getattr(meta, "arch", ""),
-             ", ".join(session.get_providers()))
+    log.info(
+        "loaded %s model %s (%s) on %s",
+        kind_of(meta_cls),
+        p,
+        getattr(meta, "arch", ""),
+        ", ".join(session.get_providers()),
+    )
     return OnnxModel(p, session, meta)
 
 

@@ -15,9 +15,7 @@ class GRUPredictor(nn.Module):
     def __init__(self, d_latent: int, d_cue: int = 0, hidden: int = 256, layers: int = 2) -> None:
         super().__init__()
         if d_latent < 1 or d_cue < 0 or hidden < 1 or layers < 1:
-            raise ValueError(
-                f"invalid GRU sizes: d_latent={d_latent} d_cue={d_cue} hidden={hidden} layers={layers}"
-            )
+            raise ValueError(f"invalid GRU sizes: d_latent={d_latent} d_cue={d_cue} hidden={hidden} layers={layers}")
         self.d_latent = d_latent
         self.d_cue = d_cue
         self.hidden = hidden
@@ -33,9 +31,7 @@ class GRUPredictor(nn.Module):
         out, _ = self.gru(window)
         return self.head(out[:, -1])
 
-    def forward_state(
-        self, step: torch.Tensor, h: torch.Tensor | None
-    ) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward_state(self, step: torch.Tensor, h: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
         """Streaming form: one input (B, 1, d_in) and carried hidden state -> (Δẑ, h')."""
         out, h2 = self.gru(step, h)
         return self.head(out[:, -1]), h2

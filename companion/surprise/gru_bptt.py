@@ -33,8 +33,9 @@ class GRULayerBPTT(torch.autograd.Function):
     """One GRU layer over a sequence: ``x (L, in) -> h (L, H)`` from ``h_0 = 0``."""
 
     @staticmethod
-    def forward(ctx: Any, x: torch.Tensor, w_ih: torch.Tensor, w_hh: torch.Tensor,
-                b_ih: torch.Tensor, b_hh: torch.Tensor) -> torch.Tensor:
+    def forward(
+        ctx: Any, x: torch.Tensor, w_ih: torch.Tensor, w_hh: torch.Tensor, b_ih: torch.Tensor, b_hh: torch.Tensor
+    ) -> torch.Tensor:
         steps, hid = x.shape[0], w_hh.shape[1]
         gi = torch.addmm(b_ih, x, w_ih.t())  # (L, 3H): the input projections of every step at once
         hs = x.new_zeros(steps + 1, hid)  # hs[0] = h_0 = 0, hs[t + 1] = h_t
@@ -43,18 +44,18 @@ class GRULayerBPTT(torch.autograd.Function):
         gh = x.new_empty(steps, 3 * hid)  # W_hh h_{t-1} + b_hh of every step (ghn needed for dr)
         w_hh_t, b_hh_row = w_hh.t(), b_hh[None]
         # row views made once (unbind), so the loop runs only the arithmetic
-        gi_rz, gi_n = gi[:, : 2 * hid].unbind(0), gi[:, 2 * hid:].unbind(0)
+        gi_rz, gi_n = gi[:, : 2 * hid].unbind(0), gi[:, 2 * hid :].unbind(0)
         h_rows, h_mats, rz_rows = hs.unbind(0), hs[:, None].unbind(0), rz.unbind(0)
         r_rows, z_rows, n_rows = rz[:, :hid].unbind(0), rz[:, hid:].unbind(0), ns.unbind(0)
         gh_mats = gh[:, None].unbind(0)
-        gh_rz, gh_n = gh[:, : 2 * hid].unbind(0), gh[:, 2 * hid:].unbind(0)
+        gh_rz, gh_n = gh[:, : 2 * hid].unbind(0), gh[:, 2 * hid :].unbind(0)
         for t in range(steps):
             torch.addmm(b_hh_row, h_mats[t], w_hh_t, out=gh_mats[t])
             torch.sigmoid(gi_rz[t] + gh_rz[t], out=rz_rows[t])
             torch.tanh(torch.addcmul(gi_n[t], r_rows[t], gh_n[t]), out=n_rows[t])
             # h_t = n + z ⊙ (h_{t-1} - n)
             torch.addcmul(n_rows[t], z_rows[t], h_rows[t] - n_rows[t], out=h_rows[t + 1])
-        ctx.save_for_backward(x, w_ih, w_hh, hs, rz, ns, gh[:, 2 * hid:])
+        ctx.save_for_backward(x, w_ih, w_hh, hs, rz, ns, gh[:, 2 * hid :])
         return hs[1:].clone()
 
     @staticmethod
@@ -91,6 +92,11 @@ def gru_last_output(gru: nn.GRU, window: torch.Tensor) -> torch.Tensor:
         raise ValueError("gru_last_output needs a GRU with biases and no active dropout")
     h = window[0]
     for k in range(gru.num_layers):
-        h = GRULayerBPTT.apply(h, getattr(gru, f"weight_ih_l{k}"), getattr(gru, f"weight_hh_l{k}"),
-                               getattr(gru, f"bias_ih_l{k}"), getattr(gru, f"bias_hh_l{k}"))
+        h = GRULayerBPTT.apply(
+            h,
+            getattr(gru, f"weight_ih_l{k}"),
+            getattr(gru, f"weight_hh_l{k}"),
+            getattr(gru, f"bias_ih_l{k}"),
+            getattr(gru, f"bias_hh_l{k}"),
+        )
     return h[-1:]

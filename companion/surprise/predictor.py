@@ -12,7 +12,6 @@ last element carries ``m_t`` — the flow between ``I_{t-1}`` and ``I_t``, known
 scored — the efference-copy reading in which the cue explains the change it caused.
 """
 
-
 from __future__ import annotations
 
 import logging
@@ -58,7 +57,11 @@ def align_window(w: np.ndarray, cue_t: np.ndarray | None, d_latent: int, cue_ali
 
 
 def build_model(
-    d_latent: int, d_cue: int = 0, hidden: int = 256, layers: int = 2, seed: int = 0,
+    d_latent: int,
+    d_cue: int = 0,
+    hidden: int = 256,
+    layers: int = 2,
+    seed: int = 0,
     zero_head: bool = False,
 ) -> GRUPredictor:
     """A freshly initialised GRU, deterministic for ``seed`` (the global RNG is left untouched).
@@ -133,8 +136,17 @@ class OnlinePredictor:
                     # torch's own SGD (torch.optim.sgd.sgd, plain: no momentum / decay): the
                     # torch.optim.SGD class would import torch._dynamo, measured +72 MB resident
                     # and ~1 s per process, for the same update
-                    sgd(self.params, list(grads), [None] * len(grads), weight_decay=0.0, momentum=0.0,
-                        lr=self.lr, dampening=0.0, nesterov=False, maximize=False)
+                    sgd(
+                        self.params,
+                        list(grads),
+                        [None] * len(grads),
+                        weight_decay=0.0,
+                        momentum=0.0,
+                        lr=self.lr,
+                        dampening=0.0,
+                        nesterov=False,
+                        maximize=False,
+                    )
         self.z_hat = z_hat.detach().numpy()[0]
         return float(s.detach())
 

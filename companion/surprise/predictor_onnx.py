@@ -30,22 +30,32 @@ class OnnxPredictor:
 
     adapt = False
 
-    def __init__(self, path: Path | str, d_latent: int | None = None, window: int | None = None,
-                 lam: float = 0.5, threads: int = 0, encoder_name: str = "encoder",
-                 cue_align: str | None = None) -> None:
+    def __init__(
+        self,
+        path: Path | str,
+        d_latent: int | None = None,
+        window: int | None = None,
+        lam: float = 0.5,
+        threads: int = 0,
+        encoder_name: str = "encoder",
+        cue_align: str | None = None,
+    ) -> None:
         self.model = load_model(path, PredictorMeta, expected_io, threads=threads)
         self.meta: PredictorMeta = self.model.meta
         if d_latent is not None and d_latent != self.meta.d_latent:
-            raise UserError(f"predictor {self.model.path} expects D={self.meta.d_latent} latents, but the "
-                            f"{encoder_name} gives D={d_latent}; export/train the predictor for this encoder")
+            raise UserError(
+                f"predictor {self.model.path} expects D={self.meta.d_latent} latents, but the "
+                f"{encoder_name} gives D={d_latent}; export/train the predictor for this encoder"
+            )
         self.window = int(window or self.meta.window)
         if self.window < 1:
             raise UserError(f"predictor window must be >= 1, got {self.window}")
         self.lam = lam
         self.cue_align = cue_align or self.meta.cue_align
         if self.cue_align not in ("lagged", "current"):
-            raise UserError(f"predictor {self.model.path}: cue_align {self.cue_align!r} unknown; "
-                            "valid choices: lagged, current")
+            raise UserError(
+                f"predictor {self.model.path}: cue_align {self.cue_align!r} unknown; valid choices: lagged, current"
+            )
         self._hist: deque[np.ndarray] = deque(maxlen=self.window)
         self._z_prev: np.ndarray | None = None
         self.z_hat: np.ndarray | None = None

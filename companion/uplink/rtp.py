@@ -71,15 +71,18 @@ def encoder_options(codec: str, fps: float) -> dict[str, str]:
 
 
 def make_video_stream(
-    container: av.container.OutputContainer, codec: str, width: int, height: int, fps: float,
+    container: av.container.OutputContainer,
+    codec: str,
+    width: int,
+    height: int,
+    fps: float,
     bitrate: int,
 ) -> av.video.stream.VideoStream:
     """An H.264 encoder stream with a 90 kHz time base (shared by the RTP sender and the ring)."""
     name = h264_codec(codec)
     if width % 2 or height % 2:
         raise UserError(f"video size {width}x{height} must have even width and height for H.264")
-    stream = container.add_stream(name, rate=Fraction(fps).limit_denominator(1001),
-                                  options=encoder_options(codec, fps))
+    stream = container.add_stream(name, rate=Fraction(fps).limit_denominator(1001), options=encoder_options(codec, fps))
     stream.width, stream.height = width, height
     stream.pix_fmt = "yuv420p"
     stream.bit_rate = bitrate
@@ -118,8 +121,9 @@ class RtpH264Sender:
         self.width, self.height = width, height
         self.fps = fps
         try:
-            self._out = av.open(f"rtp://{host}:{port}", mode="w", format="rtp",
-                                options={"payload_type": str(PAYLOAD_TYPE)})
+            self._out = av.open(
+                f"rtp://{host}:{port}", mode="w", format="rtp", options={"payload_type": str(PAYLOAD_TYPE)}
+            )
         except (av.FFmpegError, OSError) as exc:
             raise UserError(f"uplink rtp://{host}:{port}: cannot be opened ({exc})") from None
         self._stream = make_video_stream(self._out, codec, width, height, fps, bitrate)
