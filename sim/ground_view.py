@@ -47,14 +47,23 @@ def render(g: "GroundStation", now: float | None = None, max_triggers: int = 10)
     return "\n".join(lines)
 
 
+LOG_INTERVAL_S = 10.0  # without a terminal (a log, CI) a block every this many seconds
+
+
 class TerminalView:
-    """Redraws in place on a terminal; prints a block per refresh otherwise."""
+    """Redraws in place on a terminal; prints a block every ``LOG_INTERVAL_S`` otherwise."""
 
     def __init__(self, out: TextIO = sys.stdout) -> None:
         self.out = out
         self.tty = out.isatty()
+        self._next = 0.0
 
     def __call__(self, g: "GroundStation") -> None:
+        if not self.tty:
+            now = time.monotonic()
+            if now < self._next:
+                return
+            self._next = now + LOG_INTERVAL_S
         text = render(g)
         self.out.write((CLEAR + text + "\n") if self.tty else (text + "\n\n"))
         self.out.flush()
