@@ -55,7 +55,9 @@ def test_event_log_sequence_continues_across_restarts(tmp_path: Path) -> None:
     log2.close()
     lines = path.read_text().splitlines()
     assert [json.loads(x)["seq"] for x in lines] == [0, 1, 2, 3]
-    assert EventLog(path).get(3).q == (1.0, 0.0, 0.0, 0.0)
+    log3 = EventLog(path)
+    assert log3.get(3).q == (1.0, 0.0, 0.0, 0.0)
+    log3.close()
 
 
 def test_event_log_cuts_torn_last_line_and_skips_damage(tmp_path: Path) -> None:
@@ -85,6 +87,7 @@ def test_fsync_happens_before_the_trigger_is_announced(tmp_path: Path, monkeypat
 
     Announcer(log, send).announce(rec(0))
     assert order == ["fsync", "STATUSTEXT:[0]", "CAMERA_IMAGE_CAPTURED:[0]"]
+    log.close()
 
 
 # ----------------------------------------------------------------------------- encoders
@@ -133,6 +136,7 @@ def test_request_message_answers(tmp_path: Path) -> None:
     assert h.handle(cmd(mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_CAMERA_INFORMATION, tc=0)) == []
     assert h.handle(cmd(mav.MAV_CMD_REQUEST_MESSAGE, 262, tc=1)) == []  # for the autopilot, not us
     assert h.handle(cmd(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1))[0].result == mav.MAV_RESULT_UNSUPPORTED
+    log.close()
 
 
 def test_stream_requests_set_message_interval() -> None:
