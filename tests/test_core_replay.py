@@ -116,7 +116,7 @@ def test_unreadable_video_and_bad_config_are_one_line(tmp_path, capsys):
     assert "nowhere.onnx" in capsys.readouterr().err
 
 
-@pytest.mark.slow  # reads ../shared (absent on a plain clone); 22 s on a loaded 2-core box
+@pytest.mark.slow  # reads ../shared (absent on a plain clone): 22 s, 1.3 s warm, on the loaded 2-core box
 def test_replay_on_real_rov_footage(tmp_path):
     """NOAA clip (shared/data): the real-video path gives finite, plausible values."""
     from pathlib import Path
