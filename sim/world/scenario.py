@@ -34,77 +34,74 @@ EVENT_KINDS: dict[str, str] = {  # kind -> the paper's category
 }
 MANEUVER_KINDS: tuple[str, ...] = ("yaw_turn", "sway", "surge", "heave", "drift")
 
-Range = tuple[float, float]
-
-
-def _f(lo: float, hi: float) -> Any:
-    return field(metadata=rng(lo, hi))  # required (no default): default.toml holds every value
+Range = tuple[float, float]  # [min, max]
+# Fields carry no defaults: every key is required, and the packaged default.toml holds each value.
 
 
 @dataclass(frozen=True)
 class DiveCfg:
-    calm_s: float = _f(0.0, 600.0)
-    tail_s: float = _f(0.0, 120.0)
-    cruise_speed_mps: float = _f(0.05, 1.6)
-    altitude_m: float = _f(1.0, 6.0)
-    seabed_depth_m: float = _f(3.0, 200.0)
+    calm_s: float = field(metadata=rng(0.0, 600.0))
+    tail_s: float = field(metadata=rng(0.0, 120.0))
+    cruise_speed_mps: float = field(metadata=rng(0.05, 1.6))
+    altitude_m: float = field(metadata=rng(1.0, 6.0))
+    seabed_depth_m: float = field(metadata=rng(3.0, 200.0))
     start_habitat: StartHabitat = field(metadata={})
 
 
 @dataclass(frozen=True)
 class CameraCfg:
-    hfov_deg: float = _f(30.0, 110.0)
-    tilt_deg: float = _f(0.0, 40.0)
+    hfov_deg: float = field(metadata=rng(30.0, 110.0))
+    tilt_deg: float = field(metadata=rng(0.0, 40.0))
 
 
 @dataclass(frozen=True)
 class EventWeights:
-    habitat: float = _f(0.0, 100.0)
-    object: float = _f(0.0, 100.0)
-    animal: float = _f(0.0, 100.0)
-    plume: float = _f(0.0, 100.0)
-    light: float = _f(0.0, 100.0)
-    fish_turn: float = _f(0.0, 100.0)
+    habitat: float = field(metadata=rng(0.0, 100.0))
+    object: float = field(metadata=rng(0.0, 100.0))
+    animal: float = field(metadata=rng(0.0, 100.0))
+    plume: float = field(metadata=rng(0.0, 100.0))
+    light: float = field(metadata=rng(0.0, 100.0))
+    fish_turn: float = field(metadata=rng(0.0, 100.0))
 
 
 @dataclass(frozen=True)
 class PlumeCfg:
-    ramp_in_s: Range = _f(1.0, 60.0)
-    hold_s: Range = _f(0.0, 120.0)
-    ramp_out_s: Range = _f(1.0, 60.0)
-    density: Range = _f(0.1, 2.0)
+    ramp_in_s: Range = field(metadata=rng(1.0, 60.0))
+    hold_s: Range = field(metadata=rng(0.0, 120.0))
+    ramp_out_s: Range = field(metadata=rng(1.0, 60.0))
+    density: Range = field(metadata=rng(0.1, 2.0))
 
 
 @dataclass(frozen=True)
 class LightCfg:
-    ramp_s: Range = _f(0.2, 30.0)
-    hold_s: Range = _f(0.0, 120.0)
-    factor: Range = _f(0.2, 0.95)
+    ramp_s: Range = field(metadata=rng(0.2, 30.0))
+    hold_s: Range = field(metadata=rng(0.0, 120.0))
+    factor: Range = field(metadata=rng(0.2, 0.95))
 
 
 @dataclass(frozen=True)
 class ObjectCfg:
-    size_m: Range = _f(0.3, 3.0)
+    size_m: Range = field(metadata=rng(0.3, 3.0))
 
 
 @dataclass(frozen=True)
 class AnimalCfg:
-    span_m: Range = _f(0.5, 3.0)
-    speed_mps: Range = _f(0.1, 2.0)
+    span_m: Range = field(metadata=rng(0.5, 3.0))
+    speed_mps: Range = field(metadata=rng(0.1, 2.0))
 
 
 @dataclass(frozen=True)
 class FishCfg:
-    length_m: Range = _f(0.3, 2.5)
-    speed_mps: Range = _f(0.1, 2.0)
-    turn_s: Range = _f(0.1, 3.0)
+    length_m: Range = field(metadata=rng(0.3, 2.5))
+    speed_mps: Range = field(metadata=rng(0.1, 2.0))
+    turn_s: Range = field(metadata=rng(0.1, 3.0))
 
 
 @dataclass(frozen=True)
 class EventsCfg:
-    rate_per_min: float = _f(0.0, 10.0)
-    min_gap_s: float = _f(1.0, 120.0)
-    maneuver_gap_s: float = _f(0.0, 60.0)
+    rate_per_min: float = field(metadata=rng(0.0, 10.0))
+    min_gap_s: float = field(metadata=rng(1.0, 120.0))
+    maneuver_gap_s: float = field(metadata=rng(0.0, 60.0))
     weights: EventWeights = field(metadata={})
     plume: PlumeCfg = field(metadata={})
     light: LightCfg = field(metadata={})
@@ -115,48 +112,48 @@ class EventsCfg:
 
 @dataclass(frozen=True)
 class ManeuverWeights:
-    yaw_turn: float = _f(0.0, 100.0)
-    sway: float = _f(0.0, 100.0)
-    surge: float = _f(0.0, 100.0)
-    heave: float = _f(0.0, 100.0)
-    drift: float = _f(0.0, 100.0)
+    yaw_turn: float = field(metadata=rng(0.0, 100.0))
+    sway: float = field(metadata=rng(0.0, 100.0))
+    surge: float = field(metadata=rng(0.0, 100.0))
+    heave: float = field(metadata=rng(0.0, 100.0))
+    drift: float = field(metadata=rng(0.0, 100.0))
 
 
 @dataclass(frozen=True)
 class YawTurnCfg:
-    angle_deg: Range = _f(5.0, 85.0)
-    duration_s: Range = _f(0.5, 30.0)
+    angle_deg: Range = field(metadata=rng(5.0, 85.0))
+    duration_s: Range = field(metadata=rng(0.5, 30.0))
 
 
 @dataclass(frozen=True)
 class SwayCfg:
-    speed_mps: Range = _f(0.02, 1.0)
-    duration_s: Range = _f(0.5, 30.0)
+    speed_mps: Range = field(metadata=rng(0.02, 1.0))
+    duration_s: Range = field(metadata=rng(0.5, 30.0))
 
 
 @dataclass(frozen=True)
 class SurgeCfg:
-    speed_mps: Range = _f(0.02, 1.5)
-    duration_s: Range = _f(0.5, 30.0)
+    speed_mps: Range = field(metadata=rng(0.02, 1.5))
+    duration_s: Range = field(metadata=rng(0.5, 30.0))
 
 
 @dataclass(frozen=True)
 class HeaveCfg:
-    depth_m: Range = _f(0.05, 1.0)
-    duration_s: Range = _f(0.5, 30.0)
+    depth_m: Range = field(metadata=rng(0.05, 1.0))
+    duration_s: Range = field(metadata=rng(0.5, 30.0))
 
 
 @dataclass(frozen=True)
 class DriftCfg:
-    speed_mps: Range = _f(0.005, 0.3)
-    yaw_deg: Range = _f(0.0, 20.0)
-    duration_s: Range = _f(2.0, 120.0)
+    speed_mps: Range = field(metadata=rng(0.005, 0.3))
+    yaw_deg: Range = field(metadata=rng(0.0, 20.0))
+    duration_s: Range = field(metadata=rng(2.0, 120.0))
 
 
 @dataclass(frozen=True)
 class ManeuversCfg:
-    rate_per_min: float = _f(0.0, 30.0)
-    min_gap_s: float = _f(0.0, 60.0)
+    rate_per_min: float = field(metadata=rng(0.0, 30.0))
+    min_gap_s: float = field(metadata=rng(0.0, 60.0))
     weights: ManeuverWeights = field(metadata={})
     yaw_turn: YawTurnCfg = field(metadata={})
     sway: SwayCfg = field(metadata={})
@@ -167,12 +164,12 @@ class ManeuversCfg:
 
 @dataclass(frozen=True)
 class OpticsCfg:
-    turbidity: float = _f(0.0, 10.0)
-    lights: float = _f(0.0, 5.0)
-    caustics: float = _f(0.0, 0.5)
-    marine_snow: int = _f(0, 5000)
-    vignette: float = _f(0.0, 0.9)
-    noise_sigma: float = _f(0.0, 30.0)
+    turbidity: float = field(metadata=rng(0.0, 10.0))
+    lights: float = field(metadata=rng(0.0, 5.0))
+    caustics: float = field(metadata=rng(0.0, 0.5))
+    marine_snow: int = field(metadata=rng(0, 5000))
+    vignette: float = field(metadata=rng(0.0, 0.9))
+    noise_sigma: float = field(metadata=rng(0.0, 30.0))
 
 
 @dataclass(frozen=True)
