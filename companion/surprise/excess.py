@@ -32,6 +32,7 @@ import numpy as np
 AFFINE_DIMS = 6  # tx, ty, divergence, curl, two shears
 MOTION_FEATURES = 4  # |Δtranslation|, |Δdivergence|, |Δcurl|, |Δshear|
 LOG_FLOOR = 1e-12  # S_t below this (the first sample is exactly 0) carries no information
+MAX_FEATURE = 100.0  # g_t beyond this (10x a whole frame per step) is clipped
 FEATURE_GAIN = 10.0  # flow magnitudes are O(0.01) of the frame per step; O(0.1-1) is better conditioned
 
 
@@ -198,9 +199,13 @@ class ExcessScorer:
     def push(self, affine: np.ndarray, telemetry: np.ndarray, s_comp: float, s_naive: float,
              s_direct: float) -> tuple[float, float, float]:
         """Excess of each variant for one step; ``s_naive`` NaN (naive off) stays NaN."""
-        g = self.cruise.push(affine)
+        a = np.asarray(affine, np.float64)
+        # a broken flow model (NaN, inf, absurd magnitudes) must not poison the expectation model:
+        # such a step carries no motion information
+        g = self.cruise.push(a if np.isfinite(a).all() else np.zeros(AFFINE_DIMS))
         if self.telemetry_dims:
             g = np.concatenate([g, np.abs(np.asarray(telemetry, np.float64).reshape(self.telemetry_dims))])
+        g = np.clip(np.nan_to_num(g, nan=0.0, posinf=0.0, neginf=0.0), 0.0, MAX_FEATURE)
         r_naive = math.nan if math.isnan(s_naive) else self.naive.push(s_naive, self._none)
         return self.comp.push(s_comp, g), r_naive, self.direct.push(s_direct, self._none)
 
