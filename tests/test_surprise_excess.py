@@ -201,7 +201,7 @@ def test_covariance_stays_bounded_without_excitation():
 def test_broken_motion_input_does_not_poison_the_model():
     sc = ExcessScorer(10.0, ExcessParams(), telemetry_dims=3)
     cruise = np.array([0.0, 0.02, 0.0, 0.0, 0.0, 0.0])
-    for i in range(100):
+    for _ in range(100):
         sc.push(cruise, np.zeros(3), 0.01, math.nan, 0.01)
     out = sc.push(np.full(6, np.nan), np.array([np.inf, 0.0, 1e30]), 0.01, math.nan, 0.01)
     assert math.isfinite(out[0]) and np.isfinite(sc.comp.w).all() and np.isfinite(sc.comp.cov).all()
