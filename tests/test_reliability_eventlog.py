@@ -5,8 +5,10 @@ from __future__ import annotations
 
 import json
 import logging
+import gc
 import os
-import tracemalloc
+import sys
+import types
 from pathlib import Path
 
 import numpy as np
@@ -94,22 +96,36 @@ def test_get_bisects_the_file_with_notes_between_events(tmp_path: Path, monkeypa
     log.close()
 
 
+def retained_bytes(obj: object) -> int:
+    """Everything reachable from ``obj`` (not classes, modules or functions), by sys.getsizeof:
+    what the object keeps alive, whatever other threads of the test process allocate."""
+    seen: set[int] = set()
+    stack, total = [obj], 0
+    while stack:
+        o = stack.pop()
+        if id(o) in seen or isinstance(o, (type, types.ModuleType, types.FunctionType, types.BuiltinFunctionType)):
+            continue
+        seen.add(id(o))
+        total += sys.getsizeof(o)
+        stack.extend(gc.get_referents(o))
+    return total
+
+
 def test_memory_does_not_grow_with_the_number_of_triggers(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr("companion.eventlog.os.fsync", lambda fd: None)
     log = EventLog(tmp_path / "events.jsonl")
-    tracemalloc.start()
-    try:
-        for i in range(2 * CACHE):  # the cache fills (traced) first
-            log.append(rec(i))
-        base = tracemalloc.take_snapshot()
-        for i in range(2 * CACHE, 2 * CACHE + 5000):
-            log.append(rec(i))
-        grown = sum(s.size_diff for s in tracemalloc.take_snapshot().compare_to(base, "filename"))
-    finally:
-        tracemalloc.stop()
-    # 5000 records held would be ~5000 x 1 KB; a bounded log stays within a few KB
-    assert grown < 64 * 1024, grown
-    assert log.get(10) == rec(10)  # old ones still found, from the file
+    for i in range(2 * CACHE):  # the cache fills first
+        log.append(rec(i, clip=f"/c/event_{i:06d}.mp4"))
+        log.mark_clip(i, "written")
+    full_cache = retained_bytes(log)
+    for i in range(2 * CACHE, 2 * CACHE + 5000):
+        log.append(rec(i, clip=f"/c/event_{i:06d}.mp4"))
+        log.mark_clip(i, "written")
+    after = retained_bytes(log)
+    one_record = retained_bytes(rec(0, clip="/c/event_000000.mp4"))
+    # holding the 5000 records would add 5000 x one_record (~0.5 KB each): it stays the same
+    assert after <= full_cache + 2 * one_record, (full_cache, after, one_record)
+    assert log.get(10) == rec(10, clip="/c/event_000010.mp4")  # old ones still found, from the file
     log.close()
 
 
