@@ -166,6 +166,7 @@ def test_kill_9_at_random_points_loses_nothing_announced(tmp_path: Path) -> None
     finally:
         server.stdin.close()
         server.wait(10)
+        server.stdout.close()
         ground.stop.set()
         ground.thread.join(2)
 
