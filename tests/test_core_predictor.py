@@ -127,6 +127,7 @@ def _train(
         opt.step()
 
 
+@pytest.mark.slow  # two offline trainings: 3.4 s per case on the 2-core box (load 2.3)
 @pytest.mark.parametrize(("align", "ratio"), [("lagged", 0.8), ("current", 0.8)])
 def test_compensated_beats_naive_when_z_shifts_with_motion(align, ratio):
     """Trained offline on the hybrid loss; the lagged (paper-literal) cue sees only m_{t-1}."""
@@ -240,6 +241,7 @@ def test_online_sgd_step_equals_torch_optim_sgd():
     assert any(not torch.equal(a, b) for a, b in zip(model.parameters(), build_model(5, 2, hidden=8, seed=3).parameters()))
 
 
+@pytest.mark.slow  # a fresh interpreter importing torch: 2.1 s on the 2-core box (load 2.3)
 def test_online_predictor_does_not_import_dynamo():
     """torch.optim.SGD imports torch._dynamo (+72 MB resident measured); the runtime avoids it."""
     import subprocess

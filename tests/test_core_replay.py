@@ -136,6 +136,7 @@ def test_replay_on_real_rov_footage(tmp_path):
     assert np.abs(s[:, 3:]).max() < 0.05
 
 
+@pytest.mark.slow  # two replays: 5.0 s of the quick loop on the 2-core box (load 2.3)
 def test_one_replay_serves_every_surprise_mode(scene_change_video, tmp_path):
     """The prediction errors and affine motion do not depend on [surprise]: a paper-mode replay's
     columns, re-scored for the excess mode (what ``bench`` does with its cache), equal the

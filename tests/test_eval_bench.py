@@ -79,6 +79,7 @@ SPIKES = {
 }
 
 
+@pytest.mark.slow  # replays two clips: 3.1 s on the 2-core box (load 2.3)
 def test_bench_pooled_per_video_and_cache(tmp_path) -> None:
     data = _dataset(tmp_path)
     assert [(i.name, i.annotations.name) for i in find_videos(data)] == [

@@ -98,6 +98,7 @@ def clip_server(tmp_path: Path):
     srv.server_close()
 
 
+@pytest.mark.integration  # ground station against a loopback clip server: 2.0 s
 def test_ground_recovers_gaps_and_downloads_clips(tmp_path: Path, clip_server) -> None:
     served, url = clip_server
     for i in range(5):

@@ -54,6 +54,7 @@ class Running:
         assert not self.thread.is_alive()
 
 
+@pytest.mark.integration  # real-time rates over loopback UDP: 2.9 s
 def test_heartbeat_rates_and_attitude_match_pose_log(world: World) -> None:
     cfg = VehicleConfig(gcs_url=f"udpout:127.0.0.1:{BASE}", companion_url=f"udpout:127.0.0.1:{BASE + 1}",
                         video_port=BASE + 10, sdp_path=None, linger_s=0.2)
@@ -119,6 +120,7 @@ def test_heartbeat_rates_and_attitude_match_pose_log(world: World) -> None:
     assert all(1100 <= x <= 1900 for x in pwm)
 
 
+@pytest.mark.integration  # loopback UDP router, real time: 2.1 s
 def test_router_forwards_both_ways_and_drops_injected_index(world: World) -> None:
     b = BASE + 20
     cfg = VehicleConfig(gcs_url=f"udpout:127.0.0.1:{b}", companion_url=f"udpout:127.0.0.1:{b + 1}",
@@ -177,6 +179,7 @@ def test_thruster_mixing_matches_ardusub_vectored_6dof() -> None:
     assert wrap_pi(3 * math.pi / 2) == pytest.approx(-math.pi / 2)
 
 
+@pytest.mark.integration  # real-time camera over loopback: 2.1 s
 def test_camera_serves_the_world_in_real_time(world: World, tmp_path: Path) -> None:
     b = BASE + 40
     sdp = tmp_path / "cam.sdp"

@@ -95,6 +95,7 @@ def test_seabed_chunks_are_seamless() -> None:
     assert np.array_equal(c0[r1 - r0:], c1[:overlap])
 
 
+@pytest.mark.slow  # many seeds: 2.1 s on the 2-core box (load 2.3)
 def test_schedule_invariants_over_seeds() -> None:
     scn = load_scenario(None)
     gap_e, gap_m = scn.events.min_gap_s, scn.events.maneuver_gap_s
