@@ -12,6 +12,16 @@ from companion.surprise.score import direct_surprise, surprise, surprise_torch
 from companion.errors import UserError
 
 
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_torch_thread():
+    """The runtime's GRU setting (``[predictor] torch_threads = 1``): with torch's default of one
+    thread per core, a test's online steps slowed ~20x on a loaded 2-core machine."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
 def test_surprise_matches_hand_computation():
     z = np.array([1.0, 0.0])
     zh = np.array([0.0, 1.0])
