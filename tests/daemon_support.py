@@ -133,3 +133,25 @@ def wait_analysis(daemon, timeout_s: float = 60.0) -> None:
                 return
         time.sleep(0.05)
     raise AssertionError("analysis did not catch up")
+
+
+class FakeCap:
+    """An OpenCV capture that opens and gives ``n`` frames (0: opens, never a frame)."""
+
+    def __init__(self, n: int) -> None:
+        self.n = n
+
+    def isOpened(self) -> bool:  # noqa: N802 - OpenCV's name
+        return True
+
+    def get(self, prop) -> float:
+        return 10.0
+
+    def read(self):
+        if self.n <= 0:
+            return False, None
+        self.n -= 1
+        return True, np.zeros((4, 6, 3), np.uint8)
+
+    def release(self) -> None:
+        pass

@@ -22,7 +22,7 @@ from companion.eventlog import EventLog, EventRecord  # noqa: E402
 from companion.mavlink import messages  # noqa: E402
 from companion.mavlink.commands import CommandHandler, stream_requests  # noqa: E402
 from companion.mavlink.telemetry import AttitudeBuffer, euler_to_quaternion  # noqa: E402
-from tests.daemon_support import make_video  # noqa: E402
+from tests.daemon_support import FakeCap, make_video  # noqa: E402
 
 
 def rec(seq: int, **kw) -> EventRecord:
@@ -186,26 +186,6 @@ def test_file_camera_delivers_all_frames_rgb(tmp_path: Path) -> None:
     assert np.diff([f.t_s for f in got]) == pytest.approx([0.1] * 9, abs=1e-3)
     # RGB order (PyAV's rgb24 decode is the independent reference)
     assert np.abs(got[3].rgb.astype(int) - ref[3].astype(int)).mean() < 3.0
-
-
-class FakeCap:
-    def __init__(self, n: int) -> None:
-        self.n = n
-
-    def isOpened(self) -> bool:  # noqa: N802 - OpenCV's name
-        return True
-
-    def get(self, prop) -> float:
-        return 10.0
-
-    def read(self):
-        if self.n <= 0:
-            return False, None
-        self.n -= 1
-        return True, np.zeros((4, 6, 3), np.uint8)
-
-    def release(self) -> None:
-        pass
 
 
 def test_live_camera_drop_backoff_and_back(monkeypatch: pytest.MonkeyPatch) -> None:

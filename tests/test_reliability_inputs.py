@@ -19,38 +19,16 @@ from companion import cli
 from companion.camera import Camera
 from companion.config import CameraConfig
 from companion.errors import RetryableError, UserError
-from tests.daemon_support import make_video
+from tests.daemon_support import FakeCap, make_video
 
 ROOT = Path(__file__).resolve().parent.parent
-
-
-class Cap:
-    """An OpenCV capture that opens and gives ``n`` frames (0: opens, never a frame)."""
-
-    def __init__(self, n: int) -> None:
-        self.n = n
-
-    def isOpened(self) -> bool:  # noqa: N802 - OpenCV's name
-        return True
-
-    def get(self, prop) -> float:
-        return 10.0
-
-    def read(self):
-        if self.n <= 0:
-            return False, None
-        self.n -= 1
-        return True, np.zeros((4, 6, 3), np.uint8)
-
-    def release(self) -> None:
-        pass
 
 
 def _run_camera(monkeypatch, cfg: CameraConfig, opens: list, until) -> tuple[Camera, list[float], list[int]]:
     cam = Camera(cfg)
     waits: list[float] = []
     real_wait = cam._stop.wait
-    monkeypatch.setattr(cam, "_open", lambda: opens.pop(0) if opens else Cap(0))
+    monkeypatch.setattr(cam, "_open", lambda: opens.pop(0) if opens else FakeCap(0))
     monkeypatch.setattr(cam._stop, "wait", lambda t=None: (waits.append(t), real_wait(0))[1])
     cam.start()
     frames: list[int] = []
@@ -66,7 +44,7 @@ def _run_camera(monkeypatch, cfg: CameraConfig, opens: list, until) -> tuple[Cam
 def test_a_stream_that_opens_but_sends_nothing_is_not_back(monkeypatch: pytest.MonkeyPatch) -> None:
     cfg = CameraConfig(source="rtsp://127.0.0.1:1/x", queue_size=16, reconnect_min_s=0.01,
                        reconnect_max_s=0.08, first_frame_timeout_s=0)
-    opens = [Cap(2)] + [Cap(0)] * 6 + [Cap(10**9)]  # frames, a dead stream that still "opens", frames
+    opens = [FakeCap(2)] + [FakeCap(0)] * 6 + [FakeCap(10**9)]  # frames, a dead stream that still "opens", frames
     cam, waits, frames = _run_camera(monkeypatch, cfg, opens, lambda c, w, f: len(f) == 5)
     assert len(frames) == 5 and frames == sorted(frames)  # live: a full queue drops the oldest
     kinds = [k for k, _t in cam.events()]
