@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from fractions import Fraction
 from pathlib import Path
 from typing import Any
@@ -155,3 +156,14 @@ class FakeCap:
 
     def release(self) -> None:
         pass
+
+
+def wait_until(pred: Any, timeout_s: float, poll_s: float = 0.05) -> Any:
+    """``pred()``'s first truthy result within ``timeout_s`` (its last result otherwise)."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        got = pred()
+        if got:
+            return got
+        time.sleep(poll_s)
+    return pred()

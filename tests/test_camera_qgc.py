@@ -37,6 +37,7 @@ from tests.daemon_support import (
     make_video,
     video_frames,
     wait_analysis,
+    wait_until,
 )
 
 GCS = (255, 190)
@@ -78,13 +79,7 @@ class QgcPeer:
                     and (comp is None or m.get_srcComponent() == comp)]
 
     def wait(self, pred, timeout_s: float) -> Any:
-        end = time.monotonic() + timeout_s
-        while time.monotonic() < end:
-            got = pred()
-            if got:
-                return got
-            time.sleep(0.05)
-        return pred()
+        return wait_until(pred, timeout_s)
 
     def ask(self, sysid: int, comp: int, cmd: int, p1: float = 0, p2: float = 0, want: str | None = None,
             timeout_s: float = 5.0) -> tuple[Any, Any]:

@@ -17,7 +17,14 @@ from pymavlink.dialects.v20 import common as mav  # noqa: E402
 
 from companion.daemon import Daemon  # noqa: E402
 from companion.eventlog import EventLog  # noqa: E402
-from tests.daemon_support import ListSource, daemon_config, make_video, video_frames, wait_analysis  # noqa: E402
+from tests.daemon_support import (  # noqa: E402
+    ListSource,
+    daemon_config,
+    make_video,
+    video_frames,
+    wait_analysis,
+    wait_until,
+)
 
 VEHICLE_SYSID = 7
 ROLL, PITCH, YAW = 0.1, -0.2, 0.3
@@ -78,13 +85,7 @@ class Peer:
             return [m for m in self.msgs if not isinstance(m, tuple) and m.get_type() == mtype]
 
     def wait(self, pred, timeout: float = 10.0):
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            got = pred()
-            if got:
-                return got
-            time.sleep(0.05)
-        return pred()
+        return wait_until(pred, timeout)
 
     def request(self, msg_id: int, param2: float = 0.0, compid: int = 192) -> None:
         self._send(mav.MAVLink_command_long_message(VEHICLE_SYSID, compid, mav.MAV_CMD_REQUEST_MESSAGE, 0,
