@@ -177,6 +177,7 @@ class EventLog:
     # ------------------------------------------------------------------ open: scan and repair
     def _open(self) -> int:
         last_seq, good_end, open_clips = -1, 0, {}
+        written: dict[int, str] = {}  # clips whose latest note is "written" (at most the retention count)
         bad: list[tuple[int, int]] = []  # (line_no, start) of invalid complete lines
         with open(self.path, "rb") as fh:
             for n, (start, end, raw) in enumerate(_lines(fh, 0), 1):
@@ -195,7 +196,13 @@ class EventLog:
                 elif item.kind == "gap":
                     last_seq = max(last_seq, item.seq)
                 elif item.state in ("written", "unavailable"):
-                    open_clips.pop(item.seq, None)
+                    clip = open_clips.pop(item.seq, None)
+                    if item.state == "written" and clip is not None:
+                        written[item.seq] = clip
+                    else:
+                        written.pop(item.seq, None)
+                elif item.state == "deleted":
+                    written.pop(item.seq, None)
         cut_at = good_end  # anything after the last valid line is torn (invalid lines included)
         bad = [b for b in bad if b[1] < good_end]
         for n, _start in bad:
@@ -212,11 +219,15 @@ class EventLog:
             self._write(Note("gap", last_seq, detail="torn line cut on open").to_json())
         elif self._size == 0:
             _fsync_dir(self.path.parent)  # a new log: its directory entry is durable too
-        self._settle(open_clips)
+        self._settle(open_clips, written)
         return last_seq + 1
 
-    def _settle(self, open_clips: dict[int, str]) -> None:
-        """Clips announced by an earlier run without a written/unavailable note."""
+    def _settle(self, open_clips: dict[int, str], written: dict[int, str]) -> None:
+        """Clips announced by an earlier run without a written/unavailable note, and written clips
+        whose file is gone without a "deleted" note (a stop between retention's unlink and its note)."""
+        for seq, clip in sorted(written.items()):
+            if not Path(clip).is_file():
+                self._write(Note("clip", seq, "deleted", "missing on open (retention interrupted)").to_json())
         lost = 0
         for seq, clip in sorted(open_clips.items()):
             if Path(clip).is_file():

@@ -147,7 +147,8 @@ def test_clip_notes_and_the_recovery_answer(tmp_path: Path, caplog: pytest.LogCa
         log = EventLog(path)
     assert any("1 announced clip(s) were never written" in r.getMessage() for r in caplog.records)
     notes = [(n.seq, n.state) for n in log.iter_notes()]
-    assert notes == [(0, "written"), (1, "unavailable"), (2, "unavailable")]
+    # #0's file is gone without a note: the open records it as deleted (as if retention had)
+    assert notes == [(0, "written"), (1, "unavailable"), (0, "deleted"), (2, "unavailable")]
     assert [log.get(i).file_url for i in range(3)] == ["", "", ""]
     log.close()
 
