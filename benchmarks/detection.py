@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from companion.config import Config, SurpriseConfig
+from companion.config import Config
 from companion.eval.bench import BenchConfig, run
 
 log = logging.getLogger(__name__)
@@ -55,7 +55,6 @@ SETS: dict[str, tuple[Dive, ...]] = {
         Dive("heavy207", 207, "holdout_heavy.toml", "maneuvers"), Dive("reef208", 208, "holdout_reef.toml", "mixed"),
     ),
 }
-WARMUP_S = 20.0  # 200 samples at 10 Hz: no trigger can come earlier
 
 
 def ablation(base: Config) -> list[tuple[str, Config]]:
@@ -87,8 +86,8 @@ def render(dive: Dive, out: Path) -> Path:
     return d
 
 
-def goals(doc: dict[str, Any], dives: Sequence[Dive], alpha: float) -> dict[str, Any]:
-    """The issue's goals 1-3 from one bench result."""
+def goals(doc: dict[str, Any], dives: Sequence[Dive], alpha: float, warmup_s: float = 20.0) -> dict[str, Any]:
+    """The issue's goals 1-3 from one bench result; ``warmup_s``: no trigger can come earlier."""
     ops = {r["method"]: r for r in doc["operating_points"]}
     comp, naive, direct, uni = (ops.get(m) for m in ("comp", "naive", "direct", "uniform"))
 
@@ -103,7 +102,7 @@ def goals(doc: dict[str, Any], dives: Sequence[Dive], alpha: float) -> dict[str,
     man_n = sum(at(doc["per_video"][n], "naive")["n_false_maneuver"] for n in heavy)
     dur = {v["name"]: v["duration_s"] for v in doc["videos"]}
     fa = sum(at(doc["per_video"][n], "comp")["n_false"] for n in quiet)
-    minutes = sum(dur[n] - WARMUP_S for n in quiet) / 60.0
+    minutes = sum(dur[n] - warmup_s for n in quiet) / 60.0
     g: dict[str, Any] = {
         "comp_f1": comp["peak_f1"], "naive_f1": naive["peak_f1"], "direct_f1": direct["peak_f1"],
         "uniform_f1": uni["peak_f1"], "uniform_period_s": uni["value"], "spcr": comp["spcr_p1"],
@@ -154,7 +153,7 @@ def run_set(name: str, out: Path, base: Config, with_ablation: bool,
     rows = []
     for label, cfg in (ablation(base) if with_ablation else [("default", base)]):
         doc = run(BenchConfig(data, out / "bench" / name, config=cfg, scenedetect=False, progress=False))
-        g = goals(doc, dives, cfg.extractor.alpha)
+        g = goals(doc, dives, cfg.extractor.alpha, cfg.extractor.warmup / cfg.analysis.rate_hz)
         results[label] = {"goals": g, "operating_points": doc["operating_points"]}
         rows.append((label, g))
     print(f"\n## {name} set: {', '.join(d.name for d in dives)}")
@@ -179,7 +178,6 @@ def main(argv: Sequence[str] | None = None) -> int:
             base.models, encoder=args.encoder, encoder_path=args.encoder_path))
     # the replay must run the naive baseline (FPSR) whatever the daemon default is
     base = dataclasses.replace(base, predictor=dataclasses.replace(base.predictor, naive="on"))
-    assert isinstance(base.surprise, SurpriseConfig)
     sets = ("tune", "holdout") if args.set == "all" else (args.set,)
     only = tuple(x for x in args.only.split(",") if x)
     unknown = set(only) - {d.name for s in sets for d in SETS[s]}

@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from companion.config import SurpriseConfig
 from companion.eval.annotations import parse_annotations
 from companion.eval.metrics import TOL_S, bandwidth, build_reference, consensus_scores, false_alarms, peak_f1
 from sim.demo_goals import DemoGoals, as_dict, evaluate, lines, replay_baselines
@@ -198,7 +199,7 @@ def main(args: argparse.Namespace) -> int:
     if args.online_lr is not None:
         daemon.setdefault("predictor", {})["lr"] = args.online_lr
     if args.tau_min is not None:
-        mode = daemon.get("surprise", {}).get("mode", "excess")
+        mode = daemon.get("surprise", {}).get("mode", SurpriseConfig().mode)
         key = ("surprise", "excess_floor") if mode == "excess" else ("extractor", "tau_min")
         daemon.setdefault(key[0], {})[key[1]] = args.tau_min
     cfg = LoopbackConfig(

@@ -17,15 +17,8 @@ from typing import Any
 
 from companion.config import Config
 from companion.eval.baselines import uniform_triggers
-from companion.eval.metrics import (
-    Reference,
-    bandwidth,
-    consensus_scores,
-    false_alarms,
-    peak_f1,
-)
-
-PERIODS_S: tuple[float, ...] = (3.0, 4.0, 6.0, 8.0, 10.0, 12.0, 16.0, 20.0, 30.0, 45.0, 60.0)
+from companion.eval.bench import DEFAULT_PERIODS
+from companion.eval.metrics import Reference, bandwidth, score
 
 
 @dataclass(frozen=True)
@@ -52,15 +45,15 @@ class DemoGoals:
 
 
 def variant_score(trig: Sequence[float], ref: Reference, duration_s: float) -> VariantScore:
-    fa = false_alarms(trig, ref)
-    return VariantScore(len(trig), peak_f1(trig, ref.peak_events).f1, consensus_scores(trig, ref).spcr_p1,
-                        bandwidth(duration_s, trig).bsr, fa.n_false, fa.n_false_maneuver)
+    s = score(trig, ref, duration_s)
+    return VariantScore(len(trig), s.peak.f1, s.consensus.spcr_p1, s.bandwidth.bsr,
+                        s.false_alarms.n_false, s.false_alarms.n_false_maneuver)
 
 
 def evaluate(comp: Sequence[float], naive: Sequence[float], direct: Sequence[float], ref: Reference,
              duration_s: float, warmup_s: float) -> DemoGoals:
     c = variant_score(comp, ref, duration_s)
-    period = min(PERIODS_S, key=lambda p: abs(bandwidth(duration_s, uniform_triggers(duration_s, p)).bsr - c.bsr))
+    period = min(DEFAULT_PERIODS, key=lambda p: abs(bandwidth(duration_s, uniform_triggers(duration_s, p)).bsr - c.bsr))
     u = variant_score(uniform_triggers(duration_s, period), ref, duration_s)
     n, d = variant_score(naive, ref, duration_s), variant_score(direct, ref, duration_s)
     minutes = max(duration_s - warmup_s, 0.0) / 60.0

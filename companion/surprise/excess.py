@@ -27,6 +27,7 @@ import math
 from collections import deque
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 AFFINE_DIMS = 6  # tx, ty, divergence, curl, two shears
@@ -161,8 +162,6 @@ AFFINE_GRID_W = 32  # the flow is averaged onto at most this many columns before
 
 def flow_affine(flow_px: np.ndarray) -> np.ndarray:
     """Affine motion of a flow field in pixels of the image it was computed on (``(H, W, 2)``)."""
-    import cv2
-
     if flow_px.ndim != 3 or flow_px.shape[2] != 2:
         raise ValueError(f"flow must have shape (H, W, 2), got {flow_px.shape}")
     h, w = flow_px.shape[:2]
@@ -188,7 +187,6 @@ class ExcessScorer:
     features), naive and Direct Δz (intercept only)."""
 
     def __init__(self, rate_hz: float, params: ExcessParams = ExcessParams(), telemetry_dims: int = 0) -> None:
-        self.params = params
         self.telemetry_dims = telemetry_dims
         self.cruise = CruiseTracker(rate_hz, params.cruise_s)
         self.comp = ExpectedSurprise(MOTION_FEATURES + telemetry_dims, rate_hz, params)
