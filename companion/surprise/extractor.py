@@ -23,19 +23,24 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
+
+from companion.tomlconfig import rng
 
 
 @dataclass(frozen=True)
 class ExtractorParams:
-    sigma: float = 2.0
-    window_sec: float = 10.0
-    alpha: float = 2.5
-    tau_min: float = 0.005
-    warmup: int = 200
-    refractory_sec: float = 0.5
+    """The extractor's parameters, and the config's ``[extractor]`` section as it is (the ranges
+    are the loader's bounds, companion/config.py; config/default.toml documents each key)."""
+
+    sigma: float = field(default=2.0, metadata=rng(0.01, 1000.0))
+    window_sec: float = field(default=10.0, metadata=rng(0.01, 86400.0))
+    alpha: float = field(default=2.5, metadata=rng(-100.0, 100.0))
+    tau_min: float = field(default=0.005, metadata=rng(0.0, None))
+    warmup: int = field(default=200, metadata=rng(0, 10**7))
+    refractory_sec: float = field(default=0.5, metadata=rng(0.0, 86400.0))
 
     def __post_init__(self) -> None:
         if not (self.sigma > 0 and math.isfinite(self.sigma)):
