@@ -97,6 +97,21 @@ class SurpriseConfig:
     cruise_s: float = field(default=30.0, metadata=rng(0.5, 3600.0))
     # prior precision of the expectation model's weights (lower: learns a new motion faster)
     ridge: float = field(default=1.0, metadata=rng(1e-6, 1e6))
+    # excess mode: the compensated variant's error. "region": the region score
+    # (companion/surprise/region.py) at two time scales; "pooled": the compensated GRU's error on z_t
+    score: Literal["region", "pooled"] = "region"
+    # the region score's grid, regions averaged, per-region median horizon (s) and slow lag (s; 0: off).
+    # Every replay computes it (the raw_region* columns), so these five shape the replay's output.
+    region_rows: int = field(default=3, metadata=rng(1, 64))
+    region_cols: int = field(default=4, metadata=rng(1, 64))
+    region_top: int = field(default=3, metadata=rng(1, 4096))
+    region_scale_s: float = field(default=30.0, metadata=rng(0.5, 3600.0))
+    region_slow_s: float = field(default=2.0, metadata=rng(0.0, 60.0))
+
+    def __post_init__(self) -> None:
+        if self.region_top > self.region_rows * self.region_cols:
+            raise ValueError(f"region_top = {self.region_top} is more than the {self.region_rows} x "
+                             f"{self.region_cols} regions")
 
 
 @dataclass(frozen=True)

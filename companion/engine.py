@@ -25,8 +25,9 @@ from companion.perception.base import Encoder, Encoding, MotionEstimator, global
 from companion.perception.registry import build_encoder, build_motion
 from companion.surprise.excess import AFFINE_DIMS, ExcessParams, ExcessScorer, flow_affine
 from companion.surprise.extractor import ExtractorParams, StreamingExtractor, Trigger
-from companion.surprise.params import excess_params, extractor_params
+from companion.surprise.params import excess_params, extractor_params, region_params
 from companion.surprise.predictors import MOTION_DIMS, Predictor, build_predictors, naive_wanted
+from companion.surprise.region import RegionParams, RegionSurprise
 from companion.surprise.score import direct_surprise
 
 log = logging.getLogger(__name__)
@@ -46,9 +47,9 @@ class StepResult:
     threshold: float
     triggers: tuple[Trigger, ...]
     naive_triggers: tuple[Trigger, ...]
-    # the prediction errors (comp, naive, direct) before the excess normalisation; in paper mode
-    # the same numbers as s_comp, s_naive, s_direct
-    raw: tuple[float, float, float]
+    # the prediction errors (comp, naive, direct) before the excess normalisation -- in paper mode
+    # the same numbers as s_comp, s_naive, s_direct -- and the region score (one-step, slow)
+    raw: tuple[float, float, float, float, float]
     affine: tuple[float, ...]  # the step's affine ego-motion (zeros at step 0)
     timings: dict[str, float] = field(default_factory=dict)
 
@@ -64,6 +65,7 @@ class Engine:
         params: ExtractorParams = ExtractorParams(),
         lam: float = 0.5,
         excess: ExcessParams | None = None,
+        region: RegionParams | None = None,
     ) -> None:
         if comp.d_latent != encoder.dim or (naive is not None and naive.d_latent != encoder.dim):
             raise UserError(
@@ -79,6 +81,8 @@ class Engine:
         self.telemetry_dims = comp.d_cue - MOTION_DIMS
         # excess mode: the extractors see each error over its expected value (None: the raw S_t)
         self.excess = (ExcessScorer(rate_hz, excess, self.telemetry_dims) if excess is not None else None)
+        # computed in every mode (a few hundred µs), so that a replay's columns serve every mode
+        self.region = RegionSurprise(rate_hz, region if region is not None else RegionParams())
         self.extractor = StreamingExtractor(rate_hz, params)
         self.naive_extractor = StreamingExtractor(rate_hz, params)
         self._prev_frame: np.ndarray | None = None
@@ -96,7 +100,7 @@ class Engine:
         comp, naive = build_predictors(cfg, encoder.dim, MOTION_DIMS + telemetry_dims,
                                        naive_wanted(cfg, naive_default))
         return cls(encoder, motion, comp, naive, cfg.analysis.rate_hz, extractor_params(cfg),
-                   cfg.predictor.lam, excess_params(cfg))
+                   cfg.predictor.lam, excess_params(cfg), region_params(cfg))
 
     def encode(self, frame_rgb: np.ndarray) -> Encoding:
         """The encoder stage alone (stateless: another thread may run it a frame ahead)."""
@@ -137,9 +141,10 @@ class Engine:
             tm["predictor_naive"] = time.perf_counter() - t3
         t4 = time.perf_counter()
         s_direct = 0.0 if self._prev_z is None else direct_surprise(z, self._prev_z, self.lam)
-        raw = (s_comp, s_naive, s_direct)
+        region = self.region.push(encoding.patches)
+        raw = (s_comp, s_naive, s_direct, *region)
         if self.excess is not None:
-            s_comp, s_naive, s_direct = self.excess.push(affine, tel, s_comp, s_naive, s_direct)
+            s_comp, s_naive, s_direct = self.excess.push(affine, tel, s_comp, s_naive, s_direct, region)
         trig = tuple(self.extractor.push(s_comp, t_s))
         ntrig = tuple(self.naive_extractor.push(s_naive, t_s)) if self.naive is not None else ()
         tm["extractor"] = time.perf_counter() - t4

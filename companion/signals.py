@@ -17,6 +17,8 @@ SIGNAL_COLUMNS = (
     "raw_comp",
     "raw_naive",
     "raw_direct",
+    "raw_region",
+    "raw_region_slow",
     "a_tx",
     "a_ty",
     "a_div",
@@ -24,7 +26,8 @@ SIGNAL_COLUMNS = (
     "a_sh1",
     "a_sh2",
 )
-RAW_COLUMNS = {"comp": "raw_comp", "naive": "raw_naive", "direct": "raw_direct"}
+RAW_COLUMNS = {"comp": "raw_comp", "naive": "raw_naive", "direct": "raw_direct", "region": "raw_region",
+               "region_slow": "raw_region_slow"}
 # the affine ego-motion of each step (companion.surprise.excess.affine_motion), for recomputing
 # the excess offline with other [surprise] settings
 AFFINE_COLUMNS = ("a_tx", "a_ty", "a_div", "a_curl", "a_sh1", "a_sh2")

@@ -86,7 +86,8 @@ def test_bench_pooled_per_video_and_cache(tmp_path) -> None:
         ("one", "one.annotations.json"), ("dive2_dive", "annotations.json")]
     fake = FakeReplay(SPIKES)
     cfg = Config()
-    cfg = replace(cfg, extractor=replace(cfg.extractor, warmup=20))
+    # the fake replay writes the pooled errors only (its raw_region columns are zeros)
+    cfg = replace(cfg, extractor=replace(cfg.extractor, warmup=20), surprise=replace(cfg.surprise, score="pooled"))
     bench = BenchConfig(data, tmp_path / "out", cfg, alphas=(2.5,), periods=(10.0, 30.0),
                         scenedetect=False, progress=False, replay=fake)
     doc = run(bench)

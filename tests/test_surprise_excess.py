@@ -19,6 +19,10 @@ from companion.surprise.excess import (
 )
 from companion.surprise.extractor import ExtractorParams, extract
 
+# the compensated variant's error is its own S_t column here (the region score is tested in
+# test_surprise_region.py)
+POOLED = ExcessParams(score="pooled")
+
 
 def _grid(h: int = 9, w: int = 16) -> tuple[np.ndarray, np.ndarray]:
     ys, xs = np.mgrid[0:h, 0:w].astype(np.float64)
@@ -116,7 +120,7 @@ def _maneuver_world(n: int = 2400, seed: int = 1) -> tuple[np.ndarray, np.ndarra
 
 def test_compensated_excess_fires_on_events_and_not_on_maneuvers():
     s, affine, event_t = _maneuver_world()
-    sig = excess_series({"comp": s, "naive": s, "direct": s}, affine, 10.0)
+    sig = excess_series({"comp": s, "naive": s, "direct": s}, affine, 10.0, POOLED)
     params = ExtractorParams(alpha=2.5, tau_min=3.0, warmup=200, refractory_sec=3.0)
     comp = [t.t_s for t in extract(sig["comp"], 10.0, params)]
     naive = [t.t_s for t in extract(sig["naive"], 10.0, params)]
@@ -133,10 +137,10 @@ def test_compensated_excess_fires_on_events_and_not_on_maneuvers():
 
 def test_excess_is_causal():
     s, affine, _ = _maneuver_world(n=800)
-    a = excess_series({"comp": s, "direct": s}, affine, 10.0)
+    a = excess_series({"comp": s, "direct": s}, affine, 10.0, POOLED)
     s2 = s.copy()
     s2[600:] *= 50.0
-    b = excess_series({"comp": s2, "direct": s2}, affine, 10.0)
+    b = excess_series({"comp": s2, "direct": s2}, affine, 10.0, POOLED)
     np.testing.assert_array_equal(a["comp"][:600], b["comp"][:600])
     assert "naive" not in a
 
@@ -144,9 +148,9 @@ def test_excess_is_causal():
 def test_batch_series_equals_the_streaming_scorer():
     s, affine, _ = _maneuver_world(n=500)
     tel = np.zeros(0)
-    sc = ExcessScorer(10.0, ExcessParams())
+    sc = ExcessScorer(10.0, POOLED)
     stream = np.array([sc.push(affine[i], tel, s[i], math.nan, s[i] * 2) for i in range(len(s))])
-    batch = excess_series({"comp": s, "direct": s * 2}, affine, 10.0)
+    batch = excess_series({"comp": s, "direct": s * 2}, affine, 10.0, POOLED)
     np.testing.assert_array_equal(stream[:, 0], batch["comp"])
     np.testing.assert_array_equal(stream[:, 2], batch["direct"])
     assert np.isnan(stream[:, 1]).all()
@@ -164,8 +168,8 @@ def test_telemetry_rates_teach_the_compensated_model_without_flow():
     flow says cruise) are learned like the flow's."""
     rng = np.random.default_rng(4)
     n = 1600
-    sc = ExcessScorer(10.0, ExcessParams(), telemetry_dims=3)
-    naive = ExcessScorer(10.0, ExcessParams(), telemetry_dims=0)
+    sc = ExcessScorer(10.0, POOLED, telemetry_dims=3)
+    naive = ExcessScorer(10.0, POOLED, telemetry_dims=0)
     cruise = np.array([0.0, 0.02, 0.0, 0.0, 0.0, 0.0])
     peaks_c, peaks_n = [], []
     out_c, out_n = np.zeros(n), np.zeros(n)
@@ -199,7 +203,7 @@ def test_covariance_stays_bounded_without_excitation():
 
 
 def test_broken_motion_input_does_not_poison_the_model():
-    sc = ExcessScorer(10.0, ExcessParams(), telemetry_dims=3)
+    sc = ExcessScorer(10.0, POOLED, telemetry_dims=3)
     cruise = np.array([0.0, 0.02, 0.0, 0.0, 0.0, 0.0])
     for _ in range(100):
         sc.push(cruise, np.zeros(3), 0.01, math.nan, 0.01)

@@ -120,8 +120,11 @@ def file_sha256(path: Path) -> str:
 
 def config_hash(config: Config) -> str:
     """Hash of what the replay's columns depend on: not the extractor or the [surprise] settings,
-    which the benchmark applies to the cached prediction errors (``trigger_signals``)."""
+    which the benchmark applies to the cached prediction errors (``trigger_signals``) -- except the
+    region score's geometry, which shapes the stored ``raw_region*`` columns."""
     d = dataclasses.asdict(config)
+    surprise = d.get("surprise", {})
+    d["region"] = {k: v for k, v in surprise.items() if k.startswith("region_")}
     for key in ("source", "extractor", "surprise"):
         d.pop(key, None)
     return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()

@@ -79,6 +79,11 @@ class ExcessParams:
     # motion weights (tuning dives: 1 instead of 10 cut maneuver false alarms 5 -> 1, docs/eval.md)
     ridge: float = 1.0
     warmup: int = 50  # samples fitted unclipped, so the intercept finds the encoder's scale
+    # the compensated variant's error: "region" (the region score's two time scales, each with
+    # its own expectation; the larger excess counts) or "pooled" (the compensated GRU's S_t)
+    score: str = "region"
+    # the region score's slow lag, seconds: its expectation sees the largest motion of that span
+    slow_s: float = 2.0
 
     def __post_init__(self) -> None:
         for name in ("memory_s", "cruise_s", "clip", "ridge"):
@@ -87,6 +92,10 @@ class ExcessParams:
                 raise ValueError(f"excess {name} must be a finite number > 0, got {v}")
         if self.warmup < 0:
             raise ValueError(f"excess warmup must be >= 0, got {self.warmup}")
+        if self.score not in ("region", "pooled"):
+            raise ValueError(f"excess score must be 'region' or 'pooled', got {self.score!r}")
+        if not (math.isfinite(self.slow_s) and self.slow_s >= 0):
+            raise ValueError(f"excess slow_s must be a finite number >= 0, got {self.slow_s}")
 
 
 class ExpectedSurprise:
@@ -184,19 +193,26 @@ def _basis(h: int, w: int) -> np.ndarray:
 
 class ExcessScorer:
     """The three variants' excess: compensated (ego-motion magnitudes and telemetry rates as
-    features), naive and Direct Δz (intercept only)."""
+    features), naive and Direct Δz (intercept only). With ``score = "region"`` the compensated
+    variant's error is the region score: its one-step part against the current motion, its slow
+    part against the largest motion of the last ``slow_s`` seconds (the span it compares over)."""
 
     def __init__(self, rate_hz: float, params: ExcessParams = ExcessParams(), telemetry_dims: int = 0) -> None:
         self.telemetry_dims = telemetry_dims
+        self.region = params.score == "region"
         self.cruise = CruiseTracker(rate_hz, params.cruise_s)
-        self.comp = ExpectedSurprise(MOTION_FEATURES + telemetry_dims, rate_hz, params)
+        n_features = MOTION_FEATURES + telemetry_dims
+        self.comp = ExpectedSurprise(n_features, rate_hz, params)
+        self.slow = ExpectedSurprise(n_features, rate_hz, params)
+        self._recent: deque[np.ndarray] = deque(maxlen=max(1, round(params.slow_s * rate_hz)))
         self.naive = ExpectedSurprise(0, rate_hz, params)
         self.direct = ExpectedSurprise(0, rate_hz, params)
         self._none = np.zeros(0)
 
     def push(self, affine: np.ndarray, telemetry: np.ndarray, s_comp: float, s_naive: float,
-             s_direct: float) -> tuple[float, float, float]:
-        """Excess of each variant for one step; ``s_naive`` NaN (naive off) stays NaN."""
+             s_direct: float, region: tuple[float, float] = (0.0, 0.0)) -> tuple[float, float, float]:
+        """Excess of each variant for one step; ``s_naive`` NaN (naive off) stays NaN; ``region``:
+        the region score ``(one-step, slow)``, used in place of ``s_comp`` with ``score = "region"``."""
         a = np.asarray(affine, np.float64)
         # a broken flow model (NaN, inf, absurd magnitudes) must not poison the expectation model:
         # such a step carries no motion information
@@ -205,19 +221,28 @@ class ExcessScorer:
             g = np.concatenate([g, np.abs(np.asarray(telemetry, np.float64).reshape(self.telemetry_dims))])
         g = np.clip(np.nan_to_num(g, nan=0.0, posinf=0.0, neginf=0.0), 0.0, MAX_FEATURE)
         r_naive = math.nan if math.isnan(s_naive) else self.naive.push(s_naive, self._none)
-        return self.comp.push(s_comp, g), r_naive, self.direct.push(s_direct, self._none)
+        if self.region:
+            self._recent.append(g)
+            r_comp = max(self.comp.push(region[0], g), self.slow.push(region[1], np.max(self._recent, axis=0)))
+        else:
+            r_comp = self.comp.push(s_comp, g)
+        return r_comp, r_naive, self.direct.push(s_direct, self._none)
 
 
 def excess_series(raw: dict[str, np.ndarray], affine: np.ndarray, rate_hz: float,
                   params: ExcessParams = ExcessParams()) -> dict[str, np.ndarray]:
-    """Batch form over a replay's columns: ``raw`` = {"comp", "direct"[, "naive"]} errors ``(N,)``,
-    ``affine`` ``(N, 6)``; returns the same keys as excess. Runs :class:`ExcessScorer` sample by
-    sample, so it equals the engine's streaming values (no telemetry offline)."""
+    """Batch form over a replay's columns: ``raw`` = {"comp", "direct"[, "naive"]} errors ``(N,)``
+    and, for ``score = "region"``, {"region", "region_slow"}; ``affine`` ``(N, 6)``; returns
+    {"comp", "direct"[, "naive"]} as excess. Runs :class:`ExcessScorer` sample by sample, so it
+    equals the engine's streaming values (no telemetry offline)."""
     n = len(raw["comp"])
     naive = raw.get("naive", np.full(n, np.nan))
+    if params.score == "region" and not ("region" in raw and "region_slow" in raw):
+        raise ValueError("score = 'region' needs the region score columns (a replay made before they existed?)")
+    fast, slow = raw.get("region", np.zeros(n)), raw.get("region_slow", np.zeros(n))
     sc = ExcessScorer(rate_hz, params)
     out = np.array([sc.push(affine[i], np.zeros(0), float(raw["comp"][i]), float(naive[i]),
-                            float(raw["direct"][i])) for i in range(n)])
+                            float(raw["direct"][i]), (float(fast[i]), float(slow[i]))) for i in range(n)])
     res = {"comp": out[:, 0], "direct": out[:, 2]}
     if "naive" in raw:
         res["naive"] = out[:, 1]

@@ -5,6 +5,7 @@ from __future__ import annotations
 from companion.config import Config
 from companion.surprise.excess import ExcessParams
 from companion.surprise.extractor import ExtractorParams
+from companion.surprise.region import RegionParams
 
 
 def extractor_params(cfg: Config) -> ExtractorParams:
@@ -19,4 +20,14 @@ def extractor_params(cfg: Config) -> ExtractorParams:
 def excess_params(cfg: Config) -> ExcessParams | None:
     """``None`` in paper mode: the extractor then runs on the raw prediction errors."""
     s = cfg.surprise
-    return ExcessParams(memory_s=s.memory_s, cruise_s=s.cruise_s, ridge=s.ridge) if s.mode == "excess" else None
+    if s.mode != "excess":
+        return None
+    return ExcessParams(memory_s=s.memory_s, cruise_s=s.cruise_s, ridge=s.ridge, score=s.score,
+                        slow_s=s.region_slow_s)
+
+
+def region_params(cfg: Config) -> RegionParams:
+    """The region score's geometry (computed in every mode: the replay stores it)."""
+    s = cfg.surprise
+    return RegionParams(s.region_rows, s.region_cols, s.region_top, s.region_scale_s, s.region_slow_s,
+                        cfg.predictor.lam)
