@@ -49,6 +49,17 @@ class CapturedFrame:
 class FrameSource(Protocol):
     """What the daemon needs of a camera."""
 
+    @property
+    def fps(self) -> float:
+        """Frames per second of the source; 0 while not known (a camera knows once it opened)."""
+        ...
+
+    @property
+    def realtime(self) -> bool:
+        """True: frames come at the source's pace and the analysis skips when it is behind;
+        False (a file read as fast as possible): every analysis frame is waited for."""
+        ...
+
     def start(self) -> None: ...
     def get(self, timeout_s: float) -> CapturedFrame | None: ...
     def check(self) -> None: ...

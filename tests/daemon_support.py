@@ -128,9 +128,9 @@ def wait_analysis(daemon, timeout_s: float = 60.0) -> None:
 
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:
-        if daemon.worker is not None and daemon.worker.idle:
+        if daemon.services.worker.idle:
             time.sleep(0.3)  # one more loop turn announces the last results
-            if daemon.worker.idle:
+            if daemon.services.worker.idle:
                 return
         time.sleep(0.05)
     raise AssertionError("analysis did not catch up")

@@ -15,6 +15,7 @@ import pytest
 from companion import cli
 from companion.daemon import Daemon
 from companion.sdnotify import Notifier
+from companion.signal_capture import SignalCapture
 from tests.daemon_support import ListSource, daemon_config, make_video, video_frames
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -96,7 +97,7 @@ def test_sd_notify_ready_watchdog_stall_and_sigterm(tmp_path: Path, monkeypatch:
         status = [s for _t, s in sock.lines("STATUS=")]
         assert any("fps=" in s and "triggers=" in s and "bsr=" in s and "link=disabled" in s for s in status)
         t_sig = time.monotonic()
-        daemon.handle_signal(signal.SIGTERM)  # what the installed handler does
+        SignalCapture(daemon.stop_event).handle(signal.SIGTERM)  # what the installed handler does
         th.join(10)
         assert not th.is_alive() and rc.get("rc") == 0
         assert time.monotonic() - t_sig < cfg.state.shutdown_timeout_s
@@ -109,27 +110,14 @@ def test_sd_notify_ready_watchdog_stall_and_sigterm(tmp_path: Path, monkeypatch:
         sock.close()
 
 
-def test_second_signal_forces_exit(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    cfg = daemon_config(tmp_path, tmp_path / "none.mp4")
-    d = Daemon(cfg, ListSource([]))
-    exits: list[int] = []
-    monkeypatch.setattr("companion.daemon.os._exit", lambda code: exits.append(code))
-    d.handle_signal(signal.SIGTERM)
-    assert d.stop_event.is_set() and exits == []
-    d.handle_signal(signal.SIGTERM)  # the same request delivered twice (timeout(1) does that)
-    assert exits == []
-    time.sleep(0.55)
-    d.handle_signal(signal.SIGINT)
-    assert exits == [1]
-
-
 def test_file_camera_end_stops_daemon_with_exit_0(tmp_path: Path) -> None:
     video = make_video(tmp_path / "v.mp4", seconds=2.0, fps=10)
     cfg = daemon_config(tmp_path, video)
     d = Daemon(cfg)
     assert d.run() == 0
-    assert d.frames == 20 and d.video.ledger().captured == 20
-    assert d.engine is not None and d.engine.naive is None  # [predictor] naive = "auto": off in the daemon
+    led = d.services.video.ledger()
+    assert d.frames == 20 and led is not None and led.captured == 20
+    assert d.services.engine.naive is None  # [predictor] naive = "auto": off in the daemon
 
 
 @pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="systemd-analyze is not installed")

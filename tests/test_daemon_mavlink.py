@@ -113,14 +113,14 @@ def test_daemon_over_loopback_udp(tmp_path: Path) -> None:
     peer = Peer(port, drop_index=1)
     peer.thread.start()
     daemon = Daemon(cfg, ListSource(frames, fps=10, realtime=True))
-    daemon._source_override.clock = daemon.clock
+    daemon.services.camera.clock = daemon.clock
     stop = threading.Event()
     result: dict = {}
     th = threading.Thread(target=lambda: result.update(rc=daemon.run(stop)), daemon=True)
     th.start()
     try:
-        assert peer.wait(lambda: daemon.link is not None and daemon.link.link_up), "vehicle never seen"
-        src = daemon._source_override
+        assert peer.wait(lambda: daemon.services.vehicle.link.link_up), "vehicle never seen"
+        src = daemon.services.camera
         src.notices.append(("drop", "test camera unplugged"))
         src.release.set()
         assert peer.wait(lambda: src.delivered >= len(frames), 30.0)
@@ -179,4 +179,4 @@ def test_daemon_over_loopback_udp(tmp_path: Path) -> None:
         peer.stop.set()
         peer.thread.join(2.0)
     assert not th.is_alive() and result.get("rc") == 0
-    assert math.isfinite(daemon.video.ledger().bsr)
+    assert math.isfinite(daemon.services.video.ledger().bsr)

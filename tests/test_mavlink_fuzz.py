@@ -215,7 +215,7 @@ def test_fuzzed_mavlink_never_stops_the_daemon(tmp_path: Path) -> None:
     th.start()
     fuzz = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
-        assert wait(lambda: daemon.link is not None and daemon.link.link_up, 30.0), "vehicle never seen"
+        assert wait(lambda: daemon.services.vehicle.link.link_up, 30.0), "vehicle never seen"
         src.release.set()
         assert wait(lambda: daemon.steps >= 3, 30.0), "analysis did not start"
         t_start = time.monotonic()
@@ -235,7 +235,7 @@ def test_fuzzed_mavlink_never_stops_the_daemon(tmp_path: Path) -> None:
         assert wait(lambda: any(m.get_type() == "CAMERA_CAPTURE_STATUS" for m in vehicle.answers), 5.0), \
             "a valid request after the fuzz was not answered"
         assert th.is_alive(), "the daemon ended"
-        link = daemon.link
+        link = daemon.services.vehicle.link
         link.check()
 
         # the heartbeat kept coming (4 Hz) through the whole fuzz, and the link stayed up

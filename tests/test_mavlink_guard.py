@@ -222,13 +222,15 @@ def test_attitude_buffer_ignores_non_finite() -> None:
     assert buf.cue(1.2).valid and buf.cue(1.2).values.tolist() == [0.5, 0, 0]
 
 
-def test_daemon_rejects_an_unusable_signing_key_before_loading_models(tmp_path) -> None:
+def test_daemon_rejects_an_unusable_signing_key_before_loading_models(tmp_path, monkeypatch) -> None:
     from companion.daemon import Daemon
     from tests.daemon_support import daemon_config
 
     cfg = daemon_config(tmp_path, tmp_path / "no-video.mp4",
                         mavlink={"enabled": True, "signing_key_file": str(tmp_path / "absent.key")})
-    d = Daemon(cfg)
+    def no_models(*_args, **_kw):
+        raise AssertionError("the models were loaded before the signing key was checked")
+
+    monkeypatch.setattr("companion.services.Engine.from_config", no_models)
     with pytest.raises(UserError, match="signing_key_file .*absent.key: no such file"):
-        d.run()
-    assert d.engine is None  # failed before the models were loaded
+        Daemon(cfg)

@@ -1,5 +1,5 @@
 """MAVLink side of the daemon: link (I/O), pure message encoders, command handling, telemetry,
-and the input guards: field checks (validate), source control and drop counts (guard), MAVLink 2
+the daemon's wiring of them (vehicle), and the input guards: field checks (validate), source control and drop counts (guard), MAVLink 2
 signing (signing), the bounded udpin peer set (peers).
 
 ``MAVLINK20`` is set before pymavlink is imported anywhere in this package so the wire
