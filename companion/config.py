@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from companion.errors import UserError
+from companion.surprise.extractor import ExtractorParams
 from companion.tomlconfig import Where, build, rng
 
 ENV_PREFIX = "DINO_EXPLORER_"
@@ -72,16 +73,6 @@ class PredictorConfig:
     cue_align: Literal["lagged", "current"] = "lagged"
     torch_threads: int = field(default=1, metadata=rng(1, 64))
     naive: Literal["auto", "on", "off"] = "auto"
-
-
-@dataclass(frozen=True)
-class ExtractorConfig:
-    sigma: float = field(default=2.0, metadata=rng(0.01, 1000.0))
-    window_sec: float = field(default=10.0, metadata=rng(0.01, 86400.0))
-    alpha: float = field(default=2.5, metadata=rng(-100.0, 100.0))
-    tau_min: float = field(default=0.005, metadata=rng(0.0, None))
-    warmup: int = field(default=200, metadata=rng(0, 10**7))
-    refractory_sec: float = field(default=0.5, metadata=rng(0.0, 86400.0))
 
 
 @dataclass(frozen=True)
@@ -228,7 +219,7 @@ class Config:
     analysis: AnalysisConfig = AnalysisConfig()
     models: ModelsConfig = ModelsConfig()
     predictor: PredictorConfig = PredictorConfig()
-    extractor: ExtractorConfig = ExtractorConfig()
+    extractor: ExtractorParams = ExtractorParams()  # the extractor's own parameters (companion/surprise/extractor.py)
     surprise: SurpriseConfig = SurpriseConfig()
     camera: CameraConfig = CameraConfig()
     mavlink: MavlinkConfig = MavlinkConfig()

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 from companion.config import Config
 from companion.surprise.excess import ExcessParams
 from companion.surprise.extractor import ExtractorParams
@@ -9,12 +11,12 @@ from companion.surprise.region import RegionParams
 
 
 def extractor_params(cfg: Config) -> ExtractorParams:
-    """The extractor's parameters; in ``[surprise] mode = "excess"`` the floor and the refractory
-    interval are the excess mode's own (the signal is a unit-free ratio there)."""
-    e, s = cfg.extractor, cfg.surprise
+    """The ``[extractor]`` section; in ``[surprise] mode = "excess"`` with the floor and the
+    refractory interval of the excess mode (the signal is a unit-free ratio there)."""
+    s = cfg.surprise
     if s.mode == "excess":
-        return ExtractorParams(e.sigma, e.window_sec, e.alpha, s.excess_floor, e.warmup, s.refractory_sec)
-    return ExtractorParams(e.sigma, e.window_sec, e.alpha, e.tau_min, e.warmup, e.refractory_sec)
+        return replace(cfg.extractor, tau_min=s.excess_floor, refractory_sec=s.refractory_sec)
+    return cfg.extractor
 
 
 def excess_params(cfg: Config) -> ExcessParams | None:
