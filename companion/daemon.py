@@ -1,8 +1,8 @@
 """The vehicle daemon: camera -> engine -> triggers -> MAVLink, event log, uplink, clips.
 
-Constructing a :class:`Daemon` assembles its parts (:meth:`Services.assemble
-<companion.services.Services.assemble>`: state directory and event log, the models, camera,
-analysis worker, vehicle link, clip server, trigger announcer); nothing runs yet. :meth:`run`
+Constructing a :class:`Daemon` assembles its parts in one place (:func:`assemble`: state
+directory and event log, the models, camera, analysis worker, vehicle link, clip server, trigger
+announcer, bundled as :class:`~companion.services.Services`); nothing runs yet. :meth:`run`
 is ``start -> loop -> stop``: start-up starts the threads and waits up to ``wait_vehicle_s`` for
 the vehicle (without one it runs on flow alone and says so), then sends ``READY=1``. The loop
 takes camera frames from the bounded queue one by one, feeds every frame to the video output
@@ -21,27 +21,99 @@ In-process use (tests, the loopback demo)::
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import os
 import threading
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from companion.camera import FrameSource
+from companion.analysis_worker import AnalysisWorker
+from companion.announce import Announcer
+from companion.camera import Camera, FrameSource, classify
 from companion.config import Config
-from companion.engine import StepResult
+from companion.engine import Engine, StepResult
+from companion.errors import UserError
+from companion.eventlog import EventLog
 from companion.mavlink import messages
+from companion.mavlink.link import check_connection
+from companion.mavlink.signing import load_key
+from companion.mavlink.telemetry import TELEMETRY_DIMS
+from companion.mavlink.vehicle import NoVehicle, Vehicle, VehicleLink, VehicleState
 from companion.sdnotify import Notifier
-from companion.services import Clock, Services
+from companion.services import Clock, NoClipServer, Services, VideoPath, state_dir, storage_of
 from companion.signal_capture import SignalCapture
+from companion.uplink.http import ClipServer, read_token
+from companion.uplink.rtp import sdp_text
 
 log = logging.getLogger(__name__)
 
 WATCHDOG_PERIOD_S = 1.0  # at most; half of $WATCHDOG_USEC when that is shorter
 STUCK_STEP_S = 30.0  # an analysis step running longer than this stops the watchdog pings
+
+
+def assemble(cfg: Config, clock: Clock, frame_source: FrameSource | None = None) -> Services:
+    """Every part of the daemon from the typed config, in one place; nothing is started."""
+    # cheap checks first: a typo fails before the models load
+    if cfg.mavlink.enabled:
+        check_connection(cfg.mavlink.connection)
+        if cfg.mavlink.signing_key_file:
+            load_key(cfg.mavlink.signing_key_file)
+    if frame_source is None:
+        classify(cfg.camera.source)
+    c = cfg.clips
+    serve = c.enabled and c.http_enabled
+    token = read_token(c.http_token, c.http_token_file) if serve else ""
+    sdir = state_dir(cfg)
+    try:
+        sdir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"[state].dir {sdir}: cannot be created ({exc.strerror})") from None
+    with contextlib.ExitStack() as opened:  # closed again only if a later part fails
+        events = EventLog(sdir / cfg.state.event_log, exclusive=True)
+        opened.callback(events.close)
+        log.info("state directory %s; event log continues at #%d", sdir, events.next_seq)
+        telemetry = cfg.mavlink.enabled and cfg.mavlink.telemetry
+        # naive "auto" is off here: the daemon announces the compensated signal only
+        engine = Engine.from_config(cfg, TELEMETRY_DIMS if telemetry else 0, naive_default=False)
+        log.info(
+            "models loaded: encoder %s, motion %s, telemetry cue %s",
+            cfg.models.encoder,
+            cfg.models.motion,
+            "on" if telemetry else "off",
+        )
+        sdp_path = Path(cfg.uplink.sdp_path) if cfg.uplink.sdp_path else sdir / "uplink.sdp"
+        if cfg.uplink.enabled:  # known before the first frame: receivers can start now
+            sdp_path.parent.mkdir(parents=True, exist_ok=True)
+            sdp_path.write_text(sdp_text(cfg.uplink.host, cfg.uplink.port), encoding="ascii")
+        camera = frame_source or Camera(cfg.camera, clock)
+        state = VehicleState(cfg.mavlink.rate_scale_rad_s)
+
+        def telemetry_at(t_s: float) -> np.ndarray | None:
+            return state.cue(t_s) if engine.telemetry_dims else None
+
+        block = cfg.analysis.when_behind == "wait" or not camera.realtime
+        worker = AnalysisWorker(engine, telemetry_at, block=block, overlap=cfg.analysis.overlap)
+        server: ClipServer | NoClipServer = NoClipServer()
+        if serve:
+            server = ClipServer(
+                sdir / c.dir, c.http_bind, c.http_port, c.url_host, token, c.http_max_connections, c.http_timeout_s
+            )
+            opened.callback(server.stop)
+        video = VideoPath(cfg, sdir / c.dir, sdp_path, camera, events, server.url_for)
+        vehicle: Vehicle = (
+            VehicleLink(cfg.mavlink, clock, events, state, video.stream_info, lambda: storage_of(sdir))
+            if cfg.mavlink.enabled
+            else NoVehicle()
+        )
+        announcer = Announcer(events, vehicle.send, vehicle.send_capture, video.clip_for, state.pose, clock.wall0)
+        services = Services(cfg, clock, sdir, events, engine, camera, worker, state, vehicle, video, server, announcer)
+        opened.pop_all()
+    return services
 
 
 class Daemon:
@@ -51,7 +123,7 @@ class Daemon:
         self.clock = clock if clock is not None else Clock()
         self.stop_event = threading.Event()
         self.notifier = Notifier()
-        self.services = Services.assemble(cfg, self.clock, frame_source)
+        self.services = assemble(cfg, self.clock, frame_source)
         self.frames = 0
         self.steps = 0
         self.fps = 0.0

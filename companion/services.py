@@ -1,15 +1,15 @@
-"""The daemon's parts, assembled in one place and started and stopped as one.
+"""The daemon's parts as one bundle, started and stopped as one.
 
-:meth:`Services.assemble` builds every part from the typed config, cheap checks first (a typo in
-the MAVLink connection, a missing signing key or camera file fails before the models load), and
-closes what it had opened when a later part fails. Nothing runs yet: :meth:`Services.start`
-starts the threads (analysis, camera, MAVLink I/O, clip server) and waits for the vehicle;
-:meth:`Services.stop` stops them in the order that loses nothing -- camera, then the analysis
-step in flight, then ``flush`` (the daemon announces the last triggers), the video output
-(pending clips), the event log, the link, the clip server -- every step runs even when one
-before it raised, each join bounded by a share of ``[state] shutdown_timeout_s``, and the first
-error is re-raised. Parts turned off in the config are null objects (:class:`NoVehicle`,
-:class:`NoClipServer`), so every field holds a working part.
+:class:`Services` holds every part, each complete: the daemon assembles them in one place
+(:func:`companion.daemon.assemble`, cheap checks first, closing what it opened when a later part
+fails); nothing runs until :meth:`Services.start` starts the threads (analysis, camera, MAVLink
+I/O, clip server) and waits for the vehicle. :meth:`Services.stop` stops them in the order that
+loses nothing -- camera, then the analysis step in flight, then ``flush`` (the daemon announces
+the last triggers), the video output (pending clips), the event log, the link, the clip server
+-- every step runs even when one before it raised, each join bounded by a share of ``[state]
+shutdown_timeout_s``, and the first error is re-raised. Parts turned off in the config are null
+objects (:class:`~companion.mavlink.vehicle.NoVehicle`, :class:`NoClipServer`), so every field
+holds a working part.
 """
 
 from __future__ import annotations
@@ -27,19 +27,14 @@ import numpy as np
 
 from companion.analysis_worker import AnalysisWorker
 from companion.announce import Announcer
-from companion.camera import OPEN_TIMEOUT_S, Camera, FrameSource, classify
+from companion.camera import OPEN_TIMEOUT_S, FrameSource
 from companion.config import Config
 from companion.engine import Engine
-from companion.errors import UserError
 from companion.eventlog import EventLog
 from companion.mavlink.camera import Storage, StreamInfo
-from companion.mavlink.link import check_connection
-from companion.mavlink.signing import load_key
-from companion.mavlink.telemetry import TELEMETRY_DIMS
-from companion.mavlink.vehicle import NoVehicle, Vehicle, VehicleLink, VehicleState
-from companion.uplink.http import ClipServer, read_token
+from companion.mavlink.vehicle import Vehicle, VehicleState
+from companion.uplink.http import ClipServer
 from companion.uplink.policy import Ledger
-from companion.uplink.rtp import sdp_text
 from companion.uplink.video_out import VideoOut
 from companion.video import RateGate
 
@@ -160,65 +155,6 @@ class Services:
         self.vehicle_state, self.vehicle = vehicle_state, vehicle
         self.video, self.server, self.announcer = video, server, announcer
         self.gate = RateGate(cfg.analysis.rate_hz)  # which camera frames go to the engine
-
-    @classmethod
-    def assemble(cls, cfg: Config, clock: Clock, frame_source: FrameSource | None = None) -> Services:
-        # cheap checks first: a typo fails before the models load
-        if cfg.mavlink.enabled:
-            check_connection(cfg.mavlink.connection)
-            if cfg.mavlink.signing_key_file:
-                load_key(cfg.mavlink.signing_key_file)
-        if frame_source is None:
-            classify(cfg.camera.source)
-        c = cfg.clips
-        serve = c.enabled and c.http_enabled
-        token = read_token(c.http_token, c.http_token_file) if serve else ""
-        sdir = state_dir(cfg)
-        try:
-            sdir.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise UserError(f"[state].dir {sdir}: cannot be created ({exc.strerror})") from None
-        with contextlib.ExitStack() as opened:  # closed again only if a later part fails
-            events = EventLog(sdir / cfg.state.event_log, exclusive=True)
-            opened.callback(events.close)
-            log.info("state directory %s; event log continues at #%d", sdir, events.next_seq)
-            telemetry = cfg.mavlink.enabled and cfg.mavlink.telemetry
-            # naive "auto" is off here: the daemon announces the compensated signal only
-            engine = Engine.from_config(cfg, TELEMETRY_DIMS if telemetry else 0, naive_default=False)
-            log.info(
-                "models loaded: encoder %s, motion %s, telemetry cue %s",
-                cfg.models.encoder,
-                cfg.models.motion,
-                "on" if telemetry else "off",
-            )
-            sdp_path = Path(cfg.uplink.sdp_path) if cfg.uplink.sdp_path else sdir / "uplink.sdp"
-            if cfg.uplink.enabled:  # known before the first frame: receivers can start now
-                sdp_path.parent.mkdir(parents=True, exist_ok=True)
-                sdp_path.write_text(sdp_text(cfg.uplink.host, cfg.uplink.port), encoding="ascii")
-            camera = frame_source or Camera(cfg.camera, clock)
-            state = VehicleState(cfg.mavlink.rate_scale_rad_s)
-
-            def telemetry_at(t_s: float) -> np.ndarray | None:
-                return state.cue(t_s) if engine.telemetry_dims else None
-
-            block = cfg.analysis.when_behind == "wait" or not camera.realtime
-            worker = AnalysisWorker(engine, telemetry_at, block=block, overlap=cfg.analysis.overlap)
-            server: ClipServer | NoClipServer = NoClipServer()
-            if serve:
-                server = ClipServer(
-                    sdir / c.dir, c.http_bind, c.http_port, c.url_host, token, c.http_max_connections, c.http_timeout_s
-                )
-                opened.callback(server.stop)
-            video = VideoPath(cfg, sdir / c.dir, sdp_path, camera, events, server.url_for)
-            vehicle: Vehicle = (
-                VehicleLink(cfg.mavlink, clock, events, state, video.stream_info, lambda: storage_of(sdir))
-                if cfg.mavlink.enabled
-                else NoVehicle()
-            )
-            announcer = Announcer(events, vehicle.send, vehicle.send_capture, video.clip_for, state.pose, clock.wall0)
-            services = cls(cfg, clock, sdir, events, engine, camera, worker, state, vehicle, video, server, announcer)
-            opened.pop_all()
-        return services
 
     def start(self, stop: threading.Event) -> None:
         """Start the threads; waits up to ``[mavlink] wait_vehicle_s`` for the vehicle (or ``stop``)."""
