@@ -115,3 +115,17 @@ def test_region_excess_takes_the_larger_of_the_two_scales_and_matches_the_batch_
     assert other["comp"] == pytest.approx(batch["comp"])
     with pytest.raises(ValueError, match="region score columns"):
         excess_series({"comp": comp_raw, "direct": comp_raw}, affine, 10.0, p)
+
+
+def test_config_bounds_of_the_region_keys_are_one_line_errors() -> None:
+    from companion.config import config_from_dict
+    from companion.errors import UserError
+
+    cfg = config_from_dict({"surprise": {"region_rows": 2, "region_cols": 2, "region_top": 4}}, env={})
+    assert (cfg.surprise.region_rows, cfg.surprise.region_top) == (2, 4)
+    with pytest.raises(UserError, match="region_top = 5 is more than the 2 x 2 regions"):
+        config_from_dict({"surprise": {"region_rows": 2, "region_cols": 2, "region_top": 5}}, env={})
+    with pytest.raises(UserError, match="region_slow_s"):
+        config_from_dict({"surprise": {"region_slow_s": -1.0}}, env={})
+    with pytest.raises(UserError, match="score"):
+        config_from_dict({"surprise": {"score": "patch"}}, env={})
