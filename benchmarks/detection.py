@@ -1,6 +1,7 @@
 """Detection-quality benchmark (issue 11): named tuning and held-out dive sets, goals, ablation.
 
-    python -m benchmarks.detection --out /tmp/detect [--set tune|holdout|all] [--encoder NAME --encoder-path F]
+    python -m dino_explorer.benchmarks.detection --out /tmp/detect [--set tune|holdout|all]
+        [--encoder NAME --encoder-path F]
 
 Renders the dives it names (seeds and scenario files below; nothing else is tuned on) into
 ``OUT/dives/<set>/``, replays each once through ``dino-explorer bench`` (the replay is cached by video
@@ -75,7 +76,7 @@ def ablation(base: Config) -> list[tuple[str, Config]]:
 
 
 def render(dive: Dive, out: Path) -> Path:
-    from sim.world import World, load_scenario
+    from dino_explorer.sim.world import World, load_scenario
 
     d = out / dive.name
     if (d / "done").is_file():
@@ -163,7 +164,8 @@ def run_set(name: str, out: Path, base: Config, with_ablation: bool,
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m benchmarks.detection", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="python -m dino_explorer.benchmarks.detection",
+                                description=__doc__.split("\n\n")[0])
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--set", choices=("tune", "holdout", "all"), default="all")
     p.add_argument("--encoder", default="", help="[models] encoder (default: the configuration's)")

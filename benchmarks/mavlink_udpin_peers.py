@@ -5,7 +5,7 @@ port's owner sends HEARTBEAT at 20 Hz and we count the packets those N sockets r
 plain pymavlink ``udpin`` (every address that ever wrote gets everything) against the daemon's
 link (``companion.mavlink.peers``: only peers that sent an acceptable message).
 
-    .venv/bin/python -m benchmarks.mavlink_udpin_peers [N]
+    .venv/bin/python -m dino_explorer.benchmarks.mavlink_udpin_peers [N]
 """
 
 from __future__ import annotations

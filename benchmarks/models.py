@@ -1,10 +1,10 @@
 """Random-weight real architectures for timing, exported by the project's own export code.
 
 DINOv3 ViT variants are ``transformers.DINOv3ViTModel`` with the real sizes of
-:data:`models.export.official_keys.ARCHS` (4 register tokens, plain GELU MLP of 4 × width),
-exported by :func:`models.export.dinov3.export_dinov3`; INT8 files come from
-:func:`models.export.quantize.quantize_encoder` (dynamic); RAFT-small is torchvision's
-``raft_small(weights=None)`` exported by :func:`models.export.raft.export_raft`. Timings do not
+:data:`dino_explorer.models.export.official_keys.ARCHS` (4 register tokens, plain GELU MLP of 4 × width),
+exported by :func:`dino_explorer.models.export.dinov3.export_dinov3`; INT8 files come from
+:func:`dino_explorer.models.export.quantize.quantize_encoder` (dynamic); RAFT-small is torchvision's
+``raft_small(weights=None)`` exported by :func:`dino_explorer.models.export.raft.export_raft`. Timings do not
 depend on the weights, so random ones measure the architectures the vehicle would run.
 Files are cached in the store's folder by name and reused by later rows / runs.
 """
@@ -88,21 +88,21 @@ def missing_export_prerequisites() -> str | None:
         except ImportError as exc:
             return f"{mod} is not installed ({exc.__class__.__name__}); install the [{extra}] extra"
     try:
-        import models.export.dinov3  # noqa: F401
-        import models.export.quantize  # noqa: F401
-        import models.export.raft  # noqa: F401
+        import dino_explorer.models.export.dinov3  # noqa: F401
+        import dino_explorer.models.export.quantize  # noqa: F401
+        import dino_explorer.models.export.raft  # noqa: F401
     except ImportError as exc:
         return f"the export code is unavailable ({exc})"
     return None
 
 
-def random_dinov3(arch: str, image_size: int, seed: int = 0):  # -> models.export.dinov3.LoadedDino
+def random_dinov3(arch: str, image_size: int, seed: int = 0):  # -> dino_explorer.models.export.dinov3.LoadedDino
     """A randomly initialised DINOv3 ViT of the real ``arch`` sizes."""
     import torch
     from transformers import DINOv3ViTConfig, DINOv3ViTModel
 
-    from models.export.dinov3 import IMAGENET_MEAN, IMAGENET_STD, LoadedDino
-    from models.export.official_keys import ARCHS
+    from dino_explorer.models.export.dinov3 import IMAGENET_MEAN, IMAGENET_STD, LoadedDino
+    from dino_explorer.models.export.official_keys import ARCHS
 
     spec = ARCHS[arch]
     cfg = DINOv3ViTConfig(
@@ -137,7 +137,7 @@ class ModelStore:
         if fp32.is_file():
             return fp32
         if spec.arch == "efficientnet_lite0":
-            from models.export.efficientnet import export_efficientnet, load_pretrained
+            from dino_explorer.models.export.efficientnet import export_efficientnet, load_pretrained
 
             log.info("exporting EfficientNet-Lite0 (the wheel's ImageNet weights) to %s", fp32)
             export_efficientnet(load_pretrained((spec.size, spec.size)), fp32)
@@ -150,7 +150,7 @@ class ModelStore:
                 else self.folder / f"dinov3-{spec.arch}-{spec.size}.onnx")
         if not fp32.is_file():
             _require_export(fp32)
-            from models.export.dinov3 import export_dinov3
+            from dino_explorer.models.export.dinov3 import export_dinov3
 
             log.info("exporting random-weight %s@%d to %s", spec.arch, spec.size, fp32)
             export_dinov3(random_dinov3(spec.arch, spec.size), fp32, (spec.size, spec.size))
@@ -158,7 +158,7 @@ class ModelStore:
             return fp32
         int8 = fp32.with_name(fp32.stem + ".int8.onnx")
         if not int8.is_file():
-            from models.export.quantize import quantize_encoder
+            from dino_explorer.models.export.quantize import quantize_encoder
 
             log.info("quantizing %s to INT8 (dynamic)", fp32)
             quantize_encoder(fp32, int8, "dynamic", calib=None, runs=1)
@@ -171,7 +171,7 @@ class ModelStore:
             _require_export(out)
             import torch
 
-            from models.export.raft import build_raft, export_raft
+            from dino_explorer.models.export.raft import build_raft, export_raft
 
             log.info("exporting random-weight RAFT-small %dx%d to %s", h, w, out)
             with torch.random.fork_rng(devices=[]):

@@ -18,10 +18,18 @@ from typing import Any, Iterator
 
 import numpy as np
 
-from benchmarks.models import ENCODERS, MOTIONS, ModelStore
-from benchmarks.rows import Frame, PipelineSpec, RowContext, RowResult, _config, chain_frames, needed_frames
-from benchmarks.stats import LatencyStats, peak_rss_mb, summarize
 from companion.queues import put_while
+from dino_explorer.benchmarks.models import ENCODERS, MOTIONS, ModelStore
+from dino_explorer.benchmarks.rows import (
+    Frame,
+    PipelineSpec,
+    RowContext,
+    RowResult,
+    _config,
+    chain_frames,
+    needed_frames,
+)
+from dino_explorer.benchmarks.stats import LatencyStats, peak_rss_mb, summarize
 
 _END = object()
 
@@ -118,8 +126,8 @@ def run_pipeline(spec: PipelineSpec, ctx: RowContext) -> RowResult:
     """End-to-end analysis steps at the camera rate: decode -> Engine.step -> MAVLink -> uplink."""
     import torch
 
-    from benchmarks.io_stages import MavlinkEncodeStage, UplinkEncodeStage
     from companion.engine import Engine
+    from dino_explorer.benchmarks.io_stages import MavlinkEncodeStage, UplinkEncodeStage
 
     enc, mot = ENCODERS[spec.encoder], MOTIONS[spec.motion]
     store = ModelStore(ctx.model_dir)

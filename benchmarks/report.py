@@ -7,8 +7,8 @@ import math
 from pathlib import Path
 from typing import Any, Sequence
 
-from benchmarks.rows import RowResult
-from benchmarks.speed import SpeedReport
+from dino_explorer.benchmarks.rows import RowResult
+from dino_explorer.benchmarks.speed import SpeedReport
 
 STAGE_ORDER = ("decode", "preprocess", "encoder", "motion", "predictor_comp", "predictor_naive",
                "predictor_fwd", "online_update", "extractor", "mavlink_encode", "uplink_encode",

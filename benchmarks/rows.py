@@ -15,9 +15,9 @@ from typing import Iterator
 
 import numpy as np
 
-from benchmarks.models import ENCODERS, MOTIONS, EncoderSpec, ModelStore, MotionSpec
-from benchmarks.stats import LatencyStats, peak_rss_mb, summarize
 from companion.config import AnalysisConfig, Config, ModelsConfig, PredictorConfig
+from dino_explorer.benchmarks.models import ENCODERS, MOTIONS, EncoderSpec, ModelStore, MotionSpec
+from dino_explorer.benchmarks.stats import LatencyStats, peak_rss_mb, summarize
 
 log = logging.getLogger(__name__)
 
@@ -238,8 +238,8 @@ def run_replay_speed(encoder: str, mode: str, ctx: RowContext, rate_hz: float = 
 def run_signal_compare(encoder: str, ctx: RowContext, n_samples: int,
                        variants: tuple[tuple[str, int], ...]):  # -> SignalComparison
     """Streaming / every-k variants against the windowed GRU on the videos' cue sequence."""
-    from benchmarks.signal_compare import compare, cue_sequence
     from companion.perception.registry import build_encoder, build_motion
+    from dino_explorer.benchmarks.signal_compare import compare, cue_sequence
 
     store = ModelStore(ctx.model_dir)
     cfg = _config(ctx, ENCODERS[encoder], MOTIONS["dis-fast"], "window", ctx.threads, store, 30.0)

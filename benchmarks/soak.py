@@ -1,6 +1,6 @@
 """Soak benchmark (not a CI test): the real daemon at real time on a looped dive, for minutes.
 
-    nice -n 19 python -m benchmarks.soak --minutes 60 --out soak.json
+    nice -n 19 python -m dino_explorer.benchmarks.soak --minutes 60 --out soak.json
 
 It generates a dive (textured scenes with an abrupt change every ``--change-every`` seconds,
 so triggers keep coming), starts ``dino-explorer run`` on it in its own process (camera file
@@ -302,12 +302,12 @@ def _result(args, samples, vehicle, rc, ranges_ok, ranges_gone, cmd) -> dict:
         "denied": vehicle.denied, "range_fetches_206": ranges_ok, "range_fetches_failed": ranges_gone,
         "daemon_rc": rc,
     }
-    return {"command": " ".join(["python -m benchmarks.soak"] + sys.argv[1:]), "daemon": cmd,
+    return {"command": " ".join(["python -m dino_explorer.benchmarks.soak"] + sys.argv[1:]), "daemon": cmd,
             "summary": summary, "samples": samples}
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m benchmarks.soak", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="python -m dino_explorer.benchmarks.soak", description=__doc__.splitlines()[0])
     p.add_argument("--minutes", type=float, default=60.0, help="how long the daemon runs (default 60)")
     p.add_argument("--every", type=float, default=30.0, help="seconds between samples (default 30)")
     p.add_argument("--change-every", type=float, default=4.0, help="scene change period, s (default 4)")

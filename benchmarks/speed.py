@@ -21,13 +21,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
-from benchmarks import pipeline, rows
-from benchmarks.machine import MachineInfo, machine_info
-from benchmarks.models import ENCODERS, MOTIONS
-from benchmarks.rows import PipelineSpec, RowContext, RowResult
-from benchmarks.signal_compare import DEFAULT_VARIANTS, SignalComparison
-from benchmarks.targets import TargetCheck, check_targets
 from companion.errors import UserError
+from dino_explorer.benchmarks import pipeline, rows
+from dino_explorer.benchmarks.machine import MachineInfo, machine_info
+from dino_explorer.benchmarks.models import ENCODERS, MOTIONS
+from dino_explorer.benchmarks.rows import PipelineSpec, RowContext, RowResult
+from dino_explorer.benchmarks.signal_compare import DEFAULT_VARIANTS, SignalComparison
+from dino_explorer.benchmarks.targets import TargetCheck, check_targets
 
 log = logging.getLogger(__name__)
 

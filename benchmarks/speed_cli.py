@@ -15,7 +15,7 @@ def _names(text: str) -> tuple[str, ...]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from benchmarks.models import ENCODERS, MOTIONS
+    from dino_explorer.benchmarks.models import ENCODERS, MOTIONS
 
     parser.add_argument("--quick", action="store_true",
                         help="short run: lite encoder + DIS only, a few frames, short signal comparison")
@@ -43,8 +43,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from benchmarks.report import render, write_json
-    from benchmarks.speed import SpeedConfig, quick_config, run
+    from dino_explorer.benchmarks.report import render, write_json
+    from dino_explorer.benchmarks.speed import SpeedConfig, quick_config, run
 
     over: dict[str, object] = {}
     for key in ("frames", "warmup", "encoders", "motions", "signal_samples"):

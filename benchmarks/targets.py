@@ -14,7 +14,7 @@ import math
 from dataclasses import dataclass
 from typing import Sequence
 
-from benchmarks.rows import RowResult
+from dino_explorer.benchmarks.rows import RowResult
 
 TARGET_ENCODER = "vits16-224"
 DEFAULT_ROW = "vits16-224+dis-fast+window-seq"

@@ -22,15 +22,18 @@ VERBS: dict[str, tuple[str, str]] = {
     "replay": ("companion.replay_cli", "replay a recorded video through the surprise pipeline"),
     "extract": ("companion.extract_cli", "apply the causal trigger extractor to a CSV column"),
     "run": ("companion.daemon_cli", "run the vehicle daemon (camera, MAVLink, uplink)"),
-    "sim": ("sim.cli", "simulator: synthetic dives (world) and an ArduSub-like vehicle"),
-    "ground": ("sim.ground_cli", "ground-station listener with a live terminal view"),
-    "demo": ("sim.demo", "one-command loopback demo: vehicle + daemon + ground station"),
-    "export": ("models.export.cli", "export DINOv3, the PyPI pretrained encoders, RAFT, the GRU predictor to ONNX"),
-    "train": ("models.export.train_cli", "pre-train the naive and compensated predictors"),
+    "sim": ("dino_explorer.sim.cli", "simulator: synthetic dives (world) and an ArduSub-like vehicle"),
+    "ground": ("dino_explorer.sim.ground_cli", "ground-station listener with a live terminal view"),
+    "demo": ("dino_explorer.sim.demo", "one-command loopback demo: vehicle + daemon + ground station"),
+    "export": (
+        "dino_explorer.models.export.cli",
+        "export DINOv3, the PyPI pretrained encoders, RAFT, the GRU predictor to ONNX",
+    ),
+    "train": ("dino_explorer.models.export.train_cli", "pre-train the naive and compensated predictors"),
     "metrics": ("companion.eval.metrics_cli", "score one trigger list against annotations"),
     "bench": ("companion.eval.bench_cli", "replay benchmark over a folder of annotated videos"),
     "review": ("companion.eval.review_cli", "two-phase review kit (export clips / import verdicts)"),
-    "bench-speed": ("benchmarks.speed_cli", "stage-by-stage latency benchmark"),
+    "bench-speed": ("dino_explorer.benchmarks.speed_cli", "stage-by-stage latency benchmark"),
 }
 
 

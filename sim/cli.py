@@ -13,8 +13,8 @@ import importlib
 from companion.errors import UserError
 
 SUBVERBS: dict[str, tuple[str, str]] = {
-    "world": ("sim.world_cli", "render a synthetic dive (dive.mp4 + annotations + vehicle state)"),
-    "vehicle": ("sim.vehicle_cli", "ArduSub-like MAVLink vehicle streaming a synthetic world"),
+    "world": ("dino_explorer.sim.world_cli", "render a synthetic dive (dive.mp4 + annotations + vehicle state)"),
+    "vehicle": ("dino_explorer.sim.vehicle_cli", "ArduSub-like MAVLink vehicle streaming a synthetic world"),
 }
 
 

@@ -22,9 +22,9 @@ import numpy as np
 from companion.config import SurpriseConfig
 from companion.eval.annotations import parse_annotations
 from companion.eval.metrics import TOL_S, bandwidth, build_reference, consensus_scores, false_alarms, peak_f1
-from sim.demo_goals import DemoGoals, as_dict, evaluate, lines, replay_baselines
-from sim.loopback import LoopbackConfig, LoopbackResult, run_loopback
-from sim.mav import check_hostport
+from dino_explorer.sim.demo_goals import DemoGoals, as_dict, evaluate, lines, replay_baselines
+from dino_explorer.sim.loopback import LoopbackConfig, LoopbackResult, run_loopback
+from dino_explorer.sim.mav import check_hostport
 
 log = logging.getLogger(__name__)
 
@@ -169,7 +169,7 @@ def plot(res: LoopbackResult, path: Path) -> Path | None:
 
 def main(args: argparse.Namespace) -> int:
     from companion.errors import UserError
-    from sim.ground_view import TerminalView
+    from dino_explorer.sim.ground_view import TerminalView
 
     if not 10.0 <= args.seconds <= 3600.0:
         raise UserError(f"--seconds {args.seconds} is out of range [10, 3600]")
@@ -189,7 +189,7 @@ def main(args: argparse.Namespace) -> int:
         raise UserError(f"--tau-min {args.tau_min} must be a finite number >= 0")
     autopilot = None
     if args.autopilot == "ardusub":
-        from sim.ardusub import find_binary
+        from dino_explorer.sim.ardusub import find_binary
 
         autopilot, why = find_binary(args.ardusub)
         if autopilot is None:

@@ -7,7 +7,7 @@ its triggers (``CAMERA_IMAGE_CAPTURED``), detects gaps in ``image_index`` (and i
 ``image_count`` of ``CAMERA_CAPTURE_STATUS``, asked for every few seconds) and asks for the
 missing ones with ``MAV_CMD_REQUEST_MESSAGE`` (param1 = 263, param2 = index), bounded; downloads
 each clip from ``file_url``; and counts the frames of the RTP uplink (from its SDP) and of the
-clips to measure BSR (:mod:`sim.video_counter`).
+clips to measure BSR (:mod:`dino_explorer.sim.video_counter`).
 """
 
 from __future__ import annotations
@@ -22,10 +22,10 @@ from pathlib import Path
 from typing import Any, Callable
 
 from companion.errors import UserError
-from sim.clip_fetch import ClipFetcher
-from sim.gaps import IndexTracker
-from sim.mav import check_url, connect, drain, mavlink
-from sim.video_counter import CLOCK_HZ, FrameCount, RtpFrameCounter, count_frames, decode_pts
+from companion.ground.clip_fetch import ClipFetcher
+from companion.ground.gaps import IndexTracker
+from dino_explorer.sim.mav import check_url, connect, drain, mavlink
+from dino_explorer.sim.video_counter import CLOCK_HZ, FrameCount, RtpFrameCounter, count_frames, decode_pts
 
 log = logging.getLogger(__name__)
 

@@ -25,8 +25,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from sim.ground import GroundConfig, run
-    from sim.ground_view import TerminalView
+    from dino_explorer.sim.ground import GroundConfig, run
+    from dino_explorer.sim.ground_view import TerminalView
 
     tty = sys.stdout.isatty()
     cfg = GroundConfig(

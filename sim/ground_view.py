@@ -7,7 +7,7 @@ import time
 from typing import TYPE_CHECKING, TextIO
 
 if TYPE_CHECKING:
-    from sim.ground import GroundStation
+    from dino_explorer.sim.ground import GroundStation
 
 CLEAR = "\x1b[H\x1b[2J"
 

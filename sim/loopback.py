@@ -23,8 +23,8 @@ from typing import Any, Callable
 from companion.config import Config, config_from_dict
 from companion.errors import UserError
 from companion.uplink.rtp import sdp_text
-from sim.ground import GroundConfig, GroundResult, GroundStation
-from sim.vehicle import Vehicle, VehicleConfig, VehicleStats
+from dino_explorer.sim.ground import GroundConfig, GroundResult, GroundStation
+from dino_explorer.sim.vehicle import Vehicle, VehicleConfig, VehicleStats
 
 log = logging.getLogger(__name__)
 
@@ -87,7 +87,7 @@ class LoopbackConfig:
     record_capture: bool = False
     settle_s: float = 20.0
     progress: bool = True
-    # the real ArduSub SITL binary (sim.ardusub): it routes the MAVLink, the daemon on its SERIAL1
+    # the real ArduSub SITL binary (dino_explorer.sim.ardusub): it routes the MAVLink, the daemon on its SERIAL1
     # and the ground station on its SERIAL0; the simulated vehicle then only streams the camera
     autopilot: Path | None = None
 
@@ -123,7 +123,7 @@ def daemon_config(cfg: LoopbackConfig, cam_sdp: Path, mav_conn: str, up_port: in
 def run_loopback(cfg: LoopbackConfig, stop: threading.Event | None = None,
                  on_refresh: Callable[[GroundStation], None] | None = None) -> LoopbackResult:
     from companion.daemon import Daemon
-    from sim.world import World, load_scenario
+    from dino_explorer.sim.world import World, load_scenario
 
     stop = stop or threading.Event()
     out = Path(cfg.out_dir)
@@ -142,7 +142,7 @@ def run_loopback(cfg: LoopbackConfig, stop: threading.Event | None = None,
     sitl = None
     gcs_url, comp_conn = f"udpin:{HOST}:{gcs_port}", f"udpin:{HOST}:{comp_port}"
     if cfg.autopilot is not None:
-        from sim.ardusub import ArduSub
+        from dino_explorer.sim.ardusub import ArduSub
 
         if cfg.drop_image_indices:
             raise UserError("--drop-image-index drops in the simulated vehicle's router; the real autopilot has none")
@@ -163,7 +163,7 @@ def run_loopback(cfg: LoopbackConfig, stop: threading.Event | None = None,
         sdp_path=cam_sdp, auto_camera=False, linger_s=24 * 3600.0,
         drop_image_indices=cfg.drop_image_indices, mavlink=sitl is None), world)
     from companion.camera import Camera
-    from sim.capture_tap import CaptureTap
+    from dino_explorer.sim.capture_tap import CaptureTap
 
     captured = out / "captured.mov" if cfg.record_capture else None
     if captured is not None:

@@ -1,7 +1,7 @@
 """ArduSub-like telemetry encoders: vehicle state -> MAVLink message objects (no I/O).
 
 Each encoder takes the pymavlink ``MAVLink`` object (for the message classes), the world's
-:class:`~sim.world.Pose` and the autopilot clock, and returns one message; the vehicle's links
+:class:`~dino_explorer.sim.world.Pose` and the autopilot clock, and returns one message; the vehicle's links
 send them. Units follow the MAVLink common message set.
 """
 
@@ -11,8 +11,8 @@ import math
 from dataclasses import dataclass
 from typing import Any, Callable
 
-from sim import thrusters
-from sim.mav import mavlink
+from dino_explorer.sim import thrusters
+from dino_explorer.sim.mav import mavlink
 
 EARTH_RADIUS_M = 6_378_137.0
 

@@ -19,10 +19,10 @@ from pathlib import Path
 from typing import Any
 
 from companion.errors import UserError
-from sim import telemetry
-from sim.camera_server import CameraServer, VideoFileSource, WorldSource
-from sim.mav import connect, drain, mavlink
-from sim.router import Decision, Link, Router
+from dino_explorer.sim import telemetry
+from dino_explorer.sim.camera_server import CameraServer, VideoFileSource, WorldSource
+from dino_explorer.sim.mav import connect, drain, mavlink
+from dino_explorer.sim.router import Decision, Link, Router
 
 log = logging.getLogger(__name__)
 
@@ -110,7 +110,7 @@ class Vehicle:
     def __init__(self, cfg: VehicleConfig, world: Any | None = None) -> None:
         self.cfg = cfg
         if world is None:
-            from sim.world import World, load_scenario
+            from dino_explorer.sim.world import World, load_scenario
 
             world = World(seed=cfg.seed, minutes=cfg.minutes, scenario=load_scenario(cfg.scenario),
                           width=cfg.width, height=cfg.height, fps=cfg.fps)

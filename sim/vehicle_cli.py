@@ -7,7 +7,7 @@ import signal
 import threading
 from pathlib import Path
 
-from sim.mav import check_hostport, check_url
+from dino_explorer.sim.mav import check_hostport, check_url
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -42,7 +42,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from sim.vehicle import VehicleConfig, run
+    from dino_explorer.sim.vehicle import VehicleConfig, run
 
     cfg = VehicleConfig(
         gcs_url=check_url(args.mavlink, "--mavlink"),

@@ -47,7 +47,7 @@ def config_from_args(args: argparse.Namespace) -> WorldConfig:
 
 
 def run(cfg: WorldConfig) -> dict[str, Path]:
-    from sim.world import World, load_scenario
+    from dino_explorer.sim.world import World, load_scenario
 
     world = World(seed=cfg.seed, minutes=cfg.minutes, scenario=load_scenario(cfg.scenario),
                   width=cfg.width, height=cfg.height, fps=cfg.fps)

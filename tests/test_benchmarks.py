@@ -13,18 +13,18 @@ import numpy as np
 import pytest
 import torch
 
-from benchmarks.machine import parse_cpuinfo
-from benchmarks.pipeline import FrameReader
-from benchmarks.report import render, write_json
-from benchmarks.signal_compare import agreement, corr
-from benchmarks.speed import quick_config, run
-from benchmarks.stats import summarize
 from companion.cli import main as cli_main
 from companion.config import config_from_dict
 from companion.engine import Engine
 from companion.errors import UserError
 from companion.surprise.predictor import OnlinePredictor, build_model
 from companion.surprise.streaming import StreamingPredictor, make_predictor
+from dino_explorer.benchmarks.machine import parse_cpuinfo
+from dino_explorer.benchmarks.pipeline import FrameReader
+from dino_explorer.benchmarks.report import render, write_json
+from dino_explorer.benchmarks.signal_compare import agreement, corr
+from dino_explorer.benchmarks.speed import quick_config, run
+from dino_explorer.benchmarks.stats import summarize
 
 
 def _video(path: Path, n: int = 24, w: int = 160, h: int = 96) -> Path:

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from benchmarks.detection import SCENARIOS, SETS, Dive, goals
-from sim.world import load_scenario
+from dino_explorer.benchmarks.detection import SCENARIOS, SETS, Dive, goals
+from dino_explorer.sim.world import load_scenario
 
 
 def _row(method: str, value: float, **kw: float) -> dict:

@@ -213,7 +213,7 @@ def check_session(got: dict[str, Any]) -> int:
 def run_case(tmp_path: Path, peer_url: str, daemon_conn: str, sysid: int, ready=lambda: None) -> None:
     from companion.daemon import Daemon
     from companion.eventlog import EventLog
-    from sim.loopback import free_udp_ports
+    from dino_explorer.sim.loopback import free_udp_ports
 
     up_port = free_udp_ports(1, 47700, pairs=True)[0]
     video = make_video(tmp_path / "dive.mp4", seconds=10.0, fps=FPS, size=(W, H), change_every_s=2.5)
@@ -274,9 +274,9 @@ def run_case(tmp_path: Path, peer_url: str, daemon_conn: str, sysid: int, ready=
 @pytest.mark.integration
 @pytest.mark.timeout(120)
 def test_qgc_camera_protocol_through_the_sim_router(tmp_path: Path) -> None:
-    from sim.loopback import free_udp_ports
-    from sim.vehicle import Vehicle, VehicleConfig
-    from sim.world import World, load_scenario
+    from dino_explorer.sim.loopback import free_udp_ports
+    from dino_explorer.sim.vehicle import Vehicle, VehicleConfig
+    from dino_explorer.sim.world import World, load_scenario
 
     gcs_port, comp_port = free_udp_ports(2, 47720)
     cam_video = make_video(tmp_path / "vehicle_cam.mp4", seconds=2.0, fps=FPS, size=(W, H))  # never started
@@ -300,7 +300,7 @@ def test_qgc_camera_protocol_through_the_sim_router(tmp_path: Path) -> None:
 @pytest.mark.integration
 @pytest.mark.timeout(150)
 def test_qgc_camera_protocol_through_ardusub(tmp_path: Path) -> None:
-    from sim.ardusub import ArduSub, find_binary
+    from dino_explorer.sim.ardusub import ArduSub, find_binary
 
     binary, why = find_binary()
     if binary is None:

@@ -13,10 +13,10 @@ import av
 import numpy as np
 import pytest
 
-from sim.gaps import IndexTracker
-from sim.ground import GroundConfig, GroundStation, analysis_span
-from sim.mav import connect, drain, mavlink
-from sim.video_counter import CLOCK_HZ, count_frames, decode_pts
+from companion.ground.gaps import IndexTracker
+from dino_explorer.sim.ground import GroundConfig, GroundStation, analysis_span
+from dino_explorer.sim.mav import connect, drain, mavlink
+from dino_explorer.sim.video_counter import CLOCK_HZ, count_frames, decode_pts
 
 BASE = 47500
 

@@ -2,7 +2,7 @@
 
 ArduSub (ArduPilot's firmware for the SITL board, ``../shared/ardusub`` or
 ``$DINO_EXPLORER_ARDUSUB``; skipped when absent) runs as a subprocess: the daemon on its SERIAL1
-(TCP 5762 + 10 N), :class:`sim.ground.GroundStation` on SERIAL0 (TCP 5760 + 10 N). Every message
+(TCP 5762 + 10 N), :class:`dino_explorer.sim.ground.GroundStation` on SERIAL0 (TCP 5760 + 10 N). Every message
 between them is routed by the autopilot's own MAVLink routing. One run (module fixture, ~50 s)
 feeds the tests below:
 
@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from sim.ardusub import ArduSub, find_binary
+from dino_explorer.sim.ardusub import ArduSub, find_binary
 from tests.daemon_support import daemon_config, make_video
 
 BINARY, WHY = find_binary()
@@ -76,7 +76,7 @@ class Run:
 @pytest.fixture(scope="module")
 def run(tmp_path_factory: pytest.TempPathFactory) -> Run:
     from companion.daemon import Daemon
-    from sim.ground import GroundConfig, GroundStation
+    from dino_explorer.sim.ground import GroundConfig, GroundStation
 
     tmp = tmp_path_factory.mktemp("ardusub")
     video = make_video(tmp / "dive.mp4", seconds=VIDEO_S, fps=15, size=(96, 64), change_every_s=4.0)
@@ -315,7 +315,7 @@ def test_demo_with_the_real_autopilot(tmp_path: Path, capsys: pytest.CaptureFixt
     """``dino-explorer demo --autopilot ardusub``: the loopback demo with ArduSub routing the MAVLink."""
     import argparse
 
-    from sim import demo
+    from dino_explorer.sim import demo
 
     daemon_toml = tmp_path / "daemon.toml"
     daemon_toml.write_text(

@@ -4,9 +4,10 @@ One CAMERA_IMAGE_CAPTURED (image_index 0) is dropped on purpose in the vehicle's
 ground station must notice the gap and get it back, so that it ends with every trigger. The BSR it
 measures from the video frames it received (RTP uplink + clips) must agree within 1 percentage
 point with the replay BSR of the same dive: ``run_replay`` (same configuration) on what the daemon
-captured (recorded losslessly by :class:`sim.capture_tap.CaptureTap`), scored with the eval metric
-over the captured footage's duration (within 2 points over the dive's nominal duration). The predictor is kept small so the daemon keeps real time on two
-shared cores; the telemetry cue is off because replay has no telemetry.
+captured (recorded losslessly by :class:`dino_explorer.sim.capture_tap.CaptureTap`), scored with the eval
+metric over the captured footage's duration (within 2 points over the dive's nominal duration). The
+predictor is kept small so the daemon keeps real time on two shared cores; the telemetry cue is off
+because replay has no telemetry.
 """
 
 from __future__ import annotations
@@ -18,9 +19,9 @@ import pytest
 from companion.eval.metrics import bandwidth
 from companion.replay import run_replay
 from companion.video import iter_frames
-from sim.demo import summarise, table
-from sim.ground import analysis_span
-from sim.loopback import LoopbackConfig, run_loopback
+from dino_explorer.sim.demo import summarise, table
+from dino_explorer.sim.ground import analysis_span
+from dino_explorer.sim.loopback import LoopbackConfig, run_loopback
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(300)]
 
@@ -80,7 +81,7 @@ def test_vehicle_daemon_ground_end_to_end(tmp_path: Path) -> None:
     assert res.captured is not None
     rep = run_replay(res.captured, tmp_path / "replay", res.daemon_config, progress=False)
     times = [t for _i, t, _rgb in iter_frames(res.captured)]
-    span = analysis_span(times)  # the daemon clock's span of the capture (see sim.ground)
+    span = analysis_span(times)  # the daemon clock's span of the capture (see dino_explorer.sim.ground)
     captured_s = span[1] - span[0] + 1 / 30
     replay_trig = [t.t_s for t in rep.triggers["comp"]]
     replay_bsr = bandwidth(captured_s, replay_trig).bsr

@@ -30,7 +30,7 @@ from companion.ground.dino_console import (
     trigger_line,
     utc_text,
 )
-from sim.gaps import IndexTracker
+from companion.ground.gaps import IndexTracker
 
 PROMPT_RE = re.compile(r"^([A-Z0-9_]+> )+")  # "MAV> ", then the mode: "MANUAL> "
 LINE_RE = re.compile(r"^DINO trigger #(\d+) t=([\d.]+)s utc=(\S+) S=(\S+) thr=(\S+) image=(\d+) clip=(\S+)( \(recovered\))?$")
@@ -168,9 +168,9 @@ def test_real_mavproxy_session_prints_the_event_log(tmp_path: Path) -> None:
         pytest.skip("mavproxy.py not found next to the Python interpreter or on PATH")
     from companion.daemon import Daemon
     from companion.eventlog import EventLog
-    from sim.loopback import free_udp_ports
-    from sim.vehicle import Vehicle, VehicleConfig
-    from sim.world import World, load_scenario
+    from dino_explorer.sim.loopback import free_udp_ports
+    from dino_explorer.sim.vehicle import Vehicle, VehicleConfig
+    from dino_explorer.sim.world import World, load_scenario
     from tests.daemon_support import (
         ListSource,
         daemon_config,
@@ -271,7 +271,7 @@ def test_real_mavproxy_through_ardusub(tmp_path: Path) -> None:
     script = mavproxy_script()
     if script is None:
         pytest.skip("mavproxy.py not found next to the Python interpreter or on PATH")
-    from sim.ardusub import ArduSub, find_binary
+    from dino_explorer.sim.ardusub import ArduSub, find_binary
 
     binary, why = find_binary()
     if binary is None:

@@ -28,7 +28,7 @@ from companion.perception.encoders.pretrained import (
     EfficientNetLite0Encoder,
 )
 from companion.perception.registry import build_encoder
-from models.export import efficientnet as eff
+from dino_explorer.models.export import efficientnet as eff
 
 H, W = 64, 96
 NOAA = Path(__file__).resolve().parents[2] / "shared" / "data" / "noaa-rov-clips"
@@ -243,7 +243,7 @@ def test_pretrained_features_separate_real_scenes_random_ones_do_not() -> None:
 
 
 def test_dynamic_int8_of_the_cnn_is_refused_not_faked(random_export, tmp_path: Path) -> None:
-    from models.export.quantize import quantize_encoder
+    from dino_explorer.models.export.quantize import quantize_encoder
 
     _loaded, out = random_export
     with pytest.raises(UserError, match="no MatMul/Gemm for dynamic INT8"):

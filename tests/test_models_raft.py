@@ -16,7 +16,7 @@ from companion.perception.motion.raft_onnx import RaftOnnxMotion
 
 pytest.importorskip("torchvision")
 
-from models.export.raft import build_raft  # noqa: E402
+from dino_explorer.models.export.raft import build_raft  # noqa: E402
 
 H = W = 128
 ITERS = 3

@@ -18,7 +18,7 @@ from companion.errors import UserError
 from companion.surprise.predictor import OnlinePredictor, load_checkpoint
 from companion.surprise.predictor_onnx import OnnxPredictor
 from companion.surprise.score import surprise
-from models.export.train import TrainConfig, cache_dir, train
+from dino_explorer.models.export.train import TrainConfig, cache_dir, train
 
 L = 10
 SMALL = dict(window=L, hidden=32, layers=1, batch=16, progress=False)
@@ -147,7 +147,7 @@ def test_train_cli_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) ->
 
 
 def test_train_on_exported_dinov3_and_refuse_other_encoder_on_resume(trained, clip: Path, tmp_path: Path) -> None:
-    from models.export.dinov3 import LoadedDino, export_dinov3
+    from dino_explorer.models.export.dinov3 import LoadedDino, export_dinov3
     from tests.test_models_dinov3 import MEAN, STD, tiny_model
 
     enc = tmp_path / "tiny_dino.onnx"

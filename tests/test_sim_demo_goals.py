@@ -6,7 +6,7 @@ import pytest
 
 from companion.eval.annotations import parse_annotations
 from companion.eval.metrics import bandwidth, build_reference
-from sim.demo_goals import evaluate
+from dino_explorer.sim.demo_goals import evaluate
 
 ANN = {
     "phase1": [{"reviewer": "sim", "start_s": 40.0, "end_s": 46.0, "category": "spatial"},

@@ -12,11 +12,11 @@ import av
 import numpy as np
 import pytest
 
-from sim import thrusters
-from sim.mav import connect, drain, mavlink
-from sim.telemetry import wrap_pi
-from sim.vehicle import Vehicle, VehicleConfig
-from sim.world import World, load_scenario
+from dino_explorer.sim import thrusters
+from dino_explorer.sim.mav import connect, drain, mavlink
+from dino_explorer.sim.telemetry import wrap_pi
+from dino_explorer.sim.vehicle import Vehicle, VehicleConfig
+from dino_explorer.sim.world import World, load_scenario
 
 BASE = 47300  # unique high loopback ports for this module
 

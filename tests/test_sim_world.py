@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 
 from companion.errors import UserError
-from sim.world import Pose, World, load_scenario
-from sim.world.scenario import DEFAULT_SCENARIO, scenario_keys
-from sim.world.seabed import SeabedMap
+from dino_explorer.sim.world import Pose, World, load_scenario
+from dino_explorer.sim.world.scenario import DEFAULT_SCENARIO, scenario_keys
+from dino_explorer.sim.world.seabed import SeabedMap
 
 SMALL = {"width": 160, "height": 90}
 
@@ -319,7 +319,7 @@ def test_write_produces_decodable_video_and_logs(tmp_path: Path) -> None:
 
 def test_cli_world_and_missing_subverb(tmp_path: Path, capsys: pytest.CaptureFixture[str],
                                       monkeypatch: pytest.MonkeyPatch) -> None:
-    import sim.cli
+    import dino_explorer.sim.cli
     from companion.cli import main
 
     rc = main(["sim", "world", "--seed", "1", "--minutes", "0.02", "--out", str(tmp_path / "o"),
@@ -329,10 +329,10 @@ def test_cli_world_and_missing_subverb(tmp_path: Path, capsys: pytest.CaptureFix
     bad.write_text("[dive]\nspeed = 1\n")
     rc = main(["sim", "world", "--minutes", "0.02", "--out", str(tmp_path / "p"), "--scenario", str(bad)])
     assert rc == 2 and "'dive.speed'" in capsys.readouterr().err
-    monkeypatch.setitem(sim.cli.SUBVERBS, "vehicle", ("sim.no_such_vehicle_module", "x"))
+    monkeypatch.setitem(dino_explorer.sim.cli.SUBVERBS, "vehicle", ("dino_explorer.sim.no_such_vehicle_module", "x"))
     rc = main(["sim", "vehicle", "--port", "1"])
     err = capsys.readouterr().err
-    assert rc == 2 and "'sim vehicle' is not available" in err and "sim.no_such_vehicle_module" in err
+    assert rc == 2 and "'sim vehicle' is not available" in err and "dino_explorer.sim.no_such_vehicle_module" in err
     rc = main(["sim", "world", "--minutes", "0.02", "--out", str(tmp_path / "q"), "--width", "96",
                "--height", "64", "--no-progress"])
     assert rc == 0

@@ -7,7 +7,7 @@ component when it runs one, from 192 when that answers a request). It streams
 NAMED_VALUE_FLOAT ``SURPRISE`` and, about once a second, ``SURP_THR`` and ``BSR``.
 :class:`DinoState` merges these: one line per trigger index when its CAMERA_IMAGE_CAPTURED
 arrives (with the score and threshold of its STATUSTEXT, ``?`` when that was lost), and a gap
-tracker (:class:`sim.gaps.IndexTracker`, the project's ground station's) that knows which
+tracker (:class:`companion.ground.gaps.IndexTracker`, the project's ground station's) that knows which
 indices are missing -- from the first one heard up to the highest one seen in either message
 (a STATUSTEXT counts once its capture is ``grace_s`` late) or in CAMERA_CAPTURE_STATUS's
 ``image_count`` -- and which to ask for again, bounded. Older triggers are asked for by hand.
@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from datetime import UTC, datetime
 from typing import Any
 
-from sim.gaps import IndexTracker
+from companion.ground.gaps import IndexTracker
 
 TRIGGER_RE = re.compile(r"^DINO trigger #(\d{1,10}) S=(\S+) thr=(\S+)$")
 MAX_INDEX = 2**31 - 1

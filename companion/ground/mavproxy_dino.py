@@ -39,9 +39,9 @@ from typing import Any
 from MAVProxy.modules.lib import mp_module, mp_settings
 from pymavlink import mavutil
 
+from companion.ground.clip_fetch import ClipFetcher
 from companion.ground.dino_console import DinoState, text_of
-from sim.clip_fetch import ClipFetcher
-from sim.gaps import IndexTracker
+from companion.ground.gaps import IndexTracker
 
 mavlink = mavutil.mavlink
 NAMES = ("SURPRISE", "SURP_THR", "BSR")

@@ -30,7 +30,7 @@ from onnx import TensorProto, helper, numpy_helper
 
 from companion.errors import UserError
 from companion.models.onnx_session import EncoderMeta
-from models.export.common import exporter_versions, prepare_out, stamp_metadata
+from dino_explorer.models.export.common import exporter_versions, prepare_out, stamp_metadata
 
 log = logging.getLogger(__name__)
 

@@ -19,8 +19,15 @@ from torch import nn
 
 from companion.errors import UserError
 from companion.models.onnx_session import EncoderMeta
-from models.export.common import export_onnx, exporter_versions, prepare_out, require_file, sha256_files, stamp_metadata
-from models.export.official_keys import ARCHS, ArchSpec, hf_config_kwargs, load_official, official_to_hf
+from dino_explorer.models.export.common import (
+    export_onnx,
+    exporter_versions,
+    prepare_out,
+    require_file,
+    sha256_files,
+    stamp_metadata,
+)
+from dino_explorer.models.export.official_keys import ARCHS, ArchSpec, hf_config_kwargs, load_official, official_to_hf
 
 log = logging.getLogger(__name__)
 

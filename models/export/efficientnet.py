@@ -33,7 +33,7 @@ from torch import nn
 
 from companion.errors import UserError
 from companion.models.onnx_session import EncoderMeta
-from models.export.common import (
+from dino_explorer.models.export.common import (
     export_onnx,
     exporter_versions,
     prepare_out,

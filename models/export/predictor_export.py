@@ -14,7 +14,7 @@ from companion.errors import UserError
 from companion.models.onnx_session import PredictorMeta
 from companion.surprise.gru import GRUPredictor
 from companion.surprise.predictor import load_checkpoint
-from models.export.common import export_onnx, exporter_versions, prepare_out, sha256_files, stamp_metadata
+from dino_explorer.models.export.common import export_onnx, exporter_versions, prepare_out, sha256_files, stamp_metadata
 
 VARIANTS = ("comp", "naive")
 

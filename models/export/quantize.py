@@ -25,7 +25,7 @@ from companion.errors import UserError
 from companion.models.onnx_session import EncoderMeta, OnnxModel, load_model
 from companion.perception.encoders.onnx_dinov3 import expected_io, preprocess
 from companion.video import iter_frames, probe
-from models.export.common import prepare_out, stamp_metadata
+from dino_explorer.models.export.common import prepare_out, stamp_metadata
 
 log = logging.getLogger(__name__)
 

@@ -14,7 +14,14 @@ from torch import nn
 
 from companion.errors import UserError
 from companion.models.onnx_session import MotionMeta
-from models.export.common import export_onnx, exporter_versions, prepare_out, require_file, sha256_files, stamp_metadata
+from dino_explorer.models.export.common import (
+    export_onnx,
+    exporter_versions,
+    prepare_out,
+    require_file,
+    sha256_files,
+    stamp_metadata,
+)
 
 log = logging.getLogger(__name__)
 

@@ -31,7 +31,7 @@ from companion.perception.registry import build_encoder, build_motion
 from companion.surprise.gru import GRUPredictor
 from companion.surprise.predictor import build_model, save_checkpoint
 from companion.surprise.score import surprise_torch
-from models.export.common import sha256_files
+from dino_explorer.models.export.common import sha256_files
 
 log = logging.getLogger(__name__)
 

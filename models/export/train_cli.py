@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from models.export.train import TrainConfig, expand_videos, train
+from dino_explorer.models.export.train import TrainConfig, expand_videos, train
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -16,11 +16,11 @@ from typing import Any
 import cv2
 import numpy as np
 
-from sim.world.camera import Camera, apply_h
-from sim.world.kinematics import Track
-from sim.world.scenario import EVENT_KINDS, HABITATS
-from sim.world.seabed import Boundary, SeabedObject
-from sim.world.timeline import PlannedEvent
+from dino_explorer.sim.world.camera import Camera, apply_h
+from dino_explorer.sim.world.kinematics import Track
+from dino_explorer.sim.world.scenario import EVENT_KINDS, HABITATS
+from dino_explorer.sim.world.seabed import Boundary, SeabedObject
+from dino_explorer.sim.world.timeline import PlannedEvent
 
 VISIBLE_FRACTION = 0.1
 
@@ -155,7 +155,7 @@ class Geometry:
 
     @classmethod
     def build(cls, cam: Camera, track: Track, seabed_z: float) -> "Geometry":
-        from sim.world.camera import rot_nb
+        from dino_explorer.sim.world.camera import rot_nb
         r = rot_nb(track.yaw, track.pitch, track.roll)
         h = cam.plane_to_image(r, track.position, seabed_z)
         return cls(cam, track, seabed_z, h, np.linalg.inv(h), r)

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from sim.world.scenario import Scenario
+from dino_explorer.sim.world.scenario import Scenario
 
 
 @dataclass(frozen=True)

@@ -26,9 +26,9 @@ import math
 import cv2
 import numpy as np
 
-from sim.world.camera import Camera
-from sim.world.events import LightShift, Plume
-from sim.world.scenario import OpticsCfg
+from dino_explorer.sim.world.camera import Camera
+from dino_explorer.sim.world.events import LightShift, Plume
+from dino_explorer.sim.world.scenario import OpticsCfg
 
 BETA0 = np.array([0.28, 0.09, 0.07], np.float32)
 BETA_PLUME = np.array([0.45, 0.42, 0.48], np.float32)

@@ -5,7 +5,7 @@ The map lives on a global pixel grid, row ``R = x * ppm`` (north), column ``Q = 
 ``x = x_b + amp sin(2π y / λ + φ)``; seabed objects are drawn into the texture. A chunk covers a
 core of ``core_rows`` rows plus a margin on both sides, wide enough for any camera footprint
 whose centre lies in the core, so each frame is one ``warpPerspective`` from one chunk. Chunks
-are seamless (see :mod:`sim.world.noise`): the same world point has the same texel in every
+are seamless (see :mod:`dino_explorer.sim.world.noise`): the same world point has the same texel in every
 chunk that holds it.
 """
 
@@ -20,8 +20,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from sim.world.noise import fbm, octave, white
-from sim.world.scenario import HABITATS
+from dino_explorer.sim.world.noise import fbm, octave, white
+from dino_explorer.sim.world.scenario import HABITATS
 
 ALIGN = 256  # chunk origins are multiples of this (the largest noise spacing)
 SHADOW_OFFSET_M, SHADOW_BLUR_M = 0.08, 0.05

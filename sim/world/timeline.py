@@ -17,8 +17,8 @@ from typing import Any, Callable
 
 import numpy as np
 
-from sim.world.kinematics import Maneuver
-from sim.world.scenario import EVENT_KINDS, MANEUVER_KINDS, Scenario
+from dino_explorer.sim.world.kinematics import Maneuver
+from dino_explorer.sim.world.scenario import EVENT_KINDS, MANEUVER_KINDS, Scenario
 
 
 @dataclass(frozen=True)

@@ -4,7 +4,7 @@ Building a :class:`World` plans everything up front (cheap): the event and maneu
 the vehicle track, the realised events with their measured visible spans, and the seabed map
 (whose chunks are textured lazily). ``render(i)`` is then a pure function of ``i``: the seabed
 chunk under the camera is warped with one ``cv2.warpPerspective`` from the camera pose,
-animals are drawn on it, and the optics of :mod:`sim.world.optics` are applied.
+animals are drawn on it, and the optics of :mod:`dino_explorer.sim.world.optics` are applied.
 """
 
 from __future__ import annotations
@@ -18,13 +18,13 @@ import cv2
 import numpy as np
 
 from companion.errors import UserError
-from sim.world.camera import Camera, apply_h
-from sim.world.events import Geometry, Mover, RealEvent, Realiser
-from sim.world.kinematics import Kinematics, Maneuver, Pose, Track
-from sim.world.optics import Optics
-from sim.world.scenario import HABITATS, Scenario, load_scenario
-from sim.world.seabed import SeabedMap
-from sim.world.timeline import PlannedEvent, schedule_events, schedule_maneuvers, with_sign
+from dino_explorer.sim.world.camera import Camera, apply_h
+from dino_explorer.sim.world.events import Geometry, Mover, RealEvent, Realiser
+from dino_explorer.sim.world.kinematics import Kinematics, Maneuver, Pose, Track
+from dino_explorer.sim.world.optics import Optics
+from dino_explorer.sim.world.scenario import HABITATS, Scenario, load_scenario
+from dino_explorer.sim.world.seabed import SeabedMap
+from dino_explorer.sim.world.timeline import PlannedEvent, schedule_events, schedule_maneuvers, with_sign
 
 log = logging.getLogger(__name__)
 
@@ -156,7 +156,7 @@ class World:
         return out
 
     def write(self, out_dir: Path, progress: bool = True) -> dict[str, Path]:
-        from sim.world.writer import write_world
+        from dino_explorer.sim.world.writer import write_world
         return write_world(self, Path(out_dir), progress)
 
     def close(self) -> None:

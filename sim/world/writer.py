@@ -15,10 +15,10 @@ import numpy as np
 from tqdm import tqdm
 
 from companion.errors import UserError
-from sim.world.kinematics import POSE_FIELDS
+from dino_explorer.sim.world.kinematics import POSE_FIELDS
 
 if TYPE_CHECKING:
-    from sim.world.world import World
+    from dino_explorer.sim.world.world import World
 
 log = logging.getLogger(__name__)
 

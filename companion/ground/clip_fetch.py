@@ -30,8 +30,7 @@ class ClipResult:
 
 
 class ClipFetcher:
-    def __init__(self, directory: Path, max_tries: int = 30, retry_s: float = 1.0,
-                 timeout_s: float = 10.0) -> None:
+    def __init__(self, directory: Path, max_tries: int = 30, retry_s: float = 1.0, timeout_s: float = 10.0) -> None:
         self.dir = Path(directory)
         self.dir.mkdir(parents=True, exist_ok=True)
         self.max_tries, self.retry_s, self.timeout_s = max_tries, retry_s, timeout_s
