@@ -1,6 +1,6 @@
 """MAVLink side of the daemon: link (I/O), pure message encoders, command handling, telemetry,
-the daemon's wiring of them (vehicle), and the input guards: field checks (validate), source control and drop counts (guard), MAVLink 2
-signing (signing), the bounded udpin peer set (peers).
+the daemon's wiring of them (vehicle), and the input guards: field checks (validate), source
+control and drop counts (guard), MAVLink 2 signing (signing), the bounded udpin peer set (peers).
 
 ``MAVLINK20`` is set before pymavlink is imported anywhere in this package so the wire
 protocol is MAVLink 2.

@@ -24,12 +24,12 @@ def excess_params(cfg: Config) -> ExcessParams | None:
     s = cfg.surprise
     if s.mode != "excess":
         return None
-    return ExcessParams(memory_s=s.memory_s, cruise_s=s.cruise_s, ridge=s.ridge, score=s.score,
-                        slow_s=s.region_slow_s)
+    return ExcessParams(memory_s=s.memory_s, cruise_s=s.cruise_s, ridge=s.ridge, score=s.score, slow_s=s.region_slow_s)
 
 
 def region_params(cfg: Config) -> RegionParams:
     """The region score's geometry (computed in every mode: the replay stores it)."""
     s = cfg.surprise
-    return RegionParams(s.region_rows, s.region_cols, s.region_top, s.region_scale_s, s.region_slow_s,
-                        cfg.predictor.lam)
+    return RegionParams(
+        s.region_rows, s.region_cols, s.region_top, s.region_scale_s, s.region_slow_s, cfg.predictor.lam
+    )
