@@ -20,7 +20,8 @@ from companion.daemon import Daemon
 from companion.uplink.clips import enforce_retention, write_mp4
 from companion.uplink.http import ClipServer
 from companion.uplink.policy import UplinkPolicy
-from companion.uplink.ring import EncodedFrame, EncodedRing, H264Encoder
+from companion.uplink.h264 import H264Encoder
+from companion.uplink.ring import EncodedRing
 from companion.uplink.rtp import RtpH264Sender
 from tests.daemon_support import ListSource, daemon_config, make_video, video_frames, wait_analysis
 
@@ -73,7 +74,8 @@ def test_ring_span_starts_at_keyframe_and_clip_decodes(tmp_path: Path) -> None:
     ring = EncodedRing(capacity_s=3.0)
     rng = np.random.default_rng(0)
     for i in range(50):  # 5 s; ring keeps the last 3 s
-        ring.add(EncodedFrame(i, i / 10, enc.encode(rng.integers(0, 255, (48, 64, 3), np.uint8), i / 10)))
+        for f in enc.encode(rng.integers(0, 255, (48, 64, 3), np.uint8), i, i / 10):
+            ring.add(f)
     frames = ring.span(3.25, 4.25)
     assert frames[0].index == 30 and frames[0].keyframe  # keyframe every 10 frames (1 s)
     assert frames[-1].index == 42

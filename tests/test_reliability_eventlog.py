@@ -17,7 +17,8 @@ import pytest
 from companion.errors import UserError
 from companion.eventlog import CACHE, EventLog, EventRecord
 from companion.uplink.clips import ClipWriter, write_mp4
-from companion.uplink.ring import EncodedFrame, EncodedRing, H264Encoder
+from companion.uplink.h264 import H264Encoder
+from companion.uplink.ring import EncodedRing
 
 
 def rec(seq: int, **kw) -> EventRecord:
@@ -175,7 +176,8 @@ def _frames(n: int, fps: float = 10.0) -> tuple[EncodedRing, bytes]:
     ring = EncodedRing(capacity_s=60.0)
     rng = np.random.default_rng(1)
     for i in range(n):
-        ring.add(EncodedFrame(i, i / fps, enc.encode(rng.integers(0, 255, (48, 64, 3), np.uint8), i / fps)))
+        for f in enc.encode(rng.integers(0, 255, (48, 64, 3), np.uint8), i, i / fps):
+            ring.add(f)
     return ring, enc.extradata
 
 

@@ -19,8 +19,8 @@ from pathlib import Path
 
 import av
 
-from companion.uplink.ring import EncodedFrame, EncodedRing
-from companion.uplink.rtp import CLOCK_HZ
+from companion.uplink.h264 import EncodedFrame, remux_stream, to_av_packet
+from companion.uplink.ring import EncodedRing
 
 log = logging.getLogger(__name__)
 
@@ -36,20 +36,13 @@ def write_mp4(path: Path, frames: list[EncodedFrame], extradata: bytes, width: i
     tmp = path.with_name(path.name + ".part")
     out = av.open(str(tmp), "w", format="mp4")
     try:
-        st = out.add_stream("h264", rate=Fraction(fps).limit_denominator(1001))
-        st.width, st.height = width, height
-        st.codec_context.extradata = extradata
-        st.time_base = Fraction(1, CLOCK_HZ)
+        st = remux_stream(out, extradata, width, height)
+        st.codec_context.framerate = Fraction(fps).limit_denominator(1001)
         base = frames[0].packets[0].dts if frames and frames[0].packets else 0
         n = 0
         for f in frames:
             for p in f.packets:
-                pkt = av.Packet(p.data)
-                pkt.pts, pkt.dts = p.pts - base, p.dts - base
-                pkt.is_keyframe = p.keyframe
-                pkt.time_base = Fraction(1, CLOCK_HZ)
-                pkt.stream = st
-                out.mux(pkt)
+                out.mux(to_av_packet(p, st, base))
             n += 1
     finally:
         out.close()

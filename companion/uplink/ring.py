@@ -1,73 +1,14 @@
-"""Ring buffer of encoded frames: every camera frame, H.264 at the full rate, last N seconds.
+"""Ring buffer of encoded frames: every camera frame (the stream's one H.264 encode), last N seconds.
 
-:class:`H264Encoder` is a standalone PyAV encoder (global header, so the SPS/PPS are also in
-``extradata`` for MP4 clips; keyframe every second). :class:`EncodedRing` keeps the packets of
-the last ``capacity_s`` seconds and hands out the span ``[lo, hi]`` starting at the keyframe at
-or before ``lo`` so a clip cut from it decodes.
+:class:`EncodedRing` keeps the frames of the last ``capacity_s`` seconds and hands out the span
+``[lo, hi]`` starting at the keyframe at or before ``lo`` so a clip cut from it decodes.
 """
 
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass
-from fractions import Fraction
 
-import av
-import numpy as np
-
-from companion.uplink.rtp import CLOCK_HZ, encoder_options, h264_codec, to_video_frame
-
-
-@dataclass(frozen=True)
-class EncodedPacket:
-    pts: int
-    dts: int
-    keyframe: bool
-    data: bytes
-
-
-@dataclass(frozen=True)
-class EncodedFrame:
-    index: int
-    t_s: float
-    packets: tuple[EncodedPacket, ...]
-
-    @property
-    def keyframe(self) -> bool:
-        return any(p.keyframe for p in self.packets)
-
-
-class H264Encoder:
-    def __init__(self, width: int, height: int, fps: float, bitrate: int, codec: str = "libx264") -> None:
-        cc = av.CodecContext.create(h264_codec(codec), "w")
-        cc.width, cc.height, cc.pix_fmt = width, height, "yuv420p"
-        cc.time_base = Fraction(1, CLOCK_HZ)
-        cc.framerate = Fraction(fps).limit_denominator(1001)
-        cc.gop_size = max(1, int(round(fps)))
-        cc.max_b_frames = 0
-        cc.bit_rate = bitrate
-        cc.options = encoder_options(codec, fps)
-        cc.flags |= av.codec.context.Flags.global_header
-        cc.open()
-        self.cc = cc
-        self.width, self.height, self.fps = width, height, fps
-        self._last_pts = -1
-
-    @property
-    def extradata(self) -> bytes:
-        return bytes(self.cc.extradata or b"")
-
-    def encode(self, frame_rgb: np.ndarray, t_s: float) -> tuple[EncodedPacket, ...]:
-        pts = max(int(round(t_s * CLOCK_HZ)), self._last_pts + 1)
-        self._last_pts = pts
-        frame = to_video_frame(frame_rgb, self.width, self.height, pts)
-        return tuple(_packet(p) for p in self.cc.encode(frame))
-
-
-def _packet(p: av.Packet) -> EncodedPacket:
-    if p.pts is None or p.dts is None:  # an encoder's packets are stamped; a clip needs both
-        raise RuntimeError("H.264 encoder returned a packet without pts/dts")
-    return EncodedPacket(p.pts, p.dts, bool(p.is_keyframe), bytes(p))
+from companion.uplink.h264 import EncodedFrame
 
 
 class EncodedRing:

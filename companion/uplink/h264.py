@@ -1,0 +1,159 @@
+"""The one H.264 encoder of a camera stream (PyAV), and muxer streams for its packets.
+
+:class:`H264Encoder` encodes every camera frame once; the ring buffer (event clips) and the
+live RTP uplink both take its packets. The uplink sends only some frames (the base rate, and
+every frame around a trigger), so the stream's structure is chosen for that: no B-frames, no
+keyframe placed by the encoder itself (libx264 ``keyint=infinite``, ``scenecut=0``), and an
+IDR frame exactly where the caller asks for one (``keyframe=True``: a frame that starts a run
+of sent frames, so a receiver never gets a frame whose reference it did not get) and at least
+every :data:`KEYFRAME_INTERVAL_S` seconds (a clip is cut from a keyframe; a receiver that joins
+late starts at one). An IDR empties the decoder's reference list, so any subset of frames in
+which each run of consecutive frames starts at an IDR decodes exactly as the whole stream
+does (tests/test_uplink_single_encode.py checks that with ffmpeg on the received RTP).
+SPS/PPS are in ``extradata`` (global header, for MP4 clips) and repeated in-band before every
+IDR (for RTP receivers, whose SDP carries no parameter sets).
+"""
+
+from __future__ import annotations
+
+import io
+import typing
+from collections.abc import Iterable
+from dataclasses import dataclass
+from fractions import Fraction
+from typing import Literal
+
+import av
+import numpy as np
+
+from companion.errors import UserError
+from companion.video import RateGate
+
+CLOCK_HZ = 90_000  # RTP's video clock; also the time base of the encoder and the clips
+KEYFRAME_INTERVAL_S = 1.0
+Codec = Literal["libx264", "h264_v4l2m2m"]  # literal names: PyAV then types the encoder as video
+CODECS: tuple[Codec, ...] = typing.get_args(Codec)
+
+
+def h264_codec(codec: str) -> Codec:
+    """``codec`` as one of :data:`CODECS` that this FFmpeg build has, or a one-line error."""
+    for name in CODECS:
+        if codec == name:
+            if name not in av.codecs_available:
+                raise UserError(f"video codec {codec!r} is not available in this FFmpeg build")
+            return name
+    raise UserError(f"video codec {codec!r} is not supported; valid choices: {', '.join(CODECS)}")
+
+
+def encoder_options(codec: str) -> dict[str, str]:
+    if codec == "libx264":
+        # forced-idr: a forced keyframe is an IDR (not an open-GOP I frame that later frames
+        # may reach across); keyint=infinite + scenecut=0: x264 places no keyframe of its own
+        return {
+            "preset": "ultrafast",
+            "tune": "zerolatency",
+            "forced-idr": "1",
+            "x264-params": "repeat-headers=1:keyint=infinite:scenecut=0:bframes=0",
+        }
+    return {}  # h264_v4l2m2m: its gop_size is the fallback; forced keyframes are honoured
+
+
+@dataclass(frozen=True)
+class EncodedPacket:
+    pts: int
+    dts: int
+    keyframe: bool
+    data: bytes
+
+
+@dataclass(frozen=True)
+class EncodedFrame:
+    index: int
+    t_s: float
+    packets: tuple[EncodedPacket, ...]
+
+    @property
+    def keyframe(self) -> bool:
+        return any(p.keyframe for p in self.packets)
+
+
+def to_video_frame(frame_rgb: np.ndarray, width: int, height: int, pts: int) -> av.VideoFrame:
+    frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(frame_rgb, dtype=np.uint8), format="rgb24")
+    frame = frame.reformat(width=width, height=height, format="yuv420p")
+    frame.pts = pts
+    frame.time_base = Fraction(1, CLOCK_HZ)
+    return frame
+
+
+class H264Encoder:
+    """RGB frames in capture order -> :class:`EncodedFrame` s (each with the index and time it
+    was given, whatever delay the encoder has)."""
+
+    def __init__(self, width: int, height: int, fps: float, bitrate: int, codec: str = "libx264") -> None:
+        name = h264_codec(codec)
+        if width % 2 or height % 2:
+            raise UserError(f"video size {width}x{height} must have even width and height for H.264")
+        cc = av.CodecContext.create(name, "w")
+        cc.width, cc.height, cc.pix_fmt = width, height, "yuv420p"
+        cc.time_base = Fraction(1, CLOCK_HZ)
+        cc.framerate = Fraction(fps).limit_denominator(1001)
+        cc.gop_size = max(1, int(round(fps * KEYFRAME_INTERVAL_S)))
+        cc.max_b_frames = 0
+        cc.bit_rate = bitrate
+        cc.options = encoder_options(name)
+        cc.flags |= av.codec.context.Flags.global_header
+        cc.open()
+        self.cc = cc
+        self.width, self.height, self.fps = width, height, fps
+        self._key_gate = RateGate(1.0 / KEYFRAME_INTERVAL_S)
+        self._last_pts = -1
+        self._waiting: dict[int, tuple[int, float]] = {}  # pts -> (index, t_s) until its packet is out
+
+    @property
+    def extradata(self) -> bytes:
+        return bytes(self.cc.extradata or b"")
+
+    def encode(self, frame_rgb: np.ndarray, index: int, t_s: float, keyframe: bool = False) -> list[EncodedFrame]:
+        """Encode one frame (an IDR when ``keyframe`` or when the keyframe interval is due);
+        returns the frames whose packets came out."""
+        pts = max(int(round(t_s * CLOCK_HZ)), self._last_pts + 1)  # strictly increasing, as RTP needs
+        self._last_pts = pts
+        frame = to_video_frame(frame_rgb, self.width, self.height, pts)
+        if self._key_gate.accept(pts / CLOCK_HZ) or keyframe:  # pts: increasing even if t_s is not
+            frame.pict_type = av.video.frame.PictureType.I
+        self._waiting[pts] = (index, t_s)
+        return self._frames(self.cc.encode(frame))
+
+    def flush(self) -> list[EncodedFrame]:
+        return self._frames(self.cc.encode(None))
+
+    def _frames(self, packets: Iterable[av.Packet]) -> list[EncodedFrame]:
+        out = []
+        for p in packets:
+            if p.pts is None or p.dts is None:  # an encoder's packets are stamped; a clip needs both
+                raise RuntimeError("H.264 encoder returned a packet without pts/dts")
+            index, t_s = self._waiting.pop(p.pts, (-1, p.pts / CLOCK_HZ))
+            out.append(EncodedFrame(index, t_s, (EncodedPacket(p.pts, p.dts, bool(p.is_keyframe), bytes(p)),)))
+        return out
+
+
+def remux_stream(
+    container: av.container.OutputContainer, extradata: bytes, width: int, height: int
+) -> av.video.stream.VideoStream:
+    """A stream of ``container`` for packets already encoded (no encoder is opened for it): its
+    codec parameters come from the encoder's own SPS/PPS."""
+    with av.open(io.BytesIO(extradata), format="h264") as headers:
+        stream = container.add_stream_from_template(headers.streams.video[0])
+    stream.codec_context.width, stream.codec_context.height = width, height
+    stream.codec_context.extradata = extradata
+    stream.time_base = Fraction(1, CLOCK_HZ)
+    return stream
+
+
+def to_av_packet(p: EncodedPacket, stream: av.video.stream.VideoStream, offset: int = 0) -> av.Packet:
+    pkt = av.Packet(p.data)
+    pkt.pts, pkt.dts = p.pts - offset, p.dts - offset
+    pkt.is_keyframe = p.keyframe
+    pkt.time_base = Fraction(1, CLOCK_HZ)
+    pkt.stream = stream
+    return pkt

@@ -1,0 +1,275 @@
+"""One H.264 encode per camera frame feeds both the clip ring and the throttled RTP uplink.
+
+The real peer is ffmpeg (the Debian CLI, its own libavcodec): it receives the RTP stream via
+the SDP and prints a CRC of every decoded picture (``-f framecrc``). The expectation is
+independent of our code's bookkeeping: the same encoded stream, every frame of it, remuxed to
+MP4 and decoded by the same ffmpeg. A throttled receiver that got every reference it needed
+shows exactly those pictures for the frames the ledger says went live; one that missed a
+reference shows concealed pictures (ffmpeg's H.264 decoder hides a missing reference without
+any message above ``debug``, so the CRC is the check: the control case below shows it fails).
+"""
+
+from __future__ import annotations
+
+import shutil
+import socket
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from companion.config import ClipsConfig, UplinkConfig
+from companion.uplink import h264
+from companion.uplink.clips import write_mp4
+from companion.uplink.h264 import EncodedFrame, H264Encoder
+from companion.uplink.policy import UplinkPolicy
+from companion.uplink.rtp import RtpSender, write_sdp
+from companion.uplink.video_out import VideoOut
+
+FFMPEG, FFPROBE = shutil.which("ffmpeg"), shutil.which("ffprobe")
+needs_ffmpeg = pytest.mark.skipif(FFMPEG is None or FFPROBE is None, reason="ffmpeg/ffprobe (Debian) not installed")
+W, H, FPS = 160, 96, 30.0
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def picture(i: int) -> np.ndarray:
+    """A moving texture: each frame differs from the last, so P-frames carry real residuals."""
+    yy, xx = np.mgrid[0:H, 0:W]
+    img = np.empty((H, W, 3), np.uint8)
+    img[..., 0] = (xx * 3 + 5 * i) % 256
+    img[..., 1] = (yy * 4 + 3 * i + (xx // 16) * 20) % 256
+    img[..., 2] = ((xx + yy) * 2 + 7 * i) % 256
+    return img
+
+
+def framecrc(args: list[str], timeout: float = 30.0) -> tuple[list[str], str]:
+    """ffmpeg's per-picture CRCs of what it decodes from ``args`` (input options + -i ...)."""
+    proc = subprocess.run(
+        [
+            FFMPEG,
+            "-hide_banner",
+            "-loglevel",
+            "error",
+            "-threads",
+            "1",
+            *args,
+            "-fps_mode",
+            "passthrough",
+            "-f",
+            "framecrc",
+            "-",
+        ],
+        capture_output=True,
+        timeout=timeout,
+        check=False,
+        stdin=subprocess.DEVNULL,
+    )
+    lines = [ln for ln in proc.stdout.decode().splitlines() if ln and not ln.startswith("#")]
+    return [ln.rsplit(",", 1)[1].strip() for ln in lines], proc.stderr.decode()
+
+
+class Receiver:
+    """ffmpeg reading the uplink from its SDP, as a topside computer would, until the sender's
+    RTCP BYE; :meth:`stop` returns the CRC of each picture it decoded and what it printed at
+    level ``error``."""
+
+    def __init__(self, sdp: Path) -> None:
+        self.proc = subprocess.Popen(
+            [
+                FFMPEG,
+                "-hide_banner",
+                "-loglevel",
+                "error",
+                "-threads",
+                "1",
+                "-reorder_queue_size",
+                "0",
+                "-analyzeduration",
+                "100000",
+                "-probesize",
+                "32",
+                "-protocol_whitelist",
+                "file,rtp,udp",
+                "-i",
+                str(sdp),
+                "-fps_mode",
+                "passthrough",
+                "-f",
+                "framecrc",
+                "-",
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            stdin=subprocess.DEVNULL,
+        )
+        time.sleep(1.0)  # its UDP socket is bound by then
+
+    def stop(self) -> tuple[list[str], str]:
+        try:
+            out, err = self.proc.communicate(timeout=20)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            out, err = self.proc.communicate(timeout=10)
+            err += b"(no end of stream within 20 s of the sender's close)"
+        lines = [ln for ln in out.decode().splitlines() if ln and not ln.startswith("#")]
+        return [ln.rsplit(",", 1)[1].strip() for ln in lines], err.decode()
+
+
+def reference_crcs(tmp: Path, frames: list[EncodedFrame], extradata: bytes) -> dict[int, str]:
+    """CRC of every frame of the whole stream (all of it remuxed to MP4, decoded by ffmpeg)."""
+    path = tmp / "whole.mp4"
+    assert write_mp4(path, frames, extradata, W, H, FPS) == len(frames)
+    crcs, err = framecrc(["-i", str(path)])
+    assert err == "" and len(crcs) == len(frames)
+    return {f.index: c for f, c in zip(frames, crcs, strict=True)}
+
+
+# 30 FPS for 5 s, 1 FPS base, +-0.5 s windows; triggers confirmed mid-window (0.3 s after t*),
+# so each live window starts in the middle of a second, between two base-rate frames
+TRIGGERS = ((1.55, 1.85), (3.4, 3.7))  # (t*, confirmed at)
+N = 150
+# hand-computed: base frames 0, 30, .., 120; trigger 1 (window [1.05, 2.05]) is registered
+# after frame 56 (1.867 s >= 1.85), so 57..61 go live; trigger 2 ([2.9, 3.9]) after frame
+# 111 (3.7 s), so 112..117 (3.9 s) go live
+LIVE = [0, 30, 57, 58, 59, 60, 61, 90, 112, 113, 114, 115, 116, 117, 120]
+
+
+@needs_ffmpeg
+@pytest.mark.integration
+def test_throttled_uplink_from_the_ring_encoder_decodes_exactly(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    port = free_udp_port()
+    sdp = tmp_path / "uplink.sdp"
+    write_sdp(sdp, "127.0.0.1", port)
+    encoders, encodes = [], []
+    real_init, real_encode = H264Encoder.__init__, H264Encoder.encode
+
+    def counting_init(self: H264Encoder, *a: object, **k: object) -> None:
+        encoders.append(self)
+        real_init(self, *a, **k)  # type: ignore[arg-type]
+
+    def counting_encode(
+        self: H264Encoder, rgb: np.ndarray, index: int, t_s: float, keyframe: bool = False
+    ) -> list[EncodedFrame]:
+        encodes.append(index)
+        return real_encode(self, rgb, index, t_s, keyframe)
+
+    monkeypatch.setattr(H264Encoder, "__init__", counting_init)
+    monkeypatch.setattr(H264Encoder, "encode", counting_encode)
+    up = UplinkConfig(host="127.0.0.1", port=port, base_fps=1.0, window_s=0.5)
+    out = VideoOut(up, ClipsConfig(), tmp_path / "clips", sdp, FPS)
+    rx = Receiver(sdp)
+    live, pending = [], list(TRIGGERS)
+    for i in range(N):
+        t = i / FPS
+        if out.frame(i, t, picture(i)):
+            live.append(i)
+        while pending and t >= pending[0][1]:
+            out.trigger(len(TRIGGERS) - len(pending), pending.pop(0)[0])
+        time.sleep(0.002)  # a paced camera; keeps the receiver's socket buffer small
+    ring = list(out.ring._frames)
+    assert out.encoder is not None
+    extradata = out.encoder.extradata
+    out.close()
+    got, err = rx.stop()
+
+    assert len(encoders) == 1 and encodes == list(range(N)), "one encoder, one encode per camera frame"
+    assert [f.index for f in ring] == list(range(N))
+    assert live == LIVE
+    assert out.ledger().live == len(live)
+    # an IDR where each run of live frames starts (57, 112) and every second (0, 30, 60, ...)
+    assert [f.index for f in ring if f.keyframe] == [0, 30, 57, 60, 90, 112, 120]
+    ref = reference_crcs(tmp_path, ring, extradata)
+    assert err == "", f"ffmpeg reported decode errors: {err}"
+    assert got == [ref[i] for i in live], "the receiver must show exactly the encoder's pictures"
+    # the clips cut from the same ring are valid files (ffprobe counts every picture)
+    clips = sorted((tmp_path / "clips").glob("event_*.mp4"))
+    # clip 1: [1.05, 2.05] from the keyframe at 1.0 s: frames 30..61; clip 2: [2.9, 3.9] from
+    # the keyframe at 2.0 s (60): frames 60..117
+    assert [c.name for c in clips] == ["event_000000.mp4", "event_000001.mp4"]
+    for clip, want in zip(clips, (32, 58), strict=True):
+        probe = subprocess.run(
+            [
+                FFPROBE,
+                "-v",
+                "error",
+                "-count_frames",
+                "-show_entries",
+                "stream=codec_name,width,height,nb_read_frames",
+                "-of",
+                "csv=p=0",
+                str(clip),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=30,
+            check=False,
+        )
+        assert probe.stderr == ""
+        codec, w, h, n = probe.stdout.strip().split(",")
+        assert (codec, int(w), int(h)) == ("h264", W, H) and int(n) == want
+
+
+@needs_ffmpeg
+@pytest.mark.integration
+def test_control_without_run_start_idr_the_receiver_shows_other_pictures(tmp_path: Path) -> None:
+    """The same stream without the IDR at a run's start (keyframes only every second, as a
+    plain encoder makes them): frames sent after unsent ones reference pictures the receiver
+    never got, and it decodes them wrongly -- the check above would catch that."""
+    port = free_udp_port()
+    sdp = tmp_path / "uplink.sdp"
+    write_sdp(sdp, "127.0.0.1", port)
+    enc = H264Encoder(W, H, FPS, 2_000_000)
+    sender = RtpSender("127.0.0.1", port, enc.extradata, W, H)
+    policy = UplinkPolicy(1.0, 0.5)
+    rx = Receiver(sdp)
+    frames, live, pending = [], [], list(TRIGGERS)
+    for i in range(N):
+        t = i / FPS
+        send = policy.on_frame(i, t)
+        for f in enc.encode(picture(i), i, t):  # no keyframe= at run starts
+            frames.append(f)
+            if send:
+                sender.send(f.packets)
+                live.append(i)
+        while pending and t >= pending[0][1]:
+            policy.on_trigger(pending.pop(0)[0])
+        time.sleep(0.002)
+    sender.close()
+    got, _err = rx.stop()
+    assert live == LIVE
+    ref = reference_crcs(tmp_path, frames, enc.extradata)
+    want = [ref[i] for i in live]
+    assert got != want  # fewer pictures, or other ones
+    assert got[:2] == want[:2]  # the base frames before the first window still decode right
+
+
+def test_keyframe_interval_without_requests_is_one_second() -> None:
+    """The simulated camera / a clip-only stream: an IDR every second of capture time, no other."""
+    enc = H264Encoder(64, 48, 10.0, 300_000)
+    keys = [f.index for i in range(35) for f in enc.encode(picture(i)[:48, :64], i, i / 10) if f.keyframe]
+    assert keys == [0, 10, 20, 30]
+    assert h264.KEYFRAME_INTERVAL_S == 1.0
+
+
+def test_clip_only_stream_gets_no_run_start_idrs(tmp_path: Path) -> None:
+    """Without the uplink nothing goes up live, so no frame is forced to an IDR but the 1 s ones."""
+    out = VideoOut(
+        UplinkConfig(enabled=False, base_fps=1.0, window_s=0.5), ClipsConfig(), tmp_path / "c", tmp_path / "x.sdp", 10.0
+    )
+    for i in range(25):
+        out.frame(i, i / 10, picture(i)[:48, :64])
+        if i == 12:
+            out.trigger(0, 1.1)
+    keys = [f.index for f in out.ring._frames if f.keyframe]
+    out.close()
+    assert keys == [0, 10, 20]
+    assert (tmp_path / "c" / "event_000000.mp4").is_file()
