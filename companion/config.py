@@ -183,7 +183,6 @@ class UplinkConfig:
 class ClipsConfig:
     enabled: bool = True
     dir: str = "clips"
-    bitrate: int = field(default=4_000_000, metadata=rng(10_000, 100_000_000))
     max_count: int = field(default=500, metadata=rng(1, 10**7))
     max_bytes: int = field(default=2_000_000_000, metadata=rng(1, 2**50))
     http_enabled: bool = True
