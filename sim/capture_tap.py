@@ -26,9 +26,9 @@ TIME_BASE = Fraction(1, 1_000_000)
 
 
 class CaptureTap:
-    def __init__(self, inner: FrameSource | None = None, record: Path | None = None,
+    def __init__(self, inner: FrameSource, record: Path | None = None,
                  rebase: bool = True, no_skip: bool = False) -> None:
-        self.inner: Any = inner  # may be set after construction (before start)
+        self.inner = inner
         self.rebase = rebase
         # the daemon skips analysis frames while its engine is behind a real-time source; with
         # no_skip the tap reports a non-real-time source, so every analysis frame is analysed
@@ -42,14 +42,13 @@ class CaptureTap:
         self._stream: Any = None
         self._last_pts = -1
 
-    def __getattr__(self, name: str) -> Any:  # fps, size, captured, dropped, ...
-        if name == "inner":
-            raise AttributeError(name)
-        return getattr(self.inner, name)
+    @property
+    def fps(self) -> float:
+        return self.inner.fps
 
     @property
     def realtime(self) -> bool:
-        return False if self.no_skip else bool(getattr(self.inner, "realtime", True))
+        return False if self.no_skip else self.inner.realtime
 
     @property
     def offset(self) -> float:

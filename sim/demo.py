@@ -12,8 +12,6 @@ import argparse
 import json
 import logging
 import math
-import signal
-import threading
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +20,7 @@ import numpy as np
 from companion.config import SurpriseConfig
 from companion.eval.annotations import parse_annotations
 from companion.eval.metrics import TOL_S, bandwidth, build_reference, consensus_scores, false_alarms, peak_f1
+from companion.signal_capture import SignalCapture
 from dino_explorer.sim.demo_goals import DemoGoals, as_dict, evaluate, lines, replay_baselines
 from dino_explorer.sim.loopback import LoopbackConfig, LoopbackResult, run_loopback
 from dino_explorer.sim.mav import check_hostport
@@ -208,13 +207,8 @@ def main(args: argparse.Namespace) -> int:
         extra_gcs=tuple(check_hostport(x, "--extra-gcs") for x in args.extra_gcs),
         drop_image_indices=tuple(args.drop_image_index), autopilot=autopilot,
     )
-    stop = threading.Event()
-    old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        res = run_loopback(cfg, stop, None if args.no_view else TerminalView())
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
+    with SignalCapture() as sig:  # a second signal exits at once
+        res = run_loopback(cfg, sig.stop, None if args.no_view else TerminalView())
     summary = summarise(res)
     png = plot(res, res.out_dir / "surprise.png")
     summary["plot"] = str(png) if png else None

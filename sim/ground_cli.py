@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
-import threading
 from pathlib import Path
+
+from companion.signal_capture import SignalCapture
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -34,13 +34,8 @@ def main(args: argparse.Namespace) -> int:
         camera_fps=args.camera_fps, duration_s=args.duration, max_tries=max(1, args.max_tries),
         view=not args.no_view, view_interval_s=1.0 if tty else 10.0,
     )
-    stop = threading.Event()
-    old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        res = run(cfg, stop, TerminalView() if cfg.view else None)
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
+    with SignalCapture() as sig:  # a second signal exits at once
+        res = run(cfg, sig.stop, TerminalView() if cfg.view else None)
     print(f"triggers received: {len(res.triggers)}; missing {list(res.missing)}; "
           f"recovered {list(res.recovered)}; lost {list(res.lost)}")
     if res.frames is not None and res.frames.bsr is not None:

@@ -163,6 +163,7 @@ def run_loopback(cfg: LoopbackConfig, stop: threading.Event | None = None,
         sdp_path=cam_sdp, auto_camera=False, linger_s=24 * 3600.0,
         drop_image_indices=cfg.drop_image_indices, mavlink=sitl is None), world)
     from companion.camera import Camera
+    from companion.services import Clock
     from dino_explorer.sim.capture_tap import CaptureTap
 
     captured = out / "captured.mov" if cfg.record_capture else None
@@ -195,9 +196,10 @@ def run_loopback(cfg: LoopbackConfig, stop: threading.Event | None = None,
         vehicle.start()  # writes the camera SDP the daemon's camera opens
         # rebase only when recording: a replay of the recording then starts its analysis slots
         # where the daemon did (the daemon's telemetry cue needs its own clock otherwise)
-        tap = CaptureTap(None, captured, rebase=captured is not None, no_skip=captured is not None)
-        daemon = Daemon(dcfg, frame_source=tap)
-        tap.inner = Camera(dcfg.camera, daemon.clock)
+        clock = Clock()  # the daemon's: its camera stamps frames with it
+        tap = CaptureTap(Camera(dcfg.camera, clock), captured, rebase=captured is not None,
+                         no_skip=captured is not None)
+        daemon = Daemon(dcfg, frame_source=tap, clock=clock)
         threads["ground"] = threading.Thread(target=guard("ground", lambda: ground.run(stops["ground"])), name="demo-ground")
         threads["vehicle"] = threading.Thread(target=guard("vehicle", lambda: vehicle.run(stops["vehicle"])), name="demo-vehicle")
         threads["daemon"] = threading.Thread(target=guard("daemon", lambda: daemon.run(stops["daemon"])), name="demo-daemon")
@@ -241,7 +243,7 @@ def run_loopback(cfg: LoopbackConfig, stop: threading.Event | None = None,
             log.error("threads still running after shutdown: %s", ", ".join(alive))
     if errors:
         raise errors[0][1]
-    ledger = daemon.video.ledger() if daemon.video is not None else None
+    ledger = daemon.services.video.ledger()
     # frame times the daemon used = its clock - tap.offset; the dive's clock starts at frame 0
     dive_offset = cam_daemon_t - tap.offset
     if tap.first_index:

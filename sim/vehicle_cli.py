@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import signal
-import threading
 from pathlib import Path
 
+from companion.signal_capture import SignalCapture
 from dino_explorer.sim.mav import check_hostport, check_url
 
 
@@ -54,13 +53,8 @@ def main(args: argparse.Namespace) -> int:
         camera_delay_s=args.camera_delay, linger_s=args.linger,
         drop_image_indices=tuple(args.drop_image_index),
     )
-    stop = threading.Event()
-    old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        stats = run(cfg, stop)
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
+    with SignalCapture() as sig:  # a second signal exits at once
+        stats = run(cfg, sig.stop)
     print(f"vehicle: {stats.camera_frames_sent} camera frames sent ({stats.camera_frames_late} late), "
           f"{stats.forwarded} messages routed")
     return 0

@@ -224,14 +224,14 @@ def run_case(tmp_path: Path, peer_url: str, daemon_conn: str, sysid: int, ready=
     peer = QgcPeer(peer_url)
     ready()  # the router takes the daemon now
     daemon = Daemon(cfg, ListSource(video_frames(video), fps=FPS, realtime=True))
-    daemon._source_override.clock = daemon.clock
+    daemon.services.camera.clock = daemon.clock
     stop = threading.Event()
     th = threading.Thread(target=daemon.run, args=(stop,), daemon=True)
     th.start()
     rtp = None
     try:
-        assert peer.wait(lambda: daemon.link is not None and daemon.link.link_up, 30.0), "vehicle never seen"
-        daemon._source_override.release.set()
+        assert peer.wait(lambda: daemon.services.vehicle.link.link_up, 30.0), "vehicle never seen"
+        daemon.services.camera.release.set()
         cam = discover(peer, sysid)
         assert cam == 101
         got = qgc_session(peer, sysid, cam)
@@ -241,7 +241,7 @@ def run_case(tmp_path: Path, peer_url: str, daemon_conn: str, sysid: int, ready=
         rtp.receive(want_frames=3, timeout_s=15.0)
         assert len(rtp.frames) >= 3 and set(rtp.frames) == {(W, H)}, rtp.frames
         assert rtp.payload_types == {96}
-        src = daemon._source_override
+        src = daemon.services.camera
         assert peer.wait(lambda: src.delivered >= len(src._frames), 30.0)
         wait_analysis(daemon)
         time.sleep(1.0)

@@ -125,7 +125,8 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> Run:
     )
     daemon = Daemon(cfg)
     rec = Run(daemon, ground, None, sitl, math.nan, math.nan, dropped=dropped, ground_jsonl=jsonl)
-    real_cue = daemon._telemetry_at
+    worker = daemon.services.worker
+    real_cue = worker.telemetry
 
     def cue(t_s: float) -> Any:
         before = len(rec.attitude)
@@ -133,7 +134,7 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> Run:
         rec.cues.append((t_s, np.array(values, np.float64), before, len(rec.attitude)))
         return values
 
-    daemon._telemetry_at = cue  # the worker is built with it at start-up
+    worker.telemetry = cue  # the analysis thread calls it at each step
     stop_ground, stop_daemon, done = threading.Event(), threading.Event(), threading.Event()
     errors: list[BaseException] = []
 
@@ -155,7 +156,7 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> Run:
     def sample_states() -> None:
         hooked = False
         while not done.is_set():
-            link = daemon.link
+            link = daemon.services.vehicle.link
             if link is not None:
                 if not hooked:
                     link.on(
@@ -177,7 +178,7 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> Run:
     s_thread.start()
     try:
         end = time.monotonic() + 60.0
-        while not (daemon.frames and daemon.link is not None and daemon.link.link_up):
+        while not (daemon.frames and daemon.services.vehicle.link.link_up):
             assert not errors and time.monotonic() < end, f"daemon did not start on the autopilot: {errors}"
             time.sleep(0.1)
         first_frame = time.monotonic()
@@ -220,7 +221,7 @@ def _ground_messages(r: Run, mtype: str) -> list[dict[str, Any]]:
 
 
 def test_triggers_and_surprise_routed_by_the_autopilot(run: Run) -> None:
-    n = run.daemon.events.count
+    n = run.daemon.services.events.count
     assert n >= 5, f"only {n} triggers in the daemon's event log"
     caps = _ground_messages(run, "CAMERA_IMAGE_CAPTURED")
     assert caps and all(tuple(c["_src"]) in _daemon_ids(run) for c in caps)  # system id taken from the autopilot
@@ -243,19 +244,19 @@ def test_dropped_trigger_recovered_through_the_autopilot(run: Run) -> None:
         d for d in _ground_messages(run, "COMMAND_ACK") if d["command"] == 512 and tuple(d["_src"]) in _daemon_ids(run)
     ]
     assert any(a["result"] == 0 for a in acks)  # MAV_RESULT_ACCEPTED from the daemon, via the autopilot
-    rec = run.daemon.events.get(DROP_INDEX)
+    rec = run.daemon.services.events.get(DROP_INDEX)
     again = [c for c in _ground_messages(run, "CAMERA_IMAGE_CAPTURED") if c["image_index"] == DROP_INDEX]
     assert again and again[-1]["time_boot_ms"] == rec.time_boot_ms
 
 
 def test_no_trigger_lost_across_the_autopilot_restart(run: Run) -> None:
-    n = run.daemon.events.count
+    n = run.daemon.services.events.count
     got = sorted(t.index for t in run.result.triggers)
     assert got == list(range(n)), f"ground has {got}, the daemon announced 0..{n - 1}"
     assert not run.result.missing and not run.result.lost
     # announced while the autopilot was down: the sends went nowhere, so the ground station can
     # only hold them because it asked for them (image_index gap / CAMERA_CAPTURE_STATUS count)
-    down = [k for k in range(n) if run.restart_t + 0.2 <= run.daemon.events.get(k).confirmed_t_s <= run.back_t]
+    down = [k for k in range(n) if run.restart_t + 0.2 <= run.daemon.services.events.get(k).confirmed_t_s <= run.back_t]
     assert down, "no trigger fell into the outage: the restart did not test recovery"
     assert set(down) <= set(run.result.recovered), f"announced in the outage {down}, recovered {run.result.recovered}"
 
@@ -280,7 +281,7 @@ def test_autopilot_attitude_fused_into_the_cue(run: Run) -> None:
     ATTITUDE messages this test saw on the daemon's link."""
     att = run.attitude
     assert len(att) > 100 and all(a[1:3] == (1, 1) for a in att)
-    assert run.daemon.engine.telemetry_dims == 3
+    assert run.daemon.services.engine.telemetry_dims == 3
     checked = 0
     for t, values, before, after in run.cues:
         # the daemon's buffer held what this test had seen by then, give or take the sample in

@@ -208,12 +208,12 @@ def test_real_mavproxy_session_prints_the_event_log(tmp_path: Path) -> None:
         for t in threads:
             t.start()
         end = time.monotonic() + 20.0
-        while not (daemon.link is not None and daemon.link.link_up) and time.monotonic() < end:
+        while not (daemon.services.vehicle.link.link_up) and time.monotonic() < end:
             time.sleep(0.05)
-        assert daemon.link is not None and daemon.link.link_up, "the daemon never saw the vehicle"
-        daemon._source_override.release.set()
+        assert daemon.services.vehicle.link.link_up, "the daemon never saw the vehicle"
+        daemon.services.camera.release.set()
         end = time.monotonic() + 30.0
-        while daemon._source_override.delivered < len(daemon._source_override._frames) and time.monotonic() < end:
+        while daemon.services.camera.delivered < len(daemon.services.camera._frames) and time.monotonic() < end:
             time.sleep(0.1)
         wait_analysis(daemon)
         time.sleep(1.0)  # the last messages through the router
@@ -305,10 +305,10 @@ def test_real_mavproxy_through_ardusub(tmp_path: Path) -> None:
             th = threading.Thread(target=daemon.run, args=(stop,), daemon=True)
             th.start()
             end = time.monotonic() + 30.0
-            while not (daemon.link is not None and daemon.link.link_up) and time.monotonic() < end:
+            while not (daemon.services.vehicle.link.link_up) and time.monotonic() < end:
                 time.sleep(0.05)
-            assert daemon.link is not None and daemon.link.link_up, "the daemon never saw the autopilot"
-            src = daemon._source_override
+            assert daemon.services.vehicle.link.link_up, "the daemon never saw the autopilot"
+            src = daemon.services.camera
             src.release.set()
             end = time.monotonic() + 30.0
             while src.delivered < len(src._frames) and time.monotonic() < end:
