@@ -83,6 +83,7 @@ def test_checkpoint_round_trip_recomputes_val_loss(trained) -> None:
         assert np.mean(scores) == pytest.approx(result.history[-1][f"val_{name}"], rel=1e-4)
 
 
+@pytest.mark.slow  # three trainings: 1.6 s CPU of the quick loop (20:02, load 7 on the 2-core box)
 def test_resume_equals_uninterrupted_and_uses_cache(clip: Path, tmp_path: Path,
                                                     monkeypatch: pytest.MonkeyPatch) -> None:
     a, b = tmp_path / "a.pt", tmp_path / "b.pt"
@@ -146,6 +147,7 @@ def test_train_cli_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) ->
     assert "holds no videos" in capsys.readouterr().err
 
 
+@pytest.mark.slow  # exports a DINOv3, then two trainings on it: 2.6 s CPU of the quick loop (20:02, load 7)
 def test_train_on_exported_dinov3_and_refuse_other_encoder_on_resume(trained, clip: Path, tmp_path: Path) -> None:
     from dino_explorer.models.export.dinov3 import LoadedDino, export_dinov3
     from tests.test_models_dinov3 import MEAN, STD, tiny_model

@@ -143,6 +143,7 @@ def test_no_escape_and_malformed_paths(served, capfd: pytest.CaptureFixture,
     assert len(warned) == len(set(warned)), warned  # one line per kind
 
 
+@pytest.mark.integration  # real-time: waits out the server's 1.5 s read timeout on loopback
 def test_read_timeout_and_connection_cap(tmp_path: Path) -> None:
     clips = tmp_path / "c"
     clips.mkdir()

@@ -378,6 +378,7 @@ ONLY_SEABED = ONLY_PLUME.replace("habitat = 0.0", "habitat = 1.0").replace("obje
     .replace("plume = 1.0", "plume = 0.0")
 
 
+@pytest.mark.slow  # renders the dive twice: 1.2 s CPU, 1.8 s wall (20:02, load 7 on the 2-core box)
 def test_seabed_event_intervals_match_a_counterfactual_render(tmp_path: Path) -> None:
     """Re-render with the event's boundary/object removed from the map: the frames must be
     identical just outside the annotated interval and differ inside it."""
