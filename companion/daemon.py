@@ -28,7 +28,6 @@ import os
 import threading
 import time
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -131,32 +130,6 @@ class Daemon:
 
     def time_boot_ms(self) -> int:
         return self.clock.time_boot_ms()
-
-    # TRANSITION (issue 15): the old attribute names, read-only, until the tests and sim/loopback
-    # (edited by other work right now) read ``daemon.services``; removed then.
-    @property
-    def events(self) -> Any:
-        return self.services.events
-
-    @property
-    def engine(self) -> Any:
-        return self.services.engine
-
-    @property
-    def worker(self) -> Any:
-        return self.services.worker
-
-    @property
-    def video(self) -> Any:
-        return self.services.video.out
-
-    @property
-    def _source_override(self) -> Any:
-        return self.services.camera
-
-    @property
-    def link(self) -> Any:
-        return getattr(self.services.vehicle, "link", None)
 
     # ------------------------------------------------------------------ lifecycle
     def run(self, stop: threading.Event | None = None) -> int:

@@ -165,7 +165,7 @@ def test_daemon_uplink_decoded_frames_match_ledger(tmp_path: Path) -> None:
         time.sleep(0.05)
     proc = _ffmpeg_receiver(sdp)
     time.sleep(1.0)
-    src = daemon._source_override
+    src = daemon.services.camera
     src.release.set()
     end = time.monotonic() + 60
     while src.delivered < len(frames) and time.monotonic() < end:
@@ -173,7 +173,7 @@ def test_daemon_uplink_decoded_frames_match_ledger(tmp_path: Path) -> None:
     wait_analysis(daemon)
     time.sleep(0.5)
     served = 0
-    for rec in daemon.events.iter_records():  # clips already written are served at their file_url
+    for rec in daemon.services.events.iter_records():  # clips already written are served at their file_url
         if Path(rec.clip).exists():
             with urllib.request.urlopen(rec.file_url, timeout=5) as r:
                 assert r.read() == Path(rec.clip).read_bytes()
@@ -181,15 +181,15 @@ def test_daemon_uplink_decoded_frames_match_ledger(tmp_path: Path) -> None:
     stop.set()
     th.join(15)
     assert rc.get("rc") == 0
-    led = daemon.video.ledger()
+    led = daemon.services.video.ledger()
     decoded = _decoded(proc)
     assert led.captured == len(frames)
     assert decoded == led.live, f"ffmpeg decoded {decoded}, ledger says {led.live} live"
-    n = daemon.events.count
+    n = daemon.services.events.count
     assert n >= 1 and led.clip > 0
     assert 0.0 < led.bsr < 1.0
     # every trigger has a clip that decodes and covers its window at the full rate
-    for rec in daemon.events.iter_records():
+    for rec in daemon.services.events.iter_records():
         with av.open(rec.clip) as c:
             got = sum(1 for _ in c.decode(video=0))
         assert got >= int(2 * 1.0 * 15) - 1, f"clip {rec.clip} has only {got} frames"
@@ -216,9 +216,9 @@ def test_live_ledger_bsr_agrees_with_replay_bsr(tmp_path: Path) -> None:
     wait_analysis(daemon)
     stop.set()
     th.join(15)
-    triggers = [r.t_s for r in daemon.events.iter_records()]
+    triggers = [r.t_s for r in daemon.services.events.iter_records()]
     assert triggers, "the scene changes should trigger"
-    led = daemon.video.ledger()
+    led = daemon.services.video.ledger()
     ref = bandwidth(len(frames) / fps, triggers, camera_fps=fps, base_fps=1.0, window_s=1.0)
     assert (led.captured, led.sent) == (ref.n_raw, ref.n_tx)
     assert led.bsr == pytest.approx(ref.bsr, abs=1e-12)
