@@ -2,8 +2,8 @@
 
 MAVLink encode: the per-step ``NAMED_VALUE_FLOAT`` surprise value (and a ``STATUSTEXT`` per
 trigger) from :mod:`companion.mavlink.messages`, packed to wire bytes by pymavlink (what a sink
-writes). Uplink encode: the frame through :class:`companion.uplink.ring.H264Encoder` (libx264,
-the encoder whose packets feed both the ring buffer and the RTP stream).
+writes). Uplink encode: the frame through the daemon's video output (its one libx264 encode,
+whose packets feed both the clip ring and the RTP stream, and the RTP send when it goes up).
 """
 
 from __future__ import annotations
@@ -31,11 +31,33 @@ class MavlinkEncodeStage:
 
 
 class UplinkEncodeStage:
-    def __init__(self, width: int, height: int, fps: float, bitrate: int = 2_000_000) -> None:
-        from companion.uplink.ring import H264Encoder
+    """The daemon's video output of one camera frame (:class:`companion.uplink.video_out.VideoOut`:
+    rate policy, H.264 encode, clip ring, RTP to a loopback receiver), with its defaults."""
 
-        self._enc = H264Encoder(width, height, fps, bitrate)
+    def __init__(self, width: int, height: int, fps: float) -> None:
+        import tempfile
+        from pathlib import Path
 
-    def __call__(self, frame_rgb: np.ndarray, t_s: float) -> int:
-        """Encode one frame; returns the number of encoded bytes produced."""
-        return sum(len(p.data) for p in self._enc.encode(frame_rgb, t_s))
+        from companion.config import ClipsConfig, UplinkConfig
+        from companion.uplink.video_out import VideoOut
+        from dino_explorer.benchmarks.daemon_rate import UdpSink
+
+        del width, height  # the output takes the camera's size from the first frame
+        self._tmp = tempfile.TemporaryDirectory(prefix="bench-uplink-")
+        self._sink = UdpSink()
+        tmp = Path(self._tmp.name)
+        self._out = VideoOut(UplinkConfig(host="127.0.0.1", port=self._sink.port), ClipsConfig(), tmp / "clips",
+                             tmp / "uplink.sdp", fps)
+        self._k = 0
+
+    def __call__(self, frame_rgb: np.ndarray, t_s: float) -> bool:
+        """Offer one frame; returns whether it went up live."""
+        self._k += 1
+        return self._out.frame(self._k - 1, t_s, frame_rgb)
+
+    def close(self) -> None:
+        try:
+            self._out.close()
+        finally:
+            self._sink.close()
+            self._tmp.cleanup()

@@ -145,7 +145,10 @@ def run_pipeline(spec: PipelineSpec, ctx: RowContext) -> RowResult:
     stages = _STAGES + (("predictor_naive",) if spec.naive else ()) + (("input_wait",) if spec.overlap else ())
     loop = _Loop(ctx, MavlinkEncodeStage(), UplinkEncodeStage(w, h, fps_cam), {k: [] for k in stages})
     source = chain_frames(ctx.videos, n + ctx.warmup)
-    wall = _overlapped(engine, source, loop) if spec.overlap else _sequential(engine, source, loop)
+    try:
+        wall = _overlapped(engine, source, loop) if spec.overlap else _sequential(engine, source, loop)
+    finally:
+        loop.up.close()
     rec = loop.rec
     fwd = _forward_only(engine, loop.zs, loop.cues)
     st = {k: summarize(v) for k, v in rec.items()}

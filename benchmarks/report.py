@@ -57,6 +57,24 @@ def pipeline_table(rows: Sequence[RowResult]) -> str:
                   "encoder alone ms", "overhead %", "peak RSS MB"], out)
 
 
+def daemon_table(rows: Sequence[RowResult]) -> str:
+    """The daemon-loop rows: CPU ms per second of camera time, and the work besides the encoder
+    as a share of the encoder's (without and with the capture decode; wall time for comparison)."""
+    out = []
+    for r in rows:
+        if r.skipped:
+            out.append([r.name, "skipped: " + r.skipped, *["-"] * 9])
+            continue
+        m = r.metrics
+        out.append([r.name, str(int(m["frames"])), _f(m["camera_fps"]), _f(m["encoder_cpu_ms_s"], 0),
+                    _f(m["video_cpu_ms_s"], 0), _f(m["analysis_cpu_ms_s"], 0), _f(m["other_cpu_ms_s"], 0),
+                    _f(100 * m["ratio_cpu"]), _f(100 * m["ratio_cpu_with_decode"]), _f(100 * m["ratio_wall"]),
+                    _f(m["peak_rss_mb"], 0)])
+    return table(["daemon loop row", "camera frames", "camera FPS", "encoder CPU ms/s", "video out CPU ms/s",
+                  "flow+GRU+extractor CPU ms/s", "non-encoder CPU ms/s", "non-encoder / encoder CPU %",
+                  "same + capture decode %", "non-encoder / encoder wall %", "peak RSS MB"], out)
+
+
 def stage_table(r: RowResult) -> str:
     rows = [[STAGE_LABELS.get(k, k), _f(r.stages[k].mean_ms, 2), _f(r.stages[k].median_ms, 2),
              _f(r.stages[k].p95_ms, 2)] for k in STAGE_ORDER if k in r.stages]
@@ -111,10 +129,18 @@ def target_table(report: SpeedReport) -> str:
 def render(report: SpeedReport) -> str:
     by = lambda kind: [r for r in report.rows if r.kind == kind]  # noqa: E731
     parts = [f"bench-speed {report.started}, {report.wall_s:.0f} s" + (f": {report.command}" if report.command else ""),
-             *report.machine.lines(), *[f"note: {n}" for n in report.notes], "", pipeline_table(by("pipeline"))]
+             *report.machine.lines(), *[f"note: {n}" for n in report.notes]]
+    if by("pipeline"):
+        parts += ["", pipeline_table(by("pipeline"))]
     for r in by("pipeline"):
         if not r.skipped:
             parts += ["", stage_table(r)]
+    if by("daemon"):
+        parts += ["", daemon_table(by("daemon"))]
+        parts += [f"note ({r.name}): {n}" for r in by("daemon") if not r.skipped for n in r.notes]
+    if by("uplink"):
+        parts += ["", metric_table(by("uplink"), ["frames", "live_frames", "cpu_ms_frame", "wall_ms_frame", "fps",
+                                                  "uplink_kbit_s", "peak_rss_mb"], "video out (per camera frame)")]
     if by("baseline"):
         parts += ["", metric_table(by("baseline"), ["peak_rss_mb"], "runtime imports, no model")]
     if by("gru"):

@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from companion.errors import UserError
-from dino_explorer.benchmarks import pipeline, rows
+from dino_explorer.benchmarks import daemon_rate, pipeline, rows
 from dino_explorer.benchmarks.machine import MachineInfo, machine_info
 from dino_explorer.benchmarks.models import ENCODERS, MOTIONS
 from dino_explorer.benchmarks.rows import PipelineSpec, RowContext, RowResult
@@ -35,6 +35,8 @@ CLIPS_DIR = Path(__file__).resolve().parent.parent.parent / "shared" / "data" / 
 DEFAULT_VIDEOS = (CLIPS_DIR / "coral_trimmed.mp4", CLIPS_DIR / "shrimp_trimmed.mp4")
 HEAVY = ("vitb16-224", "vitl16-512")  # encoder-bound: one (default) predictor mode is enough
 OVERLAP_ENCODERS = ("lite", "vits16-224", "vits16-224-int8", "effl0-224", "dinov2s-l7")
+DAEMON_ENCODERS = ("lite", "vits16-224-int8")  # the daemon-loop rows (issue 15: ViT-S/16 INT8 at 10 Hz)
+KINDS = ("baseline", "pipeline", "daemon", "uplink", "gru", "motion", "ort", "int8", "replay", "signal")
 
 
 @dataclass(frozen=True)
@@ -53,12 +55,16 @@ class SpeedConfig:
     replay: bool = True
     replay_seconds: float = 30.0
     quick: bool = False
+    kinds: tuple[str, ...] = ()  # only these row kinds (() = all); see KINDS
 
     def __post_init__(self) -> None:
         for name, table, what in ((self.encoders, ENCODERS, "encoder"), (self.motions, MOTIONS, "motion")):
             for n in name:
                 if n not in table:
                     raise UserError(f"unknown {what} {n!r}; valid choices: {', '.join(table)}")
+        for kind in self.kinds:
+            if kind not in KINDS:
+                raise UserError(f"unknown row kind {kind!r}; valid choices: {', '.join(KINDS)}")
         if self.frames < 1 or self.warmup < 0:
             raise UserError(f"frames must be >= 1 and warmup >= 0 (got {self.frames}, {self.warmup})")
         for v in self.videos:
@@ -83,7 +89,7 @@ class Task:
     @property
     def title(self) -> str:
         a = self.args[0]
-        return f"{self.kind} {a.name if isinstance(a, PipelineSpec) else a}"
+        return f"{self.kind} {a.name if isinstance(a, (PipelineSpec, daemon_rate.DaemonRateSpec)) else a}"
 
 
 @dataclass(frozen=True)
@@ -117,6 +123,12 @@ def plan(cfg: SpeedConfig) -> list[Task]:
     if "vits16-224" in cfg.encoders:  # encoder on one core, everything else on the other
         tasks.append(Task("pipeline", pipeline.run_pipeline, (PipelineSpec(
             "vits16-224", "dis-fast", "stream", overlap=True, ort_threads=1),)))
+    for e in cfg.encoders:  # the daemon's frame loop: camera 30 FPS, analysis 10 Hz, every stage's CPU
+        if e in DAEMON_ENCODERS:
+            for mode in ("window", "stream"):
+                tasks.append(Task("daemon", daemon_rate.run_daemon_rate, (daemon_rate.DaemonRateSpec(e, mode),)))
+    for regime in ("base", "full"):
+        tasks.append(Task("uplink", daemon_rate.run_video_out, (regime,)))
     for d in ((24,) if cfg.quick else (24, 384)):  # lite / ViT-S latents
         for backward in ("autograd", "bptt"):
             tasks.append(Task("gru", rows.run_gru_step, (d, backward)))
@@ -138,7 +150,7 @@ def plan(cfg: SpeedConfig) -> list[Task]:
         sig_encoders = ["lite"] + (["vits16-224"] if "vits16-224" in cfg.encoders and not cfg.quick else [])
         for e in sig_encoders:
             tasks.append(Task("signal", rows.run_signal_compare, (e,)))
-    return tasks
+    return [t for t in tasks if not cfg.kinds or t.kind in cfg.kinds]
 
 
 def _call(task: Task, ctx: RowContext, cfg: SpeedConfig) -> Any:

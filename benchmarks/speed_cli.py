@@ -38,6 +38,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="samples of the streaming-vs-window comparison (0 = skip; default 900, quick 60)")
     parser.add_argument("--no-ort-options", action="store_true", help="skip the onnxruntime session-option rows")
     parser.add_argument("--no-replay", action="store_true", help="skip the replay-speed rows")
+    parser.add_argument("--rows", type=_names, metavar="A,B",
+                        help="only these row kinds (default all): baseline, pipeline, daemon, uplink, gru, motion, "
+                             "ort, int8, replay, signal")
     parser.add_argument("--no-isolate", action="store_true",
                         help="run every row in this process (faster start; peak RSS is then cumulative)")
 
@@ -60,6 +63,8 @@ def main(args: argparse.Namespace) -> int:
         over["ort_options"] = False
     if args.no_replay:
         over["replay"] = False
+    if args.rows:
+        over["kinds"] = args.rows
     if args.model_dir is not None and not args.model_dir.parent.is_dir():
         raise UserError(f"--model-dir {args.model_dir}: folder {args.model_dir.parent} does not exist")
     if args.out is not None and not args.out.parent.is_dir():

@@ -5,7 +5,9 @@ end-to-end analysis FPS >= 20, p95 frame latency <= 80 ms, everything but the en
 over the encoder alone (same run), INT8 encoder >= 2x fp32 with pooled cosine >= 0.99 on real
 frames, peak RSS <= 600 MB, replay at 10 Hz analysis >= 3x real time. Each pipeline target is
 checked for the paper-faithful default row (windowed GRU, sequential) and for the fastest
-ViT-S/16 fp32 row measured.
+ViT-S/16 fp32 row measured. Issue 15: in the daemon's frame loop with ViT-S/16 INT8 at 10 Hz
+(windowed GRU), the CPU work besides the encoder (video out, flow, predictor, extractor,
+MAVLink, announcements) <= 15 % of the encoder's, and peak RSS <= 600 MB.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from dino_explorer.benchmarks.rows import RowResult
 
 TARGET_ENCODER = "vits16-224"
 DEFAULT_ROW = "vits16-224+dis-fast+window-seq"
+DAEMON_ROW = "daemon-vits16-224-int8+dis-fast+window@10Hz"
 
 
 @dataclass(frozen=True)
@@ -71,6 +74,13 @@ def check_targets(results: Sequence[RowResult]) -> list[TargetCheck]:
                       q.metrics.get("cosine_mean") if q else None, 0.99, ">=", ""))
     out.append(_check("INT8 pooled cosine vs fp32 on real frames (min)", q.name if q else "-",
                       q.metrics.get("cosine_min") if q else None, 0.99, ">=", ""))
+    # issue 15: the daemon's loop with ViT-S/16 INT8 at 10 Hz (compensated GRU, the default windowed form)
+    d = next((r for r in ok if r.kind == "daemon" and r.name == DAEMON_ROW), None)
+    dm = d.metrics if d is not None else {}
+    out.append(_check("non-encoder work / encoder (CPU, daemon loop, ViT-S/16 INT8 at 10 Hz)", DAEMON_ROW,
+                      100.0 * dm["ratio_cpu"] if "ratio_cpu" in dm else None, 15.0, "<=", "%"))
+    out.append(_check("peak RSS (daemon loop, ViT-S/16 INT8 at 10 Hz)", DAEMON_ROW, dm.get("peak_rss_mb"),
+                      600.0, "<=", "MB"))
     replays = [r for r in ok if r.kind == "replay"]
     for r in sorted(replays, key=lambda r: r.name):
         out.append(_check(f"replay real-time factor ({r.name.removeprefix('replay-')})", r.name,

@@ -65,7 +65,17 @@ def test_quick_benchmark_runs_with_finite_numbers(clip: Path, tmp_path: Path) ->
             assert math.isfinite(value), (r.name, key)
     for r in pipes:
         assert r.stages["step_total"].n == 5 and r.metrics["fps"] > 0
-    assert {r.kind for r in report.rows} == {"baseline", "pipeline", "motion", "replay", "gru"}
+    assert {r.kind for r in report.rows} == {"baseline", "pipeline", "daemon", "uplink", "motion", "replay", "gru"}
+    assert {r.name for r in report.rows if r.kind == "daemon"} == {"daemon-lite+dis-fast+window@10Hz",
+                                                                   "daemon-lite+dis-fast+stream@10Hz"}
+    for r in report.rows:
+        if r.kind == "daemon":  # 5 analysis steps at 10 Hz of a 30 FPS camera; the ratio is what it says
+            m = r.metrics
+            assert (m["steps"], m["frames"]) == (5, 15) and m["live_frames"] >= 1
+            assert m["ratio_cpu"] == pytest.approx(m["other_cpu_ms_s"] / m["encoder_cpu_ms_s"])
+    up = {r.name: r.metrics for r in report.rows if r.kind == "uplink"}
+    assert up["uplink-full"]["live_frames"] == up["uplink-full"]["frames"] + 1  # + the warm-up frame
+    assert up["uplink-full"]["uplink_kbit_s"] > up["uplink-base"]["uplink_kbit_s"] > 0
     assert {r.name for r in report.rows if r.kind == "gru"} == {"gru-D24-autograd", "gru-D24-bptt"}
     (sig,) = report.signals
     assert sig.n_samples == 30 and sig.exact_max_abs_diff < 1e-5
