@@ -42,3 +42,12 @@ def test_the_surprise_mode_picks_floor_and_refractory() -> None:
         {"extractor": section, "surprise": {"mode": "excess", "excess_floor": 3.0, "refractory_sec": 4.0}}, "x", env={}
     )
     assert extractor_params(excess) == ExtractorParams(1.5, 8.0, 2.0, 3.0, 30, 4.0)
+
+
+def test_surprise_section_defaults_are_the_excess_params_defaults() -> None:
+    """[surprise] repeats ExcessParams' knobs (memory_s, cruise_s, ridge, score, region_slow_s):
+    the two sets of defaults must not drift apart."""
+    from companion.surprise.excess import ExcessParams
+    from companion.surprise.params import excess_params
+
+    assert excess_params(load_config(None, env={})) == ExcessParams()
