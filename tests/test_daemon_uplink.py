@@ -126,8 +126,13 @@ def _ffmpeg_receiver(sdp: Path) -> subprocess.Popen:
 
 
 def _decoded(proc: subprocess.Popen) -> int:
-    proc.send_signal(2)
-    out, _err = proc.communicate(timeout=20)
+    """Pictures ffmpeg decoded; it ends at the sender's RTCP BYE (a SIGINT would leave it
+    waiting ~10 s on its idle UDP input)."""
+    try:
+        out, _err = proc.communicate(timeout=20)
+    except subprocess.TimeoutExpired:
+        proc.send_signal(2)
+        out, _err = proc.communicate(timeout=20)
     return sum(1 for line in out.decode().splitlines() if line and not line.startswith("#"))
 
 
