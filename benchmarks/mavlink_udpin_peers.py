@@ -8,7 +8,7 @@ link (``companion.mavlink.peers``: only peers that sent an acceptable message).
     .venv/bin/python -m dino_explorer.benchmarks.mavlink_udpin_peers [N]
 """
 
-from __future__ import annotations
+from __future__ import annotations  # noqa: I001  (MAVLINK20 is set before pymavlink loads)
 
 import os
 import socket
@@ -16,12 +16,12 @@ import sys
 import threading
 import time
 
-os.environ.setdefault("MAVLINK20", "1")
-from pymavlink import mavutil  # noqa: E402
+import companion.mavlink  # noqa: F401  (sets MAVLINK20 before pymavlink loads)
+from pymavlink import mavutil
 
-from companion.config import MavlinkConfig  # noqa: E402
-from companion.mavlink import messages  # noqa: E402
-from companion.mavlink.link import MavLink  # noqa: E402
+from companion.config import MavlinkConfig
+from companion.mavlink import messages
+from companion.mavlink.link import MavLink
 
 HZ, SECONDS = 20.0, 2.0
 

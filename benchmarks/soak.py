@@ -114,7 +114,7 @@ class Vehicle:
     """The autopilot and GCS side: HEARTBEAT + ATTITUDE out, triggers counted, recovery asked."""
 
     def __init__(self, port: int) -> None:
-        os.environ.setdefault("MAVLINK20", "1")
+        import companion.mavlink  # noqa: F401, I001  (sets MAVLINK20 before pymavlink loads)
         from pymavlink import mavutil
 
         self.mavutil = mavutil

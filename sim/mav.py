@@ -1,20 +1,18 @@
 """pymavlink connections for the simulator and the ground station, always MAVLink 2.
 
 ``MAVLINK20`` must be in the environment before :mod:`pymavlink.mavutil` picks its dialect;
-:func:`connect` sets it and re-selects the dialect, so the wire protocol is 2.0 even when some
-other module imported pymavlink first.
+:mod:`companion.mavlink` sets it (the one place), and the dialect is re-selected here, so the wire
+protocol is 2.0 even when some other module imported pymavlink first.
 """
 
-from __future__ import annotations
+from __future__ import annotations  # noqa: I001  (MAVLINK20 is set before pymavlink loads)
 
-import os
 from typing import Any
 
+import companion.mavlink  # noqa: F401  (sets MAVLINK20, the one place, before pymavlink loads)
 from companion.errors import UserError
 
-os.environ.setdefault("MAVLINK20", "1")
-
-from pymavlink import mavutil  # noqa: E402
+from pymavlink import mavutil
 
 if mavutil.mavlink.WIRE_PROTOCOL_VERSION != "2.0":
     mavutil.set_dialect(mavutil.current_dialect)
