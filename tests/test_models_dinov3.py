@@ -167,6 +167,7 @@ def test_official_pth_through_the_cli(tmp_path: Path, capsys: pytest.CaptureFixt
                             ArchSpec(D, 2, 4, False, "gelu"), "tiny")
 
 
+@pytest.mark.slow  # export CLI + INT8 quantization (offline tooling): 1.1 s wall of the quick loop (20:05, load 9)
 def test_cli_exports_folder_with_int8(hf_export, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     _model, folder, _out = hf_export
     out = tmp_path / "cli.onnx"

@@ -147,9 +147,16 @@ def test_built_wheel_has_no_foreign_top_level_names(tmp_path: Path) -> None:
     assert not any(n.startswith("dino_explorer/__init__") for n in names)  # a namespace package
 
 
+# a line that can hold such an import (the AST decides); parsing only those files keeps this test cheap
+_MAYBE_OLD = re.compile(r"\bimport\b.*\b(sim|models|benchmarks)\b|\bfrom\s+(sim|models|benchmarks)\b")
+
+
 def _old_name_imports(path: Path) -> list[str]:
-    bad = []
-    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"), filename=str(path))):
+    bad: list[str] = []
+    text = path.read_text(encoding="utf-8")
+    if not _MAYBE_OLD.search(text):
+        return bad
+    for node in ast.walk(ast.parse(text, filename=str(path))):
         if isinstance(node, ast.Import):
             mods = [a.name for a in node.names]
         elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
