@@ -81,8 +81,10 @@ class LiteEncoder:
         coarse = _orientation_energy(cv2.GaussianBlur(l_chan, (0, 0), 3.0), c, gh, gw)
         lap = np.abs(cv2.Laplacian(l_chan, cv2.CV_32F, ksize=3))
         dog = np.abs(cv2.GaussianBlur(l_chan, (0, 0), 1.0) - cv2.GaussianBlur(l_chan, (0, 0), 4.0))
-        tex = np.stack([_cell_mean(lap[..., None], c, gh, gw)[..., 0] / 20.0,
-                        _cell_mean(dog[..., None], c, gh, gw)[..., 0] / 5.0], axis=-1)
+        tex = np.stack(
+            [_cell_mean(lap[..., None], c, gh, gw)[..., 0] / 20.0, _cell_mean(dog[..., None], c, gh, gw)[..., 0] / 5.0],
+            axis=-1,
+        )
         patches = np.concatenate(
             [
                 mean * np.array([1 / 100, 1 / 64, 1 / 64], np.float32),

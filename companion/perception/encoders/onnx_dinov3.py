@@ -36,8 +36,12 @@ def resize_rgb(frame_rgb: np.ndarray, height: int, width: int) -> np.ndarray:
     return cv2.resize(frame_rgb, (width, height), interpolation=interp)
 
 
-def preprocess(frame_rgb: np.ndarray, input_size: tuple[int, int], mean: tuple[float, float, float],
-               std: tuple[float, float, float]) -> np.ndarray:
+def preprocess(
+    frame_rgb: np.ndarray,
+    input_size: tuple[int, int],
+    mean: tuple[float, float, float],
+    std: tuple[float, float, float],
+) -> np.ndarray:
     """Frame -> (1, 3, H, W) float32 normalised pixel values."""
     img: np.ndarray = resize_rgb(frame_rgb, *input_size).astype(np.float32) / 255.0
     img = (img - np.asarray(mean, np.float32)) / np.asarray(std, np.float32)
@@ -47,8 +51,7 @@ def preprocess(frame_rgb: np.ndarray, input_size: tuple[int, int], mean: tuple[f
 def expected_io(meta: EncoderMeta) -> tuple[dict[str, Shape], dict[str, Shape]]:
     h, w = meta.input_size
     gh, gw = meta.grid
-    return ({"pixel_values": (None, 3, h, w)},
-            {"pooled": (None, meta.dim), "patches": (None, gh, gw, meta.dim)})
+    return ({"pixel_values": (None, 3, h, w)}, {"pooled": (None, meta.dim), "patches": (None, gh, gw, meta.dim)})
 
 
 class OnnxDinoEncoder:
@@ -56,8 +59,7 @@ class OnnxDinoEncoder:
 
     name = "onnx"
 
-    def __init__(self, path: Path | str, threads: int = 0,
-                 providers: Sequence[ProviderSpec] = CPU_ONLY) -> None:
+    def __init__(self, path: Path | str, threads: int = 0, providers: Sequence[ProviderSpec] = CPU_ONLY) -> None:
         self.model = load_model(path, EncoderMeta, expected_io, threads=threads, providers=providers)
         self.meta: EncoderMeta = self.model.meta
         self.dim = self.meta.dim

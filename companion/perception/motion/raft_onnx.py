@@ -40,16 +40,19 @@ class RaftOnnxMotion:
 
     name = "raft"
 
-    def __init__(self, path: Path | str, threads: int = 0,
-                 providers: Sequence[ProviderSpec] = CPU_ONLY) -> None:
+    def __init__(self, path: Path | str, threads: int = 0, providers: Sequence[ProviderSpec] = CPU_ONLY) -> None:
         self.model = load_model(path, MotionMeta, expected_io, threads=threads, providers=providers)
         self.meta: MotionMeta = self.model.meta
         self.path = self.model.path
 
     def flow(self, prev_rgb: np.ndarray, curr_rgb: np.ndarray) -> np.ndarray:
         """Flow field (H, W, 2) at the file's input size, in pixels of that size."""
-        out = self.model.run({"image1": to_raft_input(prev_rgb, self.meta.input_size),
-                              "image2": to_raft_input(curr_rgb, self.meta.input_size)})
+        out = self.model.run(
+            {
+                "image1": to_raft_input(prev_rgb, self.meta.input_size),
+                "image2": to_raft_input(curr_rgb, self.meta.input_size),
+            }
+        )
         return out["flow"][0].transpose(1, 2, 0)
 
     def estimate(self, prev_rgb: np.ndarray, curr_rgb: np.ndarray) -> np.ndarray:
