@@ -73,6 +73,9 @@ def _repeating(n_cycles: int, d: int = 8) -> np.ndarray:
     return np.tile(pat, (n_cycles, 1))
 
 
+# slow: 1,000 online SGD steps, 1.4 s CPU / 2.0 s wall of the quick loop (20:10, load 9 on the 2-core box);
+# the quick loop keeps the online step's exactness (test_online_predictor_signal_is_the_same_with_pytorchs_backward)
+@pytest.mark.slow
 def test_online_adaptation_lowers_surprise_on_repeating_sequence():
     """η = 0.01, hidden 64 so that 500 steps suffice to show the mechanism clearly."""
     seq = _repeating(100)
