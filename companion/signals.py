@@ -26,8 +26,13 @@ SIGNAL_COLUMNS = (
     "a_sh1",
     "a_sh2",
 )
-RAW_COLUMNS = {"comp": "raw_comp", "naive": "raw_naive", "direct": "raw_direct", "region": "raw_region",
-               "region_slow": "raw_region_slow"}
+RAW_COLUMNS = {
+    "comp": "raw_comp",
+    "naive": "raw_naive",
+    "direct": "raw_direct",
+    "region": "raw_region",
+    "region_slow": "raw_region_slow",
+}
 # the affine ego-motion of each step (companion.surprise.excess.affine_motion), for recomputing
 # the excess offline with other [surprise] settings
 AFFINE_COLUMNS = ("a_tx", "a_ty", "a_div", "a_curl", "a_sh1", "a_sh2")

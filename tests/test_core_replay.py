@@ -148,9 +148,13 @@ def test_one_replay_serves_every_surprise_mode(scene_change_video, tmp_path):
                                  "predictor": {"hidden": 16, "naive": "on"}}, env={}) for m in ("paper", "excess")}
     sig = {m: load_signals(run_replay(scene_change_video, tmp_path / m, c, progress=False).files["signals"])
            for m, c in cfgs.items()}
-    for col in ("raw_comp", "raw_naive", "raw_direct", "raw_region", "raw_region_slow", "a_tx", "a_ty", "a_div",
-                "a_curl"):
+    for col in ("raw_comp", "raw_naive", "raw_direct", "a_tx", "a_ty", "a_div", "a_curl"):
         np.testing.assert_array_equal(sig["paper"].column(col), sig["excess"].column(col))
+    for col in ("raw_region", "raw_region_slow"):
+        # the patch grid's float32 values come out a last bit apart when OpenCV runs on another
+        # thread (the encoder runs one frame ahead on its own): equal to ~1e-7, not bit for bit
+        np.testing.assert_allclose(sig["paper"].column(col), sig["excess"].column(col), rtol=1e-6)
+        assert sig["paper"].column(col).max() > 0
     assert np.abs(sig["paper"].column("a_tx")).max() > 0  # the pan is in the affine motion
     np.testing.assert_array_equal(sig["paper"].column("s_comp"), sig["paper"].column("raw_comp"))
     rescored = trigger_signals(sig["paper"], cfgs["excess"], 10.0)

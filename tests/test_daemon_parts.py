@@ -311,8 +311,13 @@ def test_analysis_worker_overlap_gives_the_sequential_numbers() -> None:
         res = w.results()
         w.stop(5.0)
         w.check()
-        out[overlap] = [(r.t_s, r.s_comp, r.z.tobytes(), tuple(r.m)) for r in res]
-    assert len(out[True]) == len(frames) and out[True] == out[False]
+        out[overlap] = [(r.t_s, r.z.tobytes(), tuple(r.m), r.s_comp) for r in res]
+    assert len(out[True]) == len(frames)
+    assert [x[:3] for x in out[True]] == [x[:3] for x in out[False]]
+    # the region score reads the patch grid, whose float32 values OpenCV computes a last bit apart
+    # on another thread (measured: 1.2e-7 at most); a frame out of order would differ by O(1)
+    assert [x[3] for x in out[True]] == pytest.approx([x[3] for x in out[False]], rel=1e-6)
+    assert len({round(x[3], 3) for x in out[True]}) > 10  # the scores do vary frame to frame
 
 
 # ----------------------------------------------------------------------------- link over serial

@@ -104,10 +104,15 @@ def trigger_signals(signals: Signals, config: Config, rate_hz: float) -> Signals
         return signals
     raw = {v: cols[c] for v, c in RAW_COLUMNS.items() if c in cols}
     params = excess_params(config)
-    if params is not None and params.score == "region" and not all(
-            RAW_COLUMNS[k] in cols for k in ("region", "region_slow")):
-        raise UserError(f"{signals.path}: no region score columns (raw_region, raw_region_slow): a replay "
-                        "made before them; replay it again, or set [surprise] score = \"pooled\"")
+    if (
+        params is not None
+        and params.score == "region"
+        and not all(RAW_COLUMNS[k] in cols for k in ("region", "region_slow"))
+    ):
+        raise UserError(
+            f"{signals.path}: no region score columns (raw_region, raw_region_slow): a replay "
+            'made before them; replay it again, or set [surprise] score = "pooled"'
+        )
     new = raw if params is None else excess_series(raw, np.stack([cols[c] for c in AFFINE_COLUMNS], 1), rate_hz, params)
     out = dict(cols)
     out.update({VARIANT_COLUMNS[v]: x for v, x in new.items() if v in VARIANT_COLUMNS})

@@ -57,8 +57,11 @@ def region_means(patches: np.ndarray, rows: int, cols: int) -> np.ndarray:
         raise ValueError(f"patch grid must have shape (H, W, D), got {patches.shape}")
     h, w, _ = patches.shape
     p = patches.astype(np.float64)
-    out = [blk.mean(axis=(0, 1)) for band in np.array_split(p, min(rows, h), axis=0)
-           for blk in np.array_split(band, min(cols, w), axis=1)]
+    out = [
+        blk.mean(axis=(0, 1))
+        for band in np.array_split(p, min(rows, h), axis=0)
+        for blk in np.array_split(band, min(cols, w), axis=1)
+    ]
     return np.stack(out)
 
 
@@ -76,7 +79,7 @@ def region_score(errors: np.ndarray, scale: np.ndarray, top: int) -> float:
     """Mean of the ``top`` largest ``errors / scale`` (scales below EPS count as EPS)."""
     r = np.asarray(errors, np.float64) / np.maximum(np.asarray(scale, np.float64), EPS)
     k = min(top, r.size)
-    return float(np.partition(r, r.size - k)[r.size - k:].mean())
+    return float(np.partition(r, r.size - k)[r.size - k :].mean())
 
 
 class _LagScore:
