@@ -1,6 +1,6 @@
 """Detection-quality benchmark (issue 11): named tuning and held-out dive sets, goals, ablation.
 
-    python -m dino_explorer.benchmarks.detection --out /tmp/detect [--set tune|holdout|all]
+    python -m dino_explorer.benchmarks.detection --out /tmp/detect [--set tune|holdout|blind|all]
         [--encoder NAME --encoder-path F]
 
 Renders the dives it names (seeds and scenario files below; nothing else is tuned on) into
@@ -55,6 +55,14 @@ SETS: dict[str, tuple[Dive, ...]] = {
         Dive("default205", 205, "", "mixed"), Dive("turbid206", 206, "holdout_turbid.toml", "maneuvers"),
         Dive("heavy207", 207, "holdout_heavy.toml", "maneuvers"), Dive("reef208", 208, "holdout_reef.toml", "mixed"),
     ),
+    # second held-out set, made after the holdout set had been looked at (it served as validation for
+    # the region score's choice): rendered and scored once, nothing chosen from it
+    "blind": (
+        Dive("sand301", 301, "blind_sand.toml", "maneuvers"), Dive("surge302", 302, "blind_surge.toml", "maneuvers"),
+        Dive("quiet303", 303, "blind_quiet.toml", "quiet"), Dive("default304", 304, "", "mixed"),
+        Dive("sand305", 305, "blind_sand.toml", "maneuvers"), Dive("surge306", 306, "blind_surge.toml", "maneuvers"),
+        Dive("quiet307", 307, "blind_quiet.toml", "quiet"), Dive("default308", 308, "", "mixed"),
+    ),
 }
 
 
@@ -67,6 +75,7 @@ def ablation(base: Config) -> list[tuple[str, Config]]:
 
     return [
         ("paper pipeline (raw S_t, tau_min 0.005, R 0.5 s)", surp(mode="paper")),
+        ("excess, pooled score (the compensated GRU's S_t)", surp(score="pooled")),
         ("excess, R 0.5 s (the paper's)", surp(refractory_sec=0.5)),
         ("excess, slow motion model (ridge 10)", surp(ridge=10.0)),
         ("excess, floor 2", surp(excess_floor=2.0)),
@@ -167,7 +176,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m dino_explorer.benchmarks.detection",
                                 description=__doc__.split("\n\n")[0])
     p.add_argument("--out", type=Path, required=True)
-    p.add_argument("--set", choices=("tune", "holdout", "all"), default="all")
+    p.add_argument("--set", choices=(*SETS, "all"), default="all")
     p.add_argument("--encoder", default="", help="[models] encoder (default: the configuration's)")
     p.add_argument("--encoder-path", default="", help="[models] encoder_path for ONNX encoders")
     p.add_argument("--no-ablation", action="store_true")
@@ -180,7 +189,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             base.models, encoder=args.encoder, encoder_path=args.encoder_path))
     # the replay must run the naive baseline (FPSR) whatever the daemon default is
     base = dataclasses.replace(base, predictor=dataclasses.replace(base.predictor, naive="on"))
-    sets = ("tune", "holdout") if args.set == "all" else (args.set,)
+    sets = tuple(SETS) if args.set == "all" else (args.set,)
     only = tuple(x for x in args.only.split(",") if x)
     unknown = set(only) - {d.name for s in sets for d in SETS[s]}
     if unknown:
