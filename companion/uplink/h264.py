@@ -78,8 +78,9 @@ class EncodedFrame:
 
 
 def to_video_frame(frame_rgb: np.ndarray, width: int, height: int, pts: int) -> av.VideoFrame:
-    frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(frame_rgb, dtype=np.uint8), format="rgb24")
-    frame = frame.reformat(width=width, height=height, format="yuv420p")
+    # a view of the array, not a copy (half the CPU of from_ndarray here): the reformat copies
+    rgb = av.VideoFrame.from_numpy_buffer(np.ascontiguousarray(frame_rgb, dtype=np.uint8), format="rgb24")
+    frame = rgb.reformat(width=width, height=height, format="yuv420p")
     frame.pts = pts
     frame.time_base = Fraction(1, CLOCK_HZ)
     return frame
