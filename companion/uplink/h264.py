@@ -104,6 +104,8 @@ class H264Encoder:
         cc.options = encoder_options(name)
         cc.flags |= av.codec.context.Flags.global_header
         cc.open()
+        if not cc.extradata:  # the clips' MP4 header and the RTP muxer's stream are made from it
+            raise UserError(f"video codec {name!r} gives no SPS/PPS header (global header); use libx264")
         self.cc = cc
         self.width, self.height, self.fps = width, height, fps
         self._key_gate = RateGate(1.0 / KEYFRAME_INTERVAL_S)
