@@ -29,8 +29,7 @@ def clip_name(seq: int) -> str:
     return f"event_{seq:06d}.mp4"
 
 
-def write_mp4(path: Path, frames: list[EncodedFrame], extradata: bytes, width: int, height: int,
-              fps: float) -> int:
+def write_mp4(path: Path, frames: list[EncodedFrame], extradata: bytes, width: int, height: int, fps: float) -> int:
     """Remux ``frames`` into ``path`` (timestamps start at 0); returns the frames written."""
     path = Path(path)
     tmp = path.with_name(path.name + ".part")
@@ -99,9 +98,17 @@ def no_clip_state(seq: int, state: str, detail: str) -> None:
 
 
 class ClipWriter:
-    def __init__(self, directory: Path, width: int, height: int, fps: float, window_s: float,
-                 max_count: int, max_bytes: int,
-                 on_state: Callable[[int, str, str], None] = no_clip_state) -> None:
+    def __init__(
+        self,
+        directory: Path,
+        width: int,
+        height: int,
+        fps: float,
+        window_s: float,
+        max_count: int,
+        max_bytes: int,
+        on_state: Callable[[int, str, str], None] = no_clip_state,
+    ) -> None:
         self.dir = Path(directory).resolve()  # absolute paths in the event log: any cwd finds them
         self.on_state = on_state
         self.dir.mkdir(parents=True, exist_ok=True)
@@ -140,8 +147,9 @@ class ClipWriter:
                 clip.path.with_name(clip.path.name + ".part").unlink(missing_ok=True)
                 self.on_state(clip.seq, "unavailable", f"write failed: {exc}")
                 continue
-            log.info("clip #%d: %s, %d frames [%.2f, %.2f] s", clip.seq, clip.path.name, n,
-                     frames[0].t_s, frames[-1].t_s)
+            log.info(
+                "clip #%d: %s, %d frames [%.2f, %.2f] s", clip.seq, clip.path.name, n, frames[0].t_s, frames[-1].t_s
+            )
             self.on_state(clip.seq, "written", f"{n} frames, {clip.path.stat().st_size} bytes")
             self.n_written += 1
             done.append(clip.path)

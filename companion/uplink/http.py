@@ -72,8 +72,9 @@ def read_token(token: str, token_file: str) -> str:
         try:
             token = Path(token_file).expanduser().read_text(encoding="utf-8").strip()
         except (OSError, UnicodeDecodeError) as exc:
-            raise UserError(f"[clips].http_token_file {token_file}: cannot be read "
-                            f"({getattr(exc, 'strerror', None) or exc})") from None
+            raise UserError(
+                f"[clips].http_token_file {token_file}: cannot be read ({getattr(exc, 'strerror', None) or exc})"
+            ) from None
     if token and not TOKEN_RE.match(token):
         where = f"the token in {token_file}" if token_file else "[clips].http_token"
         raise UserError(f"{where} must be 16-128 characters of A-Z a-z 0-9 . _ ~ -")
@@ -94,8 +95,10 @@ class _Server(ThreadingHTTPServer):
             self.owner.count("busy", f"more than {self.owner.max_connections} connections: 503")
             try:
                 request.settimeout(0.5)
-                request.sendall(b"HTTP/1.0 503 Service Unavailable\r\nRetry-After: 2\r\n"
-                                b"Content-Length: 0\r\nConnection: close\r\n\r\n")
+                request.sendall(
+                    b"HTTP/1.0 503 Service Unavailable\r\nRetry-After: 2\r\n"
+                    b"Content-Length: 0\r\nConnection: close\r\n\r\n"
+                )
             except OSError:
                 pass
             self.shutdown_request(request)
@@ -227,8 +230,16 @@ class _ClipHandler(BaseHTTPRequestHandler):
 
 
 class ClipServer:
-    def __init__(self, directory: Path, bind: str, port: int, url_host: str = "", token: str = "",
-                 max_connections: int = 8, timeout_s: float = 10.0) -> None:
+    def __init__(
+        self,
+        directory: Path,
+        bind: str,
+        port: int,
+        url_host: str = "",
+        token: str = "",
+        max_connections: int = 8,
+        timeout_s: float = 10.0,
+    ) -> None:
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
         self.dir = directory.resolve()
@@ -249,10 +260,13 @@ class ClipServer:
         longest = len(self.url_for("event_999999.mp4"))
         if longest > FILE_URL_MAX:  # CAMERA_IMAGE_CAPTURED.file_url would be cut: a URL that fails
             self.httpd.server_close()
-            raise UserError(f"[clips] file_url would be {longest} characters, CAMERA_IMAGE_CAPTURED holds "
-                            f"{FILE_URL_MAX}: shorten url_host or http_token")
-        self._thread = threading.Thread(target=self.httpd.serve_forever, kwargs={"poll_interval": 0.2},
-                                        name="clip-http", daemon=True)
+            raise UserError(
+                f"[clips] file_url would be {longest} characters, CAMERA_IMAGE_CAPTURED holds "
+                f"{FILE_URL_MAX}: shorten url_host or http_token"
+            )
+        self._thread = threading.Thread(
+            target=self.httpd.serve_forever, kwargs={"poll_interval": 0.2}, name="clip-http", daemon=True
+        )
 
     def url_for(self, name: str) -> str:
         return self.base_url + name + (f"?token={self.token}" if self.token else "")
@@ -269,8 +283,13 @@ class ClipServer:
         self._thread.start()
         addr = self.httpd.socket.getsockname()[0]  # = server_address[0], typed str (AF_INET)
         where = "every network this computer is on" if self.exposed else f"{addr} only"
-        log.info("serving clips from %s at %s (reachable from %s; %s)", self.dir, self.base_url, where,
-                 "token required" if self.token else "no token")
+        log.info(
+            "serving clips from %s at %s (reachable from %s; %s)",
+            self.dir,
+            self.base_url,
+            where,
+            "token required" if self.token else "no token",
+        )
 
     def stop(self) -> None:
         if self._thread.is_alive():

@@ -46,8 +46,15 @@ class _Stream:
 
 
 class VideoOut:
-    def __init__(self, uplink: UplinkConfig, clips: ClipsConfig, clips_dir: Path, sdp_path: Path,
-                 camera_fps: float, on_clip: Callable[[int, str, str], None] = no_clip_state) -> None:
+    def __init__(
+        self,
+        uplink: UplinkConfig,
+        clips: ClipsConfig,
+        clips_dir: Path,
+        sdp_path: Path,
+        camera_fps: float,
+        on_clip: Callable[[int, str, str], None] = no_clip_state,
+    ) -> None:
         self.ucfg, self.ccfg = uplink, clips
         self.on_clip = on_clip  # (seq, state, detail): the event log's clip notes
         self.clips_dir, self.sdp_path = clips_dir, sdp_path
@@ -69,14 +76,29 @@ class VideoOut:
         encoder = H264Encoder(w, h, self.fps, self.ucfg.bitrate, self.ucfg.codec)
         clips = None
         if self.ccfg.enabled:
-            clips = ClipWriter(self.clips_dir, w, h, self.fps, self.ucfg.window_s,
-                               self.ccfg.max_count, self.ccfg.max_bytes, self.on_clip)
+            clips = ClipWriter(
+                self.clips_dir,
+                w,
+                h,
+                self.fps,
+                self.ucfg.window_s,
+                self.ccfg.max_count,
+                self.ccfg.max_bytes,
+                self.on_clip,
+            )
         sender = None
         if self.ucfg.enabled:
             sender = RtpSender(self.ucfg.host, self.ucfg.port, encoder.extradata, w, h)
-            log.info("uplink: RTP/H.264 %dx%d to %s:%d (SDP %s), base %.2f FPS, +-%.1f s at full rate",
-                     w, h, self.ucfg.host, self.ucfg.port, self.sdp_path, self.ucfg.base_fps,
-                     self.ucfg.window_s)
+            log.info(
+                "uplink: RTP/H.264 %dx%d to %s:%d (SDP %s), base %.2f FPS, +-%.1f s at full rate",
+                w,
+                h,
+                self.ucfg.host,
+                self.ucfg.port,
+                self.sdp_path,
+                self.ucfg.base_fps,
+                self.ucfg.window_s,
+            )
         return _Stream(encoder, sender, clips)
 
     @property
@@ -117,8 +139,13 @@ class VideoOut:
                 except (av.FFmpegError, OSError) as exc:  # e.g. the tether's network is down
                     self.send_errors += 1
                     if self.send_errors == 1 or self.send_errors % 100 == 0:
-                        log.warning("uplink: sending to %s:%d failed (%s); %d failures so far",
-                                    self.ucfg.host, self.ucfg.port, exc, self.send_errors)
+                        log.warning(
+                            "uplink: sending to %s:%d failed (%s); %d failures so far",
+                            self.ucfg.host,
+                            self.ucfg.port,
+                            exc,
+                            self.send_errors,
+                        )
             self._prev_sent = sent
 
     def trigger(self, seq: int, t_star: float) -> Path | None:
