@@ -8,6 +8,8 @@ import av
 import numpy as np
 import pytest
 
+import companion.mavlink  # noqa: F401  (sets MAVLINK20 before any test module loads pymavlink)
+
 
 def write_video(path: Path, frames: np.ndarray | list[np.ndarray], fps: int = 30) -> Path:
     """Encode RGB uint8 frames to H.264 MP4 with PyAV."""

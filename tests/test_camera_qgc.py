@@ -17,7 +17,6 @@ event log. Routers: the project's simulated vehicle (always) and the real ArduSu
 from __future__ import annotations
 
 import itertools
-import os
 import socket
 import struct
 import threading
@@ -26,8 +25,6 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-
-os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mav
 

@@ -3,21 +3,18 @@
 from __future__ import annotations
 
 import math
-import os
 import socket
 import threading
 import time
 from pathlib import Path
 
 import pytest
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mav
 
-os.environ.setdefault("MAVLINK20", "1")
-from pymavlink import mavutil  # noqa: E402
-from pymavlink.dialects.v20 import common as mav  # noqa: E402
-
-from companion.daemon import Daemon  # noqa: E402
-from companion.eventlog import EventLog  # noqa: E402
-from tests.daemon_support import (  # noqa: E402
+from companion.daemon import Daemon
+from companion.eventlog import EventLog
+from tests.daemon_support import (
     ListSource,
     daemon_config,
     make_video,

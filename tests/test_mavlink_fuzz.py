@@ -5,7 +5,6 @@ coming, the analysis keeps stepping, commands are still answered, and the drop c
 from __future__ import annotations
 
 import math
-import os
 import socket
 import struct
 import threading
@@ -14,12 +13,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from pymavlink.dialects.v20 import common as mav
 
-os.environ.setdefault("MAVLINK20", "1")
-from pymavlink.dialects.v20 import common as mav  # noqa: E402
-
-from companion.daemon import Daemon  # noqa: E402
-from tests.daemon_support import ListSource, daemon_config, make_video, video_frames  # noqa: E402
+from companion.daemon import Daemon
+from tests.daemon_support import ListSource, daemon_config, make_video, video_frames
 
 VEHICLE = (7, 1)
 CAMERA_COMPID = 101  # [mavlink] camera_component_id default

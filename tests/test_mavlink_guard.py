@@ -4,19 +4,16 @@ from __future__ import annotations
 
 import hashlib
 import math
-import os
 
 import pytest
+from pymavlink.dialects.v20 import common as mav
 
-os.environ.setdefault("MAVLINK20", "1")
-from pymavlink.dialects.v20 import common as mav  # noqa: E402
-
-from companion.config import config_from_dict  # noqa: E402
-from companion.errors import UserError  # noqa: E402
-from companion.mavlink import signing, validate  # noqa: E402
-from companion.mavlink.guard import DropCounts, Sources, frame_reason  # noqa: E402
-from companion.mavlink.peers import PeerSet  # noqa: E402
-from companion.mavlink.telemetry import AttitudeBuffer  # noqa: E402
+from companion.config import config_from_dict
+from companion.errors import UserError
+from companion.mavlink import signing, validate
+from companion.mavlink.guard import DropCounts, Sources, frame_reason
+from companion.mavlink.peers import PeerSet
+from companion.mavlink.telemetry import AttitudeBuffer
 
 OURS = (1, 192)
 NAN, INF = math.nan, math.inf

@@ -14,13 +14,11 @@ import time
 from pathlib import Path
 
 import pytest
+from pymavlink.dialects.v20 import common as mav
 
-os.environ.setdefault("MAVLINK20", "1")
-from pymavlink.dialects.v20 import common as mav  # noqa: E402
-
-from companion.config import MavlinkConfig  # noqa: E402
-from companion.mavlink import signing  # noqa: E402
-from companion.mavlink.link import MavLink  # noqa: E402
+from companion.config import MavlinkConfig
+from companion.mavlink import signing
+from companion.mavlink.link import MavLink
 
 VEHICLE = (7, 1)
 KEY = hashlib.sha256(b"deep-sea-secret").digest()

@@ -22,8 +22,6 @@ from types import SimpleNamespace
 
 import pytest
 
-os.environ.setdefault("MAVLINK20", "1")
-
 from companion.ground.dino_console import (
     DinoState,
     parse_trigger_text,

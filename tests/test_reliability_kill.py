@@ -22,12 +22,10 @@ from pathlib import Path
 
 import av
 import pytest
+from pymavlink import mavutil
 
-os.environ.setdefault("MAVLINK20", "1")
-from pymavlink import mavutil  # noqa: E402
-
-from companion.eventlog import EventLog  # noqa: E402
-from tests.daemon_support import make_video  # noqa: E402
+from companion.eventlog import EventLog
+from tests.daemon_support import make_video
 
 ROOT = Path(__file__).resolve().parent.parent
 POINTS = (["after_log"] * 3 + ["mid_line"] * 3 + ["before_fsync"] * 2 + ["clip_part"] * 3
