@@ -47,7 +47,7 @@ from companion.sdnotify import Notifier
 from companion.services import Clock, NoClipServer, Services, VideoPath, state_dir, storage_of
 from companion.signal_capture import SignalCapture
 from companion.uplink.http import ClipServer, read_token
-from companion.uplink.rtp import sdp_text
+from companion.uplink.rtp import write_sdp
 
 log = logging.getLogger(__name__)
 
@@ -87,8 +87,7 @@ def assemble(cfg: Config, clock: Clock, frame_source: FrameSource | None = None)
         )
         sdp_path = Path(cfg.uplink.sdp_path) if cfg.uplink.sdp_path else sdir / "uplink.sdp"
         if cfg.uplink.enabled:  # known before the first frame: receivers can start now
-            sdp_path.parent.mkdir(parents=True, exist_ok=True)
-            sdp_path.write_text(sdp_text(cfg.uplink.host, cfg.uplink.port), encoding="ascii")
+            write_sdp(sdp_path, cfg.uplink.host, cfg.uplink.port)
         camera = frame_source or Camera(cfg.camera, clock)
         state = VehicleState(cfg.mavlink.rate_scale_rad_s)
 
