@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # One command from a fresh Debian/Ubuntu machine with Python 3.11 to a running demo:
 #   1. system packages (apt, with sudo when not root): ffmpeg, systemd, libsystemd-dev, pkg-config,
-#      gcc (systemd-python builds from source) and, when this Python lacks them, its venv/headers;
+#      gcc (systemd-python builds from source), GStreamer's RTP/H.264 receive plugins (a test peer)
+#      and, when this Python lacks them, its venv/headers;
 #   2. .venv (python3.11), the pinned torch + torchvision pair, this project with EVERY extra in
 #      pyproject.toml (pip install -e), the [tool.dino-explorer] no-deps packages with --no-deps;
 #   3. `python -m pip check` (fatal; only the dependencies a no-deps package declares may be absent);
@@ -38,6 +39,8 @@ fi
 # ---------------------------------------------------------------- 1. system packages
 if command -v apt-get >/dev/null 2>&1; then
   pkgs=(ffmpeg systemd libsystemd-dev pkg-config gcc)
+  # QGroundControl's RTP/H.264 receive chain (rtph264depay ! h264parse ! avdec_h264): a test peer of the uplink
+  pkgs+=(gstreamer1.0-tools gstreamer1.0-plugins-good gstreamer1.0-plugins-bad gstreamer1.0-libav)
   if ! command -v "$PY" >/dev/null 2>&1; then
     pkgs+=(python3.11 python3.11-venv python3.11-dev)
   else

@@ -12,9 +12,11 @@ any message above ``debug``, so the CRC is the check: the control case below sho
 from __future__ import annotations
 
 import shutil
+import signal
 import socket
 import subprocess
 import time
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -25,10 +27,10 @@ from companion.uplink import h264
 from companion.uplink.clips import write_mp4
 from companion.uplink.h264 import EncodedFrame, H264Encoder
 from companion.uplink.policy import UplinkPolicy
-from companion.uplink.rtp import RtpSender, write_sdp
+from companion.uplink.rtp import PAYLOAD_TYPE, RtpSender, write_sdp
 from companion.uplink.video_out import VideoOut
 
-FFMPEG, FFPROBE = shutil.which("ffmpeg"), shutil.which("ffprobe")
+FFMPEG, FFPROBE, GST = shutil.which("ffmpeg"), shutil.which("ffprobe"), shutil.which("gst-launch-1.0")
 needs_ffmpeg = pytest.mark.skipif(FFMPEG is None or FFPROBE is None, reason="ffmpeg/ffprobe (Debian) not installed")
 W, H, FPS = 160, 96, 30.0
 
@@ -167,18 +169,7 @@ def test_throttled_uplink_from_the_ring_encoder_decodes_exactly(
     up = UplinkConfig(host="127.0.0.1", port=port, base_fps=1.0, window_s=0.5)
     out = VideoOut(up, ClipsConfig(), tmp_path / "clips", sdp, FPS)
     rx = Receiver(sdp)
-    live, pending = [], list(TRIGGERS)
-    for i in range(N):
-        t = i / FPS
-        if out.frame(i, t, picture(i)):
-            live.append(i)
-        while pending and t >= pending[0][1]:
-            out.trigger(len(TRIGGERS) - len(pending), pending.pop(0)[0])
-        time.sleep(0.002)  # a paced camera; keeps the receiver's socket buffer small
-    ring = list(out.ring._frames)
-    assert out.encoder is not None
-    extradata = out.encoder.extradata
-    out.close()
+    live, ring, extradata = play(out)
     got, err = rx.stop()
 
     assert len(encoders) == 1 and encodes == list(range(N)), "one encoder, one encode per camera frame"
@@ -216,6 +207,70 @@ def test_throttled_uplink_from_the_ring_encoder_decodes_exactly(
         assert probe.stderr == ""
         codec, w, h, n = probe.stdout.strip().split(",")
         assert (codec, int(w), int(h)) == ("h264", W, H) and int(n) == want
+
+
+def play(out: VideoOut) -> tuple[list[int], list[EncodedFrame], bytes]:
+    """The camera of the tests above through ``out``: (live indices, the ring, extradata)."""
+    live, pending = [], list(TRIGGERS)
+    for i in range(N):
+        t = i / FPS
+        if out.frame(i, t, picture(i)):
+            live.append(i)
+        while pending and t >= pending[0][1]:
+            out.trigger(len(TRIGGERS) - len(pending), pending.pop(0)[0])
+        time.sleep(0.002)
+    assert out.encoder is not None
+    ring, extradata = list(out.ring._frames), out.encoder.extradata
+    out.close()
+    return live, ring, extradata
+
+
+@needs_ffmpeg
+@pytest.mark.skipif(GST is None, reason="gst-launch-1.0 (Debian gstreamer1.0-tools) not installed")
+@pytest.mark.integration
+def test_throttled_uplink_decodes_exactly_in_qgroundcontrols_gstreamer_chain(tmp_path: Path) -> None:
+    """QGroundControl's receive chain (udpsrc ! rtph264depay ! h264parse ! avdec_h264) shows the
+    same pictures; each decoded I420 frame is hashed as ffmpeg's framecrc does (Adler-32 from 0)."""
+    probe = subprocess.run(["gst-inspect-1.0", "avdec_h264"], capture_output=True, check=False, timeout=30)
+    if probe.returncode != 0:
+        pytest.skip("GStreamer's avdec_h264 (gstreamer1.0-libav) is not installed")
+    port = free_udp_port()
+    caps = f"application/x-rtp,media=video,clock-rate=90000,encoding-name=H264,payload={PAYLOAD_TYPE}"
+    rx = subprocess.Popen(
+        [
+            GST,
+            "-e",
+            "-q",
+            "udpsrc",
+            f"port={port}",
+            f"caps={caps}",
+            "!",
+            "rtph264depay",
+            "!",
+            "h264parse",
+            "!",
+            "avdec_h264",
+            "max-threads=1",
+            "!",
+            "video/x-raw,format=I420",
+            "!",
+            "multifilesink",
+            f"location={tmp_path}/gst%05d.yuv",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        stdin=subprocess.DEVNULL,
+    )
+    time.sleep(1.5)  # the pipeline is playing by then
+    up = UplinkConfig(host="127.0.0.1", port=port, base_fps=1.0, window_s=0.5)
+    live, ring, extradata = play(VideoOut(up, ClipsConfig(), tmp_path / "clips", tmp_path / "x.sdp", FPS))
+    time.sleep(1.0)
+    rx.send_signal(signal.SIGINT)  # -e: end of stream, the pipeline drains
+    _out, err = rx.communicate(timeout=30)
+    got = [f"0x{zlib.adler32(f.read_bytes(), 0):08x}" for f in sorted(tmp_path.glob("gst*.yuv"))]
+    ref = reference_crcs(tmp_path, ring, extradata)
+    assert live == LIVE and err.decode() == ""
+    assert got == [ref[i] for i in live]
 
 
 @needs_ffmpeg
