@@ -97,11 +97,19 @@ class Meter:
                 self.cpu[stage] += time.process_time() - c0
 
 
-def _video_out(tmp: Path, port: int) -> Any:
+def _video_out(tmp: Path, port: int, videos: tuple[Path, ...]) -> Any:
+    """The daemon's video output with its defaults, sized as the daemon sizes it: by the first frame."""
     from companion.uplink.video_out import VideoOut
+    from companion.video import probe
 
+    info = probe(videos[0])
     return VideoOut(
-        UplinkConfig(host="127.0.0.1", port=port), ClipsConfig(), tmp / "clips", tmp / "uplink.sdp", CAMERA_FPS
+        UplinkConfig(host="127.0.0.1", port=port),
+        ClipsConfig(),
+        tmp / "clips",
+        tmp / "uplink.sdp",
+        CAMERA_FPS,
+        (info.width, info.height),
     )
 
 
@@ -136,7 +144,7 @@ def run_daemon_rate(spec: DaemonRateSpec, ctx: RowContext) -> RowResult:
     timings: dict[str, list[float]] = defaultdict(list)
     sink = UdpSink()
     with tempfile.TemporaryDirectory(prefix="bench-daemon-") as tmp:
-        video = _video_out(Path(tmp), sink.port)
+        video = _video_out(Path(tmp), sink.port, ctx.videos)
         events = EventLog(Path(tmp) / "events.jsonl", exclusive=True)
 
         def clip_for(seq: int, t_s: float) -> tuple[str, str]:
@@ -223,7 +231,7 @@ def run_video_out(regime: str, ctx: RowContext) -> RowResult:
     meter = Meter()
     sink = UdpSink()
     with tempfile.TemporaryDirectory(prefix="bench-uplink-") as tmp:
-        video = _video_out(Path(tmp), sink.port)
+        video = _video_out(Path(tmp), sink.port, ctx.videos)
         next_trig, seq = 0.0, 0
         try:
             for k, (i, t_s, rgb) in enumerate(chain_frames(ctx.videos, n)):

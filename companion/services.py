@@ -91,7 +91,13 @@ class VideoPath:
         if self.out is None:
             fps = self.source.fps or self.cfg.camera.fps or 30.0
             self.out = VideoOut(
-                self.cfg.uplink, self.cfg.clips, self.clips_dir, self.sdp_path, fps, on_clip=self.events.mark_clip
+                self.cfg.uplink,
+                self.cfg.clips,
+                self.clips_dir,
+                self.sdp_path,
+                fps,
+                (rgb.shape[1], rgb.shape[0]),
+                on_clip=self.events.mark_clip,
             )
         self.out.frame(index, t_s, rgb)
 

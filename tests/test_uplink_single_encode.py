@@ -167,7 +167,7 @@ def test_throttled_uplink_from_the_ring_encoder_decodes_exactly(
     monkeypatch.setattr(H264Encoder, "__init__", counting_init)
     monkeypatch.setattr(H264Encoder, "encode", counting_encode)
     up = UplinkConfig(host="127.0.0.1", port=port, base_fps=1.0, window_s=0.5)
-    out = VideoOut(up, ClipsConfig(), tmp_path / "clips", sdp, FPS)
+    out = VideoOut(up, ClipsConfig(), tmp_path / "clips", sdp, FPS, (W, H))
     rx = Receiver(sdp)
     live, ring, extradata = play(out)
     got, err = rx.stop()
@@ -263,7 +263,7 @@ def test_throttled_uplink_decodes_exactly_in_qgroundcontrols_gstreamer_chain(tmp
     )
     time.sleep(1.5)  # the pipeline is playing by then
     up = UplinkConfig(host="127.0.0.1", port=port, base_fps=1.0, window_s=0.5)
-    live, ring, extradata = play(VideoOut(up, ClipsConfig(), tmp_path / "clips", tmp_path / "x.sdp", FPS))
+    live, ring, extradata = play(VideoOut(up, ClipsConfig(), tmp_path / "clips", tmp_path / "x.sdp", FPS, (W, H)))
     time.sleep(1.0)
     rx.send_signal(signal.SIGINT)  # -e: end of stream, the pipeline drains
     _out, err = rx.communicate(timeout=30)
@@ -318,7 +318,12 @@ def test_keyframe_interval_without_requests_is_one_second() -> None:
 def test_clip_only_stream_gets_no_run_start_idrs(tmp_path: Path) -> None:
     """Without the uplink nothing goes up live, so no frame is forced to an IDR but the 1 s ones."""
     out = VideoOut(
-        UplinkConfig(enabled=False, base_fps=1.0, window_s=0.5), ClipsConfig(), tmp_path / "c", tmp_path / "x.sdp", 10.0
+        UplinkConfig(enabled=False, base_fps=1.0, window_s=0.5),
+        ClipsConfig(),
+        tmp_path / "c",
+        tmp_path / "x.sdp",
+        10.0,
+        (64, 48),
     )
     for i in range(25):
         out.frame(i, i / 10, picture(i)[:48, :64])
