@@ -31,6 +31,7 @@ from companion.video import RateGate
 
 CLOCK_HZ = 90_000  # RTP's video clock; also the time base of the encoder and the clips
 KEYFRAME_INTERVAL_S = 1.0
+MAX_WAITING = 256  # frames in the encoder at once (libx264 zerolatency: one; a hardware encoder: a few)
 Codec = Literal["libx264", "h264_v4l2m2m"]  # literal names: PyAV then types the encoder as video
 CODECS: tuple[Codec, ...] = typing.get_args(Codec)
 
@@ -125,6 +126,8 @@ class H264Encoder:
         if self._key_gate.accept(pts / CLOCK_HZ) or keyframe:  # pts: increasing even if t_s is not
             frame.pict_type = av.video.frame.PictureType.I
         self._waiting[pts] = (index, t_s)
+        if len(self._waiting) > MAX_WAITING:  # an encoder that drops frames must not grow this
+            del self._waiting[next(iter(self._waiting))]
         return self._frames(self.cc.encode(frame))
 
     def flush(self) -> list[EncodedFrame]:
