@@ -20,7 +20,7 @@ import numpy as np
 
 from companion.config import ClipsConfig, UplinkConfig
 from companion.uplink.clips import ClipWriter, no_clip_state
-from companion.uplink.h264 import EncodedFrame, H264Encoder
+from companion.uplink.h264 import MAX_WAITING, EncodedFrame, H264Encoder
 from companion.uplink.policy import Ledger, UplinkPolicy
 from companion.uplink.ring import EncodedRing
 from companion.uplink.rtp import RtpSender
@@ -85,6 +85,8 @@ class VideoOut:
         if self.encoder is None or self._closed:
             return live
         self._live[index] = live
+        if len(self._live) > MAX_WAITING:  # a frame the encoder dropped never comes out
+            del self._live[next(iter(self._live))]
         # a live frame after one the receiver did not get starts a run: an IDR, so it decodes
         run_start = self.sender is not None and live and not self._prev_sent
         self._take(self.encoder.encode(rgb, index, t_s, keyframe=run_start))
