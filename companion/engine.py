@@ -48,7 +48,8 @@ class StepResult:
     triggers: tuple[Trigger, ...]
     naive_triggers: tuple[Trigger, ...]
     # the prediction errors (comp, naive, direct) before the excess normalisation -- in paper mode
-    # the same numbers as s_comp, s_naive, s_direct -- and the region score (one-step, slow)
+    # the same numbers as s_comp, s_naive, s_direct; comp NaN where the GRU does not run
+    # (``Engine.comp_runs``) -- and the region score (one-step, slow)
     raw: tuple[float, float, float, float, float]
     affine: tuple[float, ...]  # the step's affine ego-motion (zeros at step 0)
     timings: dict[str, float] = field(default_factory=dict)
@@ -66,6 +67,7 @@ class Engine:
         lam: float = 0.5,
         excess: ExcessParams | None = None,
         region: RegionParams | None = None,
+        comp_always: bool = True,
     ) -> None:
         if comp.d_latent != encoder.dim or (naive is not None and naive.d_latent != encoder.dim):
             raise UserError(
@@ -79,6 +81,9 @@ class Engine:
         self.rate_hz = rate_hz
         self.lam = lam
         self.telemetry_dims = comp.d_cue - MOTION_DIMS
+        # the region score's triggers do not read the compensated GRU: it runs there only where its
+        # column is wanted (replays: the paper and pooled-score rows of one replay)
+        self.comp_runs = comp_always or excess is None or excess.score != "region"
         # excess mode: the extractors see each error over its expected value (None: the raw S_t)
         self.excess = (ExcessScorer(rate_hz, excess, self.telemetry_dims) if excess is not None else None)
         # computed in every mode (a few hundred µs), so that a replay's columns serve every mode
@@ -90,8 +95,11 @@ class Engine:
         self.n = 0
 
     @classmethod
-    def from_config(cls, cfg: Config, telemetry_dims: int = 0, naive_default: bool = True) -> Engine:
-        """``naive_default``: whether ``[predictor] naive = "auto"`` runs the naive baseline."""
+    def from_config(cls, cfg: Config, telemetry_dims: int = 0, naive_default: bool = True,
+                    comp_always: bool = True) -> Engine:
+        """``naive_default``: whether ``[predictor] naive = "auto"`` runs the naive baseline;
+        ``comp_always``: whether the compensated GRU runs when no trigger reads it (the region score;
+        the daemon passes False: its S_t would only be a replay column)."""
         # The GRU is small: intra-op threads only add synchronisation (measured: 33 ms CPU per
         # online step on 1 thread vs 720 ms on 2 threads on a loaded 2-core box).
         torch.set_num_threads(cfg.predictor.torch_threads)
@@ -100,7 +108,7 @@ class Engine:
         comp, naive = build_predictors(cfg, encoder.dim, MOTION_DIMS + telemetry_dims,
                                        naive_wanted(cfg, naive_default))
         return cls(encoder, motion, comp, naive, cfg.analysis.rate_hz, extractor_params(cfg),
-                   cfg.predictor.lam, excess_params(cfg), region_params(cfg))
+                   cfg.predictor.lam, excess_params(cfg), region_params(cfg), comp_always)
 
     def encode(self, frame_rgb: np.ndarray) -> Encoding:
         """The encoder stage alone (stateless: another thread may run it a frame ahead)."""
@@ -132,7 +140,7 @@ class Engine:
         if self.telemetry_dims and telemetry is not None:
             tel = np.asarray(telemetry, np.float32).reshape(self.telemetry_dims)
         cue = np.concatenate([m, tel])
-        s_comp = self.comp.step(z, cue)
+        s_comp = self.comp.step(z, cue) if self.comp_runs else math.nan
         t3 = time.perf_counter()
         tm["predictor_comp"] = t3 - t2
         s_naive = math.nan

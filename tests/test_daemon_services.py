@@ -83,12 +83,14 @@ def test_an_analysis_error_stops_every_thread_and_is_re_raised(tmp_path: Path) -
     daemon = Daemon(cfg, src)
 
     def broken(*_args: object) -> None:
-        raise RuntimeError("predictor exploded")
+        raise RuntimeError("region score exploded")
 
-    daemon.services.engine.comp.step = broken  # type: ignore[method-assign]
+    # a stage every configuration runs (the daemon's engine skips the compensated GRU under the
+    # region score: no trigger reads it)
+    daemon.services.engine.region.push = broken  # type: ignore[method-assign]
     src.release.set()
     t0 = time.monotonic()
-    with pytest.raises(RuntimeError, match="predictor exploded"):
+    with pytest.raises(RuntimeError, match="region score exploded"):
         daemon.run(threading.Event())
     assert time.monotonic() - t0 < cfg.state.shutdown_timeout_s
     assert wait_until(lambda: live_daemon_threads() == [], 5.0), live_daemon_threads()
