@@ -77,8 +77,10 @@ def classify(source: str) -> str:
         return "url"
     p = Path(source).expanduser()
     if not p.is_file():
-        raise UserError(f"[camera].source = {source!r}: no such file or device "
-                        "(use a device index, /dev/videoN, a video file, an .sdp file or a URL)")
+        raise UserError(
+            f"[camera].source = {source!r}: no such file or device "
+            "(use a device index, /dev/videoN, a video file, an .sdp file or a URL)"
+        )
     return "sdp" if p.suffix.lower() == ".sdp" else "file"
 
 
@@ -147,8 +149,12 @@ class Camera:
 
         src = self.cfg.source
         # network sources: bounded open/read so a dead stream is a drop (and stop() returns)
-        timeouts = [cv2.CAP_PROP_OPEN_TIMEOUT_MSEC, int(OPEN_TIMEOUT_S * 1000),
-                    cv2.CAP_PROP_READ_TIMEOUT_MSEC, int(max(0.2, self.cfg.stall_timeout_s) * 1000)]
+        timeouts = [
+            cv2.CAP_PROP_OPEN_TIMEOUT_MSEC,
+            int(OPEN_TIMEOUT_S * 1000),
+            cv2.CAP_PROP_READ_TIMEOUT_MSEC,
+            int(max(0.2, self.cfg.stall_timeout_s) * 1000),
+        ]
         if self.kind == "device":
             cap = cv2.VideoCapture(int(src) if src.isdigit() else src)
         elif self.kind == "sdp":
@@ -197,8 +203,10 @@ class Camera:
         """A live source that never gave a frame since the start is unusable: say so and stop."""
         limit = self.cfg.first_frame_timeout_s
         if limit > 0 and self.captured == 0 and self.clock() - started >= limit:
-            raise RetryableError(f"[camera].source = {self.cfg.source!r}: no frame within {limit:g} s of the "
-                                 "start (is the camera connected and streaming? [camera] first_frame_timeout_s)")
+            raise RetryableError(
+                f"[camera].source = {self.cfg.source!r}: no frame within {limit:g} s of the "
+                "start (is the camera connected and streaming? [camera] first_frame_timeout_s)"
+            )
 
     def _down(self, down_since: float | None, text: str) -> float:
         """The source is not delivering: one drop notice per outage; returns since when."""
@@ -266,8 +274,10 @@ class Camera:
                 return
             if self.kind == "file":
                 if pass_frames == 0:  # opens, but nothing decodes (and a loop would spin)
-                    raise UserError(f"[camera].source = {self.cfg.source!r}: no frame could be decoded "
-                                    "(not a video, or a damaged one)")
+                    raise UserError(
+                        f"[camera].source = {self.cfg.source!r}: no frame could be decoded "
+                        "(not a video, or a damaged one)"
+                    )
                 if not self.cfg.loop:
                     log.info("camera: end of %s after %d frames", self.cfg.source, index)
                     return

@@ -54,7 +54,7 @@ class ModelsConfig:
 
     def __post_init__(self) -> None:
         if not self.providers:
-            raise ValueError("providers must name at least one provider, e.g. [\"cpu\"]")
+            raise ValueError('providers must name at least one provider, e.g. ["cpu"]')
         if len(set(self.providers)) != len(self.providers):
             raise ValueError(f"providers lists a provider twice: {list(self.providers)}")
 
@@ -101,8 +101,9 @@ class SurpriseConfig:
 
     def __post_init__(self) -> None:
         if self.region_top > self.region_rows * self.region_cols:
-            raise ValueError(f"region_top = {self.region_top} is more than the {self.region_rows} x "
-                             f"{self.region_cols} regions")
+            raise ValueError(
+                f"region_top = {self.region_top} is more than the {self.region_rows} x {self.region_cols} regions"
+            )
 
 
 @dataclass(frozen=True)
@@ -121,8 +122,9 @@ class CameraConfig:
 
     def __post_init__(self) -> None:
         if self.reconnect_min_s > self.reconnect_max_s:
-            raise ValueError(f"reconnect_min_s = {self.reconnect_min_s} is larger than "
-                             f"reconnect_max_s = {self.reconnect_max_s}")
+            raise ValueError(
+                f"reconnect_min_s = {self.reconnect_min_s} is larger than reconnect_max_s = {self.reconnect_max_s}"
+            )
 
 
 @dataclass(frozen=True)
@@ -160,9 +162,11 @@ class MavlinkConfig:
         if bad:
             raise ValueError(f"allowed_sysids: {bad[0]} is not a system id [1, 255]")
         if 0 < self.camera_component_id < 100:
-            raise ValueError(f"camera_component_id = {self.camera_component_id} is not a camera component "
-                             "id; use 100-105 (MAV_COMP_ID_CAMERA..CAMERA6, the ones QGroundControl "
-                             "discovers) or 0 for no camera component")
+            raise ValueError(
+                f"camera_component_id = {self.camera_component_id} is not a camera component "
+                "id; use 100-105 (MAV_COMP_ID_CAMERA..CAMERA6, the ones QGroundControl "
+                "discovers) or 0 for no camera component"
+            )
 
 
 @dataclass(frozen=True)
@@ -229,17 +233,13 @@ class Config:
     source: str = "<defaults>"
 
 
-def config_from_dict(
-    data: Mapping[str, Any], source: str = "<dict>", env: Mapping[str, str] | None = None
-) -> Config:
+def config_from_dict(data: Mapping[str, Any], source: str = "<dict>", env: Mapping[str, str] | None = None) -> Config:
     env = os.environ if env is None else env
     hints = typing.get_type_hints(Config)
     sections = {f.name for f in dataclasses.fields(Config) if f.name != "source"}
     unknown = sorted(set(data) - sections)
     if unknown:
-        raise UserError(
-            f"{source}: unknown section [{unknown[0]}]; valid sections: {', '.join(sorted(sections))}"
-        )
+        raise UserError(f"{source}: unknown section [{unknown[0]}]; valid sections: {', '.join(sorted(sections))}")
     kwargs: dict[str, Any] = {"source": source}
     for name in sections:
         raw = data.get(name, {})

@@ -85,7 +85,7 @@ class Engine:
         # column is wanted (replays: the paper and pooled-score rows of one replay)
         self.comp_runs = comp_always or excess is None or excess.score != "region"
         # excess mode: the extractors see each error over its expected value (None: the raw S_t)
-        self.excess = (ExcessScorer(rate_hz, excess, self.telemetry_dims) if excess is not None else None)
+        self.excess = ExcessScorer(rate_hz, excess, self.telemetry_dims) if excess is not None else None
         # computed in every mode (a few hundred µs), so that a replay's columns serve every mode
         self.region = RegionSurprise(rate_hz, region if region is not None else RegionParams())
         self.extractor = StreamingExtractor(rate_hz, params)
@@ -95,8 +95,9 @@ class Engine:
         self.n = 0
 
     @classmethod
-    def from_config(cls, cfg: Config, telemetry_dims: int = 0, naive_default: bool = True,
-                    comp_always: bool = True) -> Engine:
+    def from_config(
+        cls, cfg: Config, telemetry_dims: int = 0, naive_default: bool = True, comp_always: bool = True
+    ) -> Engine:
         """``naive_default``: whether ``[predictor] naive = "auto"`` runs the naive baseline;
         ``comp_always``: whether the compensated GRU runs when no trigger reads it (the region score;
         the daemon passes False: its S_t would only be a replay column)."""
@@ -105,10 +106,19 @@ class Engine:
         torch.set_num_threads(cfg.predictor.torch_threads)
         encoder = build_encoder(cfg.models)
         motion = build_motion(cfg.models)
-        comp, naive = build_predictors(cfg, encoder.dim, MOTION_DIMS + telemetry_dims,
-                                       naive_wanted(cfg, naive_default))
-        return cls(encoder, motion, comp, naive, cfg.analysis.rate_hz, extractor_params(cfg),
-                   cfg.predictor.lam, excess_params(cfg), region_params(cfg), comp_always)
+        comp, naive = build_predictors(cfg, encoder.dim, MOTION_DIMS + telemetry_dims, naive_wanted(cfg, naive_default))
+        return cls(
+            encoder,
+            motion,
+            comp,
+            naive,
+            cfg.analysis.rate_hz,
+            extractor_params(cfg),
+            cfg.predictor.lam,
+            excess_params(cfg),
+            region_params(cfg),
+            comp_always,
+        )
 
     def encode(self, frame_rgb: np.ndarray) -> Encoding:
         """The encoder stage alone (stateless: another thread may run it a frame ahead)."""
@@ -120,8 +130,14 @@ class Engine:
         encoding = self.encode(frame_rgb)
         return self.step_encoded(frame_rgb, encoding, time.perf_counter() - t0, t_s, telemetry)
 
-    def step_encoded(self, frame_rgb: np.ndarray, encoding: Encoding, encode_s: float, t_s: float,
-                     telemetry: np.ndarray | None = None) -> StepResult:
+    def step_encoded(
+        self,
+        frame_rgb: np.ndarray,
+        encoding: Encoding,
+        encode_s: float,
+        t_s: float,
+        telemetry: np.ndarray | None = None,
+    ) -> StepResult:
         """:meth:`step` on this frame's :meth:`encode` result, which took ``encode_s`` seconds."""
         tm: dict[str, float] = {"encoder": encode_s}
         z = encoding.pooled.astype(np.float32)
@@ -157,9 +173,21 @@ class Engine:
         ntrig = tuple(self.naive_extractor.push(s_naive, t_s)) if self.naive is not None else ()
         tm["extractor"] = time.perf_counter() - t4
         res = StepResult(
-            self.n, float(t_s), z, m, cue, s_comp, s_naive, s_direct,
-            self.extractor.smoothed, self.extractor.threshold, trig, ntrig, raw,
-            tuple(float(a) for a in affine), tm,
+            self.n,
+            float(t_s),
+            z,
+            m,
+            cue,
+            s_comp,
+            s_naive,
+            s_direct,
+            self.extractor.smoothed,
+            self.extractor.threshold,
+            trig,
+            ntrig,
+            raw,
+            tuple(float(a) for a in affine),
+            tm,
         )
         self._prev_frame = frame_rgb
         self._prev_z = z

@@ -166,8 +166,9 @@ class EventLog:
             except OSError:
                 fh.close()
                 if exclusive:
-                    raise UserError(f"event log {self.path}: in use by another process "
-                                    "(two daemons on one state directory?)") from None
+                    raise UserError(
+                        f"event log {self.path}: in use by another process (two daemons on one state directory?)"
+                    ) from None
                 self.readonly = True
         # (readonly is set whenever fh is None; the second test tells mypy)
         self._fh: BinaryIO = open(self.path, "rb") if self.readonly or fh is None else fh
@@ -211,8 +212,14 @@ class EventLog:
         if self.readonly:
             return last_seq + 1
         if cut_at < self._size:
-            log.warning("event log %s: cut a torn last line (%d bytes at offset %d, left by a crash); "
-                        "sequence number %d is retired", self.path, self._size - cut_at, cut_at, last_seq + 1)
+            log.warning(
+                "event log %s: cut a torn last line (%d bytes at offset %d, left by a crash); "
+                "sequence number %d is retired",
+                self.path,
+                self._size - cut_at,
+                cut_at,
+                last_seq + 1,
+            )
             os.truncate(self.path, cut_at)
             self._size = cut_at
             last_seq += 1
@@ -234,11 +241,11 @@ class EventLog:
                 self._write(Note("clip", seq, "written", "found on open").to_json())
             else:
                 lost += 1
-                self._write(Note("clip", seq, "unavailable",
-                                 "the daemon stopped before the clip was written").to_json())
+                self._write(
+                    Note("clip", seq, "unavailable", "the daemon stopped before the clip was written").to_json()
+                )
         if lost:
-            log.warning("event log %s: %d announced clip(s) were never written (marked unavailable)",
-                        self.path, lost)
+            log.warning("event log %s: %d announced clip(s) were never written (marked unavailable)", self.path, lost)
 
     # ------------------------------------------------------------------ writing
     def _write(self, line: str) -> None:

@@ -10,19 +10,17 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from pymavlink.dialects.v20 import common as mav  # MAVLINK20: set by companion.mavlink (tests/conftest.py)
 
-os.environ.setdefault("MAVLINK20", "1")
-from pymavlink.dialects.v20 import common as mav  # noqa: E402
-
-from companion.announce import Announcer  # noqa: E402
-from companion.camera import Camera, classify  # noqa: E402
-from companion.config import CameraConfig  # noqa: E402
-from companion.errors import UserError  # noqa: E402
-from companion.eventlog import EventLog, EventRecord  # noqa: E402
-from companion.mavlink import messages  # noqa: E402
-from companion.mavlink.commands import CommandHandler, stream_requests  # noqa: E402
-from companion.mavlink.telemetry import AttitudeBuffer, euler_to_quaternion  # noqa: E402
-from tests.daemon_support import FakeCap, make_video  # noqa: E402
+from companion.announce import Announcer
+from companion.camera import Camera, classify
+from companion.config import CameraConfig
+from companion.errors import UserError
+from companion.eventlog import EventLog, EventRecord
+from companion.mavlink import messages
+from companion.mavlink.commands import CommandHandler, stream_requests
+from companion.mavlink.telemetry import AttitudeBuffer, euler_to_quaternion
+from tests.daemon_support import FakeCap, make_video
 
 
 def rec(seq: int, **kw) -> EventRecord:

@@ -81,49 +81,88 @@ def _u16(x: float) -> int:
 
 
 def heartbeat() -> mav.MAVLink_heartbeat_message:
-    return mav.MAVLink_heartbeat_message(mav.MAV_TYPE_CAMERA, mav.MAV_AUTOPILOT_INVALID, 0, 0,
-                                         mav.MAV_STATE_ACTIVE, 3)
+    return mav.MAVLink_heartbeat_message(mav.MAV_TYPE_CAMERA, mav.MAV_AUTOPILOT_INVALID, 0, 0, mav.MAV_STATE_ACTIVE, 3)
 
 
-def camera_information(time_boot_ms: int, stream: StreamInfo | None,
-                       firmware_version: int = 0) -> mav.MAVLink_camera_information_message:
+def camera_information(
+    time_boot_ms: int, stream: StreamInfo | None, firmware_version: int = 0
+) -> mav.MAVLink_camera_information_message:
     # focal length / sensor size unknown (NaN); no camera definition file: a "basic" camera
     flags = FLAGS if stream is not None else mav.CAMERA_CAP_FLAGS_CAPTURE_IMAGE
     w, h = (stream.width, stream.height) if stream is not None else (0, 0)
     return mav.MAVLink_camera_information_message(
-        int(time_boot_ms) & 0xFFFFFFFF, list(_text(VENDOR, 32).ljust(32, b"\0")),
-        list(_text(MODEL, 32).ljust(32, b"\0")), firmware_version, math.nan, math.nan, math.nan,
-        _u16(w), _u16(h), 0, flags, 0, b"", 0, 0,
+        int(time_boot_ms) & 0xFFFFFFFF,
+        list(_text(VENDOR, 32).ljust(32, b"\0")),
+        list(_text(MODEL, 32).ljust(32, b"\0")),
+        firmware_version,
+        math.nan,
+        math.nan,
+        math.nan,
+        _u16(w),
+        _u16(h),
+        0,
+        flags,
+        0,
+        b"",
+        0,
+        0,
     )
 
 
 def camera_settings(time_boot_ms: int) -> mav.MAVLink_camera_settings_message:
     # image mode: the captures are the trigger events; zoom and focus not applicable (NaN)
-    return mav.MAVLink_camera_settings_message(int(time_boot_ms) & 0xFFFFFFFF, mav.CAMERA_MODE_IMAGE,
-                                               math.nan, math.nan, 0)
+    return mav.MAVLink_camera_settings_message(
+        int(time_boot_ms) & 0xFFFFFFFF, mav.CAMERA_MODE_IMAGE, math.nan, math.nan, 0
+    )
 
 
 def storage_information(time_boot_ms: int, st: Storage) -> mav.MAVLink_storage_information_message:
     return mav.MAVLink_storage_information_message(
-        int(time_boot_ms) & 0xFFFFFFFF, STORAGE_ID, 1, mav.STORAGE_STATUS_READY,
-        float(st.total_mib), float(st.used_mib), float(st.available_mib), math.nan, math.nan,
-        mav.STORAGE_TYPE_OTHER, _text("DINO clips", 32),
+        int(time_boot_ms) & 0xFFFFFFFF,
+        STORAGE_ID,
+        1,
+        mav.STORAGE_STATUS_READY,
+        float(st.total_mib),
+        float(st.used_mib),
+        float(st.available_mib),
+        math.nan,
+        math.nan,
+        mav.STORAGE_TYPE_OTHER,
+        _text("DINO clips", 32),
         mav.STORAGE_USAGE_FLAG_SET | mav.STORAGE_USAGE_FLAG_VIDEO,
     )
 
 
 def video_stream_information(s: StreamInfo) -> mav.MAVLink_video_stream_information_message:
     return mav.MAVLink_video_stream_information_message(
-        STREAM_ID, 1, mav.VIDEO_STREAM_TYPE_RTPUDP, mav.VIDEO_STREAM_STATUS_FLAGS_RUNNING,
-        float(s.fps), _u16(s.width), _u16(s.height), int(s.bitrate), 0, 0,
-        _text(STREAM_NAME, 32), _text(str(int(s.port)), 160), mav.VIDEO_STREAM_ENCODING_H264, 0,
+        STREAM_ID,
+        1,
+        mav.VIDEO_STREAM_TYPE_RTPUDP,
+        mav.VIDEO_STREAM_STATUS_FLAGS_RUNNING,
+        float(s.fps),
+        _u16(s.width),
+        _u16(s.height),
+        int(s.bitrate),
+        0,
+        0,
+        _text(STREAM_NAME, 32),
+        _text(str(int(s.port)), 160),
+        mav.VIDEO_STREAM_ENCODING_H264,
+        0,
     )
 
 
 def video_stream_status(s: StreamInfo) -> mav.MAVLink_video_stream_status_message:
     return mav.MAVLink_video_stream_status_message(
-        STREAM_ID, mav.VIDEO_STREAM_STATUS_FLAGS_RUNNING, float(s.fps), _u16(s.width), _u16(s.height),
-        int(s.bitrate), 0, 0, 0,
+        STREAM_ID,
+        mav.VIDEO_STREAM_STATUS_FLAGS_RUNNING,
+        float(s.fps),
+        _u16(s.width),
+        _u16(s.height),
+        int(s.bitrate),
+        0,
+        0,
+        0,
     )
 
 
@@ -137,9 +176,14 @@ def _param_id(x: float, hi: int) -> int | None:
 class CameraComponent:
     """Answers the camera protocol for one component; every call returns the messages to send."""
 
-    def __init__(self, events: EventLog, ids: Callable[[], tuple[int, int]],
-                 time_boot_ms: Callable[[], int], stream: Callable[[], StreamInfo | None],
-                 storage: Callable[[], Storage]) -> None:
+    def __init__(
+        self,
+        events: EventLog,
+        ids: Callable[[], tuple[int, int]],
+        time_boot_ms: Callable[[], int],
+        stream: Callable[[], StreamInfo | None],
+        storage: Callable[[], Storage],
+    ) -> None:
         self.events = events
         self.ids = ids  # -> (our system id, this component's id)
         self.time_boot_ms = time_boot_ms
@@ -235,5 +279,4 @@ class CameraComponent:
         return mav.MAV_RESULT_UNSUPPORTED, []
 
     def _capture_status(self) -> mav.MAVLink_camera_capture_status_message:
-        return messages.camera_capture_status(self.time_boot_ms(), self.events.count,
-                                              self.storage().available_mib)
+        return messages.camera_capture_status(self.time_boot_ms(), self.events.count, self.storage().available_mib)

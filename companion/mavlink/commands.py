@@ -31,8 +31,7 @@ STREAMS = ("ATTITUDE", "GLOBAL_POSITION_INT", "SERVO_OUTPUT_RAW")
 
 
 class CommandHandler:
-    def __init__(self, events: EventLog, ids: Callable[[], tuple[int, int]],
-                 time_boot_ms: Callable[[], int]) -> None:
+    def __init__(self, events: EventLog, ids: Callable[[], tuple[int, int]], time_boot_ms: Callable[[], int]) -> None:
         self.events = events
         self.ids = ids  # -> (our system id, our component id)
         self.time_boot_ms = time_boot_ms
@@ -54,8 +53,10 @@ class CommandHandler:
             return [ack(mav.MAV_RESULT_DENIED)] if to_us else []
         msg_id, index = args
         if msg_id == mav.MAVLINK_MSG_ID_CAMERA_CAPTURE_STATUS:
-            return [ack(mav.MAV_RESULT_ACCEPTED),
-                    messages.camera_capture_status(self.time_boot_ms(), self.events.count)]
+            return [
+                ack(mav.MAV_RESULT_ACCEPTED),
+                messages.camera_capture_status(self.time_boot_ms(), self.events.count),
+            ]
         if msg_id == mav.MAVLINK_MSG_ID_CAMERA_IMAGE_CAPTURED:
             rec = self.events.get(index)
             if rec is None:

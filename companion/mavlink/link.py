@@ -200,8 +200,10 @@ class MavLink:
     # ------------------------------------------------------------------ internals
     def _open(self, first: bool = True) -> None:
         kwargs: dict[str, Any] = dict(
-            source_system=self.system_id, source_component=self.component_id,
-            dialect=self.cfg.dialect, autoreconnect=True,
+            source_system=self.system_id,
+            source_component=self.component_id,
+            dialect=self.cfg.dialect,
+            autoreconnect=True,
         )
         if self.conn_str.startswith("/") or self.conn_str.upper().startswith("COM"):
             kwargs["baud"] = self.cfg.baud
@@ -209,15 +211,15 @@ class MavLink:
             kwargs["retries"] = 0  # one attempt: the I/O thread tries again every REOPEN_S
         try:
             if self.conn_str.startswith("udpin:"):
-                conn = open_udpin(self.conn_str[len("udpin:"):], self.peers, self.system_id,
-                                  self.component_id, self.cfg.dialect)
+                conn = open_udpin(
+                    self.conn_str[len("udpin:") :], self.peers, self.system_id, self.component_id, self.cfg.dialect
+                )
             else:
                 conn = mavutil.mavlink_connection(self.conn_str, **kwargs)
         except OSError as exc:
             if first and self.conn_str.startswith(NET_SCHEMES):
                 raise UserError(f"[mavlink].connection = {self.conn_str!r}: cannot open ({exc})") from None
-            log.warning("MAVLink %s cannot be opened (%s); retrying every %.0f s",
-                        self.conn_str, exc, REOPEN_S)
+            log.warning("MAVLink %s cannot be opened (%s); retrying every %.0f s", self.conn_str, exc, REOPEN_S)
             return
         if self._key is not None:
             signing.enable(conn, self._key)
@@ -234,8 +236,13 @@ class MavLink:
             self._order = validate.TimeOrder()
         with self._tx:
             self._conn = conn
-        log.info("MAVLink %s open as %d/%d (MAVLink 2, %s)", self.conn_str, self.system_id,
-                 self.component_id, "signed" if self._key is not None else "unsigned")
+        log.info(
+            "MAVLink %s open as %d/%d (MAVLink 2, %s)",
+            self.conn_str,
+            self.system_id,
+            self.component_id,
+            "signed" if self._key is not None else "unsigned",
+        )
 
     def _run(self) -> None:
         try:
@@ -310,8 +317,14 @@ class MavLink:
         problem = validate.check(msg, (self.system_id, self.component_id))
         if problem is not None:
             if self.drops.add("bad", mtype) == 1:
-                log.warning("dropped a bad %s from %d/%d: %s (further ones are counted: bad.%s)",
-                            mtype, msg.get_srcSystem(), msg.get_srcComponent(), problem, mtype)
+                log.warning(
+                    "dropped a bad %s from %d/%d: %s (further ones are counted: bad.%s)",
+                    mtype,
+                    msg.get_srcSystem(),
+                    msg.get_srcComponent(),
+                    problem,
+                    mtype,
+                )
             return
         if isinstance(self._conn, PeerUdpIn) and self._conn.source_addr is not None:
             self.peers.heard(self._conn.source_addr, vehicle=self.sources.from_vehicle(msg))
@@ -340,9 +353,12 @@ class MavLink:
         self.drops.add(reason, kind if reason == "error" else None)
         if kind not in self._logged:
             self._logged.add(kind)
-            log.exception("handling MAVLink %s failed; the message is dropped (further failures "
-                          "are counted only: %s in the status line)", kind,
-                          f"error.{kind}" if reason == "error" else reason)
+            log.exception(
+                "handling MAVLink %s failed; the message is dropped (further failures "
+                "are counted only: %s in the status line)",
+                kind,
+                f"error.{kind}" if reason == "error" else reason,
+            )
 
     def _on_heartbeat(self, msg: Any, t: float) -> bool | None:
         """Bookkeeping of a HEARTBEAT: None when it is dropped (counted), else whether the
@@ -357,8 +373,12 @@ class MavLink:
         verdict = self.sources.lock(msg)
         if verdict == "foreign":
             if self.drops.add("foreign", "HEARTBEAT") == 1:
-                log.warning("ignoring autopilot %d/%d: the link is locked onto %s", sysid, compid,
-                            self.sources.vehicle or f"system {self.cfg.system_id}")
+                log.warning(
+                    "ignoring autopilot %d/%d: the link is locked onto %s",
+                    sysid,
+                    compid,
+                    self.sources.vehicle or f"system {self.cfg.system_id}",
+                )
             return None
         if verdict == "locked":
             log.info("vehicle found: system %d component %d (type %d)", sysid, compid, msg.type)

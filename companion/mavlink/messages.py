@@ -66,8 +66,9 @@ def camera_image_captured(rec: EventRecord) -> mav.MAVLink_camera_image_captured
     )
 
 
-def camera_capture_status(time_boot_ms: int, image_count: int,
-                          available_mib: float = math.nan) -> mav.MAVLink_camera_capture_status_message:
+def camera_capture_status(
+    time_boot_ms: int, image_count: int, available_mib: float = math.nan
+) -> mav.MAVLink_camera_capture_status_message:
     return mav.MAVLink_camera_capture_status_message(
         int(time_boot_ms) & 0xFFFFFFFF, 0, 0, 0.0, 0, float(available_mib), int(image_count)
     )
@@ -79,11 +80,21 @@ def command_ack(
     return mav.MAVLink_command_ack_message(command, result, 0, 0, target_system, target_component)
 
 
-def set_message_interval(target_system: int, target_component: int, msg_id: int,
-                         rate_hz: float) -> mav.MAVLink_command_long_message:
+def set_message_interval(
+    target_system: int, target_component: int, msg_id: int, rate_hz: float
+) -> mav.MAVLink_command_long_message:
     """MAV_CMD_SET_MESSAGE_INTERVAL; ``rate_hz <= 0`` asks to stop the message (-1)."""
     interval_us = -1.0 if rate_hz <= 0 else 1e6 / rate_hz
     return mav.MAVLink_command_long_message(
-        target_system, target_component, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
-        float(msg_id), interval_us, 0, 0, 0, 0, 0,
+        target_system,
+        target_component,
+        mav.MAV_CMD_SET_MESSAGE_INTERVAL,
+        0,
+        float(msg_id),
+        interval_us,
+        0,
+        0,
+        0,
+        0,
+        0,
     )

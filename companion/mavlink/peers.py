@@ -133,7 +133,7 @@ class PeerUdpIn(mavutil.mavudp):
 
     def reset_parser(self) -> bytes:
         p = self.mav
-        left = bytes(p.buf[p.buf_index:])
+        left = bytes(p.buf[p.buf_index :])
         p.buf, p.buf_index = bytearray(), 0
         p.expected_length = mavutil.mavlink.HEADER_LEN_V1 + 2
         p.have_prefix_error = False
@@ -149,8 +149,11 @@ class PeerUdpIn(mavutil.mavudp):
             return self._out(m)
         if self.mav.buf_len() > 0:
             left = self.reset_parser()
-            return self._out(mavutil.mavlink.MAVLink_bad_data(
-                bytearray(left[:16]), f"over {MAX_FRAMES_PER_DATAGRAM} frames in one datagram"))
+            return self._out(
+                mavutil.mavlink.MAVLink_bad_data(
+                    bytearray(left[:16]), f"over {MAX_FRAMES_PER_DATAGRAM} frames in one datagram"
+                )
+            )
         data = self.recv()
         if not data:
             return None
@@ -168,8 +171,7 @@ class PeerUdpIn(mavutil.mavudp):
         return m
 
 
-def open_udpin(device: str, peers: PeerSet, source_system: int, source_component: int,
-               dialect: str) -> PeerUdpIn:
+def open_udpin(device: str, peers: PeerSet, source_system: int, source_component: int, dialect: str) -> PeerUdpIn:
     """``device`` is ``HOST:PORT`` (the part after ``udpin:``)."""
     mavutil.set_dialect(dialect)  # what mavutil.mavlink_connection(dialect=...) does
     return PeerUdpIn(device, peers, source_system, source_component)

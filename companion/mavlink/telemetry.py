@@ -68,8 +68,9 @@ class AttitudeBuffer:
         self._euler_t = -math.inf
         self.position: Position | None = None
 
-    def push_attitude(self, t_s: float, roll: float, pitch: float, yaw: float,
-                      rollspeed: float, pitchspeed: float, yawspeed: float) -> None:
+    def push_attitude(
+        self, t_s: float, roll: float, pitch: float, yaw: float, rollspeed: float, pitchspeed: float, yawspeed: float
+    ) -> None:
         if self._t and t_s < self._t[-1]:
             return  # out of order: ignore
         if not all(math.isfinite(v) for v in (t_s, roll, pitch, yaw, rollspeed, pitchspeed, yawspeed)):

@@ -209,8 +209,15 @@ class ExcessScorer:
         self.direct = ExpectedSurprise(0, rate_hz, params)
         self._none = np.zeros(0)
 
-    def push(self, affine: np.ndarray, telemetry: np.ndarray, s_comp: float, s_naive: float,
-             s_direct: float, region: tuple[float, float] = (0.0, 0.0)) -> tuple[float, float, float]:
+    def push(
+        self,
+        affine: np.ndarray,
+        telemetry: np.ndarray,
+        s_comp: float,
+        s_naive: float,
+        s_direct: float,
+        region: tuple[float, float] = (0.0, 0.0),
+    ) -> tuple[float, float, float]:
         """Excess of each variant for one step; ``s_naive`` NaN (naive off) stays NaN; ``region``:
         the region score ``(one-step, slow)``, used in place of ``s_comp`` with ``score = "region"``."""
         a = np.asarray(affine, np.float64)
@@ -229,8 +236,9 @@ class ExcessScorer:
         return r_comp, r_naive, self.direct.push(s_direct, self._none)
 
 
-def excess_series(raw: dict[str, np.ndarray], affine: np.ndarray, rate_hz: float,
-                  params: ExcessParams = ExcessParams()) -> dict[str, np.ndarray]:
+def excess_series(
+    raw: dict[str, np.ndarray], affine: np.ndarray, rate_hz: float, params: ExcessParams = ExcessParams()
+) -> dict[str, np.ndarray]:
     """Batch form over a replay's columns: ``raw`` = {"comp", "direct"[, "naive"]} errors ``(N,)``
     and, for ``score = "region"``, {"region", "region_slow"}; ``affine`` ``(N, 6)``; returns
     {"comp", "direct"[, "naive"]} as excess. Runs :class:`ExcessScorer` sample by sample, so it
@@ -241,8 +249,19 @@ def excess_series(raw: dict[str, np.ndarray], affine: np.ndarray, rate_hz: float
         raise ValueError("score = 'region' needs the region score columns (a replay made before they existed?)")
     fast, slow = raw.get("region", np.zeros(n)), raw.get("region_slow", np.zeros(n))
     sc = ExcessScorer(rate_hz, params)
-    out = np.array([sc.push(affine[i], np.zeros(0), float(raw["comp"][i]), float(naive[i]),
-                            float(raw["direct"][i]), (float(fast[i]), float(slow[i]))) for i in range(n)])
+    out = np.array(
+        [
+            sc.push(
+                affine[i],
+                np.zeros(0),
+                float(raw["comp"][i]),
+                float(naive[i]),
+                float(raw["direct"][i]),
+                (float(fast[i]), float(slow[i])),
+            )
+            for i in range(n)
+        ]
+    )
     res = {"comp": out[:, 0], "direct": out[:, 2]}
     if "naive" in raw:
         res["naive"] = out[:, 1]

@@ -165,9 +165,7 @@ def extract_from_smoothed(
     return _select(np.asarray(raw, np.float64), smoothed, tau, times, params)
 
 
-def _select(
-    raw: np.ndarray, sm: np.ndarray, tau: np.ndarray, t: np.ndarray, params: ExtractorParams
-) -> list[Trigger]:
+def _select(raw: np.ndarray, sm: np.ndarray, tau: np.ndarray, t: np.ndarray, params: ExtractorParams) -> list[Trigger]:
     out: list[Trigger] = []
     last_t: float | None = None
     for s in range(max(1, int(params.warmup)), len(sm) - 1):
