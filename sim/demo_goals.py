@@ -81,11 +81,18 @@ def lines(g: DemoGoals) -> list[str]:
 
     ok = {True: "PASS", False: "FAIL"}
     per_min = g.comp.false_alarms / g.minutes_after_warmup if g.minutes_after_warmup else float("nan")
+    # a short dive's timer can hit every event by its phase alone; then no detector can pass goal 1
+    unreachable = (
+        ["     (the timer alone scores above 90 % on this dive: +10 points cannot be reached here)"]
+        if g.uniform.peak_f1 > 0.9
+        else []
+    )
     return [
         "goals on this dive (baselines: a replay of the dive video with the same configuration):",
         f"  1 {ok[g.goal1]}  peak F1 live {pct(g.comp.peak_f1)} vs uniform every {g.uniform_period_s:g} s "
         f"{pct(g.uniform.peak_f1)} (+10 needed), naive {pct(g.naive.peak_f1)}, Direct Δz {pct(g.direct.peak_f1)}; "
         f"SPCR {pct(g.comp.spcr)} (>= 80 %), BSR {pct(g.comp.bsr)} (>= 50 %)",
+        *unreachable,
         f"  2 {ok[g.goal2]}  false alarms during maneuvers: live {g.comp.false_in_maneuvers} vs naive "
         f"{g.naive.false_in_maneuvers} (<= 0.55 x)",
         f"  3 {ok[g.goal3]}  false alarms after the warm-up: {g.comp.false_alarms} in "

@@ -42,3 +42,19 @@ def test_goals_fail_on_misses_maneuver_alarms_and_chatter():
     assert not g.goal1  # precision 2/10
     assert not g.goal2  # 3 > 0.55 x 1
     assert not g.goal3  # 8 in 70 s
+
+
+def test_goal_line_says_when_the_timer_alone_hits_every_event() -> None:
+    from dino_explorer.sim.demo_goals import lines
+
+    # events around 30 s and 60 s: the 30 s timer fires inside both windows
+    ann = {"phase1": [{"reviewer": "sim", "start_s": 31.0, "end_s": 38.0, "category": "spatial"},
+                      {"reviewer": "sim", "start_s": 58.0, "end_s": 64.0, "category": "spatial"}]}
+    ref = build_reference(parse_annotations(ann, "ann", 90.0))
+    g = evaluate([33.0, 60.0], [], [], ref, 90.0, 20.0)
+    assert g.uniform_period_s == 30.0 and g.uniform.peak_f1 == 1.0 and g.comp.peak_f1 == 1.0
+    assert not g.goal1  # +10 over a perfect timer is impossible
+    text = "\n".join(lines(g))
+    assert "cannot be reached here" in text
+    # an ordinary dive (the timer misses) prints no such line
+    assert "cannot be reached" not in "\n".join(lines(evaluate([41.0, 71.0], [], [], _ref(), 90.0, 20.0)))
