@@ -1,12 +1,14 @@
 """One analysis step of the surprise pipeline, wiring the stages in the paper's order.
 
-frame -> encoder (z_t) ; (prev, frame) -> motion (m_t) ; [m_t, telemetry] -> cue
-comp predictor on [z, cue], naive predictor on z, Direct Δz -> S_t each
-S_comp -> streaming extractor -> triggers (confirmed one sample late).
+frame -> encoder (z_t, patch grid) ; (prev, frame) -> motion (m_t, affine) ; [m_t, telemetry] -> cue
+comp predictor on [z, cue], naive predictor on z, Direct Δz -> S_t each ; patch grid -> region score
+paper mode: S_comp -> streaming extractor -> triggers (confirmed one sample late)
+excess mode: each error over its expected value (the compensated one: the region score's, or
+S_comp with ``score = "pooled"``) -> the same extractor.
 
 The naive predictor is the paper's uncompensated baseline: replay and the evaluation read it,
 the daemon never publishes it, so ``[predictor] naive = "auto"`` runs it everywhere but in the
-daemon.
+daemon; likewise the daemon does not step the compensated GRU where no trigger reads it.
 """
 
 from __future__ import annotations
