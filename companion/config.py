@@ -21,6 +21,7 @@ from typing import Any, Literal
 
 from companion.errors import UserError
 from companion.surprise.extractor import ExtractorParams
+from companion.surprise.region import RegionParams
 from companion.tomlconfig import Where, build, rng
 
 ENV_PREFIX = "DINO_EXPLORER_"
@@ -100,10 +101,8 @@ class SurpriseConfig:
     region_slow_s: float = field(default=2.0, metadata=rng(0.0, 60.0))
 
     def __post_init__(self) -> None:
-        if self.region_top > self.region_rows * self.region_cols:
-            raise ValueError(
-                f"region_top = {self.region_top} is more than the {self.region_rows} x {self.region_cols} regions"
-            )
+        # the region score's own checks across these keys (a top larger than the grid)
+        RegionParams(self.region_rows, self.region_cols, self.region_top, self.region_scale_s, self.region_slow_s)
 
 
 @dataclass(frozen=True)

@@ -40,8 +40,10 @@ class RegionParams:
     def __post_init__(self) -> None:
         if self.rows < 1 or self.cols < 1:
             raise ValueError(f"region grid must be at least 1 x 1, got {self.rows} x {self.cols}")
-        if not 1 <= self.top <= self.rows * self.cols:
-            raise ValueError(f"region top must be in [1, {self.rows * self.cols}], got {self.top}")
+        if self.top < 1:
+            raise ValueError(f"region_top must be >= 1, got {self.top}")
+        if self.top > self.rows * self.cols:
+            raise ValueError(f"region_top = {self.top} is more than the {self.rows} x {self.cols} regions")
         if not (math.isfinite(self.scale_s) and self.scale_s > 0):
             raise ValueError(f"region scale_s must be a finite number > 0, got {self.scale_s}")
         if not (math.isfinite(self.slow_s) and self.slow_s >= 0):
