@@ -132,7 +132,7 @@ def run_daemon_rate(spec: DaemonRateSpec, ctx: RowContext) -> RowResult:
     n_cam = warm_cam + int(round(n_steps * per_step))
     engine = Engine.from_config(
         _config(ctx, enc, MOTIONS["dis-fast"], spec.mode, ctx.threads, store, spec.rate_hz, "off"),
-        comp_always=False,  # as the daemon builds it
+        all_columns=False,  # as the daemon builds it
     )
     gate = RateGate(spec.rate_hz)
     link = mav.MAVLink(None, srcSystem=1, srcComponent=191)

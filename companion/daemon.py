@@ -78,7 +78,7 @@ def assemble(cfg: Config, clock: Clock, frame_source: FrameSource | None = None)
         log.info("state directory %s; event log continues at #%d", sdir, events.next_seq)
         telemetry = cfg.mavlink.enabled and cfg.mavlink.telemetry
         # naive "auto" is off here: the daemon announces the compensated signal only
-        engine = Engine.from_config(cfg, TELEMETRY_DIMS if telemetry else 0, naive_default=False, comp_always=False)
+        engine = Engine.from_config(cfg, TELEMETRY_DIMS if telemetry else 0, naive_default=False, all_columns=False)
         log.info(
             "models loaded: encoder %s, motion %s, telemetry cue %s",
             cfg.models.encoder,

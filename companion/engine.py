@@ -51,7 +51,7 @@ class StepResult:
     naive_triggers: tuple[Trigger, ...]
     # the prediction errors (comp, naive, direct) before the excess normalisation -- in paper mode
     # the same numbers as s_comp, s_naive, s_direct; comp NaN where the GRU does not run
-    # (``Engine.comp_runs``) -- and the region score (one-step, slow)
+    # (``Engine.comp_runs``) -- and the region score (one-step, slow; NaN where it does not run)
     raw: tuple[float, float, float, float, float]
     affine: tuple[float, ...]  # the step's affine ego-motion (zeros at step 0)
     timings: dict[str, float] = field(default_factory=dict)
@@ -69,7 +69,7 @@ class Engine:
         lam: float = 0.5,
         excess: ExcessParams | None = None,
         region: RegionParams | None = None,
-        comp_always: bool = True,
+        all_columns: bool = True,
     ) -> None:
         if comp.d_latent != encoder.dim or (naive is not None and naive.d_latent != encoder.dim):
             raise UserError(
@@ -83,12 +83,13 @@ class Engine:
         self.rate_hz = rate_hz
         self.lam = lam
         self.telemetry_dims = comp.d_cue - MOTION_DIMS
-        # the region score's triggers do not read the compensated GRU: it runs there only where its
-        # column is wanted (replays: the paper and pooled-score rows of one replay)
-        self.comp_runs = comp_always or excess is None or excess.score != "region"
+        # the triggers read either the compensated GRU (paper mode, pooled score) or the region
+        # score; the other runs only where all columns are wanted (a replay serves every mode)
+        region_triggers = excess is not None and excess.score == "region"
+        self.comp_runs = all_columns or not region_triggers
+        self.region_runs = all_columns or region_triggers
         # excess mode: the extractors see each error over its expected value (None: the raw S_t)
         self.excess = ExcessScorer(rate_hz, excess, self.telemetry_dims) if excess is not None else None
-        # computed in every mode (a few hundred µs), so that a replay's columns serve every mode
         self.region = RegionSurprise(rate_hz, region if region is not None else RegionParams())
         self.extractor = StreamingExtractor(rate_hz, params)
         self.naive_extractor = StreamingExtractor(rate_hz, params)
@@ -98,11 +99,12 @@ class Engine:
 
     @classmethod
     def from_config(
-        cls, cfg: Config, telemetry_dims: int = 0, naive_default: bool = True, comp_always: bool = True
+        cls, cfg: Config, telemetry_dims: int = 0, naive_default: bool = True, all_columns: bool = True
     ) -> Engine:
         """``naive_default``: whether ``[predictor] naive = "auto"`` runs the naive baseline;
-        ``comp_always``: whether the compensated GRU runs when no trigger reads it (the region score;
-        the daemon passes False: its S_t would only be a replay column)."""
+        ``all_columns``: whether the stage no trigger reads still runs -- the compensated GRU under
+        the region score, the region score otherwise (the daemon passes False: it would only be a
+        replay column)."""
         # The GRU is small: intra-op threads only add synchronisation (measured: 33 ms CPU per
         # online step on 1 thread vs 720 ms on 2 threads on a loaded 2-core box).
         torch.set_num_threads(cfg.predictor.torch_threads)
@@ -119,7 +121,7 @@ class Engine:
             cfg.predictor.lam,
             excess_params(cfg),
             region_params(cfg),
-            comp_always,
+            all_columns,
         )
 
     def encode(self, frame_rgb: np.ndarray) -> Encoding:
@@ -167,7 +169,7 @@ class Engine:
             tm["predictor_naive"] = time.perf_counter() - t3
         t4 = time.perf_counter()
         s_direct = 0.0 if self._prev_z is None else direct_surprise(z, self._prev_z, self.lam)
-        region = self.region.push(encoding.patches)
+        region = self.region.push(encoding.patches) if self.region_runs else (math.nan, math.nan)
         raw = (s_comp, s_naive, s_direct, *region)
         if self.excess is not None:
             s_comp, s_naive, s_direct = self.excess.push(affine, tel, s_comp, s_naive, s_direct, region)

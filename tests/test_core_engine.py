@@ -83,18 +83,21 @@ def test_replay_without_naive_has_no_naive_triggers(scene_change_video, tmp_path
 
 @pytest.mark.parametrize("surprise,runs", [({}, False), ({"score": "pooled"}, True), ({"mode": "paper"}, True)])
 def test_compensated_gru_is_skipped_only_where_no_trigger_reads_it(surprise, runs):
-    """The daemon's engine (comp_always=False) steps the compensated GRU only in paper mode or with
-    the pooled score; with the region score (the default) its signals and triggers are the replay's."""
+    """The daemon's engine (all_columns=False) steps the compensated GRU only in paper mode or with
+    the pooled score, and the region score only with the region score; its signals and triggers are
+    the replay's."""
     cfg = config_from_dict({"predictor": {"hidden": 16}, "extractor": {"warmup": 5}, "surprise": surprise}, env={})
     out = {}
     for always in (True, False):
-        eng = Engine.from_config(cfg, naive_default=False, comp_always=always)
+        eng = Engine.from_config(cfg, naive_default=False, all_columns=always)
         assert eng.comp_runs is (always or runs)
+        assert eng.region_runs is (always or not runs)
         rs = [eng.step(f, k / 10.0) for k, f in enumerate(_frames())]
         out[always] = rs
     ref, daemon = out[True], out[False]
     assert all(math.isfinite(r.raw[0]) for r in ref[1:])
     assert all(math.isfinite(r.raw[0]) for r in daemon[1:]) is runs
+    assert all(math.isfinite(r.raw[3]) for r in daemon) is not runs
     assert [r.s_comp for r in daemon] == pytest.approx([r.s_comp for r in ref], rel=1e-9)
     assert [[t.index for t in r.triggers] for r in daemon] == [[t.index for t in r.triggers] for r in ref]
     assert any(r.triggers for r in ref)  # the cut at frame 12 fires
