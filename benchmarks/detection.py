@@ -156,9 +156,14 @@ def ablation_table(rows: list[tuple[str, dict[str, Any]]]) -> str:
 def run_set(name: str, out: Path, base: Config, with_ablation: bool,
             only: Sequence[str] = ()) -> dict[str, Any]:
     dives = tuple(d for d in SETS[name] if not only or d.name in only)
-    data = out / "dives" / name if not only else out / "dives" / f"{name}-{'-'.join(only)}"
-    for d in dives:
-        render(d, data)
+    rendered = [render(d, out / "dives" / name) for d in dives]
+    data = out / "dives" / name
+    if only:  # bench reads a folder: the subset links the set's rendered dives (rendered once)
+        data = out / "dives" / f"{name}-{'-'.join(only)}"
+        data.mkdir(parents=True, exist_ok=True)
+        for d in rendered:
+            if not (data / d.name).exists():
+                (data / d.name).symlink_to(Path("..") / name / d.name, target_is_directory=True)
     results: dict[str, Any] = {}
     rows = []
     for label, cfg in (ablation(base) if with_ablation else [("default", base)]):
