@@ -51,30 +51,23 @@ def picture(i: int) -> np.ndarray:
     return img
 
 
+def framecrc_command(args: list[str]) -> list[str]:
+    """ffmpeg decoding ``args`` (input options + -i ...) and printing each picture's CRC."""
+    head = [FFMPEG, "-hide_banner", "-loglevel", "error", "-threads", "1"]
+    return [*head, *args, "-fps_mode", "passthrough", "-f", "framecrc", "-"]
+
+
+def crcs_of(framecrc_output: bytes) -> list[str]:
+    lines = [ln for ln in framecrc_output.decode().splitlines() if ln and not ln.startswith("#")]
+    return [ln.rsplit(",", 1)[1].strip() for ln in lines]
+
+
 def framecrc(args: list[str], timeout: float = 30.0) -> tuple[list[str], str]:
     """ffmpeg's per-picture CRCs of what it decodes from ``args`` (input options + -i ...)."""
     proc = subprocess.run(
-        [
-            FFMPEG,
-            "-hide_banner",
-            "-loglevel",
-            "error",
-            "-threads",
-            "1",
-            *args,
-            "-fps_mode",
-            "passthrough",
-            "-f",
-            "framecrc",
-            "-",
-        ],
-        capture_output=True,
-        timeout=timeout,
-        check=False,
-        stdin=subprocess.DEVNULL,
+        framecrc_command(args), capture_output=True, timeout=timeout, check=False, stdin=subprocess.DEVNULL
     )
-    lines = [ln for ln in proc.stdout.decode().splitlines() if ln and not ln.startswith("#")]
-    return [ln.rsplit(",", 1)[1].strip() for ln in lines], proc.stderr.decode()
+    return crcs_of(proc.stdout), proc.stderr.decode()
 
 
 class Receiver:
@@ -83,33 +76,10 @@ class Receiver:
     level ``error``."""
 
     def __init__(self, sdp: Path) -> None:
+        rtp_input = ["-reorder_queue_size", "0", "-analyzeduration", "100000", "-probesize", "32",
+                     "-protocol_whitelist", "file,rtp,udp", "-i", str(sdp)]  # fmt: skip
         self.proc = subprocess.Popen(
-            [
-                FFMPEG,
-                "-hide_banner",
-                "-loglevel",
-                "error",
-                "-threads",
-                "1",
-                "-reorder_queue_size",
-                "0",
-                "-analyzeduration",
-                "100000",
-                "-probesize",
-                "32",
-                "-protocol_whitelist",
-                "file,rtp,udp",
-                "-i",
-                str(sdp),
-                "-fps_mode",
-                "passthrough",
-                "-f",
-                "framecrc",
-                "-",
-            ],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            stdin=subprocess.DEVNULL,
+            framecrc_command(rtp_input), stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL
         )
         time.sleep(1.0)  # its UDP socket is bound by then
 
@@ -120,8 +90,7 @@ class Receiver:
             self.proc.kill()
             out, err = self.proc.communicate(timeout=10)
             err += b"(no end of stream within 20 s of the sender's close)"
-        lines = [ln for ln in out.decode().splitlines() if ln and not ln.startswith("#")]
-        return [ln.rsplit(",", 1)[1].strip() for ln in lines], err.decode()
+        return crcs_of(out), err.decode()
 
 
 def reference_crcs(tmp: Path, frames: list[EncodedFrame], extradata: bytes) -> dict[int, str]:
