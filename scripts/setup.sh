@@ -3,13 +3,19 @@
 #   1. system packages (apt, with sudo when not root): ffmpeg, systemd, libsystemd-dev, pkg-config,
 #      gcc (systemd-python builds from source), GStreamer's RTP/H.264 receive plugins (a test peer)
 #      and, when this Python lacks them, its venv/headers;
-#   2. .venv (python3.11), the pinned torch + torchvision pair, this project with EVERY extra in
-#      pyproject.toml (pip install -e), the [tool.dino-explorer] no-deps packages with --no-deps;
-#   3. `python -m pip check` (fatal; only the dependencies a no-deps package declares may be absent);
-#   4. the loopback demo (`dino-explorer demo`, a 90 s synthetic dive).
-# Re-running it is safe: apt and pip skip what is there, the venv is reused.
+#   2. .venv (python3.11) and torch (--torch): the pinned pair torch 2.14.1 + torchvision 0.29.1
+#      (the `raft` extra: RAFT export; ~5.5 GB, a CUDA build) or the CPU wheel torch 2.13.0 (~0.8 GB,
+#      what the vehicle runs; RAFT's export and its tests are then skipped, with the reason);
+#   3. this project with every extra in pyproject.toml but [tool.dino-explorer] setup-skips
+#      (pip install -e), the [tool.dino-explorer] no-deps packages with --no-deps;
+#   4. `python -m pip check` (fatal; only the dependencies a no-deps package declares may be absent);
+#   5. the loopback demo (`dino-explorer demo`, a 90 s synthetic dive).
+# Re-running it is safe: apt and pip skip what is there, the venv (and its torch) is reused.
 #
-# usage: scripts/setup.sh [--demo-seconds N] [--no-view] [--no-demo]
+# usage: scripts/setup.sh [--torch auto|pair|cpu] [--demo-seconds N] [--no-view] [--no-demo]
+#   --torch auto      (default) the pair when the venv's disk has PAIR_FREE_GIB free, else the CPU
+#                     wheel; an existing venv keeps the torch it has
+#   --torch pair|cpu  that one (replacing what the venv has)
 #   --demo-seconds N  length of the demo dive (default 90; CI uses a short one)
 #   --no-view         no live ground-station view (for logs without a terminal)
 #   --no-demo         install only
@@ -18,13 +24,17 @@ cd "$(dirname "$0")/.."
 
 DEMO_SECONDS=90
 DEMO=1
+TORCH=auto
+PAIR_FREE_GIB=10  # the pair's ~5.5 GB, the rest of the venv (~2 GB), pip's unpacking room
 VIEW=()
 while [ $# -gt 0 ]; do
   case "$1" in
+    --torch) TORCH="${2:?--torch needs auto, pair or cpu}"; shift 2
+      case "$TORCH" in auto|pair|cpu) ;; *) echo "setup.sh: --torch $TORCH: use auto, pair or cpu" >&2; exit 2 ;; esac ;;
     --demo-seconds) DEMO_SECONDS="${2:?--demo-seconds needs a number}"; shift 2 ;;
     --no-view) VIEW=(--no-view); shift ;;
     --no-demo) DEMO=0; shift ;;
-    -h|--help) sed -n '2,16p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,23p' "$0"; exit 0 ;;
     *) echo "setup.sh: unknown argument '$1' (see --help)" >&2; exit 2 ;;
   esac
 done
@@ -61,17 +71,42 @@ command -v "$PY" >/dev/null || { echo "setup.sh: $PY is still missing (Debian 12
 # ---------------------------------------------------------------- 2. venv and packages
 [ -x .venv/bin/python ] || "$PY" -m venv .venv
 . .venv/bin/activate
-# the pinned pair first (the export extra pins torch 2.14.1; RAFT's export needs torchvision)
-python -m pip install -q torch==2.14.1 torchvision==0.29.1
+# torch first: the `raft` extra's pair, or the CPU wheel (no torch at all would make pip pick a CUDA build)
+have_torch=$(python -c 'import importlib.metadata as m; print(m.version("torch"))' 2>/dev/null || true)
+if [ "$TORCH" = auto ]; then
+  if [ -n "$have_torch" ]; then
+    TORCH=keep
+  else
+    free_gib=$(df -Pk . | awk 'NR == 2 {print int($4 / 1048576)}')
+    if [ "$free_gib" -ge "$PAIR_FREE_GIB" ]; then
+      TORCH=pair
+    else
+      TORCH=cpu
+      echo "setup.sh: ${free_gib} GiB free here, the torch + torchvision pair needs ${PAIR_FREE_GIB}: installing the CPU" \
+        "wheel torch 2.13.0 without torchvision (RAFT's export and its tests are skipped; --torch pair forces it)"
+    fi
+  fi
+fi
+case "$TORCH" in
+  pair) echo "setup.sh: pip install torch==2.14.1 torchvision==0.29.1 (the raft extra)"
+        python -m pip install -q torch==2.14.1 torchvision==0.29.1 ;;
+  cpu)  echo "setup.sh: pip install torch==2.13.0 (CPU wheel)"
+        python -m pip uninstall -q -y torchvision 2>/dev/null || true
+        python -m pip install -q torch==2.13.0 ;;
+  keep) echo "setup.sh: keeping the venv's torch $have_torch (--torch pair|cpu changes it)" ;;
+esac
 read -r EXTRAS NODEPS < <(python - <<'EOF'
 import tomllib
 with open("pyproject.toml", "rb") as f:
     data = tomllib.load(f)
-extras = ",".join(data["project"].get("optional-dependencies", {}))
-nodeps = " ".join(data.get("tool", {}).get("dino-explorer", {}).get("no-deps", []))
+own = data.get("tool", {}).get("dino-explorer", {})
+skips = set(own.get("setup-skips", []))
+extras = ",".join(e for e in data["project"].get("optional-dependencies", {}) if e not in skips)
+nodeps = " ".join(own.get("no-deps", []))
 print(extras or "-", nodeps or "-")
 EOF
 )
+if python -c 'import torchvision' 2>/dev/null; then EXTRAS="$EXTRAS,raft"; fi  # pip check then covers the pair
 echo "setup.sh: pip install -e '.[$EXTRAS]'"
 python -m pip install -q -e ".[$EXTRAS]"
 if [ "$NODEPS" != "-" ]; then

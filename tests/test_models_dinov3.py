@@ -118,7 +118,7 @@ def test_metadata_round_trip(hf_export) -> None:
     assert (meta.patch_size, meta.input_size, meta.dim, meta.num_register_tokens) == (16, (H, W), D, REG)
     assert meta.mean == tuple(MEAN) and meta.std == tuple(STD)
     assert meta.checkpoint_sha256 == sha
-    assert meta.exporter["torch"] == torch.__version__.split("+")[0] and "onnx" in meta.exporter
+    assert meta.exporter["torch"].split("+")[0] == torch.__version__.split("+")[0] and "onnx" in meta.exporter
     assert meta.arch.startswith("custom-d64-l2")
 
 
