@@ -80,9 +80,11 @@ MOTIONS: dict[str, MotionSpec] = {
 }
 
 
-def missing_export_prerequisites() -> str | None:
-    """Why random-weight ONNX models cannot be built here, or None when they can."""
-    for mod, extra in (("transformers", "export"), ("torchvision", "export"), ("onnx", "core")):
+def missing_export_prerequisites(raft: bool = False) -> str | None:
+    """Why random-weight ONNX models (the DINOv3 ViTs, or RAFT with ``raft``) cannot be built
+    here, or None when they can."""
+    needs = [("transformers", "export"), ("onnx", "core")] + ([("torchvision", "raft")] if raft else [])
+    for mod, extra in needs:
         try:
             __import__(mod)
         except ImportError as exc:
@@ -90,7 +92,9 @@ def missing_export_prerequisites() -> str | None:
     try:
         import dino_explorer.models.export.dinov3  # noqa: F401
         import dino_explorer.models.export.quantize  # noqa: F401
-        import dino_explorer.models.export.raft  # noqa: F401
+
+        if raft:
+            import dino_explorer.models.export.raft  # noqa: F401
     except ImportError as exc:
         return f"the export code is unavailable ({exc})"
     return None
@@ -117,9 +121,9 @@ def random_dinov3(arch: str, image_size: int, seed: int = 0):  # -> dino_explore
     return LoadedDino(model, arch, RANDOM_SHA, IMAGENET_MEAN, IMAGENET_STD)
 
 
-def _require_export(missing: Path) -> None:
+def _require_export(missing: Path, raft: bool = False) -> None:
     """Files already in the model folder are used as they are; exporting a new one needs the extra."""
-    reason = missing_export_prerequisites()
+    reason = missing_export_prerequisites(raft)
     if reason:
         raise UserError(f"needs exported models ({missing.name} is not in {missing.parent}): {reason}")
 
@@ -168,7 +172,7 @@ class ModelStore:
         h, w = spec.raft_size
         out = self.folder / f"raft-small-{h}x{w}.onnx"
         if not out.is_file():
-            _require_export(out)
+            _require_export(out, raft=True)
             import torch
 
             from dino_explorer.models.export.raft import build_raft, export_raft
