@@ -17,11 +17,11 @@ import numpy as np
 import pytest
 
 from companion.daemon import Daemon
-from companion.uplink.clips import enforce_retention, write_mp4
+from companion.uplink.clips import ClipWriter, enforce_retention
 from companion.uplink.http import ClipServer
 from companion.uplink.policy import UplinkPolicy
 from companion.uplink.h264 import H264Encoder
-from companion.uplink.ring import EncodedRing
+from companion.uplink.ring import FrameRing
 from companion.uplink.rtp import RtpH264Sender
 from tests.daemon_support import ListSource, daemon_config, make_video, video_frames, wait_analysis
 
@@ -69,21 +69,21 @@ def test_policy_without_clips_counts_only_live_frames() -> None:
     assert (p.ledger().live, p.ledger().clip) == (4, 0)
 
 
-def test_ring_span_starts_at_keyframe_and_clip_decodes(tmp_path: Path) -> None:
-    enc = H264Encoder(64, 48, 10.0, 500_000)
-    ring = EncodedRing(capacity_s=3.0)
+def test_clip_confirmed_after_its_window_comes_from_the_raw_ring_and_decodes(tmp_path: Path) -> None:
+    ring = FrameRing(capacity_s=3.0, max_bytes=10**9)
     rng = np.random.default_rng(0)
-    for i in range(50):  # 5 s; ring keeps the last 3 s
-        for f in enc.encode(rng.integers(0, 255, (48, 64, 3), np.uint8), i, i / 10):
-            ring.add(f)
-    frames = ring.span(3.25, 4.25)
-    assert frames[0].index == 30 and frames[0].keyframe  # keyframe every 10 frames (1 s)
-    assert frames[-1].index == 42
-    assert ring.span(0.0, 1.0) == []  # before the ring's first keyframe: nothing to cut
-    out = tmp_path / "event_000000.mp4"
-    assert write_mp4(out, frames, enc.extradata, 64, 48, 10.0) == 13
-    with av.open(str(out)) as c:
-        assert sum(1 for _ in c.decode(video=0)) == 13
+    for i in range(50):  # 5 s; the ring keeps the last 3 s
+        ring.add(i, i / 10, rng.integers(0, 255, (48, 64, 3), np.uint8))
+    w = ClipWriter(tmp_path / "clips", 64, 48, 10.0, 0.5, 10, 10**9, lambda: H264Encoder(64, 48, 10.0, 500_000))
+    late = w.schedule(0, 3.75, ring, last_index=49)  # [3.25, 4.25]: frames 33..42, all past
+    gone = w.schedule(1, 0.5, ring, last_index=49)  # [0, 1]: no longer in the ring
+    assert not w.wants(50, 5.0)  # no frame to come is in either window
+    assert w.poll(4.9, b"") == []  # the past part is not encoded yet
+    assert w.work(100) == 10
+    assert w.poll(4.9, H264Encoder(64, 48, 10.0, 500_000).extradata) == [late]
+    with av.open(str(late)) as c:
+        assert sum(1 for _ in c.decode(video=0)) == 10
+    assert not gone.exists() and w.pending == []
 
 
 def test_clip_retention_by_count_and_bytes(tmp_path: Path) -> None:

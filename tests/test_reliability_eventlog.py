@@ -17,8 +17,8 @@ import pytest
 from companion.errors import UserError
 from companion.eventlog import CACHE, EventLog, EventRecord
 from companion.uplink.clips import ClipWriter, write_mp4
-from companion.uplink.h264 import H264Encoder
-from companion.uplink.ring import EncodedRing
+from companion.uplink.h264 import EncodedFrame, H264Encoder
+from companion.uplink.ring import FrameRing
 
 
 def rec(seq: int, **kw) -> EventRecord:
@@ -171,14 +171,11 @@ def test_one_writer_readers_read_only(tmp_path: Path) -> None:
         EventLog(tmp_path)
 
 
-def _frames(n: int, fps: float = 10.0) -> tuple[EncodedRing, bytes]:
+def _encoded(n: int, fps: float = 10.0) -> tuple[list[EncodedFrame], bytes]:
     enc = H264Encoder(64, 48, fps, 300_000)
-    ring = EncodedRing(capacity_s=60.0)
     rng = np.random.default_rng(1)
-    for i in range(n):
-        for f in enc.encode(rng.integers(0, 255, (48, 64, 3), np.uint8), i, i / fps):
-            ring.add(f)
-    return ring, enc.extradata
+    frames = [f for i in range(n) for f in enc.encode(rng.integers(0, 255, (48, 64, 3), np.uint8), i, i / fps)]
+    return frames, enc.extradata
 
 
 def test_clips_are_fsynced_file_then_directory(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -186,21 +183,25 @@ def test_clips_are_fsynced_file_then_directory(tmp_path: Path, monkeypatch: pyte
     real = os.fsync
     monkeypatch.setattr("companion.uplink.clips.os.fsync",
                         lambda fd: (synced.append(os.readlink(f"/proc/self/fd/{fd}")), real(fd)))
-    ring, extra = _frames(12)
+    frames, extra = _encoded(12)
     out = tmp_path / "event_000000.mp4"
-    write_mp4(out, ring.span(0.0, 1.0), extra, 64, 48, 10.0)
+    write_mp4(out, frames[:11], extra, 64, 48, 10.0)
     assert synced == [str(out) + ".part", str(tmp_path)]
 
 
 def test_clip_writer_reports_every_clip_state(tmp_path: Path) -> None:
     states: list[tuple[int, str]] = []
     w = ClipWriter(tmp_path / "clips", 64, 48, 10.0, 0.3, max_count=2, max_bytes=10**9,
+                   make_encoder=lambda: H264Encoder(64, 48, 10.0, 300_000),
                    on_state=lambda seq, state, detail: states.append((seq, state)))
-    ring, extra = _frames(40)
-    w.schedule(0, -50.0)  # before the ring: no frames
+    ring = FrameRing(capacity_s=60.0, max_bytes=10**9)
+    rng = np.random.default_rng(1)
+    for i in range(40):
+        ring.add(i, i / 10, rng.integers(0, 255, (48, 64, 3), np.uint8))
+    w.schedule(0, -50.0, ring, last_index=39)  # before the ring: no frames
     for seq, t in ((1, 1.0), (2, 2.0), (3, 3.0)):
-        w.schedule(seq, t)
-    w.poll(ring, extra, final=True)
+        w.schedule(seq, t, ring, last_index=39)
+    w.poll(3.9, H264Encoder(64, 48, 10.0, 300_000).extradata, final=True)
     assert states == [(0, "unavailable"), (1, "written"), (2, "written"), (3, "written"), (1, "deleted")]
     assert sorted(p.name for p in (tmp_path / "clips").iterdir()) == ["event_000002.mp4", "event_000003.mp4"]
 

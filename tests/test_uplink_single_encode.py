@@ -1,4 +1,5 @@
-"""One H.264 encode per camera frame feeds both the clip ring and the throttled RTP uplink.
+"""The video output encodes a camera frame only when it goes up live or into a clip, and a live
+frame's one encode feeds both the RTP uplink and the clips that cover it.
 
 The real peer is ffmpeg (the Debian CLI, its own libavcodec): it receives the RTP stream via
 the SDP and prints a CRC of every decoded picture (``-f framecrc``). The expectation is
@@ -19,6 +20,7 @@ import time
 import zlib
 from pathlib import Path
 
+import av
 import numpy as np
 import pytest
 
@@ -28,6 +30,7 @@ from companion.uplink.clips import write_mp4
 from companion.uplink.h264 import EncodedFrame, H264Encoder
 from companion.uplink.policy import UplinkPolicy
 from companion.uplink.rtp import PAYLOAD_TYPE, RtpSender, write_sdp
+from companion.uplink.ring import FrameRing, seconds_held
 from companion.uplink.video_out import VideoOut
 
 FFMPEG, FFPROBE, GST = shutil.which("ffmpeg"), shutil.which("ffprobe"), shutil.which("gst-launch-1.0")
@@ -112,74 +115,98 @@ N = 150
 LIVE = [0, 30, 57, 58, 59, 60, 61, 90, 112, 113, 114, 115, 116, 117, 120]
 
 
+class EncodeLog:
+    """Every H.264 encoder the video output builds, what each was asked to encode and what it
+    gave back (patched in, the real encoder runs)."""
+
+    def __init__(self, monkeypatch: pytest.MonkeyPatch) -> None:
+        self.encoders: list[H264Encoder] = []
+        self.asked: dict[int, list[int]] = {}  # encoder number -> frame indices
+        self.out: dict[int, list[EncodedFrame]] = {}
+        real_init, real_encode, real_flush = H264Encoder.__init__, H264Encoder.encode, H264Encoder.flush
+        log = self
+
+        def init(self: H264Encoder, *a: object, **k: object) -> None:
+            real_init(self, *a, **k)  # type: ignore[arg-type]
+            log.asked[len(log.encoders)], log.out[len(log.encoders)] = [], []
+            log.encoders.append(self)
+
+        def encode(self: H264Encoder, rgb: np.ndarray, index: int, t_s: float, keyframe: bool = False) -> list:
+            n = log.encoders.index(self)
+            log.asked[n].append(index)
+            got = real_encode(self, rgb, index, t_s, keyframe)
+            log.out[n].extend(got)
+            return got
+
+        def flush(self: H264Encoder) -> list:
+            got = real_flush(self)
+            log.out[log.encoders.index(self)].extend(got)
+            return got
+
+        monkeypatch.setattr(H264Encoder, "__init__", init)
+        monkeypatch.setattr(H264Encoder, "encode", encode)
+        monkeypatch.setattr(H264Encoder, "flush", flush)
+
+
+def probe_frames(clip: Path) -> tuple[str, int, int, int]:
+    """ffprobe's codec, size and count of decoded pictures of ``clip`` (it must print no error)."""
+    probe = subprocess.run(
+        [FFPROBE, "-v", "error", "-count_frames", "-show_entries", "stream=codec_name,width,height,nb_read_frames",
+         "-of", "csv=p=0", str(clip)],
+        capture_output=True, text=True, timeout=30, check=False,
+    )  # fmt: skip
+    assert probe.stderr == ""
+    codec, w, h, n = probe.stdout.strip().split(",")
+    return codec, int(w), int(h), int(n)
+
+
 @needs_ffmpeg
 @pytest.mark.integration
-def test_throttled_uplink_from_the_ring_encoder_decodes_exactly(
+def test_throttled_uplink_and_clips_encode_only_what_they_take_and_decode_exactly(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     port = free_udp_port()
     sdp = tmp_path / "uplink.sdp"
     write_sdp(sdp, "127.0.0.1", port)
-    encoders, encodes = [], []
-    real_init, real_encode = H264Encoder.__init__, H264Encoder.encode
-
-    def counting_init(self: H264Encoder, *a: object, **k: object) -> None:
-        encoders.append(self)
-        real_init(self, *a, **k)  # type: ignore[arg-type]
-
-    def counting_encode(
-        self: H264Encoder, rgb: np.ndarray, index: int, t_s: float, keyframe: bool = False
-    ) -> list[EncodedFrame]:
-        encodes.append(index)
-        return real_encode(self, rgb, index, t_s, keyframe)
-
-    monkeypatch.setattr(H264Encoder, "__init__", counting_init)
-    monkeypatch.setattr(H264Encoder, "encode", counting_encode)
+    enc = EncodeLog(monkeypatch)
     up = UplinkConfig(host="127.0.0.1", port=port, base_fps=1.0, window_s=0.5)
     out = VideoOut(up, ClipsConfig(), tmp_path / "clips", sdp, FPS, (W, H))
     rx = Receiver(sdp)
-    live, ring, extradata = play(out)
+    live = play(out)
     got, err = rx.stop()
 
-    assert len(encoders) == 1 and encodes == list(range(N)), "one encoder, one encode per camera frame"
-    assert [f.index for f in ring] == list(range(N))
     assert live == LIVE
     assert out.ledger().live == len(live)
-    # an IDR where each run of live frames starts (57, 112) and every second (0, 30, 60, ...)
-    assert [f.index for f in ring if f.keyframe] == [0, 30, 57, 60, 90, 112, 120]
-    ref = reference_crcs(tmp_path, ring, extradata)
+    # the live encoder (the first built) encodes the live frames and nothing else: every frame a
+    # clip takes after its trigger is live here. Each clip's encoder encodes its frames from
+    # before the trigger was confirmed, from the raw ring: clip 1 [1.05, 2.05] s, confirmed after
+    # frame 56: 32..56; clip 2 [2.9, 3.9] s, after frame 111: 87..111 (base frame 90 a second time)
+    assert len(enc.encoders) == 3
+    assert enc.asked == {0: LIVE, 1: list(range(32, 57)), 2: list(range(87, 112))}
+    stream = enc.out[0]
+    assert [f.index for f in stream] == LIVE
+    # IDRs: every second (0, 30, 60, 90, 120) and where a clip's live part starts (57, 112);
+    # frame 30 is a P-frame of frame 0's chain no more: the receiver has every encoded frame
+    assert [f.index for f in stream if f.keyframe] == [0, 30, 57, 60, 90, 112, 120]
+    assert [f.index for f in enc.out[1] if f.keyframe] == [32]
+    assert [f.index for f in enc.out[2] if f.keyframe] == [87, 90]
+    assert all(e.extradata == enc.encoders[0].extradata for e in enc.encoders)  # same SPS/PPS
+    ref = reference_crcs(tmp_path, stream, enc.encoders[0].extradata)
     assert err == "", f"ffmpeg reported decode errors: {err}"
     assert got == [ref[i] for i in live], "the receiver must show exactly the encoder's pictures"
-    # the clips cut from the same ring are valid files (ffprobe counts every picture)
+    # each clip is its past part then the live part, exactly [t* - w, t* + w] at the full rate;
+    # the live part decodes in the clip as it did at the receiver (the splice loses nothing)
     clips = sorted((tmp_path / "clips").glob("event_*.mp4"))
-    # clip 1: [1.05, 2.05] from the keyframe at 1.0 s: frames 30..61; clip 2: [2.9, 3.9] from
-    # the keyframe at 2.0 s (60): frames 60..117
     assert [c.name for c in clips] == ["event_000000.mp4", "event_000001.mp4"]
-    for clip, want in zip(clips, (32, 58), strict=True):
-        probe = subprocess.run(
-            [
-                FFPROBE,
-                "-v",
-                "error",
-                "-count_frames",
-                "-show_entries",
-                "stream=codec_name,width,height,nb_read_frames",
-                "-of",
-                "csv=p=0",
-                str(clip),
-            ],
-            capture_output=True,
-            text=True,
-            timeout=30,
-            check=False,
-        )
-        assert probe.stderr == ""
-        codec, w, h, n = probe.stdout.strip().split(",")
-        assert (codec, int(w), int(h)) == ("h264", W, H) and int(n) == want
+    for clip, first, last, live_from in zip(clips, (32, 87), (61, 117), (57, 112), strict=True):
+        assert probe_frames(clip) == ("h264", W, H, last - first + 1)
+        crcs, err = framecrc(["-i", str(clip)])
+        assert err == "" and len(crcs) == last - first + 1
+        assert crcs[live_from - first :] == [ref[i] for i in range(live_from, last + 1)]
 
 
-def play(out: VideoOut) -> tuple[list[int], list[EncodedFrame], bytes]:
-    """The camera of the tests above through ``out``: (live indices, the ring, extradata)."""
+def play(out: VideoOut) -> list[int]:
+    """The camera of the tests above through ``out``; returns the live indices."""
     live, pending = [], list(TRIGGERS)
     for i in range(N):
         t = i / FPS
@@ -188,16 +215,16 @@ def play(out: VideoOut) -> tuple[list[int], list[EncodedFrame], bytes]:
         while pending and t >= pending[0][1]:
             out.trigger(len(TRIGGERS) - len(pending), pending.pop(0)[0])
         time.sleep(0.002)
-    assert out.encoder is not None
-    ring, extradata = list(out.ring._frames), out.encoder.extradata
     out.close()
-    return live, ring, extradata
+    return live
 
 
 @needs_ffmpeg
 @pytest.mark.skipif(GST is None, reason="gst-launch-1.0 (Debian gstreamer1.0-tools) not installed")
 @pytest.mark.integration
-def test_throttled_uplink_decodes_exactly_in_qgroundcontrols_gstreamer_chain(tmp_path: Path) -> None:
+def test_throttled_uplink_decodes_exactly_in_qgroundcontrols_gstreamer_chain(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     """QGroundControl's receive chain (udpsrc ! rtph264depay ! h264parse ! avdec_h264) shows the
     same pictures; each decoded I420 frame is hashed as ffmpeg's framecrc does (Adler-32 from 0)."""
     probe = subprocess.run(["gst-inspect-1.0", "avdec_h264"], capture_output=True, check=False, timeout=30)
@@ -231,13 +258,14 @@ def test_throttled_uplink_decodes_exactly_in_qgroundcontrols_gstreamer_chain(tmp
         stdin=subprocess.DEVNULL,
     )
     time.sleep(1.5)  # the pipeline is playing by then
+    enc = EncodeLog(monkeypatch)
     up = UplinkConfig(host="127.0.0.1", port=port, base_fps=1.0, window_s=0.5)
-    live, ring, extradata = play(VideoOut(up, ClipsConfig(), tmp_path / "clips", tmp_path / "x.sdp", FPS, (W, H)))
+    live = play(VideoOut(up, ClipsConfig(), tmp_path / "clips", tmp_path / "x.sdp", FPS, (W, H)))
     time.sleep(1.0)
     rx.send_signal(signal.SIGINT)  # -e: end of stream, the pipeline drains
     _out, err = rx.communicate(timeout=30)
     got = [f"0x{zlib.adler32(f.read_bytes(), 0):08x}" for f in sorted(tmp_path.glob("gst*.yuv"))]
-    ref = reference_crcs(tmp_path, ring, extradata)
+    ref = reference_crcs(tmp_path, enc.out[0], enc.encoders[0].extradata)
     assert live == LIVE and err.decode() == ""
     assert got == [ref[i] for i in live]
 
@@ -284,8 +312,10 @@ def test_keyframe_interval_without_requests_is_one_second() -> None:
     assert h264.KEYFRAME_INTERVAL_S == 1.0
 
 
-def test_clip_only_stream_gets_no_run_start_idrs(tmp_path: Path) -> None:
-    """Without the uplink nothing goes up live, so no frame is forced to an IDR but the 1 s ones."""
+def test_without_the_uplink_only_clip_frames_are_encoded(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Nothing goes up live: the live encoder encodes only the frames after a trigger that its
+    clip covers (the first an IDR), the clip's encoder the ones before, and nothing else is encoded."""
+    enc = EncodeLog(monkeypatch)
     out = VideoOut(
         UplinkConfig(enabled=False, base_fps=1.0, window_s=0.5),
         ClipsConfig(),
@@ -297,8 +327,41 @@ def test_clip_only_stream_gets_no_run_start_idrs(tmp_path: Path) -> None:
     for i in range(25):
         out.frame(i, i / 10, picture(i)[:48, :64])
         if i == 12:
-            out.trigger(0, 1.1)
-    keys = [f.index for f in out.ring._frames if f.keyframe]
+            out.trigger(0, 1.1)  # window [0.6, 1.6] s: frames 6..12 are past, 13..16 to come
     out.close()
-    assert keys == [0, 10, 20]
-    assert (tmp_path / "c" / "event_000000.mp4").is_file()
+    assert enc.asked == {0: [13, 14, 15, 16], 1: [6, 7, 8, 9, 10, 11, 12]}
+    assert [f.index for f in enc.out[0] if f.keyframe] == [13]
+    assert [f.index for f in enc.out[1] if f.keyframe] == [6, 10]  # its first, then every second
+    with av.open(str(tmp_path / "c" / "event_000000.mp4")) as c:
+        assert sum(1 for _ in c.decode(video=0)) == 11
+
+
+def test_raw_ring_keeps_the_last_seconds_within_its_bytes() -> None:
+    """By time (capacity_s) and by bytes (max_bytes), whichever holds fewer frames; no copy."""
+    frame = np.zeros((4, 5, 3), np.uint8)  # 60 bytes
+    ring = FrameRing(capacity_s=1.0, max_bytes=10**6)
+    for i in range(30):
+        ring.add(i, i / 10, frame)
+    assert [f.index for f in ring.span(-1.0, 99.0)] == list(range(19, 30))  # t >= 2.9 - 1.0
+    assert ring.span(2.0, 2.25)[0].rgb is frame and [f.index for f in ring.span(2.0, 2.25)] == [20, 21, 22]
+    small = FrameRing(capacity_s=10.0, max_bytes=5 * 60)
+    for i in range(30):
+        small.add(i, i / 10, frame)
+    assert len(small) == 5 and small.nbytes == 300
+    assert seconds_held(300, 60, 10.0) == 0.5
+
+
+def test_frames_are_encoded_at_the_uplink_size(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A camera larger than [uplink] width/height: the ring and both encoders get the smaller frames."""
+    enc = EncodeLog(monkeypatch)
+    out = VideoOut(UplinkConfig(enabled=False, width=32, height=24, window_s=0.2), ClipsConfig(),
+                   tmp_path / "c", tmp_path / "x.sdp", 10.0, (64, 48))  # fmt: skip
+    for i in range(8):
+        out.frame(i, i / 10, picture(i)[:48, :64])
+        if i == 3:
+            out.trigger(0, 0.3)
+    out.close()
+    assert all((e.width, e.height) == (32, 24) for e in enc.encoders)
+    with av.open(str(tmp_path / "c" / "event_000000.mp4")) as c:
+        pics = [f.to_ndarray(format="rgb24") for f in c.decode(video=0)]
+    assert [p.shape for p in pics] == [(24, 32, 3)] * 5  # [0.1, 0.5] s

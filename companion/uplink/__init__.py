@@ -1,1 +1,1 @@
-"""Video uplink: rate policy and ledger, ring buffer of encoded frames, RTP out, event clips."""
+"""Video uplink: rate policy and ledger, ring of raw frames, H.264 encoder, RTP out, event clips."""

@@ -1,15 +1,17 @@
-"""The one H.264 encoder of a camera stream (PyAV), and muxer streams for its packets.
+"""The H.264 encoder of a camera stream (PyAV), and muxer streams for its packets.
 
-:class:`H264Encoder` encodes every camera frame once; the ring buffer (event clips) and the
-live RTP uplink both take its packets. The uplink sends only some frames (the base rate, and
-every frame around a trigger), so the stream's structure is chosen for that: no B-frames, no
-keyframe placed by the encoder itself (libx264 ``keyint=infinite``, ``scenecut=0``), and an
-IDR frame exactly where the caller asks for one (``keyframe=True``: a frame that starts a run
-of sent frames, so a receiver never gets a frame whose reference it did not get) and at least
-every :data:`KEYFRAME_INTERVAL_S` seconds (a clip is cut from a keyframe; a receiver that joins
-late starts at one). An IDR empties the decoder's reference list, so any subset of frames in
-which each run of consecutive frames starts at an IDR decodes exactly as the whole stream
-does (tests/test_uplink_single_encode.py checks that with ffmpeg on the received RTP).
+:class:`H264Encoder` encodes the frames it is given, once each: the video output gives it the
+frames that go up live or into a clip, and the live RTP uplink and those clips both take its
+packets (a clip's frames from before its trigger go through an encoder of their own, with the
+same settings). The uplink sends only some frames (the base rate, and every frame around a
+trigger), so the stream's structure is chosen for that: no B-frames, no keyframe placed by the
+encoder itself (libx264 ``keyint=infinite``, ``scenecut=0``), and an IDR frame exactly where the
+caller asks for one (``keyframe=True``: a frame that starts a run of sent frames, so a receiver
+never gets a frame whose reference it did not get, or a clip's live part) and at least every
+:data:`KEYFRAME_INTERVAL_S` seconds (a receiver that joins late starts at one). An IDR empties
+the decoder's reference list, so any subset of the encoded frames in which each run of
+consecutive ones starts at an IDR decodes exactly as the whole stream does
+(tests/test_uplink_single_encode.py checks that with ffmpeg on the received RTP).
 SPS/PPS are in ``extradata`` (global header, for MP4 clips) and repeated in-band before every
 IDR (for RTP receivers, whose SDP carries no parameter sets).
 """

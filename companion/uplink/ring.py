@@ -1,43 +1,51 @@
-"""Ring buffer of encoded frames: every camera frame (the stream's one H.264 encode), last N seconds.
+"""Ring of raw camera frames: the seconds before a trigger is confirmed, for its clip.
 
-:class:`EncodedRing` keeps the frames of the last ``capacity_s`` seconds and hands out the span
-``[lo, hi]`` starting at the keyframe at or before ``lo`` so a clip cut from it decodes.
+A camera frame is encoded only when it goes up live or into a clip (:mod:`companion.uplink.video_out`).
+The seconds of a clip before its trigger was confirmed were mostly not encoded, so the raw frames
+of the last ``capacity_s`` seconds stay here, at most ``max_bytes`` of them: the ring keeps the
+arrays it is given (no copy; the camera hands over a new array per frame), already at the size
+the clips are encoded at.
 """
 
 from __future__ import annotations
 
 from collections import deque
+from dataclasses import dataclass
 
-from companion.uplink.h264 import EncodedFrame
+import numpy as np
 
 
-class EncodedRing:
-    def __init__(self, capacity_s: float) -> None:
-        self.capacity_s = capacity_s
-        self._frames: deque[EncodedFrame] = deque()
+@dataclass(frozen=True)
+class RawFrame:
+    index: int
+    t_s: float
+    rgb: np.ndarray
 
-    def add(self, frame: EncodedFrame) -> None:
-        self._frames.append(frame)
-        while self._frames and self._frames[0].t_s < frame.t_s - self.capacity_s:
-            self._frames.popleft()
+
+class FrameRing:
+    def __init__(self, capacity_s: float, max_bytes: int) -> None:
+        self.capacity_s, self.max_bytes = capacity_s, max_bytes
+        self._frames: deque[RawFrame] = deque()
+        self._bytes = 0
+
+    def add(self, index: int, t_s: float, rgb: np.ndarray) -> None:
+        self._frames.append(RawFrame(index, t_s, rgb))
+        self._bytes += rgb.nbytes
+        while self._frames and (self._frames[0].t_s < t_s - self.capacity_s or self._bytes > self.max_bytes):
+            self._bytes -= self._frames.popleft().rgb.nbytes
 
     def __len__(self) -> int:
         return len(self._frames)
 
     @property
-    def latest_t(self) -> float:
-        return self._frames[-1].t_s if self._frames else -float("inf")
+    def nbytes(self) -> int:
+        return self._bytes
 
-    def span(self, lo: float, hi: float) -> list[EncodedFrame]:
-        """Frames with ``t <= hi`` from the last keyframe at or before ``lo`` (or the first
-        keyframe after it when the ring does not reach back that far)."""
-        frames = list(self._frames)
-        start = None
-        for i, f in enumerate(frames):
-            if f.keyframe and (f.t_s <= lo or start is None):
-                start = i
-            if f.t_s > lo and start is not None:
-                break
-        if start is None:
-            return []
-        return [f for f in frames[start:] if f.t_s <= hi]
+    def span(self, lo: float, hi: float) -> list[RawFrame]:
+        """The frames with ``lo <= t <= hi`` that the ring still holds, in capture order."""
+        return [f for f in self._frames if lo <= f.t_s <= hi]
+
+
+def seconds_held(max_bytes: int, frame_bytes: int, fps: float) -> float:
+    """How many seconds of frames of ``frame_bytes`` at ``fps`` fit in ``max_bytes``."""
+    return max_bytes / max(1, frame_bytes) / max(fps, 1e-9)

@@ -1,12 +1,18 @@
-"""Per-camera-frame video output: one H.264 encoder feeding the clip ring and the RTP uplink.
+"""Per-camera-frame video output: the RTP uplink and the event clips, each frame encoded at most once
+where it can be, and only when something takes it.
 
-Built on the first frame (the camera's size is known then). :meth:`VideoOut.frame` is
-called for every camera frame in capture order: the rate policy says whether the frame goes up
-live, the encoder encodes it once (an IDR when it starts a run of live frames, see
-:mod:`companion.uplink.h264`), its packets go into the ring (event clips) and, when live, to
-the RTP sender. :meth:`VideoOut.trigger` when a trigger is confirmed (returns the clip path
-that will hold it); :meth:`VideoOut.close` writes pending clips with what the ring holds and
-closes the stream. The SDP file (``sdp_path``) is the daemon's, written before the first frame.
+Built on the first frame (the camera's size is known then). :meth:`VideoOut.frame` is called
+for every camera frame in capture order. The frame goes into the ring of raw frames (the clips'
+seconds before their trigger is confirmed); the rate policy says whether it goes up live; the
+live encoder encodes it only when it goes up live or a pending clip covers it (an IDR when it
+starts a run of live frames or a clip's live part, see :mod:`companion.uplink.h264`), and its
+packets go to the RTP sender and those clips. The x264 encode of every camera frame was most of
+the daemon's CPU besides the DINO encoder (docs/performance.md); at the base rate nearly every
+frame is now kept raw for a few seconds and dropped. :meth:`VideoOut.trigger` when a trigger is
+confirmed (returns the clip path that will hold it): the clip encodes its past frames from the
+ring, :data:`CLIP_FRAMES_PER_FRAME` per camera frame. :meth:`VideoOut.close` writes pending clips
+with what there is and closes the stream. The SDP file (``sdp_path``) is the daemon's, written
+before the first frame.
 """
 
 from __future__ import annotations
@@ -16,19 +22,24 @@ from collections.abc import Callable
 from pathlib import Path
 
 import av
+import cv2
 import numpy as np
 
 from companion.config import ClipsConfig, UplinkConfig
 from companion.uplink.clips import ClipWriter, no_clip_state
 from companion.uplink.h264 import MAX_WAITING, EncodedFrame, H264Encoder
 from companion.uplink.policy import Ledger, UplinkPolicy
-from companion.uplink.ring import EncodedRing
+from companion.uplink.ring import FrameRing, seconds_held
 from companion.uplink.rtp import RtpSender
 
 log = logging.getLogger(__name__)
 
-# extra seconds of ring beyond the 2w clip: covers the keyframe lead and the analysis latency
-RING_MARGIN_S = 12.0
+# seconds of raw frames beyond a clip's w before its trigger: the analysis latency (one sample
+# late, plus the worker's queue) until the trigger is confirmed
+RING_MARGIN_S = 5.0
+# a clip's past frames encoded per camera frame: a backlog of w + latency seconds drains in
+# about a quarter of that time, and no camera frame waits for more than a few encodes
+CLIP_FRAMES_PER_FRAME = 4
 
 
 def even(n: int) -> int:
@@ -54,19 +65,33 @@ class VideoOut:
         self.on_clip = on_clip  # (seq, state, detail): the event log's clip notes
         self.clips_dir, self.sdp_path = clips_dir, sdp_path
         self.fps = camera_fps
-        span = 2 * uplink.window_s + RING_MARGIN_S
-        self.policy = UplinkPolicy(uplink.base_fps, uplink.window_s, history_s=span)
-        self.ring = EncodedRing(span)
+        self.policy = UplinkPolicy(uplink.base_fps, uplink.window_s, history_s=uplink.window_s + RING_MARGIN_S)
         # one stream for both: the uplink's size and bit rate (the clips are its frames, at the full rate)
         w, h = even(uplink.width or size[0]), even(uplink.height or size[1])
         self.width, self.height = w, h
+        self._resize = (w, h) != size
+        need_s = uplink.window_s + RING_MARGIN_S
+        self.ring = FrameRing(need_s, clips.ring_mb << 20)
         on = uplink.enabled or clips.enabled
-        self.encoder = H264Encoder(w, h, camera_fps, uplink.bitrate, uplink.codec) if on else None
+
+        def make_encoder() -> H264Encoder:
+            return H264Encoder(w, h, camera_fps, uplink.bitrate, uplink.codec)
+
+        self.encoder = make_encoder() if on else None
+        c = clips
         self.clips = (
-            ClipWriter(clips_dir, w, h, camera_fps, uplink.window_s, clips.max_count, clips.max_bytes, on_clip)
-            if clips.enabled
+            ClipWriter(clips_dir, w, h, camera_fps, uplink.window_s, c.max_count, c.max_bytes, make_encoder, on_clip)
+            if c.enabled
             else None
         )
+        if self.clips is not None:
+            held = seconds_held(self.ring.max_bytes, w * h * 3, camera_fps)
+            if held < need_s:
+                log.warning(
+                    "clips: [clips] ring_mb = %d holds %.1f s of %dx%d at %.0f FPS, a clip needs %.1f s before "
+                    "its trigger is confirmed: clips start later than t* - %.1f s",
+                    clips.ring_mb, held, w, h, camera_fps, need_s, uplink.window_s,
+                )  # fmt: skip
         self.sender: RtpSender | None = None
         if self.encoder is not None and uplink.enabled:
             self.sender = RtpSender(uplink.host, uplink.port, self.encoder.extradata, w, h)
@@ -75,29 +100,43 @@ class VideoOut:
                 w, h, uplink.host, uplink.port, sdp_path, uplink.base_fps, uplink.window_s,
             )  # fmt: skip
         self._live: dict[int, bool] = {}  # frame index -> sent live, until its packets are out
-        self._prev_sent = False  # the receiver has the previous frame: this one may predict from it
+        self._prev_sent = False  # the receiver has the last encoded frame: the next may predict from it
+        self._last = (-1, -float("inf"))  # (index, t_s) of the last frame offered
         self.send_errors = 0
+        self.encoded = 0  # frames through the live encoder
         self._closed = False
 
     def frame(self, index: int, t_s: float, rgb: np.ndarray) -> bool:
         """Offer one camera frame; returns whether it goes out live."""
         live = self.policy.on_frame(index, t_s)
+        self._last = (index, t_s)
         if self.encoder is None or self._closed:
             return live
-        self._live[index] = live
-        if len(self._live) > MAX_WAITING:  # a frame the encoder dropped never comes out
-            del self._live[next(iter(self._live))]
-        # a live frame after one the receiver did not get starts a run: an IDR, so it decodes
-        run_start = self.sender is not None and live and not self._prev_sent
-        self._take(self.encoder.encode(rgb, index, t_s, keyframe=run_start))
-        if self.clips is not None and self.clips.pending:
-            self.clips.poll(self.ring, self.encoder.extradata)
+        if self._resize:
+            rgb = cv2.resize(rgb, (self.width, self.height), interpolation=cv2.INTER_AREA)
+        clips = self.clips
+        if clips is not None:
+            self.ring.add(index, t_s, rgb)
+        up = live and self.sender is not None
+        if up or (clips is not None and clips.wants(index, t_s)):
+            self._live[index] = up
+            if len(self._live) > MAX_WAITING:  # a frame the encoder dropped never comes out
+                del self._live[next(iter(self._live))]
+            # a live frame after one the receiver did not get starts a run, and so does a clip's
+            # live part: an IDR, so that it decodes without the frames before it
+            run_start = up and not self._prev_sent
+            key = run_start or (clips is not None and clips.starts(index, t_s))
+            self._take(self.encoder.encode(rgb, index, t_s, keyframe=key))
+            self.encoded += 1
+        if clips is not None and clips.pending:
+            clips.work(CLIP_FRAMES_PER_FRAME)
+            clips.poll(t_s, self.encoder.extradata)
         return live
 
     def _take(self, frames: list[EncodedFrame]) -> None:
         for f in frames:
             if self.clips is not None:
-                self.ring.add(f)
+                self.clips.take(f)
             live = self._live.pop(f.index, False)
             sent = False
             if live and self.sender is not None:
@@ -116,7 +155,9 @@ class VideoOut:
     def trigger(self, seq: int, t_star: float) -> Path | None:
         owed = self.policy.on_trigger(t_star, replay_past=self.clips is not None)
         log.debug("trigger #%d: %d past frames go up in the clip", seq, len(owed))
-        return self.clips.schedule(seq, t_star) if self.clips is not None else None
+        if self.clips is None:
+            return None
+        return self.clips.schedule(seq, t_star, self.ring, self._last[0])
 
     def ledger(self) -> Ledger:
         return self.policy.ledger()
@@ -129,7 +170,7 @@ class VideoOut:
             if self.encoder is not None:
                 self._take(self.encoder.flush())
                 if self.clips is not None:
-                    self.clips.poll(self.ring, self.encoder.extradata, final=True)
+                    self.clips.poll(self._last[1], self.encoder.extradata, final=True)
         finally:
             if self.sender is not None:
                 self.sender.close()
