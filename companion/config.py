@@ -178,6 +178,7 @@ class UplinkConfig:
     width: int = field(default=0, metadata=rng(0, 8192))
     height: int = field(default=0, metadata=rng(0, 8192))
     base_fps: float = field(default=1.0, metadata=rng(0.01, 240.0))
+    base_bitrate: int = field(default=240_000, metadata=rng(10_000, 100_000_000))  # the base-rate frames
     window_s: float = field(default=3.0, metadata=rng(0.0, 600.0))
     sdp_path: str = ""
 

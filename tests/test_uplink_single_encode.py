@@ -98,6 +98,7 @@ class Receiver:
 
 def reference_crcs(tmp: Path, frames: list[EncodedFrame], extradata: bytes) -> dict[int, str]:
     """CRC of every frame of the whole stream (all of it remuxed to MP4, decoded by ffmpeg)."""
+    tmp.mkdir(parents=True, exist_ok=True)
     path = tmp / "whole.mp4"
     assert write_mp4(path, frames, extradata, W, H, FPS) == len(frames)
     crcs, err = framecrc(["-i", str(path)])
@@ -177,23 +178,27 @@ def test_throttled_uplink_and_clips_encode_only_what_they_take_and_decode_exactl
 
     assert live == LIVE
     assert out.ledger().live == len(live)
-    # the live encoder (the first built) encodes the live frames and nothing else: every frame a
-    # clip takes after its trigger is live here. Each clip's encoder encodes its frames from
-    # before the trigger was confirmed, from the raw ring: clip 1 [1.05, 2.05] s, confirmed after
-    # frame 56: 32..56; clip 2 [2.9, 3.9] s, after frame 111: 87..111 (base frame 90 a second time)
-    assert len(enc.encoders) == 3
-    assert enc.asked == {0: LIVE, 1: list(range(32, 57)), 2: list(range(87, 112))}
-    stream = enc.out[0]
-    assert [f.index for f in stream] == LIVE
-    # IDRs: every second (0, 30, 60, 90, 120) and where a clip's live part starts (57, 112);
-    # frame 30 is a P-frame of frame 0's chain no more: the receiver has every encoded frame
-    assert [f.index for f in stream if f.keyframe] == [0, 30, 57, 60, 90, 112, 120]
-    assert [f.index for f in enc.out[1] if f.keyframe] == [32]
-    assert [f.index for f in enc.out[2] if f.keyframe] == [87, 90]
-    assert all(e.extradata == enc.encoders[0].extradata for e in enc.encoders)  # same SPS/PPS
-    ref = reference_crcs(tmp_path, stream, enc.encoders[0].extradata)
+    # the live encoder (the first built) encodes the frames in a trigger's window and nothing
+    # else: every frame a clip takes after its trigger is live here; the base encoder (the
+    # second) the base-rate frames outside the windows. Each clip's encoder encodes its frames
+    # from before the trigger was confirmed, from the raw ring: clip 1 [1.05, 2.05] s, confirmed
+    # after frame 56: 32..56; clip 2 [2.9, 3.9] s, after frame 111: 87..111 (base frame 90 a
+    # second time)
+    assert len(enc.encoders) == 4
+    window = [57, 58, 59, 60, 61, 112, 113, 114, 115, 116, 117]
+    assert enc.asked == {0: window, 1: [0, 30, 90, 120], 2: list(range(32, 57)), 3: list(range(87, 112))}
+    assert [f.index for f in enc.out[0]] == window
+    # IDRs: where the receiver's last picture came from the other encoder (57, 112; the base
+    # encoder's frames at 1 FPS are all IDRs anyway) and every second of each encoder's frames
+    assert [f.index for f in enc.out[0] if f.keyframe] == [57, 60, 112]
+    assert [f.index for f in enc.out[1] if f.keyframe] == [0, 30, 90, 120]
+    assert [f.index for f in enc.out[2] if f.keyframe] == [32]
+    assert [f.index for f in enc.out[3] if f.keyframe] == [87, 90]
+    assert enc.encoders[2].extradata == enc.encoders[3].extradata == enc.encoders[0].extradata  # same SPS/PPS
+    ref = reference_crcs(tmp_path / "full", enc.out[0], enc.encoders[0].extradata)
+    ref |= reference_crcs(tmp_path / "base", enc.out[1], enc.encoders[1].extradata)
     assert err == "", f"ffmpeg reported decode errors: {err}"
-    assert got == [ref[i] for i in live], "the receiver must show exactly the encoder's pictures"
+    assert got == [ref[i] for i in live], "the receiver must show exactly the encoders' pictures"
     # each clip is its past part then the live part, exactly [t* - w, t* + w] at the full rate;
     # the live part decodes in the clip as it did at the receiver (the splice loses nothing)
     clips = sorted((tmp_path / "clips").glob("event_*.mp4"))
@@ -265,7 +270,8 @@ def test_throttled_uplink_decodes_exactly_in_qgroundcontrols_gstreamer_chain(
     rx.send_signal(signal.SIGINT)  # -e: end of stream, the pipeline drains
     _out, err = rx.communicate(timeout=30)
     got = [f"0x{zlib.adler32(f.read_bytes(), 0):08x}" for f in sorted(tmp_path.glob("gst*.yuv"))]
-    ref = reference_crcs(tmp_path, enc.out[0], enc.encoders[0].extradata)
+    ref = reference_crcs(tmp_path / "full", enc.out[0], enc.encoders[0].extradata)
+    ref |= reference_crcs(tmp_path / "base", enc.out[1], enc.encoders[1].extradata)
     assert live == LIVE and err.decode() == ""
     assert got == [ref[i] for i in live]
 
@@ -365,3 +371,60 @@ def test_frames_are_encoded_at_the_uplink_size(tmp_path: Path, monkeypatch: pyte
     with av.open(str(tmp_path / "c" / "event_000000.mp4")) as c:
         pics = [f.to_ndarray(format="rgb24") for f in c.decode(video=0)]
     assert [p.shape for p in pics] == [(24, 32, 3)] * 5  # [0.1, 0.5] s
+
+
+def texture(i: int, w: int = 640, h: int = 360) -> np.ndarray:
+    """Camera-like content at the daemon's size: smoothed noise drifting 2 px a frame, so that a
+    picture costs real bits (a 2 Mbit/s stream at 30 FPS is ~67 kbit a frame)."""
+    import cv2
+
+    rng = np.random.default_rng(7)
+    base = cv2.GaussianBlur((rng.random((h, w + 400, 3)) * 255).astype(np.uint8), (0, 0), 1.5)
+    return np.ascontiguousarray(base[:, 2 * i : 2 * i + w])
+
+
+def psnr(a: np.ndarray, b: np.ndarray) -> float:
+    return float(10 * np.log10(255**2 / np.mean((a.astype(np.float64) - b.astype(np.float64)) ** 2)))
+
+
+def decoded(frames: list[EncodedFrame], extradata: bytes) -> dict[int, np.ndarray]:
+    cc = av.CodecContext.create("h264", "r")
+    cc.extradata = extradata
+    out = {}
+    for f in frames:
+        for pic in cc.decode(av.Packet(b"".join(p.data for p in f.packets))):
+            out[f.index] = pic.to_ndarray(format="rgb24")
+    return out
+
+
+def test_base_rate_frames_are_not_starved_of_bits(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Two references, real encoders on the same frames: one encoder seeing every camera frame at
+    the full bit rate, each base-rate frame forced to an IDR (the design before frames were
+    encoded only when taken), and one encoder at the camera's rate seeing only the base-rate
+    frames (x264's average bit rate then gives each a thirtieth of a second's bits). The
+    base-rate pictures that go up are within 1.5 dB PSNR of the first, for no more bits, and
+    3 dB above the second."""
+    n, fps = 150, 30.0
+    base = [i for i in range(n) if i % 30 == 0]
+
+    def quality(enc: H264Encoder, indices: list[int]) -> tuple[float, float]:
+        frames = [f for i in indices for f in enc.encode(texture(i), i, i / fps, keyframe=i in base)]
+        pics = decoded(frames, enc.extradata)
+        bits = [sum(len(p.data) for p in f.packets) * 8 for f in frames if f.index in base]
+        return float(np.mean([psnr(texture(i), pics[i]) for i in base])), float(np.mean(bits))
+
+    every_psnr, every_bits = quality(H264Encoder(640, 360, fps, 2_000_000), list(range(n)))
+    starved_psnr, _ = quality(H264Encoder(640, 360, fps, 2_000_000), base)
+
+    enc = EncodeLog(monkeypatch)
+    out = VideoOut(UplinkConfig(host="127.0.0.1", port=free_udp_port()), ClipsConfig(enabled=False),
+                   tmp_path / "c", tmp_path / "x.sdp", fps, (640, 360))  # fmt: skip
+    assert [i for i in range(n) if out.frame(i, i / fps, texture(i))] == base
+    out.close()
+    assert enc.asked == {0: [], 1: base}  # the base encoder alone
+    pics = decoded(enc.out[1], enc.encoders[1].extradata)
+    got_psnr = float(np.mean([psnr(texture(i), pics[i]) for i in base]))
+    got_bits = float(np.mean([sum(len(p.data) for p in f.packets) * 8 for f in enc.out[1]]))
+    assert got_psnr >= every_psnr - 1.5, (got_psnr, every_psnr)
+    assert got_psnr >= starved_psnr + 3.0, (got_psnr, starved_psnr)
+    assert got_bits <= every_bits, (got_bits, every_bits)

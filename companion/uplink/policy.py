@@ -46,13 +46,17 @@ class UplinkPolicy:
     def on_frame(self, index: int, t_s: float) -> bool:
         base = self.gate.accept(t_s)
         self._windows = [w for w in self._windows if w[1] >= t_s]
-        send = base or any(lo <= t_s <= hi for lo, hi in self._windows)
+        send = base or self.in_window(t_s)
         self.captured += 1
         self.live += int(send)
         self._recent.append([index, t_s, send])
         while self._recent and self._recent[0][1] < t_s - self.history_s:
             self._recent.popleft()
         return send
+
+    def in_window(self, t_s: float) -> bool:
+        """Whether ``t_s`` is inside the full-rate window of a trigger already known."""
+        return any(lo <= t_s <= hi for lo, hi in self._windows)
 
     def on_trigger(self, t_star: float, replay_past: bool = True) -> list[int]:
         """Register a confirmed trigger; returns the indices of past frames now owed to the clip

@@ -93,14 +93,25 @@ class VideoOut:
                     clips.ring_mb, held, w, h, camera_fps, need_s, uplink.window_s,
                 )  # fmt: skip
         self.sender: RtpSender | None = None
+        # the base-rate frames through an encoder of their own: x264's average bit rate gives
+        # each frame bitrate / FPS bits, so one encoder at the camera's rate gave a base-rate
+        # frame (which comes a second after the last) a thirtieth of a second's bits, 29 dB
+        # PSNR instead of 37 (docs/performance.md). This one's per-frame budget is base_bitrate /
+        # base_fps; its nominal rate stays the camera's, so both encoders write the same SPS
+        # timing and a receiver sees one stream.
+        self.base_encoder: H264Encoder | None = None
         if self.encoder is not None and uplink.enabled:
             self.sender = RtpSender(uplink.host, uplink.port, self.encoder.extradata, w, h)
+            per_frame = uplink.base_bitrate / min(uplink.base_fps, camera_fps)
+            self.base_encoder = H264Encoder(w, h, camera_fps, int(per_frame * camera_fps), uplink.codec)
             log.info(
                 "uplink: RTP/H.264 %dx%d to %s:%d (SDP %s), base %.2f FPS, +-%.1f s at full rate",
                 w, h, uplink.host, uplink.port, sdp_path, uplink.base_fps, uplink.window_s,
             )  # fmt: skip
         self._live: dict[int, bool] = {}  # frame index -> sent live, until its packets are out
-        self._prev_sent = False  # the receiver has the last encoded frame: the next may predict from it
+        # a P-frame decodes only if the receiver's last picture is its encoder's last one
+        self._encoded_last: dict[int, int] = {}  # id(encoder) -> index of the last frame it encoded
+        self._receiver_has: tuple[int, int] | None = None  # (id(encoder), index) of the last frame sent
         self._last = (-1, -float("inf"))  # (index, t_s) of the last frame offered
         self.send_errors = 0
         self.encoded = 0  # frames through the live encoder
@@ -118,39 +129,44 @@ class VideoOut:
         if clips is not None:
             self.ring.add(index, t_s, rgb)
         up = live and self.sender is not None
-        if up or (clips is not None and clips.wants(index, t_s)):
+        for_clip = clips is not None and clips.wants(index, t_s)
+        if up or for_clip:
             self._live[index] = up
             if len(self._live) > MAX_WAITING:  # a frame the encoder dropped never comes out
                 del self._live[next(iter(self._live))]
-            # a live frame after one the receiver did not get starts a run, and so does a clip's
-            # live part: an IDR, so that it decodes without the frames before it
-            run_start = up and not self._prev_sent
-            key = run_start or (clips is not None and clips.starts(index, t_s))
-            self._take(self.encoder.encode(rgb, index, t_s, keyframe=key))
+            enc = self.encoder
+            if up and not for_clip and self.base_encoder is not None and not self.policy.in_window(t_s):
+                enc = self.base_encoder
+            # an IDR where the receiver's last picture is not this encoder's last one (a run of
+            # live frames starts, or the other encoder's frames went up in between) and where a
+            # clip's live part starts: each then decodes without the frames before it
+            chained = self._receiver_has == (id(enc), self._encoded_last.get(id(enc), -1))
+            key = (up and not chained) or (clips is not None and clips.starts(index, t_s))
+            self._encoded_last[id(enc)] = index
+            self._take(enc, enc.encode(rgb, index, t_s, keyframe=key))
             self.encoded += 1
         if clips is not None and clips.pending:
             clips.work(CLIP_FRAMES_PER_FRAME)
             clips.poll(t_s, self.encoder.extradata)
         return live
 
-    def _take(self, frames: list[EncodedFrame]) -> None:
+    def _take(self, enc: H264Encoder, frames: list[EncodedFrame]) -> None:
         for f in frames:
-            if self.clips is not None:
+            if self.clips is not None and enc is self.encoder:
                 self.clips.take(f)
             live = self._live.pop(f.index, False)
-            sent = False
             if live and self.sender is not None:
                 try:
                     self.sender.send(f.packets)
-                    sent = True
+                    self._receiver_has = (id(enc), f.index)
                 except (av.FFmpegError, OSError) as exc:  # e.g. the tether's network is down
+                    self._receiver_has = None
                     self.send_errors += 1
                     if self.send_errors == 1 or self.send_errors % 100 == 0:
                         log.warning(
                             "uplink: sending to %s:%d failed (%s); %d failures so far",
                             self.ucfg.host, self.ucfg.port, exc, self.send_errors,
                         )  # fmt: skip
-            self._prev_sent = sent
 
     def trigger(self, seq: int, t_star: float) -> Path | None:
         owed = self.policy.on_trigger(t_star, replay_past=self.clips is not None)
@@ -167,8 +183,10 @@ class VideoOut:
             return
         self._closed = True
         try:
+            if self.base_encoder is not None:
+                self._take(self.base_encoder, self.base_encoder.flush())
             if self.encoder is not None:
-                self._take(self.encoder.flush())
+                self._take(self.encoder, self.encoder.flush())
                 if self.clips is not None:
                     self.clips.poll(self._last[1], self.encoder.extradata, final=True)
         finally:
