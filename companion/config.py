@@ -189,7 +189,7 @@ class ClipsConfig:
     dir: str = "clips"
     max_count: int = field(default=500, metadata=rng(1, 10**7))
     max_bytes: int = field(default=2_000_000_000, metadata=rng(1, 2**50))
-    # raw frames of the seconds before a trigger is confirmed (uplink/ring.py): 8 s of 640x360 at 30 FPS is 166 MB
+    # raw frames of the seconds before a trigger is confirmed (uplink/ring.py): 8 s of 640x360 I420 at 30 FPS is 83 MB
     ring_mb: int = field(default=256, metadata=rng(8, 1 << 20))
     http_enabled: bool = True
     http_bind: str = "0.0.0.0"

@@ -349,7 +349,7 @@ def test_raw_ring_keeps_the_last_seconds_within_its_bytes() -> None:
     for i in range(30):
         ring.add(i, i / 10, frame)
     assert [f.index for f in ring.span(-1.0, 99.0)] == list(range(19, 30))  # t >= 2.9 - 1.0
-    assert ring.span(2.0, 2.25)[0].rgb is frame and [f.index for f in ring.span(2.0, 2.25)] == [20, 21, 22]
+    assert ring.span(2.0, 2.25)[0].yuv is frame and [f.index for f in ring.span(2.0, 2.25)] == [20, 21, 22]
     small = FrameRing(capacity_s=10.0, max_bytes=5 * 60)
     for i in range(30):
         small.add(i, i / 10, frame)

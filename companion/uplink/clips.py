@@ -171,7 +171,7 @@ class ClipWriter:
         for c in self.pending:
             while c.past and done < budget:
                 f = c.past.popleft()
-                c.head.extend(c.encoder.encode(f.rgb, f.index, f.t_s))
+                c.head.extend(c.encoder.encode(f.yuv, f.index, f.t_s))
                 done += 1
         return done
 
@@ -185,7 +185,7 @@ class ClipWriter:
             self.pending.remove(clip)
             while clip.past:
                 f = clip.past.popleft()
-                clip.head.extend(clip.encoder.encode(f.rgb, f.index, f.t_s))
+                clip.head.extend(clip.encoder.encode(f.yuv, f.index, f.t_s))
             clip.head.extend(clip.encoder.flush())
             path = self._write(clip, clip.head + clip.tail, extradata)
             if path is not None:

@@ -26,6 +26,7 @@ from fractions import Fraction
 from typing import Literal
 
 import av
+import cv2
 import numpy as np
 
 from companion.errors import UserError
@@ -80,13 +81,24 @@ class EncodedFrame:
         return any(p.keyframe for p in self.packets)
 
 
-def to_video_frame(frame_rgb: np.ndarray, width: int, height: int, pts: int) -> av.VideoFrame:
-    # a view of the array, not a copy (half the CPU of from_ndarray here): the reformat copies
-    rgb = av.VideoFrame.from_numpy_buffer(np.ascontiguousarray(frame_rgb, dtype=np.uint8), format="rgb24")
-    frame = rgb.reformat(width=width, height=height, format="yuv420p")
-    frame.pts = pts
-    frame.time_base = Fraction(1, CLOCK_HZ)
-    return frame
+def to_i420(frame_rgb: np.ndarray, width: int, height: int) -> np.ndarray:
+    """An RGB frame as the encoder's planar YUV 4:2:0 (I420: ``(height * 3 // 2, width)``),
+    resized when its size differs. OpenCV's conversion (BT.601, limited range, as swscale's)
+    costs a quarter of PyAV's reformat here (0.34 vs 1.47 ms at 640x360), and a frame kept in
+    I420 is half the bytes of RGB."""
+    rgb: np.ndarray = np.ascontiguousarray(frame_rgb, dtype=np.uint8)
+    if rgb.shape[:2] != (height, width):
+        rgb = cv2.resize(rgb, (width, height), interpolation=cv2.INTER_AREA)
+    return cv2.cvtColor(rgb, cv2.COLOR_RGB2YUV_I420)
+
+
+def to_video_frame(frame: np.ndarray, width: int, height: int, pts: int) -> av.VideoFrame:
+    """``frame`` (I420 at this size, or RGB of any size) as a stamped yuv420p frame."""
+    yuv = frame if frame.ndim == 2 and frame.shape == (height * 3 // 2, width) else to_i420(frame, width, height)
+    out = av.VideoFrame.from_ndarray(yuv, format="yuv420p")
+    out.pts = pts
+    out.time_base = Fraction(1, CLOCK_HZ)
+    return out
 
 
 class H264Encoder:
@@ -119,18 +131,19 @@ class H264Encoder:
     def extradata(self) -> bytes:
         return bytes(self.cc.extradata or b"")
 
-    def encode(self, frame_rgb: np.ndarray, index: int, t_s: float, keyframe: bool = False) -> list[EncodedFrame]:
-        """Encode one frame (an IDR when ``keyframe`` or when the keyframe interval is due);
-        returns the frames whose packets came out."""
+    def encode(self, frame: np.ndarray, index: int, t_s: float, keyframe: bool = False) -> list[EncodedFrame]:
+        """Encode one frame, I420 at the encoder's size (:func:`to_i420`) or RGB (converted),
+        an IDR when ``keyframe`` or when the keyframe interval is due; returns the frames whose
+        packets came out."""
         pts = max(int(round(t_s * CLOCK_HZ)), self._last_pts + 1)  # strictly increasing, as RTP needs
         self._last_pts = pts
-        frame = to_video_frame(frame_rgb, self.width, self.height, pts)
+        vf = to_video_frame(frame, self.width, self.height, pts)
         if self._key_gate.accept(pts / CLOCK_HZ) or keyframe:  # pts: increasing even if t_s is not
-            frame.pict_type = av.video.frame.PictureType.I
+            vf.pict_type = av.video.frame.PictureType.I
         self._waiting[pts] = (index, t_s)
         if len(self._waiting) > MAX_WAITING:  # an encoder that drops frames must not grow this
             del self._waiting[next(iter(self._waiting))]
-        return self._frames(self.cc.encode(frame))
+        return self._frames(self.cc.encode(vf))
 
     def flush(self) -> list[EncodedFrame]:
         return self._frames(self.cc.encode(None))

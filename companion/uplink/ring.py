@@ -2,9 +2,9 @@
 
 A camera frame is encoded only when it goes up live or into a clip (:mod:`companion.uplink.video_out`).
 The seconds of a clip before its trigger was confirmed were mostly not encoded, so the raw frames
-of the last ``capacity_s`` seconds stay here, at most ``max_bytes`` of them: the ring keeps the
-arrays it is given (no copy; the camera hands over a new array per frame), already at the size
-the clips are encoded at.
+of the last ``capacity_s`` seconds stay here, at most ``max_bytes`` of them, as the encoder's
+I420 at the size the clips are encoded at (half the bytes of RGB; the conversion is the one a
+frame that goes up needs anyway).
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ import numpy as np
 class RawFrame:
     index: int
     t_s: float
-    rgb: np.ndarray
+    yuv: np.ndarray  # I420, (height * 3 // 2, width)
 
 
 class FrameRing:
@@ -28,11 +28,11 @@ class FrameRing:
         self._frames: deque[RawFrame] = deque()
         self._bytes = 0
 
-    def add(self, index: int, t_s: float, rgb: np.ndarray) -> None:
-        self._frames.append(RawFrame(index, t_s, rgb))
-        self._bytes += rgb.nbytes
+    def add(self, index: int, t_s: float, yuv: np.ndarray) -> None:
+        self._frames.append(RawFrame(index, t_s, yuv))
+        self._bytes += yuv.nbytes
         while self._frames and (self._frames[0].t_s < t_s - self.capacity_s or self._bytes > self.max_bytes):
-            self._bytes -= self._frames.popleft().rgb.nbytes
+            self._bytes -= self._frames.popleft().yuv.nbytes
 
     def __len__(self) -> int:
         return len(self._frames)

@@ -22,12 +22,11 @@ from collections.abc import Callable
 from pathlib import Path
 
 import av
-import cv2
 import numpy as np
 
 from companion.config import ClipsConfig, UplinkConfig
 from companion.uplink.clips import ClipWriter, no_clip_state
-from companion.uplink.h264 import MAX_WAITING, EncodedFrame, H264Encoder
+from companion.uplink.h264 import MAX_WAITING, EncodedFrame, H264Encoder, to_i420
 from companion.uplink.policy import Ledger, UplinkPolicy
 from companion.uplink.ring import FrameRing, seconds_held
 from companion.uplink.rtp import RtpSender
@@ -69,7 +68,6 @@ class VideoOut:
         # one stream for both: the uplink's size and bit rate (the clips are its frames, at the full rate)
         w, h = even(uplink.width or size[0]), even(uplink.height or size[1])
         self.width, self.height = w, h
-        self._resize = (w, h) != size
         need_s = uplink.window_s + RING_MARGIN_S
         self.ring = FrameRing(need_s, clips.ring_mb << 20)
         on = uplink.enabled or clips.enabled
@@ -85,7 +83,7 @@ class VideoOut:
             else None
         )
         if self.clips is not None:
-            held = seconds_held(self.ring.max_bytes, w * h * 3, camera_fps)
+            held = seconds_held(self.ring.max_bytes, w * h * 3 // 2, camera_fps)
             if held < need_s:
                 log.warning(
                     "clips: [clips] ring_mb = %d holds %.1f s of %dx%d at %.0f FPS, a clip needs %.1f s before "
@@ -123,12 +121,13 @@ class VideoOut:
         self._last = (index, t_s)
         if self.encoder is None or self._closed:
             return live
-        if self._resize:
-            rgb = cv2.resize(rgb, (self.width, self.height), interpolation=cv2.INTER_AREA)
         clips = self.clips
-        if clips is not None:
-            self.ring.add(index, t_s, rgb)
         up = live and self.sender is not None
+        if clips is None and not up:
+            return live
+        yuv = to_i420(rgb, self.width, self.height)  # the size and format both encoders and the ring take
+        if clips is not None:
+            self.ring.add(index, t_s, yuv)
         for_clip = clips is not None and clips.wants(index, t_s)
         if up or for_clip:
             self._live[index] = up
@@ -143,7 +142,7 @@ class VideoOut:
             chained = self._receiver_has == (id(enc), self._encoded_last.get(id(enc), -1))
             key = (up and not chained) or (clips is not None and clips.starts(index, t_s))
             self._encoded_last[id(enc)] = index
-            self._take(enc, enc.encode(rgb, index, t_s, keyframe=key))
+            self._take(enc, enc.encode(yuv, index, t_s, keyframe=key))
             self.encoded += 1
         if clips is not None and clips.pending:
             clips.work(CLIP_FRAMES_PER_FRAME)
