@@ -27,6 +27,7 @@ def replayed(scene_change_video, tmp_path_factory):
     return out / "o"
 
 
+@pytest.mark.slow  # replays a video through every variant (module fixture): 1.4-4.1 s of the quick loop on the 2-core box
 def test_replay_writes_all_outputs(replayed):
     for name in ("signals.csv", "latents.npy", "triggers.json", "surprise.png"):
         assert (replayed / name).stat().st_size > 0
@@ -41,6 +42,7 @@ def test_replay_writes_all_outputs(replayed):
     assert lat.shape == (100, 24) and np.isfinite(lat).all()
 
 
+@pytest.mark.slow  # replays a video through every variant (module fixture): 1.4-4.1 s of the quick loop on the 2-core box
 def test_cut_is_detected_by_every_variant(replayed):
     trig = json.loads((replayed / "triggers.json").read_text())
     assert trig["rate_hz"] == 10.0 and trig["params"]["warmup"] == 30
@@ -49,6 +51,7 @@ def test_cut_is_detected_by_every_variant(replayed):
         assert any(7.9 <= t <= 8.4 for t in times), (variant, times)
 
 
+@pytest.mark.slow  # replays a video through every variant (module fixture): 1.4-4.1 s of the quick loop on the 2-core box
 def test_panning_motion_cue_has_the_right_sign(replayed):
     # the view slides right over the texture by 1 px per 3 frames = 10 px/s: content moves
     # left, so mean v_x < 0 at about -1 px per analysis step / 160 px width
@@ -57,6 +60,7 @@ def test_panning_motion_cue_has_the_right_sign(replayed):
     assert np.median(mx[1:79]) == pytest.approx(-1 / 160, rel=0.35)
 
 
+@pytest.mark.slow  # replays a video through every variant (module fixture): 1.4-4.1 s of the quick loop on the 2-core box
 def test_replay_triggers_equal_the_extract_verb(replayed, capsys):
     trig = json.loads((replayed / "triggers.json").read_text())
     rc = main(["extract", str(replayed / "signals.csv"), "--column", "s_comp", "--warmup", "30", "--json"])

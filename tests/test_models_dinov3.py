@@ -91,6 +91,7 @@ def hf_export(tmp_path_factory: pytest.TempPathFactory) -> tuple[torch.nn.Module
     return model, folder, out
 
 
+@pytest.mark.slow  # exports a random DINOv3 to ONNX (module fixture): 1.4-4.1 s of the quick loop on the 2-core box
 def test_onnx_matches_torch_with_dynamic_batch(hf_export) -> None:
     import onnxruntime as ort
 
@@ -111,6 +112,7 @@ def test_onnx_matches_torch_with_dynamic_batch(hf_export) -> None:
     np.testing.assert_allclose(pooled, patches.mean(axis=(1, 2)), atol=1e-5)
 
 
+@pytest.mark.slow  # exports a random DINOv3 to ONNX (module fixture): 1.4-4.1 s of the quick loop on the 2-core box
 def test_metadata_round_trip(hf_export) -> None:
     _model, folder, out = hf_export
     meta = read_meta(out, EncoderMeta)
@@ -122,6 +124,7 @@ def test_metadata_round_trip(hf_export) -> None:
     assert meta.arch.startswith("custom-d64-l2")
 
 
+@pytest.mark.slow  # exports a random DINOv3 to ONNX (module fixture): 1.4-4.1 s of the quick loop on the 2-core box
 def test_runtime_encoder_runs_exported_file(hf_export) -> None:
     model, _folder, out = hf_export
     enc = OnnxDinoEncoder(out, threads=1)

@@ -74,6 +74,7 @@ def random_export(tmp_path_factory: pytest.TempPathFactory) -> tuple[eff.LoadedE
     return loaded, out
 
 
+@pytest.mark.slow  # exports a random EfficientNet-Lite0 to ONNX (module fixture): 1.4-4.1 s of the quick loop on the 2-core box
 def test_random_weights_onnx_matches_torch_dynamic_batch(random_export) -> None:
     import onnxruntime as ort
 
@@ -88,6 +89,7 @@ def test_random_weights_onnx_matches_torch_dynamic_batch(random_export) -> None:
     np.testing.assert_allclose(pooled, ref.mean(axis=(2, 3)), atol=1e-4 * np.abs(ref).max())
 
 
+@pytest.mark.slow  # exports a random EfficientNet-Lite0 to ONNX (module fixture): 1.4-4.1 s of the quick loop on the 2-core box
 def test_metadata_of_random_export(random_export) -> None:
     _loaded, out = random_export
     meta = read_meta(out, EncoderMeta)
@@ -125,6 +127,7 @@ def test_stride16_cut_is_the_last_112_channel_block(tmp_path: Path) -> None:
     np.testing.assert_allclose(got["patches"][0], ref[0].transpose(1, 2, 0), atol=1e-4 * np.abs(ref).max())
 
 
+@pytest.mark.slow  # exports a random EfficientNet-Lite0 to ONNX (module fixture): 1.4-4.1 s of the quick loop on the 2-core box
 def test_runtime_refuses_random_weights_and_other_families(random_export, tmp_path: Path) -> None:
     _loaded, out = random_export
     with pytest.raises(UserError, match=r"random weights.*export efficientnet-lite0"):
@@ -242,6 +245,7 @@ def test_pretrained_features_separate_real_scenes_random_ones_do_not() -> None:
     assert gaps["random"] < 0.05, gaps
 
 
+@pytest.mark.slow  # exports a random EfficientNet-Lite0 to ONNX (module fixture): 1.4-4.1 s of the quick loop on the 2-core box
 def test_dynamic_int8_of_the_cnn_is_refused_not_faked(random_export, tmp_path: Path) -> None:
     from dino_explorer.models.export.quantize import quantize_encoder
 

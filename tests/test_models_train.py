@@ -53,6 +53,7 @@ def trained(clip: Path, tmp_path_factory: pytest.TempPathFactory):
     return out, result
 
 
+@pytest.mark.slow  # trains a predictor (module fixture): 1.4-4.1 s of the quick loop on the 2-core box
 def test_training_lowers_validation_loss(trained) -> None:
     _out, result = trained
     first, last = result.history[0], result.history[-1]
@@ -62,6 +63,7 @@ def test_training_lowers_validation_loss(trained) -> None:
         assert np.isfinite(last[f"train_{v}"])
 
 
+@pytest.mark.slow  # trains a predictor (module fixture): 1.4-4.1 s of the quick loop on the 2-core box
 def test_checkpoint_round_trip_recomputes_val_loss(trained) -> None:
     """Load the checkpoint and recompute the last validation loss with the numpy score from the
     cached features: the split is the final 20 % of samples, targets t >= L."""
@@ -111,6 +113,7 @@ def test_resume_equals_uninterrupted_and_uses_cache(clip: Path, tmp_path: Path,
         train(TrainConfig(videos=(clip,), encoder="lite", out=tmp_path / "c.pt", epochs=1, resume=True, **SMALL))
 
 
+@pytest.mark.slow  # trains a predictor (module fixture): 1.4-4.1 s of the quick loop on the 2-core box
 def test_exported_predictor_matches_online_predictor(trained, tmp_path: Path,
                                                      capsys: pytest.CaptureFixture[str]) -> None:
     out, _result = trained
