@@ -47,8 +47,8 @@ def even(n: int) -> int:
 
 class VideoOut:
     """Built on the first camera frame (``size`` is its width and height), complete from then on:
-    the encoder when the uplink or the clips are on, the RTP sender when the uplink is, the clip
-    writer when the clips are."""
+    the full-rate encoder when the uplink or the clips are on, the RTP sender and the base-rate
+    encoder when the uplink is, the ring and the clip writer when the clips are."""
 
     def __init__(
         self,
@@ -65,7 +65,7 @@ class VideoOut:
         self.clips_dir, self.sdp_path = clips_dir, sdp_path
         self.fps = camera_fps
         self.policy = UplinkPolicy(uplink.base_fps, uplink.window_s, history_s=uplink.window_s + RING_MARGIN_S)
-        # one stream for both: the uplink's size and bit rate (the clips are its frames, at the full rate)
+        # one size for the uplink and the clips; the clips have the full-rate encoder's settings
         w, h = even(uplink.width or size[0]), even(uplink.height or size[1])
         self.width, self.height = w, h
         need_s = uplink.window_s + RING_MARGIN_S
@@ -112,7 +112,7 @@ class VideoOut:
         self._receiver_has: tuple[int, int] | None = None  # (id(encoder), index) of the last frame sent
         self._last = (-1, -float("inf"))  # (index, t_s) of the last frame offered
         self.send_errors = 0
-        self.encoded = 0  # frames through the live encoder
+        self.encoded = 0  # frames through the two live encoders
         self._closed = False
 
     def frame(self, index: int, t_s: float, rgb: np.ndarray) -> bool:
