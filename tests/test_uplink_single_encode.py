@@ -429,3 +429,32 @@ def test_base_rate_frames_are_not_starved_of_bits(tmp_path: Path, monkeypatch: p
     assert got_psnr >= every_psnr - 1.5, (got_psnr, every_psnr)
     assert got_psnr >= starved_psnr + 2.0, (got_psnr, starved_psnr)
     assert got_bits <= 1.25 * every_bits, (got_bits, every_bits)
+
+
+def test_a_clip_confirmed_after_the_ring_let_its_start_go_starts_later(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """The ring is given 10 frames' bytes (1 s at 10 FPS) of the 2 s a clip needs before t*:
+    window [0.4, 4.4] s, confirmed after frame 25 (2.5 s); the ring then holds frames 16..25,
+    and the camera stops after frame 39, so the clip is frames 16..39 (24), from 1.6 s."""
+    out = VideoOut(UplinkConfig(enabled=False, window_s=2.0), ClipsConfig(), tmp_path / "c", tmp_path / "x.sdp",
+                   10.0, (64, 48))  # fmt: skip
+    out.ring.max_bytes = 10 * 64 * 48 * 3 // 2
+    with caplog.at_level("INFO", logger="companion.uplink.clips"):
+        for i in range(40):
+            out.frame(i, i / 10, picture(i)[:48, :64])
+            if i == 25:
+                out.trigger(0, 2.4)
+        out.close()
+    with av.open(str(tmp_path / "c" / "event_000000.mp4")) as c:
+        assert sum(1 for _ in c.decode(video=0)) == 24
+    assert "clip #0: event_000000.mp4, 24 frames [1.60, 3.90] s" in caplog.text
+
+
+def test_the_ring_cap_warning_names_the_seconds_it_holds(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    """640x360 I420 at 30 FPS is 345,600 bytes a frame: ring_mb = 8 holds 8 MiB / 345,600 B /
+    30 FPS = 0.81 s of the window_s + 5 s = 8 s a clip needs before its trigger."""
+    with caplog.at_level("WARNING", logger="companion.uplink.video_out"):
+        VideoOut(UplinkConfig(enabled=False), ClipsConfig(ring_mb=8), tmp_path / "c", tmp_path / "x.sdp",
+                 30.0, (640, 360)).close()  # fmt: skip
+    assert "ring_mb = 8 holds 0.8 s of 640x360 at 30 FPS, a clip needs 8.0 s" in caplog.text
