@@ -3,7 +3,8 @@
 ``daemon`` rows (:func:`run_daemon_rate`) play what ``dino-explorer run`` does with one camera
 frame after another from the footage (30 FPS, as fast as the machine goes, on one thread):
 the video output of every frame (:class:`~companion.uplink.video_out.VideoOut`: the policy,
-the one H.264 encode, the clip ring, the RTP uplink to a loopback socket, the clips), and at
+the ring of raw frames, the H.264 encode of the frames that go up or into a clip, the RTP uplink
+to a loopback socket, the clips), and at
 the analysis rate (10 Hz, the daemon's :class:`~companion.video.RateGate`) the encoder, then
 flow + predictor + extractor (``Engine.step_encoded``), the MAVLink messages of the step and
 each trigger's announcement (event log, STATUSTEXT, CAMERA_IMAGE_CAPTURED, its clip). Every

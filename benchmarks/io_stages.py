@@ -2,8 +2,8 @@
 
 MAVLink encode: the per-step ``NAMED_VALUE_FLOAT`` surprise value (and a ``STATUSTEXT`` per
 trigger) from :mod:`companion.mavlink.messages`, packed to wire bytes by pymavlink (what a sink
-writes). Uplink encode: the frame through the daemon's video output (its one libx264 encode,
-whose packets feed both the clip ring and the RTP stream, and the RTP send when it goes up).
+writes). Uplink encode: the frame through the daemon's video output (the ring of raw frames,
+and the libx264 encode and RTP send when it goes up).
 """
 
 from __future__ import annotations
@@ -32,7 +32,8 @@ class MavlinkEncodeStage:
 
 class UplinkEncodeStage:
     """The daemon's video output of one camera frame (:class:`companion.uplink.video_out.VideoOut`:
-    rate policy, H.264 encode, clip ring, RTP to a loopback receiver), with its defaults."""
+    rate policy, ring of raw frames, H.264 encode and RTP to a loopback receiver when the frame
+    goes up), with its defaults."""
 
     def __init__(self, width: int, height: int, fps: float) -> None:
         import tempfile

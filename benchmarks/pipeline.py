@@ -166,7 +166,7 @@ def run_pipeline(spec: PipelineSpec, ctx: RowContext) -> RowResult:
     label = (f"{enc.label} + {spec.motion} + GRU {spec.mode}" + (" + naive GRU" if spec.naive else "")
              + (" overlapped" if spec.overlap else ""))
     notes = (("the daemon's AnalysisWorker with [analysis] overlap = true (encoder one frame ahead on its "
-              "own thread) fed by a capture thread; the main thread submits, H.264-encodes every frame and "
+              "own thread) fed by a capture thread; the main thread submits, runs the video output of every frame and "
               "MAVLink-encodes each result as the daemon's frame loop does; latency = from the engine taking "
               "the frame (encoder start) to the frame loop taking its result; input wait = how long the "
               "frame waited for the engine before that (a file queues frames; a live camera drops them); "

@@ -1,7 +1,7 @@
 """Live video uplink: H.264 over RTP/UDP with PyAV, plus the SDP file receivers open.
 
 :class:`RtpSender` sends packets already encoded by :class:`~companion.uplink.h264.H264Encoder`
-(the daemon's one encoder per camera stream, whose packets also fill the clip ring); FFmpeg's
+(the daemon's full-rate and base-rate encoders, whose full-rate packets also go to the clips); FFmpeg's
 ``rtp`` muxer packetises them (RFC 6184, packetization-mode 1). The packet's pts (capture
 time, 90 kHz) is the RTP timestamp, so a stream at a variable rate (1 FPS base, full rate
 around events) plays with the right timing. :class:`RtpH264Sender` is encoder + sender for a
