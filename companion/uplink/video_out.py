@@ -112,7 +112,6 @@ class VideoOut:
         self._receiver_has: tuple[int, int] | None = None  # (id(encoder), index) of the last frame sent
         self._last = (-1, -float("inf"))  # (index, t_s) of the last frame offered
         self.send_errors = 0
-        self.encoded = 0  # frames through the two live encoders
         self._closed = False
 
     def frame(self, index: int, t_s: float, rgb: np.ndarray) -> bool:
@@ -143,7 +142,6 @@ class VideoOut:
             key = (up and not chained) or (clips is not None and clips.starts(index, t_s))
             self._encoded_last[id(enc)] = index
             self._take(enc, enc.encode(yuv, index, t_s, keyframe=key))
-            self.encoded += 1
         if clips is not None and clips.pending:
             clips.work(CLIP_FRAMES_PER_FRAME)
             clips.poll(t_s, self.encoder.extradata)
