@@ -108,6 +108,14 @@ class PendingClip:
     def covers(self, index: int, t_s: float) -> bool:
         return index > self.after_index and self.lo - EPS <= t_s <= self.hi + EPS
 
+    def encode_past(self, budget: int) -> int:
+        """Encode up to ``budget`` of the past frames still to encode; returns how many it did."""
+        n = min(budget, len(self.past))
+        for _ in range(n):
+            f = self.past.popleft()
+            self.head.extend(self.encoder.encode(f.yuv, f.index, f.t_s))
+        return n
+
 
 def no_clip_state(seq: int, state: str, detail: str) -> None:
     pass
@@ -169,10 +177,7 @@ class ClipWriter:
         """Encode up to ``budget`` past frames (oldest clip first); returns how many it did."""
         done = 0
         for c in self.pending:
-            while c.past and done < budget:
-                f = c.past.popleft()
-                c.head.extend(c.encoder.encode(f.yuv, f.index, f.t_s))
-                done += 1
+            done += c.encode_past(budget - done)
         return done
 
     def poll(self, latest_t: float, extradata: bytes, final: bool = False) -> list[Path]:
@@ -183,9 +188,7 @@ class ClipWriter:
             if not final and (clip.past or latest_t + EPS < clip.hi):
                 continue
             self.pending.remove(clip)
-            while clip.past:
-                f = clip.past.popleft()
-                clip.head.extend(clip.encoder.encode(f.yuv, f.index, f.t_s))
+            clip.encode_past(len(clip.past))
             clip.head.extend(clip.encoder.flush())
             path = self._write(clip, clip.head + clip.tail, extradata)
             if path is not None:

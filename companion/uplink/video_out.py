@@ -64,11 +64,11 @@ class VideoOut:
         self.on_clip = on_clip  # (seq, state, detail): the event log's clip notes
         self.clips_dir, self.sdp_path = clips_dir, sdp_path
         self.fps = camera_fps
-        self.policy = UplinkPolicy(uplink.base_fps, uplink.window_s, history_s=uplink.window_s + RING_MARGIN_S)
+        need_s = uplink.window_s + RING_MARGIN_S  # what the ring keeps and the policy remembers
+        self.policy = UplinkPolicy(uplink.base_fps, uplink.window_s, history_s=need_s)
         # one size for the uplink and the clips; the clips have the full-rate encoder's settings
         w, h = even(uplink.width or size[0]), even(uplink.height or size[1])
         self.width, self.height = w, h
-        need_s = uplink.window_s + RING_MARGIN_S
         self.ring = FrameRing(need_s, clips.ring_mb << 20)
         on = uplink.enabled or clips.enabled
 
