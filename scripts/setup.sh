@@ -71,6 +71,19 @@ command -v "$PY" >/dev/null || { echo "setup.sh: $PY is still missing (Debian 12
 # ---------------------------------------------------------------- 2. venv and packages
 [ -x .venv/bin/python ] || "$PY" -m venv .venv
 . .venv/bin/activate
+# from pyproject.toml: the extras to install, the no-deps packages, the `raft` extra's torch pair
+{ read -r EXTRAS; read -r NODEPS; read -r PAIR; } < <(python - <<'EOF'
+import tomllib
+with open("pyproject.toml", "rb") as f:
+    data = tomllib.load(f)
+own = data.get("tool", {}).get("dino-explorer", {})
+skips = set(own.get("setup-skips", []))
+optional = data["project"].get("optional-dependencies", {})
+print(",".join(e for e in optional if e not in skips) or "-")
+print(" ".join(own.get("no-deps", [])) or "-")
+print(" ".join(optional["raft"]))
+EOF
+)
 # torch first: the `raft` extra's pair, or the CPU wheel (no torch at all would make pip pick a CUDA build)
 have_torch=$(python -c 'import importlib.metadata as m; print(m.version("torch"))' 2>/dev/null || true)
 if [ "$TORCH" = auto ]; then
@@ -88,24 +101,14 @@ if [ "$TORCH" = auto ]; then
   fi
 fi
 case "$TORCH" in
-  pair) echo "setup.sh: pip install torch==2.14.1 torchvision==0.29.1 (the raft extra)"
-        python -m pip install -q torch==2.14.1 torchvision==0.29.1 ;;
+  pair) echo "setup.sh: pip install $PAIR (the raft extra)"
+        # shellcheck disable=SC2086  # a list of requirement specifiers
+        python -m pip install -q $PAIR ;;
   cpu)  echo "setup.sh: pip install torch==2.13.0 (CPU wheel)"
         python -m pip uninstall -q -y torchvision 2>/dev/null || true
         python -m pip install -q torch==2.13.0 ;;
   keep) echo "setup.sh: keeping the venv's torch $have_torch (--torch pair|cpu changes it)" ;;
 esac
-read -r EXTRAS NODEPS < <(python - <<'EOF'
-import tomllib
-with open("pyproject.toml", "rb") as f:
-    data = tomllib.load(f)
-own = data.get("tool", {}).get("dino-explorer", {})
-skips = set(own.get("setup-skips", []))
-extras = ",".join(e for e in data["project"].get("optional-dependencies", {}) if e not in skips)
-nodeps = " ".join(own.get("no-deps", []))
-print(extras or "-", nodeps or "-")
-EOF
-)
 if python -c 'import torchvision' 2>/dev/null; then EXTRAS="$EXTRAS,raft"; fi  # pip check then covers the pair
 echo "setup.sh: pip install -e '.[$EXTRAS]'"
 python -m pip install -q -e ".[$EXTRAS]"
