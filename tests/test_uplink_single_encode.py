@@ -12,6 +12,7 @@ any message above ``debug``, so the CRC is the check: the control case below sho
 
 from __future__ import annotations
 
+import functools
 import shutil
 import signal
 import socket
@@ -373,14 +374,18 @@ def test_frames_are_encoded_at_the_uplink_size(tmp_path: Path, monkeypatch: pyte
     assert [p.shape for p in pics] == [(24, 32, 3)] * 5  # [0.1, 0.5] s
 
 
-def texture(i: int, w: int = 640, h: int = 360) -> np.ndarray:
-    """Camera-like content at the daemon's size: smoothed noise drifting 2 px a frame, so that a
-    picture costs real bits (a 2 Mbit/s stream at 30 FPS is ~67 kbit a frame)."""
+@functools.cache
+def smoothed_noise(w: int, h: int) -> np.ndarray:
     import cv2
 
     rng = np.random.default_rng(7)
-    base = cv2.GaussianBlur((rng.random((h, w + 400, 3)) * 255).astype(np.uint8), (0, 0), 1.5)
-    return np.ascontiguousarray(base[:, 2 * i : 2 * i + w])
+    return cv2.GaussianBlur((rng.random((h, w + 400, 3)) * 255).astype(np.uint8), (0, 0), 1.5)
+
+
+def texture(i: int, w: int = 640, h: int = 360) -> np.ndarray:
+    """Camera-like content: smoothed noise drifting 2 px a frame, so that a picture costs real
+    bits (a 2 Mbit/s stream at 30 FPS is ~67 kbit a frame at 640x360)."""
+    return np.ascontiguousarray(smoothed_noise(w, h)[:, 2 * i : 2 * i + w])
 
 
 def psnr(a: np.ndarray, b: np.ndarray) -> float:
