@@ -210,11 +210,19 @@ def test_camera_serves_the_world_in_real_time(world: World, tmp_path: Path) -> N
     assert not errors, errors
     assert len(frames) >= 40
     timed = [(w, p, img) for w, p, img in frames if p is not None]
-    # presentation time i / fps (90 kHz clock), content = the world's frame i
+    # FFmpeg's RTP demuxer counts pts from the RTP timestamp of the first RTCP sender report,
+    # which the muxer derives from the wall time elapsed since it wrote its header (at the first
+    # packet): frame i's pts is i * 3000 - d (90 kHz, 30 FPS) with one d >= 0 for the whole
+    # stream, usually 0 and 90 (1 ms) when that first mux call was held up; measured: a 50 ms
+    # pause between header and first packet gives d = 7290. Below half a frame, i is unambiguous.
+    tick = round(90000 / world.fps)
+    assert tick == 90000 / world.fps
+    d = -timed[0][1] % tick
+    assert d < tick // 2, f"the stream's pts offset {d} ticks is not a small lag"
     diffs = []
     for _w, pts, img in timed:
-        i = round(pts / 90000 * world.fps)
-        assert pts == pytest.approx(i / world.fps * 90000, abs=2)
+        assert (pts + d) % tick == 0, f"pts {pts} is not frame-aligned with the stream's offset {d}"
+        i = (pts + d) // tick
         diffs.append(np.abs(img.astype(int) - world.render(i).astype(int)).mean())
     assert max(diffs) < 12.0  # H.264 at 4 Mbit/s: small residual only
     # a wrong index would be much further off: frame 0 vs a later frame differ by more
@@ -223,6 +231,6 @@ def test_camera_serves_the_world_in_real_time(world: World, tmp_path: Path) -> N
     # paced in real time: no frame arrives before t0 + i / fps, the last one not long after it
     t0 = cam_t0[0]
     for w, pts, _img in timed:
-        assert w >= t0 + pts / 90000 - 0.02
+        assert w >= t0 + (pts + d) / 90000 - 0.02
     w_last, p_last, _ = timed[-1]
-    assert w_last - (t0 + p_last / 90000) < 0.5
+    assert w_last - (t0 + (p_last + d) / 90000) < 0.5
