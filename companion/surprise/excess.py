@@ -156,13 +156,19 @@ class CruiseTracker:
     """Running median of the affine motion over ``cruise_s`` seconds: what steady flight looks like."""
 
     def __init__(self, rate_hz: float, cruise_s: float) -> None:
-        self._hist: deque[np.ndarray] = deque(maxlen=max(1, round(cruise_s * rate_hz)))
+        # a ring of rows written in place: stacking a deque of arrays every step cost 0.4 ms,
+        # 70 % of a scorer's step (the median does not depend on the rows' order)
+        self._hist = np.zeros((max(1, round(cruise_s * rate_hz)), AFFINE_DIMS))
+        self._n = 0  # rows pushed
 
     def push(self, affine: np.ndarray) -> np.ndarray:
         """Add this step's affine motion; return ``g_t`` against the cruise including it."""
         a = np.asarray(affine, np.float64)
-        self._hist.append(a)
-        cruise = np.median(np.stack(self._hist), axis=0)
+        if a.shape != (AFFINE_DIMS,):
+            raise ValueError(f"affine motion must have shape ({AFFINE_DIMS},), got {a.shape}")
+        self._hist[self._n % len(self._hist)] = a
+        self._n += 1
+        cruise = np.median(self._hist[: min(self._n, len(self._hist))], axis=0)
         return motion_magnitudes(a, cruise)
 
 
