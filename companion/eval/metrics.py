@@ -28,7 +28,6 @@ from dataclasses import asdict, dataclass, fields
 from typing import Any
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 from companion.eval.annotations import Annotations, Event, Maneuver, confirmed_triggers
 from companion.surprise.extractor import round_half_up
@@ -149,6 +148,9 @@ def max_matching(adjacency: np.ndarray) -> int:
     """Size of a maximum one-to-one matching in a boolean bipartite adjacency matrix."""
     if adjacency.size == 0 or not adjacency.any():
         return 0
+    # imported where a matching is computed: scipy.optimize takes 0.7 s to import
+    from scipy.optimize import linear_sum_assignment
+
     rows, cols = linear_sum_assignment(adjacency.astype(np.int64), maximize=True)
     return int(adjacency[rows, cols].sum())
 

@@ -6,11 +6,6 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
-
 from companion.eval.baselines import METHODS
 from companion.eval.sweep import pareto_front
 
@@ -37,6 +32,12 @@ def plot_pareto(
     operating: Sequence[Mapping[str, Any]] = (),
 ) -> Path:
     """Every sweep point (faint) and each method's Pareto front (line); operating points starred."""
+    # imported where a figure is drawn: pyplot takes 0.85 s to import, and most importers draw none
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
     fig, axes = plt.subplots(2, 2, figsize=(11, 8.5))
     for ax, (key, name) in zip(axes.flat, PANELS, strict=True):
         for method in METHODS:
