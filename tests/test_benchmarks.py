@@ -25,6 +25,7 @@ from dino_explorer.benchmarks.report import render, write_json
 from dino_explorer.benchmarks.signal_compare import agreement, corr
 from dino_explorer.benchmarks.speed import quick_config, run
 from dino_explorer.benchmarks.stats import summarize
+from tests.torch_support import assert_tensors_close
 
 
 def _video(path: Path, n: int = 24, w: int = 160, h: int = 96) -> Path:
@@ -142,7 +143,7 @@ def test_first_online_update_is_identical() -> None:
     for k in range(2):
         assert win.step(z[k], m[k]) == pytest.approx(stream.step(z[k], m[k]), rel=1e-6)
     for a, b, c in zip(win.model.parameters(), stream.model.parameters(), before):
-        torch.testing.assert_close(a, b)
+        assert_tensors_close(a, b)
     assert any(not torch.equal(a, c) for a, c in zip(win.model.parameters(), before))
 
 

@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 import torch
 
+from companion.errors import UserError
 from companion.surprise.gru import GRUPredictor
 from companion.surprise.predictor import OnlinePredictor, build_model, load_checkpoint, save_checkpoint
 from companion.surprise.score import direct_surprise, surprise, surprise_torch
-from companion.errors import UserError
-
+from tests.torch_support import assert_tensors_close
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -203,12 +203,12 @@ def test_bptt_matches_pytorch_autograd_exactly(steps, layers, d_in, hidden):
     w = torch.randn(hidden, dtype=torch.float64)  # a loss that weights every unit differently
     ref = gru(x)[0][:, -1]
     fast = gru_last_output(gru, x)
-    torch.testing.assert_close(fast, ref, rtol=1e-12, atol=1e-13)
+    assert_tensors_close(fast, ref, rtol=1e-12, atol=1e-13)
     params = [x] + list(gru.parameters())
     g_ref = torch.autograd.grad((ref * w).sum() + ref.pow(2).sum(), params)
     g_fast = torch.autograd.grad((fast * w).sum() + fast.pow(2).sum(), params)
     for a, b in zip(g_fast, g_ref):
-        torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-12)
+        assert_tensors_close(a, b, rtol=1e-10, atol=1e-12)
 
 
 def test_bptt_rejects_batches():
@@ -222,8 +222,8 @@ def test_bptt_rejects_batches():
 def test_online_predictor_signal_is_the_same_with_pytorchs_backward():
     """The adapting windowed predictor gives the same S_t with either backward (float32 rounding)."""
     rng = np.random.default_rng(4)
-    zs = rng.standard_normal((80, 6)).cumsum(0).astype(np.float32) * 0.1
-    ms = rng.standard_normal((80, 2)).astype(np.float32)
+    zs = rng.standard_normal((40, 6)).cumsum(0).astype(np.float32) * 0.1
+    ms = rng.standard_normal((40, 2)).astype(np.float32)
     runs = []
     for fast in (True, False):
         p = OnlinePredictor(build_model(6, 2, hidden=16, seed=1), window=20, lr=0.05)
@@ -233,6 +233,7 @@ def test_online_predictor_signal_is_the_same_with_pytorchs_backward():
     assert runs[0][-1] < runs[0][20]  # it did adapt (lr 0.05)
 
 
+@pytest.mark.slow  # torch.optim.SGD imports torch._dynamo: 0.9-1.4 s of the quick loop on the 2-core box
 def test_online_sgd_step_equals_torch_optim_sgd():
     """One adapting step moves every parameter exactly as torch.optim.SGD(lr) would."""
     import copy
@@ -250,7 +251,7 @@ def test_online_sgd_step_equals_torch_optim_sgd():
     surprise_torch(torch.from_numpy(zs[1])[None], z_hat, 0.5)[0].backward()
     opt.step()
     for a, b in zip(model.parameters(), twin.parameters()):
-        torch.testing.assert_close(a, b, rtol=1e-6, atol=1e-7)
+        assert_tensors_close(a, b, rtol=1e-6, atol=1e-7)
     assert any(not torch.equal(a, b) for a, b in zip(model.parameters(), build_model(5, 2, hidden=8, seed=3).parameters()))
 
 

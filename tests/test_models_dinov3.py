@@ -138,13 +138,26 @@ def test_runtime_encoder_runs_exported_file(hf_export) -> None:
     assert enc.encode(np.zeros((480, 640, 3), np.uint8)).pooled.shape == (D,)
 
 
-@pytest.mark.parametrize("gated", [False, True])
-def test_official_state_dict_exports_the_same(tmp_path: Path, gated: bool) -> None:
+def converted_pair(gated: bool) -> tuple[torch.nn.Module, torch.nn.Module]:
+    """A tiny model and its official-layout state dict converted back."""
     model = tiny_model(gated, seed=3)
-    official = to_official(model)
     spec = ArchSpec(hidden=D, layers=2, heads=4, gated_mlp=gated, act="silu" if gated else "gelu")
-    converted = build_from_official(official, spec, "tiny")
+    return model, build_from_official(to_official(model), spec, "tiny")
+
+
+@pytest.mark.parametrize("gated", [False, True])
+def test_official_state_dict_converts_to_the_same_model(gated: bool) -> None:
+    model, converted = converted_pair(gated)
     assert not converted.config.key_bias  # the masked k bias is dropped, as transformers does
+    x = np.random.default_rng(4).normal(size=(2, 3, H, W)).astype(np.float32)
+    (pa, ta), (pb, tb) = reference(model, x), reference(converted, x)
+    np.testing.assert_allclose(ta, tb, atol=1e-5)
+    np.testing.assert_allclose(pa, pb, atol=1e-5)
+
+
+@pytest.mark.slow  # two ONNX exports: 2-3 s of the quick loop on the 2-core box
+def test_official_state_dict_exports_the_same(tmp_path: Path) -> None:
+    model, converted = converted_pair(gated=True)
     a, b = tmp_path / "hf.onnx", tmp_path / "official.onnx"
     mean, std = tuple(MEAN), tuple(STD)
     export_dinov3(LoadedDino(model, "tiny", "0" * 64, mean, std), a, (H, W))

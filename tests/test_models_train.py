@@ -19,6 +19,7 @@ from companion.surprise.predictor import OnlinePredictor, load_checkpoint
 from companion.surprise.predictor_onnx import OnnxPredictor
 from companion.surprise.score import surprise
 from dino_explorer.models.export.train import TrainConfig, cache_dir, train
+from tests.torch_support import assert_tensors_close
 
 L = 10
 SMALL = dict(window=L, hidden=32, layers=1, batch=16, progress=False)
@@ -104,7 +105,7 @@ def test_resume_equals_uninterrupted_and_uses_cache(clip: Path, tmp_path: Path,
     for name in ("naive", "comp"):
         for (ka, va), (kb, vb) in zip(ma[name].state_dict().items(), mb[name].state_dict().items()):
             assert ka == kb
-            torch.testing.assert_close(va, vb, rtol=1e-5, atol=1e-6)
+            assert_tensors_close(va, vb, rtol=1e-5, atol=1e-6)
     assert resumed.history[-1]["val_comp"] == pytest.approx(meta_b["history"][-1]["val_comp"], rel=1e-5)
     with pytest.raises(UserError, match=r"--resume: .*a\.pt\.state was made with other settings \(window"):
         train(TrainConfig(videos=(clip,), encoder="lite", out=a, epochs=5, resume=True,
