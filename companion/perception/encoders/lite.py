@@ -38,21 +38,28 @@ SCALE = 5.0
 PRE_BLUR = 1.5  # px at the working size, against sensor noise and codec artefacts
 
 
-def _orientation_energy(l_chan: np.ndarray, cell: int, gh: int, gw: int) -> np.ndarray:
+def _cell_index(height: int, width: int, cell: int) -> np.ndarray:
+    """``(H, W)`` int64: the index of each pixel's cell in row-major grid order, times ``N_BINS``."""
+    gw = width // cell
+    return ((np.arange(height) // cell)[:, None] * gw + (np.arange(width) // cell)[None, :]) * N_BINS
+
+
+def _orientation_energy(l_chan: np.ndarray, cell: int, gh: int, gw: int, cell_index: np.ndarray) -> np.ndarray:
     gx = cv2.Sobel(l_chan, cv2.CV_32F, 1, 0, ksize=3)
     gy = cv2.Sobel(l_chan, cv2.CV_32F, 0, 1, ksize=3)
     mag = cv2.magnitude(gx, gy)
-    ang = np.mod(np.arctan2(gy, gx), np.pi)
-    b = np.minimum((ang * (N_BINS / np.pi)).astype(np.int32), N_BINS - 1)
-    # per-bin magnitude images, then cell sums via reshape
-    onehot = np.zeros((*mag.shape, N_BINS), np.float32)
-    np.put_along_axis(onehot, b[..., None], mag[..., None], axis=2)
-    sums = onehot.reshape(gh, cell, gw, cell, N_BINS).sum(axis=(1, 3))
-    return np.sqrt(sums / (cell * cell)) / 4.0
+    # unsigned orientation bin: floor(angle / (π / 8)) mod 8 over arctan2's [-π, π] (± π and 0 are
+    # bin 0); np.mod(angle, π) first was 0.45 ms of a 15 ms encode
+    b = np.floor(np.arctan2(gy, gx) * np.float32(N_BINS / np.pi)).astype(np.int64) & (N_BINS - 1)
+    # per-(cell, bin) magnitude sums in one pass (a one-hot image and a reshape-sum took 2 ms)
+    sums = np.bincount((cell_index + b).ravel(), weights=mag.ravel(), minlength=gh * gw * N_BINS)
+    return (np.sqrt(sums / (cell * cell)) / 4.0).astype(np.float32).reshape(gh, gw, N_BINS)
 
 
-def _cell_mean(img: np.ndarray, cell: int, gh: int, gw: int) -> np.ndarray:
-    return img.reshape(gh, cell, gw, cell, -1).mean(axis=(1, 3))
+def _cell_mean(img: np.ndarray, gh: int, gw: int) -> np.ndarray:
+    """Mean over each cell: an area resize by a whole factor averages exactly the cell's pixels."""
+    out: np.ndarray = cv2.resize(img, (gw, gh), interpolation=cv2.INTER_AREA)
+    return out
 
 
 class LiteEncoder:
@@ -64,6 +71,7 @@ class LiteEncoder:
             raise ValueError(f"lite encoder size {width}x{height} must be a multiple of cell {cell}")
         self.width, self.height, self.cell = width, height, cell
         self.grid = (height // cell, width // cell)
+        self._cell_index = _cell_index(height, width, cell)
 
     def encode(self, frame_rgb: np.ndarray) -> Encoding:
         if frame_rgb.ndim != 3 or frame_rgb.shape[2] != 3 or frame_rgb.dtype != np.uint8:
@@ -73,18 +81,18 @@ class LiteEncoder:
         small = cv2.resize(frame_rgb, (self.width, self.height), interpolation=cv2.INTER_AREA)
         small = cv2.GaussianBlur(small, (0, 0), PRE_BLUR)
         lab = cv2.cvtColor(small.astype(np.float32) / 255.0, cv2.COLOR_RGB2Lab)
-        mean = _cell_mean(lab, c, gh, gw)
-        sq = _cell_mean(lab * lab, c, gh, gw)
-        std = np.sqrt(np.maximum(sq - mean * mean, 0.0))
+        # in float64: in float32, E[x²] − E[x]² of a near-flat cell cancelled to noise (on the NOAA
+        # clips up to 0.004 in a std of b*, 1e-3 of the feature)
+        lab64 = lab.astype(np.float64)
+        mean64 = _cell_mean(lab64, gh, gw)
+        std = np.sqrt(np.maximum(_cell_mean(lab64 * lab64, gh, gw) - mean64 * mean64, 0.0)).astype(np.float32)
+        mean = mean64.astype(np.float32)
         l_chan = np.ascontiguousarray(lab[..., 0])
-        fine = _orientation_energy(l_chan, c, gh, gw)
-        coarse = _orientation_energy(cv2.GaussianBlur(l_chan, (0, 0), 3.0), c, gh, gw)
+        fine = _orientation_energy(l_chan, c, gh, gw, self._cell_index)
+        coarse = _orientation_energy(cv2.GaussianBlur(l_chan, (0, 0), 3.0), c, gh, gw, self._cell_index)
         lap = np.abs(cv2.Laplacian(l_chan, cv2.CV_32F, ksize=3))
         dog = np.abs(cv2.GaussianBlur(l_chan, (0, 0), 1.0) - cv2.GaussianBlur(l_chan, (0, 0), 4.0))
-        tex = np.stack(
-            [_cell_mean(lap[..., None], c, gh, gw)[..., 0] / 20.0, _cell_mean(dog[..., None], c, gh, gw)[..., 0] / 5.0],
-            axis=-1,
-        )
+        tex = np.stack([_cell_mean(lap, gh, gw) / 20.0, _cell_mean(dog, gh, gw) / 5.0], axis=-1)
         patches = np.concatenate(
             [
                 mean * np.array([1 / 100, 1 / 64, 1 / 64], np.float32),
