@@ -87,3 +87,18 @@ def test_working_size_must_be_whole_cells_and_frames_rgb_uint8() -> None:
         LiteEncoder(width=100, height=64)
     with pytest.raises(ValueError, match="RGB uint8"):
         LiteEncoder().encode(np.zeros((64, 64, 3), np.float32))
+
+
+def test_the_same_frame_encodes_to_the_same_bits() -> None:
+    """Replays and the daemon must agree exactly: no result may depend on where a buffer landed
+    in memory (cv2.magnitude's did, by its SIMD body vs its scalar tail)."""
+    rng = np.random.default_rng(3)
+    scene = rng.integers(0, 255, (90, 400, 3), dtype=np.uint8)
+    frames = [np.ascontiguousarray(scene[:, 4 * k: 4 * k + 160]) for k in range(12)]
+    enc = LiteEncoder()
+    first = [enc.encode(f).patches.copy() for f in frames]
+    held = []
+    for rep in range(15):
+        held.append(np.empty(int(rng.integers(1, 4096)), np.uint8))  # shift later allocations
+        for f, want in zip(frames, first):
+            np.testing.assert_array_equal(enc.encode(f).patches, want)

@@ -47,7 +47,9 @@ def _cell_index(height: int, width: int, cell: int) -> np.ndarray:
 def _orientation_energy(l_chan: np.ndarray, cell: int, gh: int, gw: int, cell_index: np.ndarray) -> np.ndarray:
     gx = cv2.Sobel(l_chan, cv2.CV_32F, 1, 0, ksize=3)
     gy = cv2.Sobel(l_chan, cv2.CV_32F, 0, 1, ksize=3)
-    mag = cv2.magnitude(gx, gy)
+    # not cv2.magnitude: its result depends on the buffers' alignment (SIMD body vs scalar tail:
+    # 109 of 300 calls on one frame differed in the last bit), which made encodes irreproducible
+    mag = np.sqrt(gx * gx + gy * gy)
     # unsigned orientation bin: floor(angle / (π / 8)) mod 8 over arctan2's [-π, π] (± π and 0 are
     # bin 0); np.mod(angle, π) first was 0.45 ms of a 15 ms encode
     b = np.floor(np.arctan2(gy, gx) * np.float32(N_BINS / np.pi)).astype(np.int64) & (N_BINS - 1)
