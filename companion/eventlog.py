@@ -335,6 +335,12 @@ class EventLog:
         """Triggers so far (image_count): the next sequence number."""
         return self.next_seq
 
+    def __enter__(self) -> EventLog:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
     def close(self) -> None:
         if not self._fh.closed:
             if not self.readonly:

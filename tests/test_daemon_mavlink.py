@@ -123,7 +123,8 @@ def test_daemon_over_loopback_udp(tmp_path: Path) -> None:
         assert peer.wait(lambda: src.delivered >= len(frames), 30.0)
         wait_analysis(daemon)
         time.sleep(0.5)  # last messages on the wire
-        n = EventLog(tmp_path / "state" / "events.jsonl").count
+        with EventLog(tmp_path / "state" / "events.jsonl") as log:
+            n = log.count
         assert n >= 2, f"expected at least two triggers from the scene changes, got {n}"
 
         hbs = [m for m in peer.of("HEARTBEAT") if m.get_srcComponent() == 192]
@@ -152,7 +153,8 @@ def test_daemon_over_loopback_udp(tmp_path: Path) -> None:
         assert c0.relative_alt == -5000
         assert c0.q == pytest.approx(quaternion(ROLL, PITCH, YAW), abs=1e-5)
         assert c0.file_url.startswith("http://127.0.0.1:") and c0.file_url.endswith("event_000000.mp4")
-        log0 = EventLog(tmp_path / "state" / "events.jsonl").get(0)
+        with EventLog(tmp_path / "state" / "events.jsonl") as log:
+            log0, log1 = log.get(0), log.get(1)
         assert c0.time_boot_ms == log0.time_boot_ms and c0.time_utc == log0.time_utc_us
 
         # the GCS recovers the dropped one
@@ -161,7 +163,7 @@ def test_daemon_over_loopback_udp(tmp_path: Path) -> None:
         assert acks and acks[0].result == mav.MAV_RESULT_ACCEPTED and acks[0].target_system == 255
         rec = peer.wait(lambda: [c for c in peer.of("CAMERA_IMAGE_CAPTURED") if c.image_index == 1])
         assert rec, "CAMERA_IMAGE_CAPTURED #1 not re-sent"
-        assert rec[0].time_boot_ms == EventLog(tmp_path / "state" / "events.jsonl").get(1).time_boot_ms
+        assert rec[0].time_boot_ms == log1.time_boot_ms
 
         # an index that does not exist is denied
         peer.request(mav.MAVLINK_MSG_ID_CAMERA_IMAGE_CAPTURED, n + 50)
@@ -175,5 +177,6 @@ def test_daemon_over_loopback_udp(tmp_path: Path) -> None:
         th.join(15.0)
         peer.stop.set()
         peer.thread.join(2.0)
+        peer.conn.close()
     assert not th.is_alive() and result.get("rc") == 0
     assert math.isfinite(daemon.services.video.ledger().bsr)

@@ -108,10 +108,12 @@ def test_clip_server_serves_clip_dir_only(tmp_path: Path) -> None:
             with pytest.raises(urllib.error.HTTPError) as e:
                 urllib.request.urlopen(srv.base_url + bad, timeout=5)
             assert e.value.code in (403, 404)
+            e.value.close()  # an HTTPError holds the response (and its socket) open
         req = urllib.request.Request(srv.url_for("event_000000.mp4"), data=b"x", method="POST")
         with pytest.raises(urllib.error.HTTPError) as e:
             urllib.request.urlopen(req, timeout=5)
         assert e.value.code == 501
+        e.value.close()
     finally:
         srv.stop()
 

@@ -226,3 +226,13 @@ def test_a_log_without_write_permission_is_read_only(tmp_path: Path, monkeypatch
         EventLog(path, exclusive=True)
     with pytest.raises(UserError, match="cannot be opened for append"):
         EventLog(tmp_path / "new.jsonl")  # nothing to read either
+
+
+def test_a_with_block_releases_the_writer_lock(tmp_path: Path) -> None:
+    path = tmp_path / "events.jsonl"
+    with EventLog(path, exclusive=True) as w:
+        w.append(rec(0))
+        with pytest.raises(UserError, match="in use by another process"):
+            EventLog(path, exclusive=True)
+    with EventLog(path, exclusive=True) as again:  # the lock went with the block
+        assert not again.readonly and again.count == 1
