@@ -264,5 +264,6 @@ def test_fuzzed_mavlink_never_stops_the_daemon(tmp_path: Path) -> None:
         th.join(20.0)
         vehicle.stop.set()
         vehicle.join(2.0)
+        vehicle.sock.close()
         fuzz.close()
     assert not th.is_alive() and result.get("rc") == 0
