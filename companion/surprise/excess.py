@@ -24,7 +24,6 @@ expected surprise" for every encoder.
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import dataclass
 
 import cv2
@@ -152,23 +151,34 @@ class ExpectedSurprise:
         return excess
 
 
+class RowWindow:
+    """The last ``size`` rows of ``dims`` values, in a ring written in place, for statistics that
+    do not depend on the rows' order (median, max): stacking a deque of arrays every step cost
+    0.4 ms for the cruise median, 70 % of a scorer's step."""
+
+    def __init__(self, size: int, dims: int) -> None:
+        self._rows = np.zeros((max(1, size), dims))
+        self._n = 0  # rows pushed
+
+    def push(self, row: np.ndarray) -> np.ndarray:
+        """Add ``row``; return the rows held, this one included (a view, in ring order)."""
+        if row.shape != self._rows.shape[1:]:
+            raise ValueError(f"a row must have shape {self._rows.shape[1:]}, got {row.shape}")
+        self._rows[self._n % len(self._rows)] = row
+        self._n += 1
+        return self._rows[: min(self._n, len(self._rows))]
+
+
 class CruiseTracker:
     """Running median of the affine motion over ``cruise_s`` seconds: what steady flight looks like."""
 
     def __init__(self, rate_hz: float, cruise_s: float) -> None:
-        # a ring of rows written in place: stacking a deque of arrays every step cost 0.4 ms,
-        # 70 % of a scorer's step (the median does not depend on the rows' order)
-        self._hist = np.zeros((max(1, round(cruise_s * rate_hz)), AFFINE_DIMS))
-        self._n = 0  # rows pushed
+        self._hist = RowWindow(round(cruise_s * rate_hz), AFFINE_DIMS)
 
     def push(self, affine: np.ndarray) -> np.ndarray:
         """Add this step's affine motion; return ``g_t`` against the cruise including it."""
         a = np.asarray(affine, np.float64)
-        if a.shape != (AFFINE_DIMS,):
-            raise ValueError(f"affine motion must have shape ({AFFINE_DIMS},), got {a.shape}")
-        self._hist[self._n % len(self._hist)] = a
-        self._n += 1
-        cruise = np.median(self._hist[: min(self._n, len(self._hist))], axis=0)
+        cruise = np.median(self._hist.push(a), axis=0)
         return motion_magnitudes(a, cruise)
 
 
@@ -210,7 +220,7 @@ class ExcessScorer:
         n_features = MOTION_FEATURES + telemetry_dims
         self.comp = ExpectedSurprise(n_features, rate_hz, params)
         self.slow = ExpectedSurprise(n_features, rate_hz, params)
-        self._recent: deque[np.ndarray] = deque(maxlen=max(1, round(params.slow_s * rate_hz)))
+        self._recent = RowWindow(round(params.slow_s * rate_hz), n_features)
         self.naive = ExpectedSurprise(0, rate_hz, params)
         self.direct = ExpectedSurprise(0, rate_hz, params)
         self._none = np.zeros(0)
@@ -235,8 +245,8 @@ class ExcessScorer:
         g = np.clip(np.nan_to_num(g, nan=0.0, posinf=0.0, neginf=0.0), 0.0, MAX_FEATURE)
         r_naive = math.nan if math.isnan(s_naive) else self.naive.push(s_naive, self._none)
         if self.region:
-            self._recent.append(g)
-            r_comp = max(self.comp.push(region[0], g), self.slow.push(region[1], np.max(self._recent, axis=0)))
+            recent = self._recent.push(g)
+            r_comp = max(self.comp.push(region[0], g), self.slow.push(region[1], np.max(recent, axis=0)))
         else:
             r_comp = self.comp.push(s_comp, g)
         return r_comp, r_naive, self.direct.push(s_direct, self._none)
