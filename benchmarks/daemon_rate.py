@@ -131,9 +131,8 @@ def run_daemon_rate(spec: DaemonRateSpec, ctx: RowContext) -> RowResult:
     per_step = CAMERA_FPS / spec.rate_hz
     warm_cam = int(round(ctx.warmup * per_step))
     n_cam = warm_cam + int(round(n_steps * per_step))
-    engine = Engine.from_config(
-        _config(ctx, enc, MOTIONS["dis-fast"], spec.mode, ctx.threads, store, spec.rate_hz, "off"),
-        all_columns=False,  # as the daemon builds it
+    engine = Engine.from_config(  # as the daemon builds it: no baselines
+        _config(ctx, enc, MOTIONS["dis-fast"], spec.mode, ctx.threads, store, spec.rate_hz, "off")
     )
     gate = RateGate(spec.rate_hz)
     link = mav.MAVLink(None, srcSystem=1, srcComponent=191)
@@ -180,8 +179,9 @@ def run_daemon_rate(spec: DaemonRateSpec, ctx: RowContext) -> RowResult:
                             announcer.trigger(trig, r.t_s)
                             n_trig += 1
                     if meter.on:
-                        for key in ("motion", "predictor_comp", "extractor"):
-                            timings[key].append(r.timings[key])
+                        for key, seconds in r.timings.items():
+                            if key != "encoder":
+                                timings[key].append(seconds)
                 k += 1
             wall = time.perf_counter() - wall0
         finally:

@@ -111,7 +111,7 @@ def _forward_only(engine, zs: list[np.ndarray], cues: list[np.ndarray]) -> list[
     """Per-step time of the compensated predictor without its online update, same inputs."""
     from companion.surprise.streaming import StreamingPredictor, make_predictor
 
-    p = engine.comp
+    p = engine.stages.comp_predictor
     twin = make_predictor(p.model, "stream" if isinstance(p, StreamingPredictor) else "window",
                           p.window, 0.0, p.lam, False, 1, getattr(p, "cue_align", "lagged"))
     times = []
@@ -135,8 +135,9 @@ def run_pipeline(spec: PipelineSpec, ctx: RowContext) -> RowResult:
     n = needed_frames(ctx, enc)
     ctx = replace(ctx, warmup=min(ctx.warmup, enc.max_warmup))
     fps_cam = 30.0
+    # what is measured is the GRU pipeline: the paper's compensated GRU runs beside the default
     engine = Engine.from_config(_config(ctx, enc, mot, spec.mode, threads, store, fps_cam,
-                                        "on" if spec.naive else "off"))
+                                        "on" if spec.naive else "off"), baselines=("paper",))
     alone = _encoder_alone(engine.encoder, chain_frames(ctx.videos, n + ctx.warmup), ctx.warmup)
     prep = _preprocess_stats(engine.encoder, chain_frames(ctx.videos, n))
     first = chain_frames(ctx.videos, 1)
@@ -188,10 +189,16 @@ class _Loop:
     cues: list[np.ndarray] = field(default_factory=list)
 
     def engine_stages(self, r: Any) -> None:
+        tm = dict(r.timings)
+        tm["predictor_comp"] = tm.pop("detector_paper")
+        if "detector_naive" in tm:
+            tm["predictor_naive"] = tm.pop("detector_naive")
+        # the rest of the step: the configured detector, Direct Δz and the extractor
+        tm["extractor"] = sum(v for k, v in tm.items() if k.startswith("detector_") or k == "extractor")
         for k in ("encoder", "motion", "predictor_comp", "extractor"):
-            self.rec[k].append(r.timings[k])
+            self.rec[k].append(tm[k])
         if "predictor_naive" in self.rec:
-            self.rec["predictor_naive"].append(r.timings["predictor_naive"])
+            self.rec["predictor_naive"].append(tm["predictor_naive"])
         self.zs.append(r.z)
         self.cues.append(r.cue)
 

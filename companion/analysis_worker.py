@@ -26,6 +26,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -36,7 +37,27 @@ from companion.queues import put_while
 log = logging.getLogger(__name__)
 
 Telemetry = Callable[[float], "np.ndarray | None"]
-Encoded = tuple[float, np.ndarray, Encoding | None, float, float]  # t_s, frame, encoding, encode s, wait s
+
+
+@dataclass(frozen=True)
+class Submitted:
+    """A frame handed to the worker, and when (monotonic clock)."""
+
+    t_s: float
+    rgb: np.ndarray
+    submitted: float
+
+
+@dataclass(frozen=True)
+class Encoded:
+    """A frame taken by the engine: its encoding when the encoder ran ahead (None: not yet),
+    the encoder's seconds, and how long the frame waited before the engine took it."""
+
+    t_s: float
+    rgb: np.ndarray
+    encoding: Encoding | None
+    encode_s: float
+    wait_s: float
 
 
 class AnalysisWorker:
@@ -44,7 +65,7 @@ class AnalysisWorker:
         self.engine = engine
         self.telemetry = telemetry
         self.block = block
-        self._in: queue.Queue[tuple[float, np.ndarray, float] | None] = queue.Queue(maxsize=1)
+        self._in: queue.Queue[Submitted | None] = queue.Queue(maxsize=1)
         self._mid: queue.Queue[Encoded | None] = queue.Queue(maxsize=1)  # encoder -> analysis
         self._slot = threading.Semaphore(1)  # released when the analysis thread takes a frame
         self._out: queue.Queue[StepResult] = queue.Queue()
@@ -63,7 +84,7 @@ class AnalysisWorker:
             self._encoder.start()
 
     def submit(self, t_s: float, rgb: np.ndarray) -> None:
-        item = (t_s, rgb, time.monotonic())
+        item = Submitted(t_s, rgb, time.monotonic())
         self._count(+1)  # before the put: the worker may finish it before put() returns
         if self.block:
             if not put_while(self._in, item, self._thread.is_alive):
@@ -153,7 +174,7 @@ class AnalysisWorker:
             return None
         now = time.monotonic()
         self._started.append(now)
-        return item[0], item[1], None, 0.0, now - item[2]
+        return Encoded(item.t_s, item.rgb, None, 0.0, now - item.submitted)
 
     def _put_mid(self, item: Encoded | None) -> bool:
         return put_while(self._mid, item, self._thread.is_alive)
@@ -173,14 +194,14 @@ class AnalysisWorker:
                 item = self._in.get()
                 if item is None:
                     break
-                t_s, rgb, t_sub = item
                 now = time.monotonic()
                 self._started.append(now)
                 mine = True
                 t0 = time.perf_counter()
-                enc = self.engine.encode(rgb)
+                enc = self.engine.encode(item.rgb)
                 mine = False  # handed over: the analysis thread pops it
-                if not self._put_mid((t_s, rgb, enc, time.perf_counter() - t0, now - t_sub)):
+                encoded = Encoded(item.t_s, item.rgb, enc, time.perf_counter() - t0, now - item.submitted)
+                if not self._put_mid(encoded):
                     return
         except BaseException as exc:
             self._error = exc
@@ -194,14 +215,13 @@ class AnalysisWorker:
                 item = self._take()
                 if item is None:
                     return
-                t_s, rgb, enc, enc_s, wait_s = item
-                tel = self.telemetry(t_s)
+                tel = self.telemetry(item.t_s)
                 res = (
-                    self.engine.step(rgb, t_s, tel)
-                    if enc is None
-                    else self.engine.step_encoded(rgb, enc, enc_s, t_s, tel)
+                    self.engine.step(item.rgb, item.t_s, tel)
+                    if item.encoding is None
+                    else self.engine.step_encoded(item.rgb, item.encoding, item.encode_s, item.t_s, tel)
                 )
-                res.timings["input_wait"] = wait_s
+                res.timings["input_wait"] = item.wait_s
                 self.steps += 1
                 self._out.put(res)
                 self._started.popleft()

@@ -77,8 +77,8 @@ def assemble(cfg: Config, clock: Clock, frame_source: FrameSource | None = None)
         opened.callback(events.close)
         log.info("state directory %s; event log continues at #%d", sdir, events.next_seq)
         telemetry = cfg.mavlink.enabled and cfg.mavlink.telemetry
-        # naive "auto" is off here: the daemon announces the compensated signal only
-        engine = Engine.from_config(cfg, TELEMETRY_DIMS if telemetry else 0, naive_default=False, all_columns=False)
+        # no baselines: the daemon announces the configured detector's triggers only
+        engine = Engine.from_config(cfg, TELEMETRY_DIMS if telemetry else 0)
         log.info(
             "models loaded: encoder %s, motion %s, telemetry cue %s",
             cfg.models.encoder,

@@ -1,14 +1,13 @@
 """One analysis step of the surprise pipeline, wiring the stages in the paper's order.
 
 frame -> encoder (z_t, patch grid) ; (prev, frame) -> motion (m_t, affine) ; [m_t, telemetry] -> cue
-comp predictor on [z, cue], naive predictor on z, Direct Δz -> S_t each ; patch grid -> region score
-paper mode: S_comp -> streaming extractor -> triggers (confirmed one sample late)
-excess mode: each error over its expected value (the compensated one: the region score's, or
-S_comp with ``score = "pooled"``) -> the same extractor.
+-> the configured detector (``[surprise]``: the paper's S_comp, or the excess of the region score
+or of S_comp) -> streaming extractor -> triggers (confirmed one sample late)
+-> each baseline detector the caller asked for (a replay's naive, Direct Δz, paper columns).
 
-The naive predictor is the paper's uncompensated baseline: replay and the evaluation read it,
-the daemon never publishes it, so ``[predictor] naive = "auto"`` runs it everywhere but in the
-daemon; likewise the daemon does not step the compensated GRU where no trigger reads it.
+The detectors (:mod:`companion.surprise.detectors`) build only the stages they read: the daemon's
+default engine runs no GRU at all; a replay that asks for the paper baseline runs the compensated
+GRU once, however many detectors read it.
 """
 
 from __future__ import annotations
@@ -16,23 +15,26 @@ from __future__ import annotations
 import logging
 import math
 import time
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 import torch
 
 from companion.config import Config
-from companion.errors import UserError
 from companion.perception.base import Encoder, Encoding, MotionEstimator, global_motion
 from companion.perception.registry import build_encoder, build_motion
-from companion.surprise.excess import AFFINE_DIMS, ExcessParams, ExcessScorer, flow_affine
-from companion.surprise.extractor import ExtractorParams, StreamingExtractor, Trigger
-from companion.surprise.params import excess_params, extractor_params, region_params
-from companion.surprise.predictors import MOTION_DIMS, Predictor, build_predictors, naive_wanted
-from companion.surprise.region import RegionParams, RegionSurprise
-from companion.surprise.score import direct_surprise
+from companion.surprise.detectors.base import Detector, RawErrors, StepInputs
+from companion.surprise.detectors.registry import build_detectors
+from companion.surprise.detectors.stages import Stages
+from companion.surprise.excess import AFFINE_DIMS, flow_affine
+from companion.surprise.extractor import StreamingExtractor, Trigger
+from companion.surprise.params import extractor_params
+from companion.surprise.predictors import MOTION_DIMS, naive_wanted
 
 log = logging.getLogger(__name__)
+
+__all__ = ["Engine", "StepResult", "extractor_params"]
 
 
 @dataclass(frozen=True)
@@ -42,19 +44,27 @@ class StepResult:
     z: np.ndarray
     m: np.ndarray
     cue: np.ndarray
-    s_comp: float
-    s_naive: float  # NaN when the naive predictor is off
-    s_direct: float
+    affine: np.ndarray  # the step's affine ego-motion (6,), zeros at step 0
+    score: float  # the configured detector's score: the extractor's input, the SURPRISE value
     smoothed: float
     threshold: float
     triggers: tuple[Trigger, ...]
-    naive_triggers: tuple[Trigger, ...]
-    # the prediction errors (comp, naive, direct) before the excess normalisation -- in paper mode
-    # the same numbers as s_comp, s_naive, s_direct; comp NaN where the GRU does not run
-    # (``Engine.comp_runs``) -- and the region score (one-step, slow; NaN where it does not run)
-    raw: tuple[float, float, float, float, float]
-    affine: tuple[float, ...]  # the step's affine ego-motion (zeros at step 0)
+    raw: RawErrors  # the prediction errors the engine's detectors computed (NaN: none did)
+    baselines: Mapping[str, float] = field(default_factory=dict)  # each baseline detector's score
     timings: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def s_comp(self) -> float:
+        return self.score
+
+    @property
+    def s_naive(self) -> float:
+        """The naive baseline's score; NaN when it was not asked for."""
+        return self.baselines.get("naive", math.nan)
+
+    @property
+    def s_direct(self) -> float:
+        return self.baselines.get("direct", math.nan)
 
 
 class Engine:
@@ -62,67 +72,50 @@ class Engine:
         self,
         encoder: Encoder,
         motion: MotionEstimator,
-        comp: Predictor,
-        naive: Predictor | None,
+        detector: Detector,
+        baselines: Mapping[str, Detector],
         rate_hz: float,
-        params: ExtractorParams = ExtractorParams(),
-        lam: float = 0.5,
-        excess: ExcessParams | None = None,
-        region: RegionParams | None = None,
-        all_columns: bool = True,
+        telemetry_dims: int = 0,
+        stages: Stages | None = None,
     ) -> None:
-        if comp.d_latent != encoder.dim or (naive is not None and naive.d_latent != encoder.dim):
-            raise UserError(
-                f"predictor latent size ({comp.d_latent}/{naive.d_latent if naive else '-'}) does not "
-                f"match encoder {encoder.name!r} dim {encoder.dim}"
-            )
-        if comp.d_cue < MOTION_DIMS:
-            raise UserError(f"compensated predictor needs d_cue >= {MOTION_DIMS}, has {comp.d_cue}")
         self.encoder, self.motion = encoder, motion
-        self.comp, self.naive = comp, naive
+        self.stages = stages  # the shared stages the detectors were built from (for benchmarks)
+        self.detector = detector
+        self.baselines = dict(baselines)
         self.rate_hz = rate_hz
-        self.lam = lam
-        self.telemetry_dims = comp.d_cue - MOTION_DIMS
-        # the triggers read either the compensated GRU (paper mode, pooled score) or the region
-        # score; the other runs only where all columns are wanted (a replay serves every mode)
-        region_triggers = excess is not None and excess.score == "region"
-        self.comp_runs = all_columns or not region_triggers
-        self.region_runs = all_columns or region_triggers
-        # excess mode: the extractors see each error over its expected value (None: the raw S_t)
-        self.excess = ExcessScorer(rate_hz, excess, self.telemetry_dims) if excess is not None else None
-        self.region = RegionSurprise(rate_hz, region if region is not None else RegionParams())
-        self.extractor = StreamingExtractor(rate_hz, params)
-        self.naive_extractor = StreamingExtractor(rate_hz, params)
+        self.telemetry_dims = telemetry_dims
+        self.extractor = StreamingExtractor(rate_hz, detector.extractor)
         self._prev_frame: np.ndarray | None = None
-        self._prev_z: np.ndarray | None = None
         self.n = 0
 
     @classmethod
-    def from_config(
-        cls, cfg: Config, telemetry_dims: int = 0, naive_default: bool = True, all_columns: bool = True
-    ) -> Engine:
-        """``naive_default``: whether ``[predictor] naive = "auto"`` runs the naive baseline;
-        ``all_columns``: whether the stage no trigger reads still runs -- the compensated GRU under
-        the region score, the region score otherwise (the daemon passes False: it would only be a
-        replay column)."""
-        # The GRU is small: intra-op threads only add synchronisation (measured: 33 ms CPU per
-        # online step on 1 thread vs 720 ms on 2 threads on a loaded 2-core box).
+    def from_config(cls, cfg: Config, telemetry_dims: int = 0, baselines: Sequence[str] = ()) -> Engine:
+        """The configured detector plus the ``baselines`` named (registry names: ``naive``,
+        ``direct``, ``paper``, ...). ``[predictor] naive = "on"`` / ``"off"`` adds / removes the
+        naive baseline whatever the caller asked."""
+        # The GRU is small: intra-op threads only add synchronisation (docs/performance.md).
         torch.set_num_threads(cfg.predictor.torch_threads)
         encoder = build_encoder(cfg.models)
         motion = build_motion(cfg.models)
-        comp, naive = build_predictors(cfg, encoder.dim, MOTION_DIMS + telemetry_dims, naive_wanted(cfg, naive_default))
-        return cls(
-            encoder,
-            motion,
-            comp,
-            naive,
-            cfg.analysis.rate_hz,
-            extractor_params(cfg),
-            cfg.predictor.lam,
-            excess_params(cfg),
-            region_params(cfg),
-            all_columns,
-        )
+        names = list(dict.fromkeys(baselines))
+        want_naive = naive_wanted(cfg, "naive" in names)
+        if want_naive and "naive" not in names:
+            names.insert(0, "naive")
+        elif not want_naive and "naive" in names:
+            names.remove("naive")
+        stages = Stages(cfg, encoder.dim, telemetry_dims)
+        detector, others = build_detectors(cfg, stages, names)
+        return cls(encoder, motion, detector, others, cfg.analysis.rate_hz, telemetry_dims, stages)
+
+    @property
+    def detectors(self) -> dict[str, Detector]:
+        """Every detector this engine steps: ``"comp"`` (the configured one) and the baselines."""
+        return {"comp": self.detector, **self.baselines}
+
+    @property
+    def raw_names(self) -> frozenset[str]:
+        """The :class:`RawErrors` fields this engine computes."""
+        return frozenset(n for d in self.detectors.values() for n in d.raw_names)
 
     def encode(self, frame_rgb: np.ndarray) -> Encoding:
         """The encoder stage alone (stateless: another thread may run it a frame ahead)."""
@@ -152,48 +145,42 @@ class Engine:
         else:
             flow = self.motion.flow(self._prev_frame, frame_rgb)
             m = global_motion(flow)
-            # ~0.1 ms; computed in paper mode too, so that a replay's columns serve every mode
             affine = flow_affine(flow)
-        t2 = time.perf_counter()
-        tm["motion"] = t2 - t1
+        tm["motion"] = time.perf_counter() - t1
         tel = np.zeros(self.telemetry_dims, np.float32)
         if self.telemetry_dims and telemetry is not None:
             tel = np.asarray(telemetry, np.float32).reshape(self.telemetry_dims)
         cue = np.concatenate([m, tel])
-        s_comp = self.comp.step(z, cue) if self.comp_runs else math.nan
+        x = StepInputs(
+            index=self.n, t_s=float(t_s), z=z, patches=encoding.patches, cue=cue, telemetry=tel, affine=affine
+        )
+        raw: dict[str, float] = {}
+        scores: dict[str, float] = {}
+        for name, det in self.detectors.items():
+            t2 = time.perf_counter()
+            d = det.step(x)
+            tm[f"detector_{det.name}"] = time.perf_counter() - t2
+            scores[name] = d.score
+            raw.update(d.raw)
         t3 = time.perf_counter()
-        tm["predictor_comp"] = t3 - t2
-        s_naive = math.nan
-        if self.naive is not None:
-            s_naive = self.naive.step(z, None)
-            tm["predictor_naive"] = time.perf_counter() - t3
-        t4 = time.perf_counter()
-        s_direct = 0.0 if self._prev_z is None else direct_surprise(z, self._prev_z, self.lam)
-        region = self.region.push(encoding.patches) if self.region_runs else (math.nan, math.nan)
-        raw = (s_comp, s_naive, s_direct, *region)
-        if self.excess is not None:
-            s_comp, s_naive, s_direct = self.excess.push(affine, tel, s_comp, s_naive, s_direct, region)
-        trig = tuple(self.extractor.push(s_comp, t_s))
-        ntrig = tuple(self.naive_extractor.push(s_naive, t_s)) if self.naive is not None else ()
-        tm["extractor"] = time.perf_counter() - t4
+        score = scores.pop("comp")
+        trig = tuple(self.extractor.push(score, t_s))
+        tm["extractor"] = time.perf_counter() - t3
         res = StepResult(
-            self.n,
-            float(t_s),
-            z,
-            m,
-            cue,
-            s_comp,
-            s_naive,
-            s_direct,
-            self.extractor.smoothed,
-            self.extractor.threshold,
-            trig,
-            ntrig,
-            raw,
-            tuple(float(a) for a in affine),
-            tm,
+            index=self.n,
+            t_s=float(t_s),
+            z=z,
+            m=m,
+            cue=cue,
+            affine=affine,
+            score=score,
+            smoothed=self.extractor.smoothed,
+            threshold=self.extractor.threshold,
+            triggers=trig,
+            raw=RawErrors.merged(raw),
+            baselines=scores,
+            timings=tm,
         )
         self._prev_frame = frame_rgb
-        self._prev_z = z
         self.n += 1
         return res

@@ -25,18 +25,21 @@ def plot_traces(
     title: str = "",
     events: Sequence[tuple[float, float, str]] = (),
     maneuvers: Sequence[tuple[float, float, str]] = (),
+    columns: Mapping[str, str] = COLUMNS,
 ) -> Path:
-    """One panel per variant; shaded ground-truth events (green) and maneuvers (orange)."""
-    variants = [v for v in COLUMNS if COLUMNS[v] in signals]
+    """One panel per variant of ``columns`` (variant -> its column) found in ``signals``; shaded
+    ground-truth events (green) and maneuvers (orange)."""
+    variants = [v for v in columns if columns[v] in signals]
     fig, axes = plt.subplots(len(variants), 1, figsize=(12, 2.4 * len(variants)), sharex=True)
     axes = np.atleast_1d(axes)
     t = np.asarray(signals["t_s"])
     for ax, v in zip(axes, variants, strict=True):
-        ax.plot(t, signals[COLUMNS[v]], color=COLOURS[v], lw=0.8, label=LABELS[v])
+        colour = COLOURS.get(v, "tab:purple")
+        ax.plot(t, signals[columns[v]], color=colour, lw=0.8, label=LABELS.get(v, v))
         if v == "comp" and "thr_comp" in signals:
             ax.plot(t, signals["thr_comp"], color="k", lw=0.6, ls="--", label="threshold τ")
         for tr in triggers.get(v, ()):
-            ax.axvline(tr.t_s, color=COLOURS[v], lw=1.2, alpha=0.7)
+            ax.axvline(tr.t_s, color=colour, lw=1.2, alpha=0.7)
         for a, b, _k in events:
             ax.axvspan(a, b, color="tab:green", alpha=0.15)
         for a, b, _k in maneuvers:

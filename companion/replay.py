@@ -1,9 +1,13 @@
-"""Replay a recorded video through the pipeline: compensated, naive and Direct Δz side by side.
+"""Replay a recorded video through the pipeline: the configured detector and the baselines named.
 
-Writes into ``out_dir``: ``signals.csv``, ``latents.npy`` (the ``z_t`` sequence), ``triggers.json``
-(per variant, batch extractor over the whole signal — identical to the streaming one) and
-``surprise.png``. Frames are decoded on the calling thread while the daemon's
-:class:`~companion.analysis_worker.AnalysisWorker` runs the engine (encoder one frame ahead).
+``run_replay(video, out, cfg, baselines=("naive", "direct", "paper"))`` (``dino-explorer replay
+--baselines naive,direct,paper``) runs the configured detector (variant ``comp``) and each
+baseline beside it; only the stages those read run. Writes into ``out_dir``: ``signals.csv`` (the
+columns of :mod:`companion.signals`; NaN where no detector of this replay computes a value),
+``latents.npy`` (the ``z_t`` sequence), ``triggers.json`` (per variant, batch extractor over the
+whole signal — identical to the streaming one) and ``surprise.png``. Frames are decoded on the
+calling thread while the daemon's :class:`~companion.analysis_worker.AnalysisWorker` runs the
+engine (encoder one frame ahead).
 """
 
 from __future__ import annotations
@@ -11,6 +15,7 @@ from __future__ import annotations
 import csv
 import json
 import logging
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -19,10 +24,10 @@ from tqdm import tqdm
 
 from companion.analysis_worker import AnalysisWorker
 from companion.config import Config
-from companion.engine import Engine, extractor_params
+from companion.engine import Engine, StepResult
 from companion.errors import UserError
 from companion.perception.base import Encoder, MotionEstimator, global_motion
-from companion.signals import SIGNAL_COLUMNS, VARIANT_COLUMNS
+from companion.signals import AFFINE_COLUMNS, RAW_COLUMNS, SIGNAL_COLUMNS, variant_column
 from companion.surprise.extractor import ExtractorParams, Trigger, extract
 from companion.tomlconfig import override
 from companion.video import VideoInfo, iter_analysis_frames, probe
@@ -57,48 +62,70 @@ def extract_features(
 
 
 def triggers_by_variant(
-    signals: dict[str, np.ndarray], rate_hz: float, params: ExtractorParams
+    signals: Mapping[str, np.ndarray], rate_hz: float, params: Mapping[str, ExtractorParams]
 ) -> dict[str, list[Trigger]]:
-    """Triggers of every variant whose column is in ``signals`` (the replay leaves ``s_naive`` out
-    when ``[predictor] naive = "off"``)."""
-    return {
-        v: extract(signals[col], rate_hz, params, times=signals["t_s"])
-        for v, col in VARIANT_COLUMNS.items()
-        if col in signals
+    """Triggers of every variant in ``params`` (variant -> its detector's extractor parameters),
+    each through the batch extractor on its column of ``signals``."""
+    return {v: extract(signals[variant_column(v)], rate_hz, p, times=signals["t_s"]) for v, p in params.items()}
+
+
+def signal_row(r: StepResult, frame_index: int) -> dict[str, float]:
+    """One ``signals.csv`` row of a step, by column name (NaN: a stage this replay did not run)."""
+    row = {
+        "t_s": r.t_s,
+        "frame_index": float(frame_index),
+        "s_comp": r.score,
+        "s_naive": r.s_naive,
+        "s_direct": r.s_direct,
+        "m_x": float(r.m[0]),
+        "m_y": float(r.m[1]),
+        "smooth_comp": r.smoothed,
+        "thr_comp": r.threshold,
     }
+    row.update({RAW_COLUMNS[k]: v for k, v in r.raw.as_dict().items()})
+    row.update({c: float(a) for c, a in zip(AFFINE_COLUMNS, r.affine, strict=True)})
+    row.update({variant_column(b): v for b, v in r.baselines.items()})
+    return row
 
 
-def run_replay(video: Path | str, out_dir: Path | str, config: Config, progress: bool = True) -> ReplayResult:
+def replay_columns(baselines: Sequence[str]) -> tuple[str, ...]:
+    """:data:`SIGNAL_COLUMNS`, then ``s_<name>`` of each baseline that has no column there."""
+    extra = tuple(c for c in (variant_column(b) for b in baselines) if c not in SIGNAL_COLUMNS)
+    return SIGNAL_COLUMNS + extra
+
+
+def run_replay(
+    video: Path | str,
+    out_dir: Path | str,
+    config: Config,
+    progress: bool = True,
+    baselines: Sequence[str] = (),
+) -> ReplayResult:
+    """Replay ``video`` with ``config``'s detector and the ``baselines`` named beside it."""
     video, out_dir = Path(video), Path(out_dir)
-    engine = Engine.from_config(config)  # model / config errors before any decoding
+    engine = Engine.from_config(config, baselines=baselines)  # model / config errors before any decoding
     return _replay(engine, video, out_dir, config, progress)
 
 
 def _replay(engine: Engine, video: Path, out_dir: Path, config: Config, progress: bool) -> ReplayResult:
     rate = config.analysis.rate_hz
     info = probe(video)
-    log.info("replay %s: encoder=%s motion=%s rate=%.2f Hz", video, engine.encoder.name, engine.motion.name, rate)
-    rows: list[tuple[float, ...]] = []
+    variants = {"comp": engine.detector.name, **{b: b for b in engine.baselines}}
+    log.info(
+        "replay %s: encoder=%s motion=%s rate=%.2f Hz detectors %s",
+        video,
+        engine.encoder.name,
+        engine.motion.name,
+        rate,
+        ", ".join(f"{v}={n}" for v, n in variants.items()),
+    )
+    rows: list[dict[str, float]] = []
     latents: list[np.ndarray] = []
     frame_of_step: list[int] = []
 
     def take() -> None:
         for r in worker.results():
-            rows.append(
-                (
-                    r.t_s,
-                    frame_of_step[r.index],
-                    r.s_comp,
-                    r.s_naive,
-                    r.s_direct,
-                    float(r.m[0]),
-                    float(r.m[1]),
-                    r.smoothed,
-                    r.threshold,
-                    *r.raw,
-                    *r.affine,
-                )
-            )
+            rows.append(signal_row(r, frame_of_step[r.index]))
             latents.append(r.z)
         worker.check()
 
@@ -125,13 +152,10 @@ def _replay(engine: Engine, video: Path, out_dir: Path, config: Config, progress
     if not rows:
         raise UserError(f"video {video}: no frames decoded")
     out_dir.mkdir(parents=True, exist_ok=True)
-    arr = np.asarray(rows, dtype=np.float64)
-    signals = {
-        name: arr[:, k]
-        for k, name in enumerate(SIGNAL_COLUMNS)
-        if not (name in ("s_naive", "raw_naive") and engine.naive is None)
-    }
-    params = extractor_params(config)
+    columns = replay_columns(tuple(engine.baselines))
+    arr = np.asarray([[row[c] for c in columns] for row in rows], dtype=np.float64)
+    signals = {name: arr[:, k] for k, name in enumerate(columns)}
+    params = {v: d.extractor for v, d in engine.detectors.items()}
     triggers = triggers_by_variant(signals, rate, params)
     files = {
         "signals": out_dir / "signals.csv",
@@ -139,7 +163,7 @@ def _replay(engine: Engine, video: Path, out_dir: Path, config: Config, progress
         "triggers": out_dir / "triggers.json",
         "plot": out_dir / "surprise.png",
     }
-    write_signals(files["signals"], arr)
+    write_signals(files["signals"], arr, columns)
     np.save(files["latents"], np.stack(latents))
     duration = info.duration_s or float(arr[-1, 0] + 1.0 / (info.fps or 30.0))
     payload = {
@@ -152,23 +176,29 @@ def _replay(engine: Engine, video: Path, out_dir: Path, config: Config, progress
             "height": info.height,
         },
         "rate_hz": rate,
-        "params": params.__dict__,
+        "params": params["comp"].__dict__,
         "surprise_mode": config.surprise.mode,
+        "detector": engine.detector.name,
         "encoder": engine.encoder.name,
         "motion": engine.motion.name,
-        "variants": {v: {"triggers": [tr.to_dict() for tr in trs]} for v, trs in triggers.items()},
+        "variants": {
+            v: {"detector": variants[v], "params": params[v].__dict__, "triggers": [tr.to_dict() for tr in trs]}
+            for v, trs in triggers.items()
+        },
     }
     files["triggers"].write_text(json.dumps(payload, indent=2))
     from companion.plot import plot_traces  # matplotlib only when writing
 
-    plot_traces(files["plot"], signals, triggers, title=video.name)
+    plot_columns = {v: variant_column(v) for v in variants}
+    plot_traces(files["plot"], signals, triggers, title=video.name, columns=plot_columns)
     return ReplayResult(out_dir, info, rate, len(rows), triggers, files)
 
 
-def write_signals(path: Path, arr: np.ndarray) -> None:
+def write_signals(path: Path, arr: np.ndarray, columns: Sequence[str] = SIGNAL_COLUMNS) -> None:
+    """``arr``'s rows under the header ``columns`` (``t_s`` first, ``frame_index`` second)."""
     with path.open("w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(SIGNAL_COLUMNS)
+        w.writerow(columns)
         for row in arr:
             w.writerow([f"{row[0]:.6f}", int(row[1])] + [f"{v:.9g}" for v in row[2:]])
 

@@ -1,4 +1,4 @@
-"""``dino-explorer replay VIDEO --out DIR [--rate HZ] [--config FILE]``."""
+"""``dino-explorer replay VIDEO --out DIR [--rate HZ] [--config FILE] [--baselines NAMES]``."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ from pathlib import Path
 from companion.config import load_config
 from companion.errors import UserError
 from companion.replay import run_replay, with_rate
+from companion.surprise.detectors.registry import DETECTORS, parse_names
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -16,6 +17,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, required=True, help="output directory")
     p.add_argument("--rate", type=float, default=None, help="analysis rate in Hz (default: config, 10)")
     p.add_argument("--config", type=Path, default=None, help="TOML config (default: built-in)")
+    p.add_argument(
+        "--baselines",
+        default="",
+        help="detectors to run beside the configured one, comma-separated, e.g. naive,direct,paper "
+        f"(any of: {', '.join(DETECTORS)}; default: none, only what the configured detector reads)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -32,8 +39,9 @@ def writable_dir(path: Path) -> Path:
 
 def main(args: argparse.Namespace) -> int:
     cfg = with_rate(load_config(args.config), args.rate)
+    baselines = parse_names(args.baselines)
     writable_dir(args.out)
-    res = run_replay(args.video, args.out, cfg, progress=not args.no_progress)
+    res = run_replay(args.video, args.out, cfg, progress=not args.no_progress, baselines=baselines)
     span = res.n_samples / res.rate_hz
     print(
         f"replayed {res.video.path} ({res.video.width}x{res.video.height} @ {res.video.fps:g} fps): "

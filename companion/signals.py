@@ -38,3 +38,9 @@ RAW_COLUMNS = {
 AFFINE_COLUMNS = ("a_tx", "a_ty", "a_div", "a_curl", "a_sh1", "a_sh2")
 # trigger variant -> its surprise column
 VARIANT_COLUMNS = {"comp": "s_comp", "naive": "s_naive", "direct": "s_direct"}
+
+
+def variant_column(variant: str) -> str:
+    """The ``signals.csv`` column of a variant's extractor input: the three above, or
+    ``s_<detector>`` for any other baseline a replay was asked for."""
+    return VARIANT_COLUMNS.get(variant, f"s_{variant}")

@@ -67,11 +67,12 @@ def evaluate(comp: Sequence[float], naive: Sequence[float], direct: Sequence[flo
 
 
 def replay_baselines(video: Path, out_dir: Path, cfg: Config) -> dict[str, list[float]]:
-    """Trigger times (dive clock) of every variant in a replay of ``video`` with ``cfg``, naive on."""
+    """Trigger times (dive clock) of every variant in a replay of ``video`` with ``cfg`` and the
+    naive and Direct Δz baselines."""
     from companion.replay import run_replay
 
-    cfg = dataclasses.replace(cfg, predictor=dataclasses.replace(cfg.predictor, naive="on"))
-    res = run_replay(video, out_dir, cfg, progress=False)
+    cfg = dataclasses.replace(cfg, predictor=dataclasses.replace(cfg.predictor, naive="auto"))
+    res = run_replay(video, out_dir, cfg, progress=False, baselines=("naive", "direct"))
     return {v: [t.t_s for t in trs] for v, trs in res.triggers.items()}
 
 

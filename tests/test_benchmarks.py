@@ -15,7 +15,7 @@ import torch
 
 from companion.cli import main as cli_main
 from companion.config import config_from_dict
-from companion.engine import Engine
+from companion.surprise.predictors import build_predictors
 from companion.errors import UserError
 from companion.surprise.predictor import OnlinePredictor, build_model
 from companion.surprise.streaming import StreamingPredictor, make_predictor
@@ -148,10 +148,10 @@ def test_first_online_update_is_identical() -> None:
 
 
 def test_engine_predictor_mode_from_config() -> None:
-    default = Engine.from_config(config_from_dict({}, env={}))
-    assert type(default.comp) is OnlinePredictor and type(default.naive) is OnlinePredictor
-    eng = Engine.from_config(config_from_dict({"predictor": {"mode": "stream", "hidden": 8}}, env={}))
-    assert isinstance(eng.comp, StreamingPredictor) and isinstance(eng.naive, StreamingPredictor)
+    default_comp, default_naive = build_predictors(config_from_dict({}, env={}), 24, 2)
+    assert type(default_comp) is OnlinePredictor and type(default_naive) is OnlinePredictor
+    comp, naive = build_predictors(config_from_dict({"predictor": {"mode": "stream", "hidden": 8}}, env={}), 24, 2)
+    assert isinstance(comp, StreamingPredictor) and isinstance(naive, StreamingPredictor)
     with pytest.raises(UserError, match="mode.*'window'.*'stream'"):
         config_from_dict({"predictor": {"mode": "fast"}}, env={})
 

@@ -1,4 +1,4 @@
-"""Engine wiring of the naive baseline: off in the daemon's "auto", on elsewhere."""
+"""Engine wiring of the detectors: the configured one, and the baselines a caller names."""
 
 from __future__ import annotations
 
@@ -28,7 +28,7 @@ def _run(predictor: dict, naive_default: bool = True,
          raw: list | None = None) -> tuple[list[float], list[float], Engine]:
     cfg = config_from_dict({"predictor": {"hidden": 16, **predictor}, "extractor": {"warmup": 5}}, env={})
     comp, naive = [], []
-    eng = Engine.from_config(cfg, naive_default=naive_default)
+    eng = Engine.from_config(cfg, baselines=("naive", "direct") if naive_default else ("direct",))
     for k, f in enumerate(_frames()):
         r = eng.step(f, k / 10.0)
         comp.append(r.s_comp)
@@ -42,17 +42,17 @@ def _run(predictor: dict, naive_default: bool = True,
 def test_naive_on_runs_the_baseline(mode):
     raw: list = []
     _, naive, eng = _run({"mode": mode, "naive": "on"}, raw=raw)
-    assert eng.naive is not None
+    assert "naive" in eng.baselines
     assert all(math.isfinite(v) for v in naive)
     # the naive error peaks at the cut (frame 12: the texture changes), as the Direct Δz does
-    raw_naive = [r[1] for r in raw]
-    assert int(np.argmax(raw_naive)) == 12 == int(np.argmax([r[2] for r in raw]))
+    raw_naive = [r.naive for r in raw]
+    assert int(np.argmax(raw_naive)) == 12 == int(np.argmax([r.direct for r in raw]))
 
 
 def test_naive_off_leaves_the_compensated_signal_unchanged():
     c_on, _, _ = _run({"naive": "on"})
     c_off, n_off, eng = _run({"naive": "off"})
-    assert eng.naive is None
+    assert "naive" not in eng.baselines
     assert c_off == c_on
     assert all(math.isnan(v) for v in n_off)
 
@@ -71,7 +71,7 @@ def test_naive_rejects_unknown_values():
 @pytest.mark.slow  # a whole replay (test_core_replay keeps one in the quick loop): 1.4 s CPU (20:02, load 7)
 def test_replay_without_naive_has_no_naive_triggers(scene_change_video, tmp_path):
     cfg = config_from_dict({"predictor": {"hidden": 16, "naive": "off"}, "extractor": {"warmup": 30}}, env={})
-    res = run_replay(scene_change_video, tmp_path / "o", cfg, progress=False)
+    res = run_replay(scene_change_video, tmp_path / "o", cfg, progress=False, baselines=("naive", "direct"))
     assert set(res.triggers) == {"comp", "direct"}
     payload = json.loads((tmp_path / "o" / "triggers.json").read_text())
     assert set(payload["variants"]) == {"comp", "direct"}
@@ -83,21 +83,21 @@ def test_replay_without_naive_has_no_naive_triggers(scene_change_video, tmp_path
 
 @pytest.mark.parametrize("surprise,runs", [({}, False), ({"score": "pooled"}, True), ({"mode": "paper"}, True)])
 def test_compensated_gru_is_skipped_only_where_no_trigger_reads_it(surprise, runs):
-    """The daemon's engine (all_columns=False) steps the compensated GRU only in paper mode or with
+    """The daemon's engine (no baselines) steps the compensated GRU only in paper mode or with
     the pooled score, and the region score only with the region score; its signals and triggers are
-    the replay's."""
+    those of a replay's engine that runs every stage (baselines paper and region)."""
     cfg = config_from_dict({"predictor": {"hidden": 16}, "extractor": {"warmup": 5}, "surprise": surprise}, env={})
     out = {}
     for always in (True, False):
-        eng = Engine.from_config(cfg, naive_default=False, all_columns=always)
-        assert eng.comp_runs is (always or runs)
-        assert eng.region_runs is (always or not runs)
+        eng = Engine.from_config(cfg, baselines=("paper", "region") if always else ())
+        assert ("comp" in eng.raw_names) is (always or runs)
+        assert ("region" in eng.raw_names) is (always or not runs)
         rs = [eng.step(f, k / 10.0) for k, f in enumerate(_frames())]
         out[always] = rs
     ref, daemon = out[True], out[False]
-    assert all(math.isfinite(r.raw[0]) for r in ref[1:])
-    assert all(math.isfinite(r.raw[0]) for r in daemon[1:]) is runs
-    assert all(math.isfinite(r.raw[3]) for r in daemon) is not runs
+    assert all(math.isfinite(r.raw.comp) for r in ref[1:])
+    assert all(math.isfinite(r.raw.comp) for r in daemon[1:]) is runs
+    assert all(math.isfinite(r.raw.region) for r in daemon) is not runs
     assert [r.s_comp for r in daemon] == pytest.approx([r.s_comp for r in ref], rel=1e-9)
     assert [[t.index for t in r.triggers] for r in daemon] == [[t.index for t in r.triggers] for r in ref]
     assert any(r.triggers for r in ref)  # the cut at frame 12 fires

@@ -22,7 +22,7 @@ def replayed(scene_change_video, tmp_path_factory):
     # of the quick loop on a loaded 2-core box (16: 5 s), with the same assertions passing
     cfg_path.write_text("[extractor]\nwarmup = 30\n[predictor]\nhidden = 16\n")
     rc = main(["replay", str(scene_change_video), "--out", str(out / "o"), "--config", str(cfg_path),
-               "--no-progress"])
+               "--baselines", "naive,direct", "--no-progress"])
     assert rc == 0
     return out / "o"
 
@@ -129,7 +129,7 @@ def test_replay_on_real_rov_footage(tmp_path):
     if not clip.is_file():
         pytest.skip(f"real footage not present at {clip}")
     cfg = config_from_dict({"extractor": {"warmup": 10}, "predictor": {"hidden": 64}})
-    res = run_replay(clip, tmp_path, cfg, progress=False)
+    res = run_replay(clip, tmp_path, cfg, progress=False, baselines=("naive", "direct"))
     assert res.n_samples == 40
     with (tmp_path / "signals.csv").open() as fh:
         rows = list(csv.DictReader(fh))
@@ -150,7 +150,9 @@ def test_one_replay_serves_every_surprise_mode(scene_change_video, tmp_path):
 
     cfgs = {m: config_from_dict({"surprise": {"mode": m}, "extractor": {"warmup": 30},
                                  "predictor": {"hidden": 16, "naive": "on"}}, env={}) for m in ("paper", "excess")}
-    sig = {m: load_signals(run_replay(scene_change_video, tmp_path / m, c, progress=False).files["signals"])
+    every = ("naive", "direct", "paper", "region")  # what bench's replay runs
+    sig = {m: load_signals(run_replay(scene_change_video, tmp_path / m, c, progress=False,
+                                      baselines=every).files["signals"])
            for m, c in cfgs.items()}
     for col in ("raw_comp", "raw_naive", "raw_direct", "a_tx", "a_ty", "a_div", "a_curl"):
         np.testing.assert_array_equal(sig["paper"].column(col), sig["excess"].column(col))

@@ -117,7 +117,7 @@ def test_file_camera_end_stops_daemon_with_exit_0(tmp_path: Path) -> None:
     assert d.run() == 0
     led = d.services.video.ledger()
     assert d.frames == 20 and led is not None and led.captured == 20
-    assert d.services.engine.naive is None  # [predictor] naive = "auto": off in the daemon
+    assert "naive" not in d.services.engine.baselines  # [predictor] naive = "auto": off in the daemon
 
 
 @pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="systemd-analyze is not installed")

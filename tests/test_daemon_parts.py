@@ -300,7 +300,7 @@ def test_analysis_worker_overlap_gives_the_sequential_numbers() -> None:
     out = {}
     for overlap in (False, True):
         cfg = config_from_dict({"predictor": {"hidden": 16}, "extractor": {"warmup": 5}}, env={})
-        eng = Engine.from_config(cfg, naive_default=False)
+        eng = Engine.from_config(cfg)
         w = AnalysisWorker(eng, lambda t: None, block=True, overlap=overlap)
         w.start()
         for k, f in enumerate(frames):

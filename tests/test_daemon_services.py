@@ -85,9 +85,8 @@ def test_an_analysis_error_stops_every_thread_and_is_re_raised(tmp_path: Path) -
     def broken(*_args: object) -> None:
         raise RuntimeError("region score exploded")
 
-    # a stage every configuration runs (the daemon's engine skips the compensated GRU under the
-    # region score: no trigger reads it)
-    daemon.services.engine.region.push = broken  # type: ignore[method-assign]
+    # the stage every configuration runs: the configured detector (the region score by default)
+    daemon.services.engine.detector.step = broken  # type: ignore[method-assign]
     src.release.set()
     t0 = time.monotonic()
     with pytest.raises(RuntimeError, match="region score exploded"):

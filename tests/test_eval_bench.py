@@ -39,7 +39,8 @@ class FakeReplay:
         self.spikes = spikes
         self.calls: list[str] = []
 
-    def __call__(self, video: Path, out_dir: Path, config: Config, progress: bool = True) -> None:
+    def __call__(self, video: Path, out_dir: Path, config: Config, progress: bool = True,
+                 baselines: tuple[str, ...] = ()) -> None:
         self.calls.append(video.stem)
         n = int(round(60 * RATE))
         t = np.arange(n) / RATE

@@ -38,6 +38,9 @@ from companion.video import probe
 
 log = logging.getLogger(__name__)
 
+# what the benchmark's replay runs beside the configured detector: every prediction error the
+# scoring may re-score (``trigger_signals``: paper, pooled and region modes, naive, Direct Δz)
+REPLAY_BASELINES = ("naive", "direct", "paper", "region")
 VIDEO_SUFFIXES = (".mp4", ".mkv", ".mov", ".avi", ".webm", ".m4v")
 DEFAULT_PERIODS: tuple[float, ...] = (3.0, 4.0, 6.0, 8.0, 10.0, 12.0, 16.0, 20.0, 30.0, 45.0, 60.0)
 
@@ -132,7 +135,7 @@ def config_hash(config: Config) -> str:
 
 def cached_replay(item: VideoItem, bench: BenchConfig, video_sha: str) -> Path:
     """Replay directory for ``item`` (replaying only when video or config changed)."""
-    key = {"video_sha256": video_sha, "config_sha256": config_hash(bench.config)}
+    key = {"video_sha256": video_sha, "config_sha256": config_hash(bench.config), "baselines": list(REPLAY_BASELINES)}
     d = bench.out_dir / "cache" / f"{item.name}-{video_sha[:12]}-{key['config_sha256'][:12]}"
     key_file = d / "key.json"
     needed = [d / "signals.csv", d / "latents.npy", d / "triggers.json"]
@@ -144,7 +147,7 @@ def cached_replay(item: VideoItem, bench: BenchConfig, video_sha: str) -> Path:
         from companion.replay import run_replay
 
         replay = run_replay
-    replay(item.video, d, bench.config, progress=bench.progress)
+    replay(item.video, d, bench.config, progress=bench.progress, baselines=REPLAY_BASELINES)
     key_file.write_text(json.dumps(key))
     return d
 

@@ -207,20 +207,51 @@ def _basis(h: int, w: int) -> np.ndarray:
     return b
 
 
+class MotionFeatures:
+    """``g_t`` of each step: the affine motion's departure from steady cruise (and, with
+    ``telemetry_dims``, the absolute scaled ATTITUDE rates), sanitised and clipped."""
+
+    def __init__(self, rate_hz: float, cruise_s: float, telemetry_dims: int = 0) -> None:
+        self.telemetry_dims = telemetry_dims
+        self.cruise = CruiseTracker(rate_hz, cruise_s)
+        self.n_features = MOTION_FEATURES + telemetry_dims
+
+    def push(self, affine: np.ndarray, telemetry: np.ndarray) -> np.ndarray:
+        a = np.asarray(affine, np.float64)
+        # a broken flow model (NaN, inf, absurd magnitudes) must not poison the expectation model:
+        # such a step carries no motion information
+        g = self.cruise.push(a if np.isfinite(a).all() else np.zeros(AFFINE_DIMS))
+        if self.telemetry_dims:
+            g = np.concatenate([g, np.abs(np.asarray(telemetry, np.float64).reshape(self.telemetry_dims))])
+        return np.clip(np.nan_to_num(g, nan=0.0, posinf=0.0, neginf=0.0), 0.0, MAX_FEATURE)
+
+
+class RegionExcess:
+    """The region score's excess: its one-step part against the current motion, its slow part
+    against the largest motion of the last ``slow_s`` seconds (the span it compares over); the
+    larger of the two counts."""
+
+    def __init__(self, rate_hz: float, params: ExcessParams, n_features: int) -> None:
+        self.fast = ExpectedSurprise(n_features, rate_hz, params)
+        self.slow = ExpectedSurprise(n_features, rate_hz, params)
+        self._recent = RowWindow(round(params.slow_s * rate_hz), n_features)
+
+    def push(self, fast: float, slow: float, g: np.ndarray) -> float:
+        recent = self._recent.push(g)
+        return max(self.fast.push(fast, g), self.slow.push(slow, np.max(recent, axis=0)))
+
+
 class ExcessScorer:
-    """The three variants' excess: compensated (ego-motion magnitudes and telemetry rates as
-    features), naive and Direct Δz (intercept only). With ``score = "region"`` the compensated
-    variant's error is the region score: its one-step part against the current motion, its slow
-    part against the largest motion of the last ``slow_s`` seconds (the span it compares over)."""
+    """The three variants' excess at once (the batch form :func:`excess_series` over a replay's
+    columns): compensated (ego-motion magnitudes and telemetry rates as features; the region
+    score's :class:`RegionExcess` with ``score = "region"``), naive and Direct Δz (intercept only)."""
 
     def __init__(self, rate_hz: float, params: ExcessParams = ExcessParams(), telemetry_dims: int = 0) -> None:
         self.telemetry_dims = telemetry_dims
-        self.region = params.score == "region"
-        self.cruise = CruiseTracker(rate_hz, params.cruise_s)
-        n_features = MOTION_FEATURES + telemetry_dims
+        self.features = MotionFeatures(rate_hz, params.cruise_s, telemetry_dims)
+        n_features = self.features.n_features
+        self.region = RegionExcess(rate_hz, params, n_features) if params.score == "region" else None
         self.comp = ExpectedSurprise(n_features, rate_hz, params)
-        self.slow = ExpectedSurprise(n_features, rate_hz, params)
-        self._recent = RowWindow(round(params.slow_s * rate_hz), n_features)
         self.naive = ExpectedSurprise(0, rate_hz, params)
         self.direct = ExpectedSurprise(0, rate_hz, params)
         self._none = np.zeros(0)
@@ -236,17 +267,10 @@ class ExcessScorer:
     ) -> tuple[float, float, float]:
         """Excess of each variant for one step; ``s_naive`` NaN (naive off) stays NaN; ``region``:
         the region score ``(one-step, slow)``, used in place of ``s_comp`` with ``score = "region"``."""
-        a = np.asarray(affine, np.float64)
-        # a broken flow model (NaN, inf, absurd magnitudes) must not poison the expectation model:
-        # such a step carries no motion information
-        g = self.cruise.push(a if np.isfinite(a).all() else np.zeros(AFFINE_DIMS))
-        if self.telemetry_dims:
-            g = np.concatenate([g, np.abs(np.asarray(telemetry, np.float64).reshape(self.telemetry_dims))])
-        g = np.clip(np.nan_to_num(g, nan=0.0, posinf=0.0, neginf=0.0), 0.0, MAX_FEATURE)
+        g = self.features.push(affine, telemetry)
         r_naive = math.nan if math.isnan(s_naive) else self.naive.push(s_naive, self._none)
-        if self.region:
-            recent = self._recent.push(g)
-            r_comp = max(self.comp.push(region[0], g), self.slow.push(region[1], np.max(recent, axis=0)))
+        if self.region is not None:
+            r_comp = self.region.push(region[0], region[1], g)
         else:
             r_comp = self.comp.push(s_comp, g)
         return r_comp, r_naive, self.direct.push(s_direct, self._none)

@@ -13,18 +13,25 @@ from companion.surprise.region import RegionParams
 def extractor_params(cfg: Config) -> ExtractorParams:
     """The ``[extractor]`` section; in ``[surprise] mode = "excess"`` with the floor and the
     refractory interval of the excess mode (the signal is a unit-free ratio there)."""
+    return excess_extractor(cfg) if cfg.surprise.mode == "excess" else cfg.extractor
+
+
+def excess_extractor(cfg: Config) -> ExtractorParams:
+    """The extractor of an excess detector's ratio, whatever the configured mode."""
     s = cfg.surprise
-    if s.mode == "excess":
-        return replace(cfg.extractor, tau_min=s.excess_floor, refractory_sec=s.refractory_sec)
-    return cfg.extractor
+    return replace(cfg.extractor, tau_min=s.excess_floor, refractory_sec=s.refractory_sec)
+
+
+def excess_settings(cfg: Config) -> ExcessParams:
+    """The excess normalisation's parameters, whatever the mode (a paper-mode replay may run an
+    excess detector as a baseline)."""
+    s = cfg.surprise
+    return ExcessParams(memory_s=s.memory_s, cruise_s=s.cruise_s, ridge=s.ridge, score=s.score, slow_s=s.region_slow_s)
 
 
 def excess_params(cfg: Config) -> ExcessParams | None:
     """``None`` in paper mode: the extractor then runs on the raw prediction errors."""
-    s = cfg.surprise
-    if s.mode != "excess":
-        return None
-    return ExcessParams(memory_s=s.memory_s, cruise_s=s.cruise_s, ridge=s.ridge, score=s.score, slow_s=s.region_slow_s)
+    return excess_settings(cfg) if cfg.surprise.mode == "excess" else None
 
 
 def region_params(cfg: Config) -> RegionParams:

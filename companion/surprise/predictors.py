@@ -10,14 +10,14 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
-from typing import Protocol
+from typing import Literal, Protocol
 
 import numpy as np
 
 from companion.config import Config
 from companion.errors import UserError
 from companion.surprise.gru import GRUPredictor
-from companion.surprise.predictor import OnlinePredictor, build_model, load_checkpoint
+from companion.surprise.predictor import build_model, load_checkpoint
 from companion.surprise.streaming import make_predictor
 
 log = logging.getLogger(__name__)
@@ -42,58 +42,49 @@ def naive_wanted(cfg: Config, default: bool) -> bool:
     return {"on": True, "off": False}.get(cfg.predictor.naive, default)
 
 
-def build_predictors(
-    cfg: Config, d_latent: int, d_cue: int, with_naive: bool = True
-) -> tuple[Predictor, Predictor | None]:
-    """(comp, naive) from ``[models]``: ONNX files, a trained checkpoint, or fresh seeded GRUs;
-    naive is None unless ``with_naive``."""
+def build_predictor(cfg: Config, role: Literal["comp", "naive"], d_latent: int, d_cue: int) -> Predictor:
+    """The compensated (``role = "comp"``, cue of ``d_cue`` values) or the naive predictor
+    (``d_cue = 0``) from ``[models]``: an ONNX file, a trained checkpoint, or a fresh seeded GRU."""
     m, p = cfg.models, cfg.predictor
-    naive_model: GRUPredictor | None
+    onnx_key = "predictor_onnx" if role == "comp" else "predictor_onnx_naive"
+    onnx_path = getattr(m, onnx_key)
+    if onnx_path:
+        from companion.surprise.predictor_onnx import OnnxPredictor
+
+        if not Path(onnx_path).is_file():
+            raise UserError(f"[models].{onnx_key} = {onnx_path!r}: no such file")
+        onnx = OnnxPredictor(onnx_path, d_latent=d_latent, lam=p.lam)
+        if role == "comp" and onnx.d_cue != d_cue:
+            raise UserError(f"predictor {onnx_path}: takes a {onnx.d_cue}-dim cue, this configuration gives {d_cue}")
+        return onnx
     align = p.cue_align
+    model: GRUPredictor
     if m.predictor_checkpoint:
         path = m.predictor_checkpoint
         models, meta = load_checkpoint(path)
-        missing = ({"comp", "naive"} if with_naive else {"comp"}) - set(models)
-        if missing:
-            raise UserError(f"predictor checkpoint {path}: lacks model(s) {', '.join(sorted(missing))}")
-        comp_model, naive_model = models["comp"], models.get("naive")
-        for name, model in models.items():
-            if model.d_latent != d_latent:
+        if role not in models:
+            raise UserError(f"predictor checkpoint {path}: lacks model(s) {role}")
+        for name, other in models.items():
+            if other.d_latent != d_latent:
                 raise UserError(
-                    f"predictor checkpoint {path}: model {name!r} expects D={model.d_latent} "
+                    f"predictor checkpoint {path}: model {name!r} expects D={other.d_latent} "
                     f"latents, the encoder gives D={d_latent}; train it for this encoder"
                 )
-        if comp_model.d_cue != d_cue:
+        model = models[role]
+        if role == "comp" and model.d_cue != d_cue:
             raise UserError(
-                f"predictor checkpoint {path}: comp model takes a {comp_model.d_cue}-dim cue, this "
+                f"predictor checkpoint {path}: comp model takes a {model.d_cue}-dim cue, this "
                 f"configuration gives {d_cue} (motion {MOTION_DIMS} + telemetry {d_cue - MOTION_DIMS})"
             )
         if meta.get("cue_align", align) != align:
             log.info("predictor checkpoint %s was trained with cue_align=%s; using it", path, meta["cue_align"])
             align = meta["cue_align"]
     else:
-        log.info("no predictor checkpoint: GRUs start from seed %d (online adaptation only)", p.seed)
-        comp_model = build_model(d_latent, d_cue, p.hidden, p.layers, p.seed, zero_head=True)
-        naive_model = build_model(d_latent, 0, p.hidden, p.layers, p.seed, zero_head=True)
+        log.info("no predictor checkpoint: the %s GRU starts from seed %d (online adaptation only)", role, p.seed)
+        model = build_model(d_latent, d_cue, p.hidden, p.layers, p.seed, zero_head=True)
+    return make_predictor(model, p.mode, p.window, p.lr, p.lam, p.adapt, p.update_every, align)
 
-    def online(model: GRUPredictor) -> OnlinePredictor:
-        return make_predictor(model, p.mode, p.window, p.lr, p.lam, p.adapt, p.update_every, align)
 
-    comp: Predictor = online(comp_model)
-    naive: Predictor | None = online(naive_model) if with_naive and naive_model is not None else None
-    if m.predictor_onnx or m.predictor_onnx_naive:
-        from companion.surprise.predictor_onnx import OnnxPredictor
-
-        for key in ("predictor_onnx", "predictor_onnx_naive"):
-            path = getattr(m, key)
-            if path and not Path(path).is_file():
-                raise UserError(f"[models].{key} = {path!r}: no such file")
-        if m.predictor_onnx:
-            comp = OnnxPredictor(m.predictor_onnx, d_latent=d_latent, lam=p.lam)
-            if comp.d_cue != d_cue:
-                raise UserError(
-                    f"predictor {m.predictor_onnx}: takes a {comp.d_cue}-dim cue, this configuration gives {d_cue}"
-                )
-        if m.predictor_onnx_naive and with_naive:
-            naive = OnnxPredictor(m.predictor_onnx_naive, d_latent=d_latent, lam=p.lam)
-    return comp, naive
+def build_predictors(cfg: Config, d_latent: int, d_cue: int) -> tuple[Predictor, Predictor]:
+    """The (compensated, naive) pair, for tools that compare the two side by side."""
+    return build_predictor(cfg, "comp", d_latent, d_cue), build_predictor(cfg, "naive", d_latent, 0)

@@ -1,0 +1,25 @@
+"""``pooled``: the compensated GRU's S_t (the paper's S_comp) over the error the current
+ego-motion makes expected (:class:`companion.surprise.excess.ExpectedSurprise` on ``g_t``)."""
+
+from __future__ import annotations
+
+from companion.surprise.detectors.base import Detection, StepInputs
+from companion.surprise.detectors.stages import Stages
+from companion.surprise.excess import ExpectedSurprise
+from companion.surprise.extractor import ExtractorParams
+from companion.surprise.params import excess_extractor
+
+
+class PooledExcessDetector:
+    name = "pooled"
+    raw_names = ("comp",)
+
+    def __init__(self, stages: Stages) -> None:
+        self._comp = stages.comp_surprise()
+        self._features = stages.motion_features()
+        self._expected = ExpectedSurprise(stages.motion_features_dims, stages.rate_hz, stages.excess())
+        self.extractor: ExtractorParams = excess_extractor(stages.cfg)
+
+    def step(self, x: StepInputs) -> Detection:
+        s = self._comp(x)
+        return Detection(score=self._expected.push(s, self._features(x)), raw={"comp": s})

@@ -1,0 +1,26 @@
+"""``region`` (the default): the region score's excess over what the current ego-motion makes
+expected (:mod:`companion.surprise.region`, :class:`companion.surprise.excess.RegionExcess`)."""
+
+from __future__ import annotations
+
+from companion.surprise.detectors.base import Detection, StepInputs
+from companion.surprise.detectors.stages import Stages
+from companion.surprise.excess import RegionExcess
+from companion.surprise.extractor import ExtractorParams
+from companion.surprise.params import excess_extractor
+
+
+class RegionExcessDetector:
+    name = "region"
+    raw_names = ("region", "region_slow")
+
+    def __init__(self, stages: Stages) -> None:
+        self._region = stages.region_score()
+        self._features = stages.motion_features()
+        self._excess = RegionExcess(stages.rate_hz, stages.excess(), stages.motion_features_dims)
+        self.extractor: ExtractorParams = excess_extractor(stages.cfg)
+
+    def step(self, x: StepInputs) -> Detection:
+        fast, slow = self._region(x)
+        score = self._excess.push(fast, slow, self._features(x))
+        return Detection(score=score, raw={"region": fast, "region_slow": slow})

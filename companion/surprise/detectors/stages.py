@@ -1,0 +1,66 @@
+"""The stages detectors may share, built once per engine when the first detector asks for them."""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from companion.config import Config
+from companion.surprise.detectors.base import Shared
+from companion.surprise.excess import MOTION_FEATURES, ExcessParams, MotionFeatures
+from companion.surprise.params import excess_settings, region_params
+from companion.surprise.predictors import MOTION_DIMS, Predictor, build_predictor
+from companion.surprise.region import RegionSurprise
+
+log = logging.getLogger(__name__)
+
+
+class Stages:
+    """The configured stages for encoder latents of size ``d_latent`` and a cue of
+    ``MOTION_DIMS + telemetry_dims`` values, at ``[analysis] rate_hz``."""
+
+    def __init__(self, cfg: Config, d_latent: int, telemetry_dims: int = 0) -> None:
+        self.cfg = cfg
+        self.d_latent = d_latent
+        self.telemetry_dims = telemetry_dims
+        self.rate_hz = cfg.analysis.rate_hz
+        self._comp: Shared[float] | None = None
+        self._region: Shared[tuple[float, float]] | None = None
+        self._features: Shared[np.ndarray] | None = None
+        self.comp_predictor: Predictor | None = None  # once built (for tools that inspect it)
+
+    def excess(self) -> ExcessParams:
+        """The excess normalisation's parameters (whatever the configured mode)."""
+        return excess_settings(self.cfg)
+
+    def comp_surprise(self) -> Shared[float]:
+        """The compensated GRU's S_t on ``[z, cue]``, one online step per analysis step."""
+        if self._comp is None:
+            comp = build_predictor(self.cfg, "comp", self.d_latent, MOTION_DIMS + self.telemetry_dims)
+            self.comp_predictor = comp
+            self._comp = Shared(lambda x: comp.step(x.z, x.cue))
+        return self._comp
+
+    def naive_predictor(self) -> Predictor:
+        """The naive (uncompensated) GRU on ``z`` alone (only its own detector reads it)."""
+        return build_predictor(self.cfg, "naive", self.d_latent, 0)
+
+    def region_score(self) -> Shared[tuple[float, float]]:
+        """The region score ``(one-step, slow)`` of each step's patch grid."""
+        if self._region is None:
+            region = RegionSurprise(self.rate_hz, region_params(self.cfg))
+            self._region = Shared(lambda x: region.push(x.patches))
+        return self._region
+
+    @property
+    def motion_features_dims(self) -> int:
+        """How many values ``g_t`` has: the motion magnitudes and the telemetry rates."""
+        return MOTION_FEATURES + self.telemetry_dims
+
+    def motion_features(self) -> Shared[np.ndarray]:
+        """``g_t``, the ego-motion magnitudes the excess detectors' expectation models read."""
+        if self._features is None:
+            features = MotionFeatures(self.rate_hz, self.excess().cruise_s, self.telemetry_dims)
+            self._features = Shared(lambda x: features.push(x.affine, x.telemetry))
+        return self._features
