@@ -215,6 +215,7 @@ def run_replay_speed(encoder: str, mode: str, ctx: RowContext, rate_hz: float = 
     """``run_replay`` (the ``replay`` verb's library call) at ``rate_hz`` on a dive of
     ``ctx.replay_seconds``."""
     from companion.replay import run_replay
+    from companion.surprise.detectors.registry import configured
     from companion.video import probe
 
     enc = ENCODERS[encoder]
@@ -223,16 +224,20 @@ def run_replay_speed(encoder: str, mode: str, ctx: RowContext, rate_hz: float = 
     with tempfile.TemporaryDirectory() as tmp:
         video = long_dive(ctx.videos, ctx.replay_seconds, Path(tmp) / "dive.mp4")
         info = probe(video)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         res = run_replay(video, Path(tmp) / "out", cfg, progress=False)
-        wall = time.perf_counter() - t0
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     duration = info.duration_s or res.n_samples / rate_hz
     return RowResult("replay", f"replay-{encoder}-{mode}",
-                     f"replay {duration:.0f} s dive @ {rate_hz:g} Hz, {enc.label}, GRU {mode}",
+                     f"replay {duration:.0f} s dive @ {rate_hz:g} Hz, {enc.label}, detector {configured(cfg)} "
+                     f"(GRU {mode} where a detector reads one)",
                      metrics={"realtime_factor": duration / wall, "wall_s": wall, "duration_s": duration,
+                              # CPU seconds of every thread: what the machine's load does not inflate
+                              "cpu_s": cpu, "realtime_factor_cpu": duration / cpu,
                               "samples": float(res.n_samples), "peak_rss_mb": peak_rss_mb()},
                      notes=("dive = the clips played forwards and backwards; wall time includes start-up and "
-                            "writing signals.csv, latents.npy, triggers.json and the plot",))
+                            "writing signals.csv, latents.npy, triggers.json and the plot; the default "
+                            "configuration's detector alone, no --baselines (no GRU at all)",))
 
 
 def run_signal_compare(encoder: str, ctx: RowContext, n_samples: int,

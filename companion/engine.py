@@ -19,7 +19,6 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-import torch
 
 from companion.config import Config
 from companion.perception.base import Encoder, Encoding, MotionEstimator, global_motion
@@ -93,8 +92,6 @@ class Engine:
         """The configured detector plus the ``baselines`` named (registry names: ``naive``,
         ``direct``, ``paper``, ...). ``[predictor] naive = "on"`` / ``"off"`` adds / removes the
         naive baseline whatever the caller asked."""
-        # The GRU is small: intra-op threads only add synchronisation (docs/performance.md).
-        torch.set_num_threads(cfg.predictor.torch_threads)
         encoder = build_encoder(cfg.models)
         motion = build_motion(cfg.models)
         names = list(dict.fromkeys(baselines))

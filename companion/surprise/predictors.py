@@ -16,9 +16,6 @@ import numpy as np
 
 from companion.config import Config
 from companion.errors import UserError
-from companion.surprise.gru import GRUPredictor
-from companion.surprise.predictor import build_model, load_checkpoint
-from companion.surprise.streaming import make_predictor
 
 log = logging.getLogger(__name__)
 
@@ -37,6 +34,14 @@ class Predictor(Protocol):
     def step(self, z: np.ndarray, cue: np.ndarray | None = None) -> float: ...
 
 
+def set_gru_threads(n: int) -> None:
+    """``[predictor] torch_threads``: the GRU is small, so intra-op threads only add
+    synchronisation (docs/performance.md)."""
+    import torch
+
+    torch.set_num_threads(n)
+
+
 def naive_wanted(cfg: Config, default: bool) -> bool:
     """``[predictor] naive``: "on" / "off", or the caller's ``default`` for "auto"."""
     return {"on": True, "off": False}.get(cfg.predictor.naive, default)
@@ -45,6 +50,11 @@ def naive_wanted(cfg: Config, default: bool) -> bool:
 def build_predictor(cfg: Config, role: Literal["comp", "naive"], d_latent: int, d_cue: int) -> Predictor:
     """The compensated (``role = "comp"``, cue of ``d_cue`` values) or the naive predictor
     (``d_cue = 0``) from ``[models]``: an ONNX file, a trained checkpoint, or a fresh seeded GRU."""
+    # imported here: a configuration whose detectors read no GRU never loads the GRU's libraries
+    from companion.surprise.gru import GRUPredictor
+    from companion.surprise.predictor import build_model, load_checkpoint
+    from companion.surprise.streaming import make_predictor
+
     m, p = cfg.models, cfg.predictor
     onnx_key = "predictor_onnx" if role == "comp" else "predictor_onnx_naive"
     onnx_path = getattr(m, onnx_key)
@@ -59,6 +69,7 @@ def build_predictor(cfg: Config, role: Literal["comp", "naive"], d_latent: int, 
         return onnx
     align = p.cue_align
     model: GRUPredictor
+    set_gru_threads(p.torch_threads)
     if m.predictor_checkpoint:
         path = m.predictor_checkpoint
         models, meta = load_checkpoint(path)
