@@ -73,13 +73,16 @@ def ablation(base: Config) -> list[tuple[str, Config]]:
     def surp(**kw: Any) -> Config:
         return dataclasses.replace(base, surprise=dataclasses.replace(s, **kw))
 
+    def excess(**kw: Any) -> Config:
+        return surp(excess=dataclasses.replace(s.excess, **kw))
+
     return [
-        ("paper pipeline (raw S_t, tau_min 0.005, R 0.5 s)", surp(mode="paper")),
-        ("excess, pooled score (the compensated GRU's S_t)", surp(score="pooled")),
-        ("excess, R 0.5 s (the paper's)", surp(refractory_sec=0.5)),
-        ("excess, slow motion model (ridge 10)", surp(ridge=10.0)),
-        ("excess, floor 2", surp(excess_floor=2.0)),
-        ("excess, floor 3", surp(excess_floor=3.0)),
+        ("paper pipeline (raw S_t, tau_min 0.005, R 0.5 s)", surp(detector="paper")),
+        ("excess, pooled score (the compensated GRU's S_t)", surp(detector="pooled")),
+        ("excess, R 0.5 s (the paper's)", excess(refractory_sec=0.5)),
+        ("excess, slow motion model (ridge 10)", excess(ridge=10.0)),
+        ("excess, floor 2", excess(floor=2.0)),
+        ("excess, floor 3", excess(floor=3.0)),
         ("default", base),
     ]
 

@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from companion.errors import UserError
+from companion.surprise.excess import ExcessParams
 from companion.surprise.extractor import ExtractorParams
 from companion.surprise.region import RegionParams
 from companion.tomlconfig import Where, build, rng
@@ -78,31 +79,16 @@ class PredictorConfig:
 
 @dataclass(frozen=True)
 class SurpriseConfig:
-    # "excess": the extractor runs on each variant's error divided by the error expected for the
-    # current ego-motion (companion/surprise/excess.py); "paper": on the raw S_t, as in the paper.
-    mode: Literal["excess", "paper"] = "excess"
-    # excess mode: threshold floor in units of the expected surprise (replaces [extractor].tau_min)
-    excess_floor: float = field(default=2.5, metadata=rng(0.0, 1e6))
-    # excess mode: refractory interval, seconds (replaces [extractor].refractory_sec)
-    refractory_sec: float = field(default=5.0, metadata=rng(0.0, 86400.0))
-    memory_s: float = field(default=60.0, metadata=rng(1.0, 86400.0))
-    cruise_s: float = field(default=30.0, metadata=rng(0.5, 3600.0))
-    # prior precision of the expectation model's weights (lower: learns a new motion faster)
-    ridge: float = field(default=1.0, metadata=rng(1e-6, 1e6))
-    # excess mode: the compensated variant's error. "region": the region score
-    # (companion/surprise/region.py) at two time scales; "pooled": the compensated GRU's error on z_t
-    score: Literal["region", "pooled"] = "region"
-    # the region score's grid, regions averaged, per-region median horizon (s) and slow lag (s; 0: off).
-    # Every replay computes it (the raw_region* columns), so these five shape the replay's output.
-    region_rows: int = field(default=3, metadata=rng(1, 64))
-    region_cols: int = field(default=4, metadata=rng(1, 64))
-    region_top: int = field(default=3, metadata=rng(1, 4096))
-    region_scale_s: float = field(default=30.0, metadata=rng(0.5, 3600.0))
-    region_slow_s: float = field(default=2.0, metadata=rng(0.0, 60.0))
+    """``[surprise]``: which detector the daemon's triggers come from, and each detector family's
+    parameters as its own sub-table that is its params dataclass (``[surprise.excess]`` is
+    :class:`ExcessParams`, ``[surprise.region]`` :class:`RegionParams`): a field added there is a
+    key, with its bounds, without more wiring."""
 
-    def __post_init__(self) -> None:
-        # the region score's own checks across these keys (a top larger than the grid)
-        RegionParams(self.region_rows, self.region_cols, self.region_top, self.region_scale_s, self.region_slow_s)
+    # companion/surprise/detectors/registry.py: "region" (the region score's excess), "pooled"
+    # (the compensated GRU's S_t over its expectation), "paper" (the paper's raw S_comp)
+    detector: Literal["region", "pooled", "paper"] = "region"
+    excess: ExcessParams = ExcessParams()
+    region: RegionParams = RegionParams()
 
 
 @dataclass(frozen=True)

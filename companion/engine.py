@@ -24,7 +24,7 @@ from companion.config import Config
 from companion.perception.base import Encoder, Encoding, MotionEstimator, global_motion
 from companion.perception.registry import build_encoder, build_motion
 from companion.surprise.detectors.base import Detector, RawErrors, StepInputs
-from companion.surprise.detectors.registry import build_detectors
+from companion.surprise.detectors.registry import build_detectors, warn_unread
 from companion.surprise.detectors.stages import Stages
 from companion.surprise.excess import AFFINE_DIMS, flow_affine
 from companion.surprise.extractor import StreamingExtractor, Trigger
@@ -102,6 +102,7 @@ class Engine:
             names.remove("naive")
         stages = Stages(cfg, encoder.dim, telemetry_dims)
         detector, others = build_detectors(cfg, stages, names)
+        warn_unread(cfg, [detector, *others.values()])
         return cls(encoder, motion, detector, others, cfg.analysis.rate_hz, telemetry_dims, stages)
 
     @property

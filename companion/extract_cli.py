@@ -15,8 +15,8 @@ from companion.errors import UserError
 from companion.surprise.extractor import ExtractorParams, extract
 from companion.surprise.params import extractor_params
 
-# defaults: the default configuration's extractor (in the default [surprise] mode = "excess"
-# the floor and refractory interval are that mode's; the paper's are --tau-min 0.005
+# defaults: the default configuration's extractor (with the default excess detector "region"
+# the floor and refractory interval are [surprise.excess]'s; the paper's are --tau-min 0.005
 # --refractory-sec 0.5, for a raw S_t column such as raw_comp)
 D = extractor_params(Config())
 

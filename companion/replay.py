@@ -177,7 +177,6 @@ def _replay(engine: Engine, video: Path, out_dir: Path, config: Config, progress
         },
         "rate_hz": rate,
         "params": params["comp"].__dict__,
-        "surprise_mode": config.surprise.mode,
         "detector": engine.detector.name,
         "encoder": engine.encoder.name,
         "motion": engine.motion.name,

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-# s_* are the signals each variant's extractor runs on: in [surprise] mode = "excess" each error
-# over its expected value, in "paper" mode the raw S_t; raw_* are the prediction errors themselves.
+# s_* are the signals each variant's extractor runs on: with an excess detector each error
+# over its expected value, with the "paper" detector the raw S_t; raw_* are the prediction errors.
 SIGNAL_COLUMNS = (
     "t_s",
     "frame_index",

@@ -34,6 +34,9 @@ KeyPath = tuple[str, ...]
 T = TypeVar("T", bound="DataclassInstance")
 
 
+INTERNAL: dict[str, Any] = {"internal": True}  # field metadata: not a key (set by the code, not from TOML)
+
+
 def rng(lo: float | None, hi: float | None) -> dict[str, Any]:
     """Field metadata: the closed range ``[lo, hi]`` (``None``: unbounded on that side)."""
     return {"range": (lo, hi)}

@@ -28,7 +28,7 @@ from dino_explorer.sim.mav import check_hostport
 log = logging.getLogger(__name__)
 
 # The demo runs the daemon's default configuration; --online-lr, --tau-min and --daemon-config
-# change it (the paper-faithful pipeline: a --daemon-config with [surprise] mode = "paper").
+# change it (the paper-faithful pipeline: a --daemon-config with [surprise] detector = "paper").
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -49,8 +49,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="online SGD rate of the (untrained) GRU predictors in the daemon "
                              "(default: the configuration's, the paper's 0.001)")
     parser.add_argument("--tau-min", type=float, default=None,
-                        help="threshold floor of the daemon's extractor in its [surprise] mode's units "
-                             "(default: the configuration's; excess mode: [surprise] excess_floor)")
+                        help="threshold floor of the daemon's extractor in its detector's units "
+                             "(default: the configuration's; [surprise.excess] floor, or [extractor] "
+                             "tau_min for the paper detector)")
     parser.add_argument("--no-baselines", action="store_true",
                         help="skip the replay of the dive for the naive / Direct Δz / uniform baselines")
     parser.add_argument("--autopilot", choices=("sim", "ardusub"), default="sim",
@@ -198,9 +199,11 @@ def main(args: argparse.Namespace) -> int:
     if args.online_lr is not None:
         daemon.setdefault("predictor", {})["lr"] = args.online_lr
     if args.tau_min is not None:
-        mode = daemon.get("surprise", {}).get("mode", SurpriseConfig().mode)
-        key = ("surprise", "excess_floor") if mode == "excess" else ("extractor", "tau_min")
-        daemon.setdefault(key[0], {})[key[1]] = args.tau_min
+        detector = daemon.get("surprise", {}).get("detector", SurpriseConfig().detector)
+        if detector == "paper":
+            daemon.setdefault("extractor", {})["tau_min"] = args.tau_min
+        else:
+            daemon.setdefault("surprise", {}).setdefault("excess", {})["floor"] = args.tau_min
     cfg = LoopbackConfig(
         out_dir=args.out, seed=args.seed, minutes=args.seconds / 60.0, scenario=args.scenario,
         width=args.width, height=args.height, daemon=daemon,
@@ -221,10 +224,10 @@ def main(args: argparse.Namespace) -> int:
     if goals is not None:
         print("\n".join(lines(goals)))
     dc = res.daemon_config
-    floor = (f"excess floor {dc.surprise.excess_floor} x expected" if dc.surprise.mode == "excess"
-             else f"tau_min {dc.extractor.tau_min}")
+    floor = (f"tau_min {dc.extractor.tau_min}" if dc.surprise.detector == "paper"
+             else f"excess floor {dc.surprise.excess.floor} x expected")
     print(f"daemon: encoder {dc.models.encoder!r} + {dc.models.motion!r} flow, GRU predictors untrained "
-          f"(online SGD, lr {dc.predictor.lr}), [surprise] mode {dc.surprise.mode!r}, threshold {floor}")
+          f"(online SGD, lr {dc.predictor.lr}), [surprise] detector {dc.surprise.detector!r}, threshold {floor}")
     if autopilot is not None:
         print(f"autopilot: ArduSub SITL {autopilot} routed every MAVLink message (daemon on SERIAL1, "
               f"ground station on SERIAL0); the vehicle sat still, so its ATTITUDE cue was ~0")

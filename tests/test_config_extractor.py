@@ -36,17 +36,19 @@ def test_extractor_keys_are_bounded_with_one_line_errors(tmp_path: Path) -> None
 
 def test_the_surprise_mode_picks_floor_and_refractory() -> None:
     section = {"sigma": 1.5, "window_sec": 8.0, "alpha": 2.0, "tau_min": 0.01, "warmup": 30, "refractory_sec": 0.7}
-    paper = config_from_dict({"extractor": section, "surprise": {"mode": "paper"}}, "x", env={})
+    paper = config_from_dict({"extractor": section, "surprise": {"detector": "paper"}}, "x", env={})
     assert extractor_params(paper) is paper.extractor
     excess = config_from_dict(
-        {"extractor": section, "surprise": {"mode": "excess", "excess_floor": 3.0, "refractory_sec": 4.0}}, "x", env={}
+        {"extractor": section, "surprise": {"detector": "region", "excess": {"floor": 3.0, "refractory_sec": 4.0}}},
+        "x",
+        env={},
     )
     assert extractor_params(excess) == ExtractorParams(1.5, 8.0, 2.0, 3.0, 30, 4.0)
 
 
 def test_surprise_section_defaults_are_the_excess_params_defaults() -> None:
-    """[surprise] repeats ExcessParams' knobs (memory_s, cruise_s, ridge, score, region_slow_s):
-    the two sets of defaults must not drift apart."""
+    """[surprise.excess] is ExcessParams, completed from the keys it follows (score from the
+    detector, slow_s from [surprise.region]): the defaults agree."""
     from companion.surprise.excess import ExcessParams
     from companion.surprise.params import excess_params
 

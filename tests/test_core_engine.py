@@ -81,7 +81,7 @@ def test_replay_without_naive_has_no_naive_triggers(scene_change_video, tmp_path
     assert any(float(r["s_comp"]) > 0 for r in rows)
 
 
-@pytest.mark.parametrize("surprise,runs", [({}, False), ({"score": "pooled"}, True), ({"mode": "paper"}, True)])
+@pytest.mark.parametrize("surprise,runs", [({}, False), ({"detector": "pooled"}, True), ({"detector": "paper"}, True)])
 def test_compensated_gru_is_skipped_only_where_no_trigger_reads_it(surprise, runs):
     """The daemon's engine (no baselines) steps the compensated GRU only in paper mode or with
     the pooled score, and the region score only with the region score; its signals and triggers are

@@ -148,7 +148,8 @@ def test_one_replay_serves_every_surprise_mode(scene_change_video, tmp_path):
     from companion.config import config_from_dict
     from companion.eval.inputs import load_signals, trigger_signals
 
-    cfgs = {m: config_from_dict({"surprise": {"mode": m}, "extractor": {"warmup": 30},
+    detector = {"paper": "paper", "excess": "region"}
+    cfgs = {m: config_from_dict({"surprise": {"detector": detector[m]}, "extractor": {"warmup": 30},
                                  "predictor": {"hidden": 16, "naive": "on"}}, env={}) for m in ("paper", "excess")}
     every = ("naive", "direct", "paper", "region")  # what bench's replay runs
     sig = {m: load_signals(run_replay(scene_change_video, tmp_path / m, c, progress=False,

@@ -105,7 +105,7 @@ def test_daemon_over_loopback_udp(tmp_path: Path) -> None:
                          camera={"stall_timeout_s": 0.5},
                          # the paper's extractor with daemon_config's short refractory: this test needs
                          # several triggers in 8 s (the excess default waits 5 s between triggers)
-                         surprise={"mode": "paper"})
+                         surprise={"detector": "paper"})
     frames = video_frames(video)
     peer = Peer(port, drop_index=1)
     peer.thread.start()

@@ -88,7 +88,7 @@ def test_bench_pooled_per_video_and_cache(tmp_path) -> None:
     fake = FakeReplay(SPIKES)
     cfg = Config()
     # the fake replay writes the pooled errors only (its raw_region columns are zeros)
-    cfg = replace(cfg, extractor=replace(cfg.extractor, warmup=20), surprise=replace(cfg.surprise, score="pooled"))
+    cfg = replace(cfg, extractor=replace(cfg.extractor, warmup=20), surprise=replace(cfg.surprise, detector="pooled"))
     bench = BenchConfig(data, tmp_path / "out", cfg, alphas=(2.5,), periods=(10.0, 30.0),
                         scenedetect=False, progress=False, replay=fake)
     doc = run(bench)

@@ -112,7 +112,7 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> Run:
         # triggers whatever the machine's load (an adapting GRU learns the rhythm of the changes)
         predictor={"adapt": False},
         extractor={"window_sec": 3.0},  # shorter than the 4 s between changes: each spike stands alone
-        surprise={"mode": "paper"},  # the paper's extractor on the raw S_t (refractory 1 s, not 5 s)
+        surprise={"detector": "paper"},  # the paper's extractor on the raw S_t (refractory 1 s, not 5 s)
         mavlink={
             "enabled": True,
             "connection": f"tcp:127.0.0.1:{sitl.companion_port}",

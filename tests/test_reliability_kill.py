@@ -72,7 +72,7 @@ hidden = 32
 layers = 1
 window = 10
 [surprise]
-mode = "paper"
+detector = "paper"
 [extractor]
 warmup = 5
 sigma = 0.6

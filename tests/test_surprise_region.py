@@ -121,11 +121,11 @@ def test_config_bounds_of_the_region_keys_are_one_line_errors() -> None:
     from companion.config import config_from_dict
     from companion.errors import UserError
 
-    cfg = config_from_dict({"surprise": {"region_rows": 2, "region_cols": 2, "region_top": 4}}, env={})
-    assert (cfg.surprise.region_rows, cfg.surprise.region_top) == (2, 4)
+    cfg = config_from_dict({"surprise": {"region": {"rows": 2, "cols": 2, "top": 4}}}, env={})
+    assert (cfg.surprise.region.rows, cfg.surprise.region.top) == (2, 4)
     with pytest.raises(UserError, match="region_top = 5 is more than the 2 x 2 regions"):
-        config_from_dict({"surprise": {"region_rows": 2, "region_cols": 2, "region_top": 5}}, env={})
-    with pytest.raises(UserError, match="region_slow_s"):
-        config_from_dict({"surprise": {"region_slow_s": -1.0}}, env={})
-    with pytest.raises(UserError, match="score"):
-        config_from_dict({"surprise": {"score": "patch"}}, env={})
+        config_from_dict({"surprise": {"region": {"rows": 2, "cols": 2, "top": 5}}}, env={})
+    with pytest.raises(UserError, match=r"\[surprise\]\.region\.slow_s = -1.0 is out of range"):
+        config_from_dict({"surprise": {"region": {"slow_s": -1.0}}}, env={})
+    with pytest.raises(UserError, match="detector"):
+        config_from_dict({"surprise": {"detector": "patch"}}, env={})

@@ -126,8 +126,7 @@ def config_hash(config: Config) -> str:
     which the benchmark applies to the cached prediction errors (``trigger_signals``) -- except the
     region score's geometry, which shapes the stored ``raw_region*`` columns."""
     d = dataclasses.asdict(config)
-    surprise = d.get("surprise", {})
-    d["region"] = {k: v for k, v in surprise.items() if k.startswith("region_")}
+    d["region"] = d.get("surprise", {}).get("region", {})
     for key in ("source", "extractor", "surprise"):
         d.pop(key, None)
     return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()

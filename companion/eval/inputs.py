@@ -111,7 +111,7 @@ def trigger_signals(signals: Signals, config: Config, rate_hz: float) -> Signals
     ):
         raise UserError(
             f"{signals.path}: no region score columns (raw_region, raw_region_slow): a replay "
-            'made before them; replay it again, or set [surprise] score = "pooled"'
+            'made before them; replay it again, or set [surprise] detector = "pooled"'
         )
     new = raw if params is None else excess_series(raw, np.stack([cols[c] for c in AFFINE_COLUMNS], 1), rate_hz, params)
     out = dict(cols)

@@ -17,17 +17,19 @@ residuals, so an event's large errors barely move the expectation, and the motio
 kept ≥ 0 (more self-motion never makes a smaller error expected). ``ŷ_t`` uses only the past and
 the current motion: the signal stays causal and the streaming extractor's contract holds.
 
-The ratio is unit-free, so one floor (``[surprise] excess_floor``) means "this many times the
+The ratio is unit-free, so one floor (``[surprise.excess] floor``) means "this many times the
 expected surprise" for every encoder.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
+
+from companion.tomlconfig import INTERNAL, rng
 
 AFFINE_DIMS = 6  # tx, ty, divergence, curl, two shears
 MOTION_FEATURES = 4  # |Δtranslation|, |Δdivergence|, |Δcurl|, |Δshear|
@@ -71,18 +73,27 @@ def motion_magnitudes(affine: np.ndarray, cruise: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class ExcessParams:
-    memory_s: float = 60.0  # forgetting horizon of the expectation model
-    cruise_s: float = 30.0  # running-median horizon that defines "steady cruise"
-    clip: float = 1.0  # Huber clip of the log residual (natural log: a factor e)
+    """The excess normalisation's parameters, and the config's ``[surprise.excess]`` table as it is
+    (the ranges are the loader's bounds; config/default.toml documents each key)."""
+
+    memory_s: float = field(default=60.0, metadata=rng(1.0, 86400.0))  # forgetting horizon of the expectation
+    cruise_s: float = field(default=30.0, metadata=rng(0.5, 3600.0))  # running-median horizon of "steady cruise"
+    clip: float = field(default=1.0, metadata=rng(1e-6, 100.0))  # Huber clip of the log residual (a factor e)
     # prior precision of the weights: low, so that the first maneuvers of a dive already teach the
-    # motion weights (tuning dives: 1 instead of 10 cut maneuver false alarms 5 -> 1, docs/eval.md)
-    ridge: float = 1.0
-    warmup: int = 50  # samples fitted unclipped, so the intercept finds the encoder's scale
-    # the compensated variant's error: "region" (the region score's two time scales, each with
-    # its own expectation; the larger excess counts) or "pooled" (the compensated GRU's S_t)
-    score: str = "region"
-    # the region score's slow lag, seconds: its expectation sees the largest motion of that span
-    slow_s: float = 2.0
+    # motion weights (docs/eval.md)
+    ridge: float = field(default=1.0, metadata=rng(1e-6, 1e6))
+    warmup: int = field(default=50, metadata=rng(0, 10**7))  # samples fitted unclipped: the intercept finds the scale
+    # the extractor of the ratio: its threshold floor in units of the expected surprise (the
+    # paper's [extractor] tau_min is in DINOv3's units) and its refractory interval, seconds (one
+    # trigger per event rather than one per peak of its onset)
+    floor: float = field(default=2.5, metadata=rng(0.0, 1e6))
+    refractory_sec: float = field(default=5.0, metadata=rng(0.0, 86400.0))
+    # set by the detector, not a key: the compensated variant's error, "region" (the region
+    # score's two time scales, each with its own expectation; the larger excess counts) or
+    # "pooled" (the compensated GRU's S_t); and the region score's slow lag, seconds (its
+    # expectation sees the largest motion of that span), which is [surprise.region] slow_s
+    score: str = field(default="region", metadata=INTERNAL)
+    slow_s: float = field(default=2.0, metadata=INTERNAL)
 
     def __post_init__(self) -> None:
         for name in ("memory_s", "cruise_s", "clip", "ridge"):

@@ -1,4 +1,10 @@
-"""The signal stages' parameters from the typed config (torch-free, for evaluation tools too)."""
+"""The signal stages' parameters from the typed config (torch-free, for evaluation tools too).
+
+``[surprise.excess]`` is :class:`ExcessParams` and ``[surprise.region]`` :class:`RegionParams`;
+the few fields that are not keys (``metadata=INTERNAL``) are set here from the one key they
+follow: the excess model's ``score`` from ``[surprise] detector``, its ``slow_s`` from
+``[surprise.region] slow_s``, the region score's ``lam`` from ``[predictor] lam``.
+"""
 
 from __future__ import annotations
 
@@ -10,33 +16,37 @@ from companion.surprise.extractor import ExtractorParams
 from companion.surprise.region import RegionParams
 
 
+def is_excess(cfg: Config) -> bool:
+    """Whether the configured detector divides by an expectation (not the paper's raw S_t); the
+    naive and Direct Δz baselines follow it."""
+    return cfg.surprise.detector != "paper"
+
+
 def extractor_params(cfg: Config) -> ExtractorParams:
-    """The ``[extractor]`` section; in ``[surprise] mode = "excess"`` with the floor and the
-    refractory interval of the excess mode (the signal is a unit-free ratio there)."""
-    return excess_extractor(cfg) if cfg.surprise.mode == "excess" else cfg.extractor
+    """The extractor of the configured detector: ``[extractor]``, with the excess detectors'
+    floor and refractory interval (``[surprise.excess] floor``, ``refractory_sec``) for a ratio."""
+    return excess_extractor(cfg) if is_excess(cfg) else cfg.extractor
 
 
 def excess_extractor(cfg: Config) -> ExtractorParams:
-    """The extractor of an excess detector's ratio, whatever the configured mode."""
-    s = cfg.surprise
-    return replace(cfg.extractor, tau_min=s.excess_floor, refractory_sec=s.refractory_sec)
+    """The extractor of an excess detector's ratio, whatever detector is configured."""
+    e = cfg.surprise.excess
+    return replace(cfg.extractor, tau_min=e.floor, refractory_sec=e.refractory_sec)
 
 
 def excess_settings(cfg: Config) -> ExcessParams:
-    """The excess normalisation's parameters, whatever the mode (a paper-mode replay may run an
+    """``[surprise.excess]`` completed, whatever the detector (a paper-mode replay may run an
     excess detector as a baseline)."""
     s = cfg.surprise
-    return ExcessParams(memory_s=s.memory_s, cruise_s=s.cruise_s, ridge=s.ridge, score=s.score, slow_s=s.region_slow_s)
+    score = "pooled" if s.detector == "pooled" else "region"
+    return replace(s.excess, score=score, slow_s=s.region.slow_s)
 
 
 def excess_params(cfg: Config) -> ExcessParams | None:
-    """``None`` in paper mode: the extractor then runs on the raw prediction errors."""
-    return excess_settings(cfg) if cfg.surprise.mode == "excess" else None
+    """``None`` for the paper detector: the extractor then runs on the raw prediction errors."""
+    return excess_settings(cfg) if is_excess(cfg) else None
 
 
 def region_params(cfg: Config) -> RegionParams:
-    """The region score's geometry (computed in every mode: the replay stores it)."""
-    s = cfg.surprise
-    return RegionParams(
-        s.region_rows, s.region_cols, s.region_top, s.region_scale_s, s.region_slow_s, cfg.predictor.lam
-    )
+    """``[surprise.region]`` with the paper's λ of ``[predictor] lam``."""
+    return replace(cfg.surprise.region, lam=cfg.predictor.lam)

@@ -13,7 +13,7 @@ change: fast onsets) and over ``slow_s`` seconds (a habitat boundary or an objec
 cruise speed changes each step little, but a lot within two seconds).
 
 The score is a prediction error like the others (the prediction being "this region looks as it
-did a step ago"); in ``[surprise] score = "region"`` it is the compensated variant's error, which
+did a step ago"); in the ``region`` detector it is the compensated variant's error, which
 the excess normalisation then divides by what the current ego-motion makes expected.
 """
 
@@ -21,21 +21,26 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
+
+from companion.tomlconfig import INTERNAL, rng
 
 EPS = 1e-12
 
 
 @dataclass(frozen=True)
 class RegionParams:
-    rows: int = 3
-    cols: int = 4
-    top: int = 3  # regions averaged into the score (a quarter of 3 x 4)
-    scale_s: float = 30.0  # horizon of each region's running median
-    slow_s: float = 2.0  # lag of the slow time scale, seconds (0: off)
-    lam: float = 0.5  # the hybrid score's cosine weight (the paper's λ)
+    """The region score's parameters, and the config's ``[surprise.region]`` table as it is."""
+
+    rows: int = field(default=3, metadata=rng(1, 64))
+    cols: int = field(default=4, metadata=rng(1, 64))
+    top: int = field(default=3, metadata=rng(1, 4096))  # regions averaged into the score (a quarter of 3 x 4)
+    scale_s: float = field(default=30.0, metadata=rng(0.5, 3600.0))  # horizon of each region's running median
+    slow_s: float = field(default=2.0, metadata=rng(0.0, 60.0))  # lag of the slow time scale, seconds (0: off)
+    # the hybrid score's cosine weight (the paper's λ): [predictor] lam, set by the detector
+    lam: float = field(default=0.5, metadata=INTERNAL)
 
     def __post_init__(self) -> None:
         if self.rows < 1 or self.cols < 1:

@@ -59,6 +59,11 @@ class RawErrors:
 
 RAW_NAMES = tuple(f.name for f in dataclasses.fields(RawErrors))
 
+# the config keys the GRU predictors read (companion/surprise/predictors.py)
+GRU_KEYS = ("predictor.", "models.predictor_checkpoint")
+EXCESS_KEYS = ("surprise.excess.",)
+PAPER_EXTRACTOR_KEYS = ("extractor.tau_min", "extractor.refractory_sec")
+
 
 @dataclass(frozen=True)
 class Detection:
@@ -72,10 +77,14 @@ class Detection:
 class Detector(Protocol):
     """``step(inputs) -> Detection``. ``name`` is its registry name, ``raw_names`` the
     :class:`RawErrors` fields its detections fill, ``extractor`` the parameters of the extractor
-    that runs on its score (a ratio and a raw S_t need different floors)."""
+    that runs on its score (a ratio and a raw S_t need different floors), ``reads`` the config
+    keys it reads (dotted; one ending in ``.`` stands for a whole table)."""
 
     @property
     def name(self) -> str: ...
+
+    @property
+    def reads(self) -> tuple[str, ...]: ...
 
     @property
     def raw_names(self) -> tuple[str, ...]: ...

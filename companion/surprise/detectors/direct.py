@@ -5,11 +5,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from companion.surprise.detectors.base import Detection, StepInputs
+from companion.surprise.detectors.base import EXCESS_KEYS, PAPER_EXTRACTOR_KEYS, Detection, StepInputs
 from companion.surprise.detectors.stages import Stages
 from companion.surprise.excess import ExpectedSurprise
 from companion.surprise.extractor import ExtractorParams
-from companion.surprise.params import extractor_params
+from companion.surprise.params import extractor_params, is_excess
 from companion.surprise.score import direct_surprise
 
 _NO_FEATURES = np.zeros(0)  # the intercept-only model's features
@@ -22,7 +22,8 @@ class DirectDetector:
     def __init__(self, stages: Stages) -> None:
         self._lam = stages.cfg.predictor.lam
         self._prev: np.ndarray | None = None
-        excess = stages.cfg.surprise.mode == "excess"
+        excess = is_excess(stages.cfg)
+        self.reads: tuple[str, ...] = ("predictor.lam",) + (EXCESS_KEYS if excess else PAPER_EXTRACTOR_KEYS)
         self._level = ExpectedSurprise(0, stages.rate_hz, stages.excess()) if excess else None
         self.extractor: ExtractorParams = extractor_params(stages.cfg)
 

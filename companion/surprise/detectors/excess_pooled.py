@@ -3,7 +3,7 @@ ego-motion makes expected (:class:`companion.surprise.excess.ExpectedSurprise` o
 
 from __future__ import annotations
 
-from companion.surprise.detectors.base import Detection, StepInputs
+from companion.surprise.detectors.base import EXCESS_KEYS, GRU_KEYS, Detection, StepInputs
 from companion.surprise.detectors.stages import Stages
 from companion.surprise.excess import ExpectedSurprise
 from companion.surprise.extractor import ExtractorParams
@@ -13,6 +13,7 @@ from companion.surprise.params import excess_extractor
 class PooledExcessDetector:
     name = "pooled"
     raw_names = ("comp",)
+    reads = (*GRU_KEYS, "models.predictor_onnx", *EXCESS_KEYS)
 
     def __init__(self, stages: Stages) -> None:
         self._comp = stages.comp_surprise()

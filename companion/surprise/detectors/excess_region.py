@@ -3,7 +3,7 @@ expected (:mod:`companion.surprise.region`, :class:`companion.surprise.excess.Re
 
 from __future__ import annotations
 
-from companion.surprise.detectors.base import Detection, StepInputs
+from companion.surprise.detectors.base import EXCESS_KEYS, Detection, StepInputs
 from companion.surprise.detectors.stages import Stages
 from companion.surprise.excess import RegionExcess
 from companion.surprise.extractor import ExtractorParams
@@ -13,6 +13,7 @@ from companion.surprise.params import excess_extractor
 class RegionExcessDetector:
     name = "region"
     raw_names = ("region", "region_slow")
+    reads = ("surprise.region.", "predictor.lam", *EXCESS_KEYS)
 
     def __init__(self, stages: Stages) -> None:
         self._region = stages.region_score()

@@ -6,11 +6,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from companion.surprise.detectors.base import Detection, StepInputs
+from companion.surprise.detectors.base import EXCESS_KEYS, GRU_KEYS, PAPER_EXTRACTOR_KEYS, Detection, StepInputs
 from companion.surprise.detectors.stages import Stages
 from companion.surprise.excess import ExpectedSurprise
 from companion.surprise.extractor import ExtractorParams
-from companion.surprise.params import extractor_params
+from companion.surprise.params import extractor_params, is_excess
 
 
 class NaiveDetector:
@@ -19,7 +19,10 @@ class NaiveDetector:
 
     def __init__(self, stages: Stages) -> None:
         self._predictor = stages.naive_predictor()
-        excess = stages.cfg.surprise.mode == "excess"
+        excess = is_excess(stages.cfg)
+        self.reads: tuple[str, ...] = (*GRU_KEYS, "models.predictor_onnx_naive") + (
+            EXCESS_KEYS if excess else PAPER_EXTRACTOR_KEYS
+        )
         self._level = ExpectedSurprise(0, stages.rate_hz, stages.excess()) if excess else None
         self.extractor: ExtractorParams = extractor_params(stages.cfg)
 

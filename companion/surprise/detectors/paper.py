@@ -3,7 +3,7 @@
 
 from __future__ import annotations
 
-from companion.surprise.detectors.base import Detection, StepInputs
+from companion.surprise.detectors.base import GRU_KEYS, PAPER_EXTRACTOR_KEYS, Detection, StepInputs
 from companion.surprise.detectors.stages import Stages
 from companion.surprise.extractor import ExtractorParams
 
@@ -11,6 +11,7 @@ from companion.surprise.extractor import ExtractorParams
 class PaperDetector:
     name = "paper"
     raw_names = ("comp",)
+    reads = (*GRU_KEYS, "models.predictor_onnx", *PAPER_EXTRACTOR_KEYS)
 
     def __init__(self, stages: Stages) -> None:
         self._comp = stages.comp_surprise()

@@ -1,15 +1,18 @@
 """Registry: config names -> detector classes, with availability reasons.
 
-``[surprise] mode`` / ``score`` name the detector whose triggers the daemon announces
-(:func:`configured`); a replay or the evaluation names the baselines it wants beside it
-(``dino-explorer replay --baselines naive,direct,paper``). Every detector is built from the
-engine's :class:`~companion.surprise.detectors.stages.Stages`, so two of them that read the same
-stage share one.
+``[surprise] detector`` names the detector whose triggers the daemon announces
+(:func:`configured`; a new detector adds its name to that key's choices too); a replay or the
+evaluation names the baselines it wants beside it (``dino-explorer replay --baselines
+naive,direct,paper``). Every detector is built from the engine's
+:class:`~companion.surprise.detectors.stages.Stages`, so two of them that read the same stage
+share one. A key set to something other than its default that no detector of the run reads is
+a warning at start-up (:func:`warn_unread`).
 """
 
 from __future__ import annotations
 
 import importlib
+import logging
 from collections.abc import Iterable, Sequence
 from typing import Any
 
@@ -17,6 +20,9 @@ from companion.config import Config
 from companion.errors import UserError
 from companion.surprise.detectors.base import Detector
 from companion.surprise.detectors.stages import Stages
+from companion.tomlconfig import leaf_keys
+
+log = logging.getLogger(__name__)
 
 DETECTORS: dict[str, str] = {
     "region": "companion.surprise.detectors.excess_region:RegionExcessDetector",
@@ -45,8 +51,47 @@ def availability() -> dict[str, str | None]:
 
 
 def configured(cfg: Config) -> str:
-    """The name of the detector ``[surprise]`` selects: the paper's, or the excess of a score."""
-    return "paper" if cfg.surprise.mode == "paper" else cfg.surprise.score
+    """The name of the detector ``[surprise] detector`` selects."""
+    return cfg.surprise.detector
+
+
+# read whatever the detectors: the extractor's smoothing and window, the choice itself, the
+# naive-baseline switch (the engine's)
+ALWAYS_READ = (
+    "surprise.detector",
+    "extractor.sigma",
+    "extractor.window_sec",
+    "extractor.alpha",
+    "extractor.warmup",
+    "predictor.naive",
+)
+# the tables whose keys belong to one detector or another
+DETECTOR_KEYS = ("surprise.", "predictor.", "extractor.", "models.predictor_")
+
+
+def unread_keys(cfg: Config, detectors: Iterable[Detector]) -> list[str]:
+    """The keys of ``cfg`` set to something other than their default that none of ``detectors``
+    reads (setting them changes nothing in this run)."""
+    reads = ALWAYS_READ + tuple(r for d in detectors for r in d.reads)
+    default = Config()
+    changed = [k for k in leaf_keys(Config) if k.startswith(DETECTOR_KEYS) and _value(cfg, k) != _value(default, k)]
+    return [k for k in changed if not any(k == r or (r.endswith(".") and k.startswith(r)) for r in reads)]
+
+
+def warn_unread(cfg: Config, detectors: Sequence[Detector]) -> list[str]:
+    """One warning line per key that :func:`unread_keys` finds; returns those keys."""
+    keys = unread_keys(cfg, detectors)
+    names = ", ".join(d.name for d in detectors)
+    for k in keys:
+        table, _, key = k.rpartition(".")
+        log.warning("%s: [%s] %s is set but no detector of this run reads it (%s)", cfg.source, table, key, names)
+    return keys
+
+
+def _value(obj: Any, key: str) -> Any:
+    for part in key.split("."):
+        obj = getattr(obj, part)
+    return obj
 
 
 def parse_names(text: str, where: str = "--baselines") -> tuple[str, ...]:
