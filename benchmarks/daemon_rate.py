@@ -119,7 +119,7 @@ def run_daemon_rate(spec: DaemonRateSpec, ctx: RowContext) -> RowResult:
     from pymavlink.dialects.v20 import common as mav
 
     import companion.mavlink  # noqa: F401  (MAVLink 2 before pymavlink loads)
-    from companion.announce import Announcer
+    from companion.announce import Announcer, EventClip
     from companion.engine import Engine
     from companion.eventlog import EventLog
     from companion.mavlink import messages
@@ -148,11 +148,11 @@ def run_daemon_rate(spec: DaemonRateSpec, ctx: RowContext) -> RowResult:
         video = _video_out(Path(tmp), sink.port, ctx.videos)
         events = EventLog(Path(tmp) / "events.jsonl", exclusive=True)
 
-        def clip_for(seq: int, t_s: float) -> tuple[str, str]:
+        def open_event(seq: int, t_s: float) -> EventClip:
             clip = video.trigger(seq, t_s)
-            return (str(clip), f"http://127.0.0.1/{clip.name}") if clip else ("", "")
+            return EventClip(str(clip), f"http://127.0.0.1/{clip.name}") if clip else EventClip()
 
-        announcer = Announcer(events, send, clip_for=clip_for)
+        announcer = Announcer(events, send, open_event=open_event)
         source = chain_frames(ctx.videos, n_cam)
         k, n_trig, wall0 = 0, 0, time.perf_counter()
         try:

@@ -108,7 +108,7 @@ def assemble(cfg: Config, clock: Clock, frame_source: FrameSource | None = None)
             if cfg.mavlink.enabled
             else NoVehicle()
         )
-        announcer = Announcer(events, vehicle.send, vehicle.send_capture, video.clip_for, state.pose, clock.wall0)
+        announcer = Announcer(events, vehicle.send, vehicle.send_capture, video.open_event, state.pose, clock.wall0)
         services = Services(cfg, clock, sdir, events, engine, camera, worker, state, vehicle, video, server, announcer)
         opened.pop_all()
     return services

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from companion.analysis_worker import AnalysisWorker
-from companion.announce import Announcer
+from companion.announce import Announcer, EventClip
 from companion.camera import OPEN_TIMEOUT_S, FrameSource
 from companion.config import Config
 from companion.engine import Engine
@@ -101,10 +101,12 @@ class VideoPath:
             )
         self.out.frame(index, t_s, rgb)
 
-    def clip_for(self, seq: int, t_s: float) -> tuple[str, str]:
-        """The clip that will hold trigger ``seq`` at ``t_s`` and its URL ("" for none)."""
+    def open_event(self, seq: int, t_s: float) -> EventClip:
+        """Open trigger ``seq`` at ``t_s`` on the video side: the uplink sends every frame of
+        ``[t_s - window_s, t_s + window_s]`` and the clip of that span is scheduled. Returns the
+        clip and its URL (empty where none is written / served)."""
         clip = self.out.trigger(seq, t_s) if self.out is not None else None
-        return (str(clip), self.url_for(clip.name)) if clip else ("", "")
+        return EventClip(str(clip), self.url_for(clip.name)) if clip else EventClip()
 
     def ledger(self) -> Ledger | None:
         return self.out.ledger() if self.out is not None else None

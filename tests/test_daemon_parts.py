@@ -88,6 +88,34 @@ def test_fsync_happens_before_the_trigger_is_announced(tmp_path: Path, monkeypat
     log.close()
 
 
+def test_the_trigger_path_opens_the_event_then_logs_then_announces(tmp_path) -> None:
+    """Opening the uplink's window / scheduling the clip is a named step of the trigger path,
+    before the durable line: the record carries the clip the video side returned for its seq."""
+    from companion.announce import EventClip
+    from companion.mavlink.telemetry import Position
+    from companion.surprise.extractor import Trigger
+
+    path = tmp_path / "events.jsonl"
+    log = EventLog(path)
+    order: list[str] = []
+
+    def open_event(seq: int, t_s: float) -> EventClip:
+        order.append(f"open:{seq}@{t_s}:{len(path.read_text().splitlines())}")
+        return EventClip(f"/clips/{seq}.mp4", f"http://h/{seq}.mp4")
+
+    def send(msg) -> None:
+        order.append(msg.get_type())
+
+    pos = Position(lat=471000000, lon=82000000, alt_mm=-5000, relative_alt_mm=-3000, t_s=4.2)
+    ann = Announcer(log, send, open_event=open_event, pose_at=lambda t: (None, pos), wall0=1000.0)
+    rec = ann.trigger(Trigger(index=41, t_s=4.25, score=3.0, raw=2.5, threshold=2.0), confirmed_t=4.4)
+    assert order == ["open:0@4.25:0", "STATUSTEXT", "CAMERA_IMAGE_CAPTURED"]
+    assert (rec.seq, rec.clip, rec.file_url, rec.sample_index, rec.lat) == (0, "/clips/0.mp4", "http://h/0.mp4", 41, 471000000)
+    assert rec.time_utc_us == 1_004_250_000 and rec.time_boot_ms == 4250 and rec.confirmed_t_s == 4.4
+    assert json.loads(path.read_text().splitlines()[0])["clip"] == "/clips/0.mp4"
+    log.close()
+
+
 # ----------------------------------------------------------------------------- encoders
 def test_heartbeat_and_named_values() -> None:
     hb = roundtrip(messages.heartbeat())
