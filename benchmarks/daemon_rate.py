@@ -1,16 +1,14 @@
-"""The daemon's frame loop at the camera rate with the analysis at its own rate (issue 15).
+"""The real daemon at the camera rate with the analysis at its own rate (issue 15).
 
-``daemon`` rows (:func:`run_daemon_rate`) play what ``dino-explorer run`` does with one camera
-frame after another from the footage (30 FPS, as fast as the machine goes, on one thread):
-the video output of every frame (:class:`~companion.uplink.video_out.VideoOut`: the policy,
-the ring of raw frames, the H.264 encode of the frames that go up or into a clip, the RTP uplink
-to a loopback socket, the clips), and at
-the analysis rate (10 Hz, the daemon's :class:`~companion.video.RateGate`) the encoder, then
-flow + predictor + extractor (``Engine.step_encoded``), the MAVLink messages of the step and
-each trigger's announcement (event log, STATUSTEXT, CAMERA_IMAGE_CAPTURED, its clip). Every
-stage is timed in wall time and in CPU time of the whole process (``time.process_time``, so
-the encoder's onnxruntime threads and x264's threads count), and the row reports the work
-besides the encoder per second of camera time as a ratio of the encoder's.
+``daemon`` rows (:func:`run_daemon_rate`) run :class:`companion.daemon.Daemon` itself -- its frame
+loop, analysis worker (encoder one frame ahead), video output (the policy, the ring of raw frames,
+the H.264 encode of the frames that go up or into a clip, the RTP uplink to a loopback socket,
+the clips), the trigger announcements into its event log -- fed by :class:`FootageSource`, a frame
+source that hands the footage's frames (decoded beforehand, so decoding is not in the row) one
+after another as fast as the daemon takes them (``realtime = False``: every analysis-rate frame
+is analysed), with ``[mavlink] enabled = false`` (the daemon's own null vehicle). The row reports
+the process's CPU time per second of camera time, the encoder's share of it (the encoder alone
+on the same analysis frames, timed beforehand) and the rest as a ratio of the encoder's.
 
 ``uplink`` rows (:func:`run_video_out`) time the video output alone on the same footage, at
 the base rate only (no trigger) and with every frame at the full rate (a trigger every
@@ -26,7 +24,7 @@ import time
 from collections import defaultdict
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -114,113 +112,125 @@ def _video_out(tmp: Path, port: int, videos: tuple[Path, ...]) -> Any:
     )
 
 
-def run_daemon_rate(spec: DaemonRateSpec, ctx: RowContext) -> RowResult:
-    """The daemon's frame loop on one thread; see the module docstring."""
-    from pymavlink.dialects.v20 import common as mav
+class FootageSource:
+    """A :class:`~companion.camera.FrameSource` over frames in memory: each ``get`` hands the next
+    one (no pacing), then ``finished`` ends the daemon's loop."""
 
-    import companion.mavlink  # noqa: F401  (MAVLink 2 before pymavlink loads)
-    from companion.announce import Announcer, EventClip
-    from companion.engine import Engine
-    from companion.eventlog import EventLog
-    from companion.mavlink import messages
+    fps = CAMERA_FPS
+    realtime = False
+
+    def __init__(self, frames: list[tuple[float, Any]]) -> None:
+        self._frames = frames
+        self._next = 0
+
+    def start(self) -> None:
+        pass
+
+    def get(self, timeout_s: float) -> Any:
+        from companion.camera import CapturedFrame
+
+        if self._next >= len(self._frames):
+            return None
+        t_s, rgb = self._frames[self._next]
+        self._next += 1
+        return CapturedFrame(self._next - 1, t_s, rgb)
+
+    def check(self) -> None:
+        pass
+
+    def stop(self, timeout_s: float = 2.0) -> None:
+        pass
+
+    @property
+    def finished(self) -> bool:
+        return self._next >= len(self._frames)
+
+    def events(self) -> list[tuple[str, str]]:
+        return []
+
+
+def run_daemon_rate(spec: DaemonRateSpec, ctx: RowContext) -> RowResult:
+    """The real daemon over the footage; see the module docstring."""
+    from companion.config import CameraConfig, LoggingConfig, MavlinkConfig, StateConfig
+    from companion.daemon import Daemon
     from companion.video import RateGate
 
     enc = ENCODERS[spec.encoder]
     store = ModelStore(ctx.model_dir)
     n_steps = needed_frames(ctx, enc)
-    per_step = CAMERA_FPS / spec.rate_hz
-    warm_cam = int(round(ctx.warmup * per_step))
-    n_cam = warm_cam + int(round(n_steps * per_step))
-    engine = Engine.from_config(  # as the daemon builds it: no baselines
-        _config(ctx, enc, MOTIONS["dis-fast"], spec.mode, ctx.threads, store, spec.rate_hz, "off")
-    )
-    gate = RateGate(spec.rate_hz)
-    link = mav.MAVLink(None, srcSystem=1, srcComponent=191)
-    wire = [0]
-
-    def send(msg: Any) -> None:
-        wire[0] += len(msg.pack(link))
-
-    meter = Meter()
-    timings: dict[str, list[float]] = defaultdict(list)
+    n_cam = int(round(n_steps * CAMERA_FPS / spec.rate_hz))
+    frames = [(t_s, rgb) for _i, t_s, rgb in chain_frames(ctx.videos, n_cam)]
     sink = UdpSink()
     with tempfile.TemporaryDirectory(prefix="bench-daemon-") as tmp:
-        video = _video_out(Path(tmp), sink.port, ctx.videos)
-        events = EventLog(Path(tmp) / "events.jsonl", exclusive=True)
+        base = _config(ctx, enc, MOTIONS["dis-fast"], spec.mode, ctx.threads, store, spec.rate_hz, "off")
+        cfg = replace(
+            base,
+            camera=CameraConfig(source="footage", realtime=False),
+            mavlink=MavlinkConfig(enabled=False),
+            uplink=UplinkConfig(host="127.0.0.1", port=sink.port),
+            clips=ClipsConfig(http_enabled=False),
+            state=StateConfig(dir=str(Path(tmp) / "state")),
+            logging=LoggingConfig(status_interval_s=0.0),
+        )
+        daemon = Daemon(cfg, FootageSource(frames))
+        engine, worker = daemon.services.engine, daemon.services.worker
+        # the encoder alone on the analysis frames, for its share of the daemon's CPU time
+        gate = RateGate(spec.rate_hz)
+        analysed = [rgb for t_s, rgb in frames if gate.accept(t_s)]
+        c0 = time.process_time()
+        for rgb in analysed:
+            engine.encode(rgb)
+        encoder_cpu = time.process_time() - c0
+        results: list[Any] = []
+        take = worker.results
 
-        def open_event(seq: int, t_s: float) -> EventClip:
-            clip = video.trigger(seq, t_s)
-            return EventClip(str(clip), f"http://127.0.0.1/{clip.name}") if clip else EventClip()
+        def tee() -> list[Any]:  # the daemon's own results, also kept for their stage timings
+            out = take()
+            results.extend(out)
+            return out
 
-        announcer = Announcer(events, send, open_event=open_event)
-        source = chain_frames(ctx.videos, n_cam)
-        k, n_trig, wall0 = 0, 0, time.perf_counter()
+        worker.results = tee  # type: ignore[method-assign]
+        w0, c0, t0 = time.perf_counter(), time.process_time(), time.thread_time()
         try:
-            while True:
-                if k == warm_cam:
-                    meter.on, wall0 = True, time.perf_counter()
-                with meter("decode"):
-                    frame = next(source, None)
-                if frame is None:
-                    break
-                i, t_s, rgb = frame
-                with meter("video_out"):
-                    video.frame(i, t_s, rgb)
-                if gate.accept(t_s):
-                    t0 = time.perf_counter()
-                    with meter("encoder"):
-                        encoding = engine.encode(rgb)
-                    with meter("analysis"):
-                        r = engine.step_encoded(rgb, encoding, time.perf_counter() - t0, t_s)
-                    with meter("mavlink_encode"):
-                        send(messages.named_value_float("SURPRISE", r.s_comp, int(r.t_s * 1000)))
-                    with meter("announce"):
-                        for trig in r.triggers:
-                            announcer.trigger(trig, r.t_s)
-                            n_trig += 1
-                    if meter.on:
-                        for key, seconds in r.timings.items():
-                            if key != "encoder":
-                                timings[key].append(seconds)
-                k += 1
-            wall = time.perf_counter() - wall0
+            daemon.run()
         finally:
-            video.close()
-            events.close()
             sink.close()
-    cam_frames = len(meter.wall["decode"]) - 1  # the last decode call found the end
-    cam_s = cam_frames / CAMERA_FPS
-    cpu = {s: 1e3 * meter.cpu[s] / cam_s for s in meter.cpu}  # CPU ms per second of camera time
-    wall_s = {s: 1e3 * sum(v) / cam_s for s, v in meter.wall.items()}
-    other_cpu, other_wall = sum(cpu.get(s, 0.0) for s in NON_ENCODER), sum(wall_s.get(s, 0.0) for s in NON_ENCODER)
-    led = video.ledger()
+        wall, cpu, loop_cpu = time.perf_counter() - w0, time.process_time() - c0, time.thread_time() - t0
+        events = daemon.services.events.count
+        led = daemon.services.video.ledger()
+    cam_s = daemon.frames / CAMERA_FPS
+    per_s = 1e3 / cam_s  # CPU seconds -> ms per second of camera time
+    other = cpu - encoder_cpu
+    enc_wall = sum(r.timings["encoder"] for r in results)
     metrics = {
-        "frames": float(cam_frames),
-        "steps": float(len(meter.wall["encoder"])),
-        "triggers": float(n_trig),
-        "camera_fps": cam_frames / wall,
-        "encoder_cpu_ms_s": cpu["encoder"],
-        "other_cpu_ms_s": other_cpu,
-        "decode_cpu_ms_s": cpu["decode"],
-        "video_cpu_ms_s": cpu["video_out"],
-        "analysis_cpu_ms_s": cpu["analysis"],
-        "ratio_cpu": other_cpu / cpu["encoder"],
-        "ratio_cpu_with_decode": (other_cpu + cpu["decode"]) / cpu["encoder"],
-        "ratio_wall": other_wall / wall_s["encoder"],
-        "video_cpu_ms_frame": 1e3 * meter.cpu["video_out"] / cam_frames,
+        "frames": float(daemon.frames),
+        "steps": float(daemon.steps),
+        "skipped": float(worker.skipped),
+        "triggers": float(events),
+        "camera_fps": daemon.frames / wall,
+        "cpu_ms_s": cpu * per_s,
+        "encoder_cpu_ms_s": encoder_cpu * per_s,
+        "other_cpu_ms_s": other * per_s,
+        "video_cpu_ms_s": loop_cpu * per_s,  # the frame loop's thread: video out, messages, announcements
+        "analysis_cpu_ms_s": (other - loop_cpu) * per_s,  # the rest: flow, detector, extractor, x264 threads
+        "ratio_cpu": other / encoder_cpu,
+        "ratio_cpu_with_decode": other / encoder_cpu,  # frames come decoded: no capture decode here
+        "ratio_wall": (wall - enc_wall) / enc_wall if enc_wall > 0 else float("nan"),
         "uplink_kbit_s": 8e-3 * sink.bytes / cam_s,
-        "live_frames": float(led.live),
+        "live_frames": float(led.live) if led is not None else 0.0,
         "peak_rss_mb": peak_rss_mb(),
-        "fps": cam_frames / wall,
+        "fps": daemon.frames / wall,
     }
-    stages = {s: summarize(v) for s, v in meter.wall.items()}
-    stages.update({s: summarize(v) for s, v in timings.items()})
-    label = f"daemon loop: {enc.label} + dis-fast + GRU {spec.mode}, analysis {spec.rate_hz:g} Hz of a 30 FPS camera"
+    keys = sorted({k for r in results for k in r.timings})
+    stages = {k: summarize([r.timings[k] for r in results if k in r.timings]) for k in keys}
+    label = (
+        f"daemon: {enc.label} + dis-fast, detector {cfg.surprise.detector}, analysis {spec.rate_hz:g} Hz "
+        "of a 30 FPS source"
+    )
     notes = (
-        f"per second of camera time: encoder {cpu['encoder']:.0f} ms CPU; besides it video out "
-        f"{cpu['video_out']:.0f}, analysis (flow + GRU + extractor) {cpu['analysis']:.0f}, MAVLink "
-        f"{cpu.get('mavlink_encode', 0.0):.1f}, announce {cpu.get('announce', 0.0):.1f}; capture decode "
-        f"{cpu['decode']:.0f} ms CPU",
+        f"the real Daemon (FootageSource, null vehicle): per second of camera time {cpu * per_s:.0f} ms CPU, "
+        f"the encoder alone {encoder_cpu * per_s:.0f}; the frame loop's thread {loop_cpu * per_s:.0f}; "
+        f"{int(daemon.steps)} steps, {events} triggers",
     )
     return RowResult("daemon", spec.name, label, stages, metrics, notes=notes)
 

@@ -70,8 +70,8 @@ def daemon_table(rows: Sequence[RowResult]) -> str:
                     _f(m["video_cpu_ms_s"], 0), _f(m["analysis_cpu_ms_s"], 0), _f(m["other_cpu_ms_s"], 0),
                     _f(100 * m["ratio_cpu"]), _f(100 * m["ratio_cpu_with_decode"]), _f(100 * m["ratio_wall"]),
                     _f(m["peak_rss_mb"], 0)])
-    return table(["daemon loop row", "camera frames", "camera FPS", "encoder CPU ms/s", "video out CPU ms/s",
-                  "flow+GRU+extractor CPU ms/s", "non-encoder CPU ms/s", "non-encoder / encoder CPU %",
+    return table(["daemon row", "camera frames", "camera FPS", "encoder CPU ms/s", "frame loop thread CPU ms/s",
+                  "analysis + x264 CPU ms/s", "non-encoder CPU ms/s", "non-encoder / encoder CPU %",
                   "same + capture decode %", "non-encoder / encoder wall %", "peak RSS MB"], out)
 
 
