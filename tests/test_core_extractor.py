@@ -1,4 +1,4 @@
-"""Causal extractor against hand-computed cases (paper Eqs. smoothing / Ω / peak; DESIGN.md)."""
+"""Causal extractor against hand-computed cases (paper Eqs. smoothing / Ω / peak; docs/design.md)."""
 
 from __future__ import annotations
 

@@ -204,7 +204,7 @@ def test_daemon_uplink_decoded_frames_match_ledger(tmp_path: Path) -> None:
 
 
 def test_live_ledger_bsr_agrees_with_replay_bsr(tmp_path: Path) -> None:
-    """DESIGN.md: the live, counted BSR equals the replay BSR (eval.metrics) on the same footage."""
+    """docs/design.md: the live, counted BSR equals the replay BSR (eval.metrics) on the same footage."""
     from companion.eval.metrics import bandwidth
 
     fps = 15

@@ -1,6 +1,6 @@
 """Reviewer annotations: load / validate / import / write, and the Phase 1 / Phase 2 consensus.
 
-File format (DESIGN.md, "Metrics")::
+File format (docs/design.md, "Metrics")::
 
     {"phase1":   [{"reviewer": "r1", "start_s": 1.0, "end_s": 4.5, "category": "spatial"}, ...],
      "phase2":   [{"reviewer": "r1", "trigger_s": 12.3, "verdict": "agree"}, ...],     # optional

@@ -1,4 +1,4 @@
-"""The paper's evaluation metrics (DESIGN.md "Metrics"), as pure functions over plain values.
+"""The paper's evaluation metrics (docs/design.md "Metrics"), as pure functions over plain values.
 
 Conventions (documented in docs/eval.md):
 

@@ -41,7 +41,7 @@ class MotionEstimator(Protocol):
     """Ego-motion between two frames as a dense optical-flow field.
 
     The engine derives ``m_t = [mean v_x / W, mean v_y / H]`` from it (:func:`global_motion`, W
-    and H those of the flow image, DESIGN.md) and, in the excess mode, its affine part
+    and H those of the flow image, docs/design.md) and, in the excess mode, its affine part
     (translation, divergence, curl, shear: :func:`companion.surprise.excess.flow_affine`).
     Implementations also offer ``estimate(prev, curr)`` = ``global_motion(flow(prev, curr))``.
     """

@@ -1,4 +1,4 @@
-"""Causal event extractor (paper, "Downstream Event Extraction"; DESIGN.md, "Extractor, exactly").
+"""Causal event extractor (paper, "Downstream Event Extraction"; docs/design.md, "Extractor, exactly").
 
 Three steps over the surprise signal ``S``:
 

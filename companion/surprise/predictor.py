@@ -1,6 +1,6 @@
 """Online predictor: history window, prediction ``ẑ_t = z_{t-1} + Δẑ_t``, surprise, SGD step.
 
-At step ``t`` the window ``C_{t-L:t-1}`` (what exists of it, DESIGN.md) is fed to the GRU, the
+At step ``t`` the window ``C_{t-L:t-1}`` (what exists of it, docs/design.md) is fed to the GRU, the
 surprise ``S_t`` of ``z_t`` against ``ẑ_t(θ_t)`` is returned, and, when adapting, one SGD step
 ``θ_{t+1} = θ_t - η ∇ S_t`` is taken (paper, Eq. online update). Then ``c_t = [z_t, cue_t]`` joins
 the history. The first sample has no history: its surprise is defined as 0 and no step is taken.

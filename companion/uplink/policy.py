@@ -1,4 +1,4 @@
-"""The uplink rate policy and its ledger (pure; DESIGN.md "Bandwidth policy and BSR").
+"""The uplink rate policy and its ledger (pure; docs/design.md "Bandwidth policy and BSR").
 
 Every camera frame is offered in capture order with :meth:`UplinkPolicy.on_frame`, which says
 whether it goes out live: the base-rate frames (the first frame at or after each ``k / base_fps``,

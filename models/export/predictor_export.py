@@ -1,7 +1,7 @@
 """Trained GRU predictor (``dino-explorer train`` checkpoint) -> inference-only ONNX file.
 
 Input ``window`` (1, L, D + d_cue) with a dynamic L (the runtime feeds what exists of the
-history before L samples, DESIGN.md); output ``delta`` = Δẑ_t (1, D).
+history before L samples, docs/design.md); output ``delta`` = Δẑ_t (1, D).
 """
 
 from __future__ import annotations
