@@ -68,7 +68,7 @@ def test_naive_rejects_unknown_values():
         config_from_dict({"predictor": {"naive": "maybe"}}, env={})
 
 
-@pytest.mark.slow  # a whole replay (test_core_replay keeps one in the quick loop): 1.4 s CPU (20:02, load 7)
+@pytest.mark.slow  # a whole replay (test_core_replay keeps one in the quick loop)
 def test_replay_without_naive_has_no_naive_triggers(scene_change_video, tmp_path):
     cfg = config_from_dict({"predictor": {"hidden": 16, "naive": "off"}, "extractor": {"warmup": 30}}, env={})
     res = run_replay(scene_change_video, tmp_path / "o", cfg, progress=False, baselines=("naive", "direct"))

@@ -18,8 +18,7 @@ from companion.surprise.extractor import ExtractorParams, extract
 def replayed(scene_change_video, tmp_path_factory):
     out = tmp_path_factory.mktemp("replay")
     cfg_path = out / "cfg.toml"
-    # hidden 16: what is checked here is the replay's plumbing; hidden 64 made this fixture 92 s
-    # of the quick loop on a loaded 2-core box (16: 5 s), with the same assertions passing
+    # hidden 16: what is checked here is the replay's plumbing, which the GRU's size does not change
     cfg_path.write_text("[extractor]\nwarmup = 30\n[predictor]\nhidden = 16\n")
     rc = main(["replay", str(scene_change_video), "--out", str(out / "o"), "--config", str(cfg_path),
                "--baselines", "naive,direct", "--no-progress"])
@@ -27,7 +26,7 @@ def replayed(scene_change_video, tmp_path_factory):
     return out / "o"
 
 
-@pytest.mark.slow  # replays a video through every variant (module fixture): 1.4-4.1 s of the quick loop on the 2-core box
+@pytest.mark.slow  # replays a video through every variant (module fixture)
 def test_replay_writes_all_outputs(replayed):
     for name in ("signals.csv", "latents.npy", "triggers.json", "surprise.png"):
         assert (replayed / name).stat().st_size > 0
@@ -42,7 +41,7 @@ def test_replay_writes_all_outputs(replayed):
     assert lat.shape == (100, 24) and np.isfinite(lat).all()
 
 
-@pytest.mark.slow  # replays a video through every variant (module fixture): 1.4-4.1 s of the quick loop on the 2-core box
+@pytest.mark.slow  # replays a video through every variant (module fixture)
 def test_cut_is_detected_by_every_variant(replayed):
     trig = json.loads((replayed / "triggers.json").read_text())
     assert trig["rate_hz"] == 10.0 and trig["params"]["warmup"] == 30
@@ -51,7 +50,7 @@ def test_cut_is_detected_by_every_variant(replayed):
         assert any(7.9 <= t <= 8.4 for t in times), (variant, times)
 
 
-@pytest.mark.slow  # replays a video through every variant (module fixture): 1.4-4.1 s of the quick loop on the 2-core box
+@pytest.mark.slow  # replays a video through every variant (module fixture)
 def test_panning_motion_cue_has_the_right_sign(replayed):
     # the view slides right over the texture by 1 px per 3 frames = 10 px/s: content moves
     # left, so mean v_x < 0 at about -1 px per analysis step / 160 px width
@@ -60,7 +59,7 @@ def test_panning_motion_cue_has_the_right_sign(replayed):
     assert np.median(mx[1:79]) == pytest.approx(-1 / 160, rel=0.35)
 
 
-@pytest.mark.slow  # replays a video through every variant (module fixture): 1.4-4.1 s of the quick loop on the 2-core box
+@pytest.mark.slow  # replays a video through every variant (module fixture)
 def test_replay_triggers_equal_the_extract_verb(replayed, capsys):
     trig = json.loads((replayed / "triggers.json").read_text())
     rc = main(["extract", str(replayed / "signals.csv"), "--column", "s_comp", "--warmup", "30", "--json"])
@@ -120,7 +119,7 @@ def test_unreadable_video_and_bad_config_are_one_line(tmp_path, capsys):
     assert "nowhere.onnx" in capsys.readouterr().err
 
 
-@pytest.mark.slow  # reads ../shared (absent on a plain clone): 22 s, 1.3 s warm, on the loaded 2-core box
+@pytest.mark.slow  # reads ../shared (absent on a plain clone)
 def test_replay_on_real_rov_footage(tmp_path):
     """NOAA clip (shared/data): the real-video path gives finite, plausible values."""
     from pathlib import Path
@@ -140,7 +139,7 @@ def test_replay_on_real_rov_footage(tmp_path):
     assert np.abs(s[:, 3:]).max() < 0.05
 
 
-@pytest.mark.slow  # two replays: 5.0 s of the quick loop on the 2-core box (load 2.3)
+@pytest.mark.slow  # two replays
 def test_one_replay_serves_every_surprise_mode(scene_change_video, tmp_path):
     """The prediction errors and affine motion do not depend on [surprise]: a paper-mode replay's
     columns, re-scored for the excess mode (what ``bench`` does with its cache), equal the

@@ -170,10 +170,8 @@ def session_options(threads: int = 0, graph_opt: GraphOpt = "all") -> ort.Sessio
     opts.inter_op_num_threads = 1
     opts.graph_optimization_level = _GRAPH_OPT[graph_opt]
     # No busy-waiting of the intra-op threads between runs: they would burn the cores the frame
-    # loop (H.264, flow, GRU) needs right after each encoder run. Measured in the daemon loop
-    # (bench-speed daemon rows, ViT-S/16 INT8 at 10 Hz, loaded 2-core box): encoder 650 -> 363 ms
-    # CPU per second, the stages after it 290 -> 135 ms, the loop 15 -> 33 camera FPS
-    # (docs/performance.md).
+    # loop (H.264, flow, GRU) needs right after each encoder run (docs/performance.md, "Why the
+    # code is as it is").
     opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
     return opts
 

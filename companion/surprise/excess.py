@@ -164,8 +164,8 @@ class ExpectedSurprise:
 
 class RowWindow:
     """The last ``size`` rows of ``dims`` values, in a ring written in place, for statistics that
-    do not depend on the rows' order (median, max): stacking a deque of arrays every step cost
-    0.4 ms for the cruise median, 70 % of a scorer's step."""
+    do not depend on the rows' order (median, max), without stacking a deque of arrays every
+    step (docs/performance.md, "Why the code is as it is")."""
 
     def __init__(self, size: int, dims: int) -> None:
         self._rows = np.zeros((max(1, size), dims))

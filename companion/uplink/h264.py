@@ -84,8 +84,8 @@ class EncodedFrame:
 def to_i420(frame_rgb: np.ndarray, width: int, height: int) -> np.ndarray:
     """An RGB frame as the encoder's planar YUV 4:2:0 (I420: ``(height * 3 // 2, width)``),
     resized when its size differs. OpenCV's conversion (BT.601, limited range, as swscale's)
-    costs a quarter of PyAV's reformat here (0.34 vs 1.47 ms at 640x360), and a frame kept in
-    I420 is half the bytes of RGB."""
+    is several times cheaper than PyAV's reformat (docs/performance.md, "Why the code is as it
+    is"), and a frame kept in I420 is half the bytes of RGB."""
     rgb: np.ndarray = np.ascontiguousarray(frame_rgb, dtype=np.uint8)
     if rgb.shape[:2] != (height, width):
         rgb = cv2.resize(rgb, (width, height), interpolation=cv2.INTER_AREA)

@@ -51,9 +51,9 @@ def _orientation_energy(l_chan: np.ndarray, cell: int, gh: int, gw: int, cell_in
     # 109 of 300 calls on one frame differed in the last bit), which made encodes irreproducible
     mag = np.sqrt(gx * gx + gy * gy)
     # unsigned orientation bin: floor(angle / (π / 8)) mod 8 over arctan2's [-π, π] (± π and 0 are
-    # bin 0); np.mod(angle, π) first was 0.45 ms of a 15 ms encode
+    # bin 0), with a bit mask rather than np.mod (docs/performance.md, "Why the code is as it is")
     b = np.floor(np.arctan2(gy, gx) * np.float32(N_BINS / np.pi)).astype(np.int64) & (N_BINS - 1)
-    # per-(cell, bin) magnitude sums in one pass (a one-hot image and a reshape-sum took 2 ms)
+    # per-(cell, bin) magnitude sums in one pass, not a one-hot image and a reshape-sum
     sums = np.bincount((cell_index + b).ravel(), weights=mag.ravel(), minlength=gh * gw * N_BINS)
     return (np.sqrt(sums / (cell * cell)) / 4.0).astype(np.float32).reshape(gh, gw, N_BINS)
 
