@@ -221,9 +221,9 @@ def _report(cfg: SpeedConfig, machine: MachineInfo, results: list[RowResult], si
     cfg_dict = {k: (str(v) if isinstance(v, Path) else [str(x) for x in v] if k == "videos" else v)
                 for k, v in dataclasses.asdict(cfg).items()}
     notes = ("pipeline rows run every decoded frame as an analysis frame (analysis rate = camera rate), "
-             "so e2e FPS is the highest analysis rate the machine sustains; each step runs the compensated GRU "
-             "with its online SGD step (the daemon's configuration: [predictor] naive = auto is off there); "
-             "+naive rows add the naive baseline GRU (replay's configuration)",
+             "so e2e FPS is the highest analysis rate the machine sustains; each step runs the paper detector's "
+             "compensated GRU with its online SGD step beside the default detector (replay --baselines paper; "
+             "the daemon's default steps no GRU); +naive rows add the naive baseline GRU",
              f"load average (1 min) at the end: {os.getloadavg()[0]:.2f}")
     return SpeedReport(machine, cfg_dict, tuple(results), tuple(signals), tuple(check_targets(results)),
                        time.perf_counter() - t0, started, command, notes)
