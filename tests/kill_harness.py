@@ -98,6 +98,7 @@ def install(point: str, n: int) -> None:
 def serve() -> None:
     import companion.cli  # noqa: F401 - the heavy imports, once, before any fork
     import companion.daemon  # noqa: F401
+    import companion.surprise.predictor  # noqa: F401 - the GRU's torch (loaded only when a detector reads a GRU)
 
     for line in sys.stdin:
         req = json.loads(line)
