@@ -19,6 +19,8 @@ class WorldConfig:
     minutes: float
     out: Path
     scenario: Path | None
+    sample_seed: int | None
+    sample_events: bool
     width: int
     height: int
     fps: float
@@ -31,6 +33,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, required=True, help="output folder")
     parser.add_argument("--scenario", type=Path, default=None,
                         help="scenario TOML merged over sim/scenarios/default.toml")
+    parser.add_argument("--sample-scenario", type=int, default=None, metavar="SEED",
+                        help="draw the scenario from the sampler's documented ranges (docs/eval.md) for SEED "
+                             "instead of a file")
+    parser.add_argument("--event-free", action="store_true", help="with --sample-scenario: no events")
     parser.add_argument("--width", type=int, default=640, help="frame width (even, default 640)")
     parser.add_argument("--height", type=int, default=360, help="frame height (even, default 360)")
     parser.add_argument("--fps", type=float, default=30.0, help="frame rate (default 30)")
@@ -42,14 +48,23 @@ def config_from_args(args: argparse.Namespace) -> WorldConfig:
         raise UserError(f"--seed must be >= 0, got {args.seed}")
     if args.scenario is not None and not args.scenario.is_file():
         raise UserError(f"--scenario file not found: {args.scenario}")
-    return WorldConfig(args.seed, args.minutes, args.out, args.scenario, args.width, args.height,
-                       args.fps, not args.no_progress)
+    if args.sample_scenario is not None and (args.scenario is not None or args.sample_scenario < 0):
+        raise UserError("--sample-scenario takes a seed >= 0 and excludes --scenario")
+    if args.event_free and args.sample_scenario is None:
+        raise UserError("--event-free needs --sample-scenario")
+    return WorldConfig(args.seed, args.minutes, args.out, args.scenario, args.sample_scenario, not args.event_free,
+                       args.width, args.height, args.fps, not args.no_progress)
 
 
 def run(cfg: WorldConfig) -> dict[str, Path]:
     from dino_explorer.sim.world import World, load_scenario
+    from dino_explorer.sim.world.sampler import sample_scenario
 
-    world = World(seed=cfg.seed, minutes=cfg.minutes, scenario=load_scenario(cfg.scenario),
+    if cfg.sample_seed is not None:
+        scn = sample_scenario(cfg.sample_seed, cfg.sample_events)
+    else:
+        scn = load_scenario(cfg.scenario)
+    world = World(seed=cfg.seed, minutes=cfg.minutes, scenario=scn,
                   width=cfg.width, height=cfg.height, fps=cfg.fps)
     t0 = time.perf_counter()
     paths = world.write(cfg.out, progress=cfg.progress)

@@ -38,6 +38,7 @@ from companion.video import probe
 
 log = logging.getLogger(__name__)
 
+CACHE_FORMAT = 2
 VIDEO_SUFFIXES = (".mp4", ".mkv", ".mov", ".avi", ".webm", ".m4v")
 DEFAULT_PERIODS: tuple[float, ...] = (3.0, 4.0, 6.0, 8.0, 10.0, 12.0, 16.0, 20.0, 30.0, 45.0, 60.0)
 
@@ -132,7 +133,8 @@ def config_hash(config: Config) -> str:
 
 def cached_replay(item: VideoItem, bench: BenchConfig, video_sha: str) -> Path:
     """Replay directory for ``item`` (replaying only when video or config changed)."""
-    key = {"video_sha256": video_sha, "config_sha256": config_hash(bench.config)}
+    # format 2: the replay also writes regions.npy (the offline region scores read it)
+    key = {"video_sha256": video_sha, "config_sha256": config_hash(bench.config), "format": CACHE_FORMAT}
     d = bench.out_dir / "cache" / f"{item.name}-{video_sha[:12]}-{key['config_sha256'][:12]}"
     key_file = d / "key.json"
     needed = [d / "signals.csv", d / "latents.npy", d / "triggers.json"]

@@ -23,6 +23,7 @@ import math
 from collections import deque
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 EPS = 1e-12
@@ -79,9 +80,44 @@ def hybrid_rows(a: np.ndarray, b: np.ndarray, lam: float) -> np.ndarray:
 
 def region_score(errors: np.ndarray, scale: np.ndarray, top: int) -> float:
     """Mean of the ``top`` largest ``errors / scale`` (scales below EPS count as EPS)."""
-    r = np.asarray(errors, np.float64) / np.maximum(np.asarray(scale, np.float64), EPS)
-    k = min(top, r.size)
-    return float(np.partition(r, r.size - k)[r.size - k :].mean())
+    return float(np.sort(region_ratios(errors, scale))[-min(top, np.size(errors)) :].mean())
+
+
+def region_ratios(errors: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    return np.asarray(errors, np.float64) / np.maximum(np.asarray(scale, np.float64), EPS)
+
+
+def top_regions(errors: np.ndarray, scale: np.ndarray, top: int) -> tuple[int, ...]:
+    """Indices (row-major over the region grid) of the ``top`` regions that carry the score, largest first."""
+    r = region_ratios(errors, scale)
+    return tuple(int(i) for i in np.argsort(-r, kind="stable")[: min(top, r.size)])
+
+
+def warp_grid(grid: np.ndarray, flow_norm: np.ndarray) -> np.ndarray:
+    """Prediction of the next patch grid from ``grid`` ``(h, w, D)`` moved by the measured flow.
+
+    ``flow_norm`` ``(H, W, 2)`` (any size) is the flow from the previous to the current frame in
+    fractions of the image (``v_x / W``, ``v_y / H``). It is averaged onto the grid's cells; each
+    cell of the prediction samples ``grid`` at ``p − flow(p)`` (bilinear, clamped at the border:
+    seabed entering the view is predicted as the border's content, and its error is that region's
+    usual error)."""
+    if grid.ndim != 3:
+        raise ValueError(f"patch grid must have shape (h, w, D), got {grid.shape}")
+    if flow_norm.ndim != 3 or flow_norm.shape[2] != 2:
+        raise ValueError(f"flow must have shape (H, W, 2), got {flow_norm.shape}")
+    h, w, _ = grid.shape
+    f = cv2.resize(flow_norm.astype(np.float32), (w, h), interpolation=cv2.INTER_AREA).reshape(h, w, 2)
+    ys, xs = np.mgrid[0:h, 0:w].astype(np.float64)
+    x = np.clip(xs - f[..., 0] * w, 0.0, w - 1.0)
+    y = np.clip(ys - f[..., 1] * h, 0.0, h - 1.0)
+    x0, y0 = np.floor(x).astype(np.int64), np.floor(y).astype(np.int64)
+    x1, y1 = np.minimum(x0 + 1, w - 1), np.minimum(y0 + 1, h - 1)
+    ax, ay = (x - x0)[..., None], (y - y0)[..., None]
+    g = grid.astype(np.float64)
+    top = g[y0, x0] * (1 - ax) + g[y0, x1] * ax
+    bot = g[y1, x0] * (1 - ax) + g[y1, x1] * ax
+    out: np.ndarray = top * (1 - ay) + bot * ay
+    return out
 
 
 class _LagScore:
@@ -90,18 +126,26 @@ class _LagScore:
     def __init__(self, lag: int, horizon: int, top: int, lam: float) -> None:
         self.lag, self.top, self.lam = lag, top, lam
         self._hist: deque[np.ndarray] = deque(maxlen=horizon)
+        self.top_regions: tuple[int, ...] = ()
 
     def push(self, cur: np.ndarray, past: np.ndarray | None) -> float:
         if past is None or past.shape != cur.shape:
             return 0.0
         err = hybrid_rows(cur, past, self.lam)
         self._hist.append(err)
-        return region_score(err, np.median(np.stack(self._hist), axis=0), self.top)
+        scale = np.median(np.stack(self._hist), axis=0)
+        self.top_regions = top_regions(err, scale, self.top)
+        return region_score(err, scale, self.top)
 
 
 class RegionSurprise:
     """Streaming region scores ``(fast, slow)`` of successive patch grids; 0 until a grid one step
-    (``slow_s`` seconds) back exists, and ``slow`` always 0 when ``slow_s`` is 0."""
+    (``slow_s`` seconds) back exists, and ``slow`` always 0 when ``slow_s`` is 0.
+
+    After each :meth:`push`: ``means`` (the step's region means, ``(rows*cols, D)``), ``warped``
+    (the region means of the previous patch grid moved by the step's flow, :func:`warp_grid`;
+    ``None`` without a flow or a previous grid), and ``top_regions`` (which regions carried the
+    one-step score, largest first)."""
 
     def __init__(self, rate_hz: float, params: RegionParams = RegionParams()) -> None:
         if not (math.isfinite(rate_hz) and rate_hz > 0):
@@ -112,8 +156,17 @@ class RegionSurprise:
         self._fast = _LagScore(1, horizon, params.top, params.lam)
         self._slow = _LagScore(max(1, self.slow_lag), horizon, params.top, params.lam)
         self._past: deque[np.ndarray] = deque(maxlen=max(1, self.slow_lag))
+        self._prev_grid: np.ndarray | None = None
+        self.means: np.ndarray | None = None
+        self.warped: np.ndarray | None = None
 
-    def push(self, patches: np.ndarray) -> tuple[float, float]:
+    @property
+    def top_regions(self) -> tuple[int, ...]:
+        return self._fast.top_regions
+
+    def push(self, patches: np.ndarray, flow_px: np.ndarray | None = None) -> tuple[float, float]:
+        """Scores of this grid; ``flow_px`` (the step's flow in pixels of the image it was computed
+        on, ``(H, W, 2)``) only feeds ``warped``."""
         p = self.params
         cur = region_means(patches, p.rows, p.cols)
         if not np.isfinite(cur).all():
@@ -122,5 +175,13 @@ class RegionSurprise:
         lagged = self._past[0] if self.slow_lag and len(self._past) == self.slow_lag else None
         fast = self._fast.push(cur, prev)
         slow = self._slow.push(cur, lagged) if self.slow_lag else 0.0
+        self.warped = None
+        if flow_px is not None and self._prev_grid is not None and self._prev_grid.shape == patches.shape:
+            fh, fw = flow_px.shape[:2]
+            norm = flow_px.astype(np.float32) / np.array([fw, fh], np.float32)
+            if np.isfinite(norm).all():
+                self.warped = region_means(warp_grid(self._prev_grid, norm), p.rows, p.cols)
         self._past.append(cur)
+        self._prev_grid = patches
+        self.means = cur
         return fast, slow

@@ -51,7 +51,7 @@ class DiveCfg:
 @dataclass(frozen=True)
 class CameraCfg:
     hfov_deg: float = field(metadata=rng(30.0, 110.0))
-    tilt_deg: float = field(metadata=rng(0.0, 40.0))
+    tilt_deg: float = field(metadata=rng(0.0, 60.0))  # the world checks the steepest ray
 
 
 @dataclass(frozen=True)
@@ -204,11 +204,14 @@ def _read_toml(path: Path) -> dict[str, Any]:
 
 def load_scenario(path: str | Path | None = None) -> Scenario:
     """Load a scenario: the packaged default, with the file at ``path`` merged over it."""
-    data = _read_toml(DEFAULT_SCENARIO)
-    src = str(DEFAULT_SCENARIO)
-    if path is not None:
-        src = str(path)
-        data = _merge(data, _read_toml(Path(path)))
+    if path is None:
+        return load_scenario_dict({}, str(DEFAULT_SCENARIO))
+    return load_scenario_dict(_read_toml(Path(path)), str(path))
+
+
+def load_scenario_dict(over: dict[str, Any], src: str) -> Scenario:
+    """The packaged default with the table ``over`` merged over it, validated (``src`` names it in errors)."""
+    data = _merge(_read_toml(DEFAULT_SCENARIO), over)
     scn = build(Scenario, data, Where(src))
     if sum(dataclasses.astuple(scn.events.weights)) <= 0 and scn.events.rate_per_min > 0:
         raise UserError(f"{src}: events.weights are all 0 but events.rate_per_min > 0")
