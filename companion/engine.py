@@ -55,6 +55,9 @@ class StepResult:
     raw: tuple[float, float, float, float, float]
     affine: tuple[float, ...]  # the step's affine ego-motion (zeros at step 0)
     timings: dict[str, float] = field(default_factory=dict)
+    # the region means and the flow-warped previous grid's region means, (2, regions, D) (NaN
+    # where there is no warp yet); None where the region score does not run -- for offline scoring
+    regions: np.ndarray | None = None
 
 
 class Engine:
@@ -146,6 +149,7 @@ class Engine:
         tm: dict[str, float] = {"encoder": encode_s}
         z = encoding.pooled.astype(np.float32)
         t1 = time.perf_counter()
+        flow = None
         if self._prev_frame is None:
             m = np.zeros(MOTION_DIMS, np.float32)
             affine = np.zeros(AFFINE_DIMS)
@@ -169,7 +173,11 @@ class Engine:
             tm["predictor_naive"] = time.perf_counter() - t3
         t4 = time.perf_counter()
         s_direct = 0.0 if self._prev_z is None else direct_surprise(z, self._prev_z, self.lam)
-        region = self.region.push(encoding.patches) if self.region_runs else (math.nan, math.nan)
+        region = self.region.push(encoding.patches, flow) if self.region_runs else (math.nan, math.nan)
+        regions = None
+        if self.region_runs and self.region.means is not None:
+            warped = self.region.warped if self.region.warped is not None else np.full_like(self.region.means, np.nan)
+            regions = np.stack([self.region.means, warped]).astype(np.float32)
         raw = (s_comp, s_naive, s_direct, *region)
         if self.excess is not None:
             s_comp, s_naive, s_direct = self.excess.push(affine, tel, s_comp, s_naive, s_direct, region)
@@ -192,6 +200,7 @@ class Engine:
             raw,
             tuple(float(a) for a in affine),
             tm,
+            regions,
         )
         self._prev_frame = frame_rgb
         self._prev_z = z

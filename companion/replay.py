@@ -1,7 +1,8 @@
 """Replay a recorded video through the pipeline: compensated, naive and Direct Δz side by side.
 
 Writes into ``out_dir``: ``signals.csv``, ``latents.npy`` (the ``z_t`` sequence), ``triggers.json``
-(per variant, batch extractor over the whole signal — identical to the streaming one) and
+(per variant, batch extractor over the whole signal — identical to the streaming one),
+``regions.npy`` (the region means and the flow-warped previous ones per step, for offline region scores) and
 ``surprise.png``. Frames are decoded on the calling thread while the daemon's
 :class:`~companion.analysis_worker.AnalysisWorker` runs the engine (encoder one frame ahead).
 """
@@ -80,6 +81,7 @@ def _replay(engine: Engine, video: Path, out_dir: Path, config: Config, progress
     log.info("replay %s: encoder=%s motion=%s rate=%.2f Hz", video, engine.encoder.name, engine.motion.name, rate)
     rows: list[tuple[float, ...]] = []
     latents: list[np.ndarray] = []
+    regions: list[np.ndarray | None] = []
     frame_of_step: list[int] = []
 
     def take() -> None:
@@ -100,6 +102,7 @@ def _replay(engine: Engine, video: Path, out_dir: Path, config: Config, progress
                 )
             )
             latents.append(r.z)
+            regions.append(r.regions)
         worker.check()
 
     total = info.n_frames or None
@@ -141,6 +144,9 @@ def _replay(engine: Engine, video: Path, out_dir: Path, config: Config, progress
     }
     write_signals(files["signals"], arr)
     np.save(files["latents"], np.stack(latents))
+    if regions and all(r is not None for r in regions):  # region means for offline region scores
+        files["regions"] = out_dir / "regions.npy"
+        np.save(files["regions"], np.stack([r for r in regions if r is not None]))
     duration = info.duration_s or float(arr[-1, 0] + 1.0 / (info.fps or 30.0))
     payload = {
         "video": {
