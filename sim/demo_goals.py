@@ -4,7 +4,8 @@ The compensated triggers are the ones the ground station received live. The base
 a replay of the dive's video with the daemon's configuration and the naive predictor on: the
 naive (uncompensated) and Direct Δz variants through the same extractor, and a uniform periodic
 trigger at the period whose BSR is closest to the live triggers' (a matched budget, as in
-``dino-explorer bench``).
+``dino-explorer bench``), scored as the mean over the phases of its first tick (a timer's score at
+one phase is luck: it may hit every event of a short dive or none).
 """
 
 from __future__ import annotations
@@ -16,19 +17,19 @@ from pathlib import Path
 from typing import Any
 
 from companion.config import Config
-from companion.eval.baselines import uniform_triggers
+from companion.eval.baselines import uniform_phases, uniform_triggers
 from companion.eval.bench import DEFAULT_PERIODS
-from companion.eval.metrics import Reference, bandwidth, score
+from companion.eval.metrics import Reference, score
 
 
 @dataclass(frozen=True)
 class VariantScore:
-    triggers: int
+    triggers: float  # the timer's are means over its phases
     peak_f1: float
     spcr: float | None
     bsr: float
-    false_alarms: int
-    false_in_maneuvers: int
+    false_alarms: float
+    false_in_maneuvers: float
 
 
 @dataclass(frozen=True)
@@ -50,11 +51,27 @@ def variant_score(trig: Sequence[float], ref: Reference, duration_s: float) -> V
                         s.false_alarms.n_false, s.false_alarms.n_false_maneuver)
 
 
+def phase_mean(scores: Sequence[VariantScore]) -> VariantScore:
+    """Every field's mean over a timer's phases (SPCR n/a when it is n/a at every phase)."""
+    spcr = [s.spcr for s in scores if s.spcr is not None]
+    n = len(scores)
+    return VariantScore(sum(s.triggers for s in scores) / n, sum(s.peak_f1 for s in scores) / n,
+                        sum(spcr) / len(spcr) if spcr else None, sum(s.bsr for s in scores) / n,
+                        sum(s.false_alarms for s in scores) / n, sum(s.false_in_maneuvers for s in scores) / n)
+
+
+def uniform_score(ref: Reference, duration_s: float, period_s: float) -> VariantScore:
+    """The timer of period ``period_s`` scored as the mean over its phases."""
+    return phase_mean([variant_score(uniform_triggers(duration_s, period_s, ph), ref, duration_s)
+                       for ph in uniform_phases(period_s)])
+
+
 def evaluate(comp: Sequence[float], naive: Sequence[float], direct: Sequence[float], ref: Reference,
              duration_s: float, warmup_s: float) -> DemoGoals:
     c = variant_score(comp, ref, duration_s)
-    period = min(DEFAULT_PERIODS, key=lambda p: abs(bandwidth(duration_s, uniform_triggers(duration_s, p)).bsr - c.bsr))
-    u = variant_score(uniform_triggers(duration_s, period), ref, duration_s)
+    timers = {p: uniform_score(ref, duration_s, p) for p in DEFAULT_PERIODS}
+    period = min(DEFAULT_PERIODS, key=lambda p: abs(timers[p].bsr - c.bsr))
+    u = timers[period]
     n, d = variant_score(naive, ref, duration_s), variant_score(direct, ref, duration_s)
     minutes = max(duration_s - warmup_s, 0.0) / 60.0
     return DemoGoals(
@@ -90,7 +107,7 @@ def lines(g: DemoGoals) -> list[str]:
     return [
         "goals on this dive (baselines: a replay of the dive video with the same configuration):",
         f"  1 {ok[g.goal1]}  peak F1 live {pct(g.comp.peak_f1)} vs uniform every {g.uniform_period_s:g} s "
-        f"{pct(g.uniform.peak_f1)} (+10 needed), naive {pct(g.naive.peak_f1)}, Direct Δz {pct(g.direct.peak_f1)}; "
+        f"(mean over its phases) {pct(g.uniform.peak_f1)} (+10 needed), naive {pct(g.naive.peak_f1)}, Direct Δz {pct(g.direct.peak_f1)}; "
         f"SPCR {pct(g.comp.spcr)} (>= 80 %), BSR {pct(g.comp.bsr)} (>= 50 %)",
         *unreachable,
         f"  2 {ok[g.goal2]}  false alarms during maneuvers: live {g.comp.false_in_maneuvers} vs naive "

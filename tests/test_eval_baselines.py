@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from companion.errors import UserError
-from companion.eval.baselines import Policy, uniform_policies, uniform_triggers
+from companion.eval.baselines import Policy, uniform_phases, uniform_policies, uniform_triggers
 from companion.eval.inputs import Signals
 from companion.eval.scenedetect_baseline import scenedetect_policies
 from companion.eval.sweep import alpha_sweep, fronts, pareto_front, signal_policies
@@ -22,6 +22,14 @@ def test_uniform_triggers() -> None:
     assert uniform_triggers(9.0, 3.0) == [3.0, 6.0]  # 9.0 is not < 9.0
     assert uniform_triggers(2.0, 5.0) == []
     assert uniform_policies(10.0, [5.0])[Policy("uniform", 5.0)] == [5.0]
+    # a phase moves the first tick; phase 0 keeps the tick at 0 out
+    assert uniform_triggers(10.0, 4.0, 2.0) == [2.0, 6.0]
+    assert uniform_triggers(10.0, 4.0, 0.5) == [0.5, 4.5, 8.5]
+    assert uniform_phases(4.0, 4) == [0.0, 1.0, 2.0, 3.0]
+    pol = uniform_policies(10.0, [4.0], n_phases=2)
+    assert pol == {Policy("uniform", 4.0, 0.0): [4.0, 8.0], Policy("uniform", 4.0, 2.0): [2.0, 6.0]}
+    with pytest.raises(UserError, match="phase"):
+        uniform_triggers(10.0, 4.0, 4.0)
     with pytest.raises(UserError, match="period must be > 0"):
         uniform_triggers(10.0, 0.0)
     assert Policy("uniform", 12.0).setting == "Δt=12 s" and Policy("comp", 2.5).setting == "α=2.5"
@@ -104,3 +112,21 @@ def test_scenedetect_finds_the_hard_cut_and_matches_the_library(tmp_path) -> Non
     assert [s[0].seconds for s in ref[1:]] == got[Policy("content", 27.0)]
     with pytest.raises(UserError, match="PySceneDetect cannot open"):
         scenedetect_policies(tmp_path / "missing.mp4", {"content": [27.0]})
+
+
+def test_bench_rows_average_a_timer_over_its_phases() -> None:
+    """Hand-computed: 10 s, every 4 s at phases 0 and 2 s, one event [1.5, 2.5], tol 0. Phase 0
+    ticks at 4 and 8 (no hit: F1 0), phase 2 at 2 and 6 (one hit of two ticks: P 1/2, R 1,
+    F1 2/3); the row is the mean, F1 1/3, SPCR 1/2, triggers 2."""
+    from companion.eval.annotations import parse_annotations
+    from companion.eval.metrics import build_reference, score
+    from companion.eval.report import rows
+
+    ann = parse_annotations({"phase1": [{"reviewer": "r", "start_s": 1.5, "end_s": 2.5, "category": "spatial"}]},
+                            "ann", 10.0)
+    ref = build_reference(ann, 0.0)
+    pol = uniform_policies(10.0, [4.0], n_phases=2)
+    (r,) = rows({p: score(t, ref, 10.0, tol=0.0) for p, t in pol.items()})
+    assert r["peak_f1"] == pytest.approx(1 / 3) and r["spcr_p1"] == pytest.approx(0.5)
+    assert r["n_triggers"] == 2 and r["n_phases"] == 2 and r["value"] == 4.0
+    assert r["setting"] == "Δt=4 s, mean of 2 phases"

@@ -134,7 +134,11 @@ def config_hash(config: Config) -> str:
 def cached_replay(item: VideoItem, bench: BenchConfig, video_sha: str) -> Path:
     """Replay directory for ``item`` (replaying only when video or config changed)."""
     # format 2: the replay also writes regions.npy (the offline region scores read it)
-    key = {"video_sha256": video_sha, "config_sha256": config_hash(bench.config), "format": CACHE_FORMAT}
+    key: dict[str, Any] = {
+        "video_sha256": video_sha,
+        "config_sha256": config_hash(bench.config),
+        "format": CACHE_FORMAT,
+    }
     d = bench.out_dir / "cache" / f"{item.name}-{video_sha[:12]}-{key['config_sha256'][:12]}"
     key_file = d / "key.json"
     needed = [d / "signals.csv", d / "latents.npy", d / "triggers.json"]

@@ -42,7 +42,30 @@ def row(policy: Policy, s: Score) -> dict[str, Any]:
 
 
 def rows(scores: Mapping[Policy, Score]) -> list[dict[str, Any]]:
-    return [row(p, scores[p]) for p in sorted(scores)]
+    """One row per policy; a timer's phases are averaged into one row per period (:func:`mean_over_phases`)."""
+    plain = [row(p, scores[p]) for p in sorted(scores) if p.method != "uniform"]
+    periods = sorted({p.value for p in scores if p.method == "uniform"})
+    timers = [
+        mean_over_phases([row(p, s) for p, s in scores.items() if p.method == "uniform" and p.value == v])
+        for v in periods
+    ]
+    return plain + timers
+
+
+def mean_over_phases(phase_rows: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """A timer's rows at several phases of one period as one row: every number is the mean over the
+    phases (counts too, so they may be fractional); a ratio that is n/a at some phase is the mean of
+    the others, n/a if it is n/a at all."""
+    first = phase_rows[0]
+    out: dict[str, Any] = dict(first)
+    for k, v in first.items():
+        if k == "value" or isinstance(v, str) or isinstance(v, bool):
+            continue
+        vals = [float(r[k]) for r in phase_rows if r.get(k) is not None]
+        out[k] = sum(vals) / len(vals) if vals else None
+    out["n_phases"] = len(phase_rows)
+    out["setting"] = f"Δt={float(first['value']):g} s, mean of {len(phase_rows)} phases"
+    return out
 
 
 def pct(v: Any) -> str:
