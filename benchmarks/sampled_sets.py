@@ -18,7 +18,10 @@ from pathlib import Path
 MIN_EVENTS = 40
 QUIET_DIVES = 2
 MINUTES = 3.0
-WIDTH, HEIGHT, FPS = 640, 360, 30.0
+# rendered at the analysis rate: the replay analyses the same frames as from a 30 FPS video, and
+# rendering and decoding cost a third; BSR is scored for a 30 FPS camera (detection.py)
+WIDTH, HEIGHT, FPS = 640, 360, 10.0
+BSR_CAMERA_FPS = 30.0
 BASES: dict[str, tuple[int, int]] = {  # set -> (first event-dive seed, first event-free seed)
     "s-tune": (1000, 1500),
     "s-val": (2000, 2500),
@@ -38,7 +41,7 @@ class SampledDive:
         return "maneuvers" if self.events else "quiet"
 
 
-def _world(seed: int, events: bool):  # type: ignore[no-untyped-def]
+def world_of(seed: int, events: bool):  # type: ignore[no-untyped-def]
     from dino_explorer.sim.world import World
     from dino_explorer.sim.world.sampler import sample_scenario
 
@@ -51,7 +54,7 @@ def sampled_set(name: str, min_events: int = MIN_EVENTS, quiet: int = QUIET_DIVE
     base, quiet_base = BASES[name]
     dives, n_events, seed = [], 0, base
     while n_events < min_events:
-        w = _world(seed, True)
+        w = world_of(seed, True)
         n_events += len(w.events)
         w.close()
         dives.append(SampledDive(f"e{seed}", seed, True))
@@ -64,7 +67,7 @@ def render_one(dive: SampledDive, out: Path) -> Path:
     d = out / dive.name
     if (d / "done").is_file():
         return d
-    w = _world(dive.seed, dive.events)
+    w = world_of(dive.seed, dive.events)
     try:
         w.write(d, progress=False)
     finally:

@@ -33,6 +33,7 @@ from companion.eval.report import consensus_summary, markdown_report, operating_
 from companion.eval.scenedetect_baseline import DEFAULT_THRESHOLDS, scenedetect_policies
 from companion.eval.sweep import DEFAULT_ALPHAS, fronts, signal_policies
 from companion.surprise.extractor import round_half_up
+from companion.surprise.onset import OnsetParams, channel_series
 from companion.surprise.params import extractor_params
 from companion.video import probe
 
@@ -56,6 +57,12 @@ class BenchConfig:
     base_fps: float = BASE_FPS
     window_s: float = WINDOW_S
     context_s: float = 1.0
+    # BSR (and LER's r_low) for a camera at this rate instead of the video's: a dive rendered at
+    # the analysis rate stands for a 30 FPS camera's (None: the video's rate)
+    camera_fps: float | None = None
+    # region channels computed from the replay's regions.npy (companion.surprise.onset) in place of
+    # the stored region score columns (None: the stored columns)
+    onset: OnsetParams | None = None
     progress: bool = True
     replay: Callable[..., Any] | None = field(default=None, compare=False)  # tests may inject
 
@@ -81,6 +88,8 @@ class VideoResult:
     duration_s: float
     camera_fps: float
     scores: dict[Policy, Score]
+    # trigger times of the surprise variants at the operating α
+    triggers: dict[str, list[float]] = field(default_factory=dict)
 
 
 def find_videos(data_dir: Path) -> list[VideoItem]:
@@ -170,13 +179,19 @@ def cached_scenedetect(item: VideoItem, bench: BenchConfig, video_sha: str) -> d
 
 def bench_video(item: VideoItem, bench: BenchConfig) -> VideoResult:
     info = probe(item.video)
-    fps = info.fps if info.fps > 0 else 30.0
-    duration = info.n_frames / fps if info.n_frames > 0 else info.duration_s
+    video_fps = info.fps if info.fps > 0 else 30.0
+    duration = info.n_frames / video_fps if info.n_frames > 0 else info.duration_s
+    fps = bench.camera_fps or video_fps
     ann = load_annotations(item.annotations, duration)
     sha = file_sha256(item.video)
     d = cached_replay(item, bench, sha)
     rate = float(json.loads((d / "triggers.json").read_text())["rate_hz"])
-    signals = trigger_signals(load_signals(d / "signals.csv"), bench.config, rate)
+    channels = None
+    if bench.onset is not None:
+        if not (d / "regions.npy").is_file():
+            raise UserError(f"bench: {d} has no regions.npy (a replay made before it): delete the cache entry")
+        channels = channel_series(np.load(d / "regions.npy", allow_pickle=False), rate, bench.onset)
+    signals = trigger_signals(load_signals(d / "signals.csv"), bench.config, rate, channels)
     latents = load_latents(d / "latents.npy", len(signals.t_s))
     policies = signal_policies(signals, rate, extractor_params(bench.config), bench.sweep_alphas)
     policies |= uniform_policies(duration, bench.periods)
@@ -199,7 +214,9 @@ def bench_video(item: VideoItem, bench: BenchConfig) -> VideoResult:
         )
         for p, t in policies.items()
     }
-    return VideoResult(item.name, duration, fps, scores)
+    alpha = bench.operating_alpha
+    ops = {p.method: t for p, t in policies.items() if p.knob == "alpha" and abs(p.value - alpha) < 1e-9}
+    return VideoResult(item.name, duration, fps, scores, ops)
 
 
 def run(bench: BenchConfig) -> dict[str, Any]:
@@ -225,6 +242,7 @@ def run(bench: BenchConfig) -> dict[str, Any]:
         "fronts": {key: fronts(pooled, key) for key, _ in PANELS},  # per method: [(bsr, value)]
         "pooled": pooled,
         "per_video": per_video,
+        "operating_triggers": {r.name: r.triggers for r in results},
     }
     (bench.out_dir / "results.json").write_text(json.dumps(doc, indent=2, default=_json_default))
     (bench.out_dir / "table.json").write_text(

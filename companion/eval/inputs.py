@@ -94,11 +94,12 @@ def load_latents(path: Path, n_samples: int | None = None) -> np.ndarray:
     return z.astype(np.float64)
 
 
-def trigger_signals(signals: Signals, config: Config, rate_hz: float) -> Signals:
+def trigger_signals(signals: Signals, config: Config, rate_hz: float, channels: np.ndarray | None = None) -> Signals:
     """The replay's signals with each variant's ``s_*`` column recomputed for ``config``'s
     ``[surprise]`` mode from the stored prediction errors (``raw_*``) and affine motion: one replay
-    serves the paper mode and every excess setting. A CSV without those columns (an older replay)
-    is returned unchanged."""
+    serves the paper mode and every excess setting. ``channels`` ``(N, k)``: region channels
+    computed offline, used in place of the stored region score columns. A CSV without those
+    columns (an older replay) is returned unchanged."""
     cols = signals.columns
     if not all(c in cols for c in (RAW_COLUMNS["comp"], RAW_COLUMNS["direct"], *AFFINE_COLUMNS)):
         return signals
@@ -107,13 +108,15 @@ def trigger_signals(signals: Signals, config: Config, rate_hz: float) -> Signals
     if (
         params is not None
         and params.score == "region"
+        and channels is None
         and not all(RAW_COLUMNS[k] in cols for k in ("region", "region_slow"))
     ):
         raise UserError(
             f"{signals.path}: no region score columns (raw_region, raw_region_slow): a replay "
             'made before them; replay it again, or set [surprise] score = "pooled"'
         )
-    new = raw if params is None else excess_series(raw, np.stack([cols[c] for c in AFFINE_COLUMNS], 1), rate_hz, params)
+    affine = np.stack([cols[c] for c in AFFINE_COLUMNS], 1)
+    new = raw if params is None else excess_series(raw, affine, rate_hz, params, channels)
     out = dict(cols)
     out.update({VARIANT_COLUMNS[v]: x for v, x in new.items() if v in VARIANT_COLUMNS})
     return Signals(signals.path, out)

@@ -210,20 +210,29 @@ def _basis(h: int, w: int) -> np.ndarray:
 class ExcessScorer:
     """The three variants' excess: compensated (ego-motion magnitudes and telemetry rates as
     features), naive and Direct Δz (intercept only). With ``score = "region"`` the compensated
-    variant's error is the region score: its one-step part against the current motion, its slow
-    part against the largest motion of the last ``slow_s`` seconds (the span it compares over)."""
+    variant's error is the region score, given as channels ``(one-step, slow, ...)``: each channel
+    has its own expectation, the one-step one against the current motion, every other against the
+    largest motion of the last ``slow_s`` seconds (the span it compares over); a NaN channel is
+    off; the largest excess counts."""
 
     def __init__(self, rate_hz: float, params: ExcessParams = ExcessParams(), telemetry_dims: int = 0) -> None:
         self.telemetry_dims = telemetry_dims
+        self.rate_hz, self.params = rate_hz, params
         self.region = params.score == "region"
         self.cruise = CruiseTracker(rate_hz, params.cruise_s)
-        n_features = MOTION_FEATURES + telemetry_dims
-        self.comp = ExpectedSurprise(n_features, rate_hz, params)
-        self.slow = ExpectedSurprise(n_features, rate_hz, params)
-        self._recent = RowWindow(round(params.slow_s * rate_hz), n_features)
+        self.n_features = MOTION_FEATURES + telemetry_dims
+        self.comp = ExpectedSurprise(self.n_features, rate_hz, params)
+        self.slow = ExpectedSurprise(self.n_features, rate_hz, params)
+        self._channels: list[ExpectedSurprise] = [self.comp, self.slow]
+        self._recent = RowWindow(round(params.slow_s * rate_hz), self.n_features)
         self.naive = ExpectedSurprise(0, rate_hz, params)
         self.direct = ExpectedSurprise(0, rate_hz, params)
         self._none = np.zeros(0)
+
+    def _channel(self, k: int) -> ExpectedSurprise:
+        while len(self._channels) <= k:
+            self._channels.append(ExpectedSurprise(self.n_features, self.rate_hz, self.params))
+        return self._channels[k]
 
     def push(
         self,
@@ -232,10 +241,10 @@ class ExcessScorer:
         s_comp: float,
         s_naive: float,
         s_direct: float,
-        region: tuple[float, float] = (0.0, 0.0),
+        region: tuple[float, ...] = (0.0, 0.0),
     ) -> tuple[float, float, float]:
         """Excess of each variant for one step; ``s_naive`` NaN (naive off) stays NaN; ``region``:
-        the region score ``(one-step, slow)``, used in place of ``s_comp`` with ``score = "region"``."""
+        the region score's channels, used in place of ``s_comp`` with ``score = "region"``."""
         a = np.asarray(affine, np.float64)
         # a broken flow model (NaN, inf, absurd magnitudes) must not poison the expectation model:
         # such a step carries no motion information
@@ -245,25 +254,36 @@ class ExcessScorer:
         g = np.clip(np.nan_to_num(g, nan=0.0, posinf=0.0, neginf=0.0), 0.0, MAX_FEATURE)
         r_naive = math.nan if math.isnan(s_naive) else self.naive.push(s_naive, self._none)
         if self.region:
-            recent = self._recent.push(g)
-            r_comp = max(self.comp.push(region[0], g), self.slow.push(region[1], np.max(recent, axis=0)))
+            recent = np.max(self._recent.push(g), axis=0)
+            r_comp = max(
+                (self._channel(k).push(v, g if k == 0 else recent) for k, v in enumerate(region) if not math.isnan(v)),
+                default=0.0,
+            )
         else:
             r_comp = self.comp.push(s_comp, g)
         return r_comp, r_naive, self.direct.push(s_direct, self._none)
 
 
 def excess_series(
-    raw: dict[str, np.ndarray], affine: np.ndarray, rate_hz: float, params: ExcessParams = ExcessParams()
+    raw: dict[str, np.ndarray],
+    affine: np.ndarray,
+    rate_hz: float,
+    params: ExcessParams = ExcessParams(),
+    channels: np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
     """Batch form over a replay's columns: ``raw`` = {"comp", "direct"[, "naive"]} errors ``(N,)``
-    and, for ``score = "region"``, {"region", "region_slow"}; ``affine`` ``(N, 6)``; returns
-    {"comp", "direct"[, "naive"]} as excess. Runs :class:`ExcessScorer` sample by sample, so it
-    equals the engine's streaming values (no telemetry offline)."""
+    and, for ``score = "region"``, {"region", "region_slow"} -- or ``channels`` ``(N, k)``, region
+    channels computed offline (:mod:`companion.surprise.onset`) in their place; ``affine``
+    ``(N, 6)``; returns {"comp", "direct"[, "naive"]} as excess. Runs :class:`ExcessScorer` sample
+    by sample, so it equals the engine's streaming values (no telemetry offline)."""
     n = len(raw["comp"])
     naive = raw.get("naive", np.full(n, np.nan))
-    if params.score == "region" and not ("region" in raw and "region_slow" in raw):
-        raise ValueError("score = 'region' needs the region score columns (a replay made before they existed?)")
-    fast, slow = raw.get("region", np.zeros(n)), raw.get("region_slow", np.zeros(n))
+    if channels is None:
+        if params.score == "region" and not ("region" in raw and "region_slow" in raw):
+            raise ValueError("score = 'region' needs the region score columns (a replay made before they existed?)")
+        channels = np.stack([raw.get("region", np.zeros(n)), raw.get("region_slow", np.zeros(n))], axis=1)
+    if channels.shape[0] != n:
+        raise ValueError(f"{channels.shape[0]} region channel rows but {n} samples")
     sc = ExcessScorer(rate_hz, params)
     out = np.array(
         [
@@ -273,7 +293,7 @@ def excess_series(
                 float(raw["comp"][i]),
                 float(naive[i]),
                 float(raw["direct"][i]),
-                (float(fast[i]), float(slow[i])),
+                tuple(float(v) for v in channels[i]),
             )
             for i in range(n)
         ]

@@ -369,7 +369,8 @@ class Realiser:
         span = _span(vis, self.fps)
         if span is None:
             return None, None
-        return RealEvent("plume", *span, detail={"density": pl.density}), pl
+        return RealEvent("plume", *span, detail={"density": pl.density, "ramp_in_s": pl.ramp_in,
+                                                 "ramp_out_s": pl.ramp_out}), pl
 
     def _light(self, ev: PlannedEvent, i0: int, p: dict[str, Any]) -> tuple[RealEvent | None, Any]:
         ls = LightShift(ev.start_s, p["ramp_s"], p["hold_s"], p["factor"], p["tint"])
@@ -377,4 +378,4 @@ class Realiser:
         span = _span(prof >= VISIBLE_FRACTION, self.fps)
         if span is None:
             return None, None
-        return RealEvent("light", *span, detail={"factor": ls.factor}), ls
+        return RealEvent("light", *span, detail={"factor": ls.factor, "ramp_s": ls.ramp}), ls
