@@ -207,32 +207,68 @@ def _basis(h: int, w: int) -> np.ndarray:
     return b
 
 
-class ExcessScorer:
-    """The three variants' excess: compensated (ego-motion magnitudes and telemetry rates as
-    features), naive and Direct Δz (intercept only). With ``score = "region"`` the compensated
-    variant's error is the region score, given as channels ``(one-step, slow, ...)``: each channel
-    has its own expectation, the one-step one against the current motion, every other against the
-    largest motion of the last ``slow_s`` seconds (the span it compares over); a NaN channel is
-    off; the largest excess counts."""
+class MotionFeatures:
+    """``g_t`` of each step: the affine motion's departure from steady cruise (and, with
+    ``telemetry_dims``, the absolute scaled ATTITUDE rates), sanitised and clipped."""
 
-    def __init__(self, rate_hz: float, params: ExcessParams = ExcessParams(), telemetry_dims: int = 0) -> None:
+    def __init__(self, rate_hz: float, cruise_s: float, telemetry_dims: int = 0) -> None:
         self.telemetry_dims = telemetry_dims
-        self.rate_hz, self.params = rate_hz, params
-        self.region = params.score == "region"
-        self.cruise = CruiseTracker(rate_hz, params.cruise_s)
+        self.cruise = CruiseTracker(rate_hz, cruise_s)
         self.n_features = MOTION_FEATURES + telemetry_dims
-        self.comp = ExpectedSurprise(self.n_features, rate_hz, params)
-        self.slow = ExpectedSurprise(self.n_features, rate_hz, params)
-        self._channels: list[ExpectedSurprise] = [self.comp, self.slow]
-        self._recent = RowWindow(round(params.slow_s * rate_hz), self.n_features)
-        self.naive = ExpectedSurprise(0, rate_hz, params)
-        self.direct = ExpectedSurprise(0, rate_hz, params)
-        self._none = np.zeros(0)
+
+    def push(self, affine: np.ndarray, telemetry: np.ndarray) -> np.ndarray:
+        a = np.asarray(affine, np.float64)
+        # a broken flow model (NaN, inf, absurd magnitudes) must not poison the expectation model:
+        # such a step carries no motion information
+        g = self.cruise.push(a if np.isfinite(a).all() else np.zeros(AFFINE_DIMS))
+        if self.telemetry_dims:
+            g = np.concatenate([g, np.abs(np.asarray(telemetry, np.float64).reshape(self.telemetry_dims))])
+        return np.clip(np.nan_to_num(g, nan=0.0, posinf=0.0, neginf=0.0), 0.0, MAX_FEATURE)
+
+
+class RegionExcess:
+    """The region score's excess over its channels ``(one-step, slow, ...)``: each channel has its
+    own expectation, the one-step one against the current motion, every other against the largest
+    motion of the last ``slow_s`` seconds (the span it compares over); a NaN channel is off; the
+    largest excess counts."""
+
+    def __init__(self, rate_hz: float, params: ExcessParams, n_features: int) -> None:
+        self.rate_hz, self.params, self.n_features = rate_hz, params, n_features
+        self.fast = ExpectedSurprise(n_features, rate_hz, params)
+        self.slow = ExpectedSurprise(n_features, rate_hz, params)
+        self._channels: list[ExpectedSurprise] = [self.fast, self.slow]
+        self._recent = RowWindow(round(params.slow_s * rate_hz), n_features)
 
     def _channel(self, k: int) -> ExpectedSurprise:
         while len(self._channels) <= k:
             self._channels.append(ExpectedSurprise(self.n_features, self.rate_hz, self.params))
         return self._channels[k]
+
+    def push(self, fast: float, slow: float, g: np.ndarray) -> float:
+        return self.push_channels((fast, slow), g)
+
+    def push_channels(self, channels: tuple[float, ...], g: np.ndarray) -> float:
+        recent = np.max(self._recent.push(g), axis=0)
+        return max(
+            (self._channel(k).push(v, g if k == 0 else recent) for k, v in enumerate(channels) if not math.isnan(v)),
+            default=0.0,
+        )
+
+
+class ExcessScorer:
+    """The three variants' excess at once (the batch form :func:`excess_series` over a replay's
+    columns): compensated (ego-motion magnitudes and telemetry rates as features; the region
+    score's :class:`RegionExcess` with ``score = "region"``), naive and Direct Δz (intercept only)."""
+
+    def __init__(self, rate_hz: float, params: ExcessParams = ExcessParams(), telemetry_dims: int = 0) -> None:
+        self.telemetry_dims = telemetry_dims
+        self.features = MotionFeatures(rate_hz, params.cruise_s, telemetry_dims)
+        n_features = self.features.n_features
+        self.region = RegionExcess(rate_hz, params, n_features) if params.score == "region" else None
+        self.comp = ExpectedSurprise(n_features, rate_hz, params)
+        self.naive = ExpectedSurprise(0, rate_hz, params)
+        self.direct = ExpectedSurprise(0, rate_hz, params)
+        self._none = np.zeros(0)
 
     def push(
         self,
@@ -245,20 +281,10 @@ class ExcessScorer:
     ) -> tuple[float, float, float]:
         """Excess of each variant for one step; ``s_naive`` NaN (naive off) stays NaN; ``region``:
         the region score's channels, used in place of ``s_comp`` with ``score = "region"``."""
-        a = np.asarray(affine, np.float64)
-        # a broken flow model (NaN, inf, absurd magnitudes) must not poison the expectation model:
-        # such a step carries no motion information
-        g = self.cruise.push(a if np.isfinite(a).all() else np.zeros(AFFINE_DIMS))
-        if self.telemetry_dims:
-            g = np.concatenate([g, np.abs(np.asarray(telemetry, np.float64).reshape(self.telemetry_dims))])
-        g = np.clip(np.nan_to_num(g, nan=0.0, posinf=0.0, neginf=0.0), 0.0, MAX_FEATURE)
+        g = self.features.push(affine, telemetry)
         r_naive = math.nan if math.isnan(s_naive) else self.naive.push(s_naive, self._none)
-        if self.region:
-            recent = np.max(self._recent.push(g), axis=0)
-            r_comp = max(
-                (self._channel(k).push(v, g if k == 0 else recent) for k, v in enumerate(region) if not math.isnan(v)),
-                default=0.0,
-            )
+        if self.region is not None:
+            r_comp = self.region.push_channels(region, g)
         else:
             r_comp = self.comp.push(s_comp, g)
         return r_comp, r_naive, self.direct.push(s_direct, self._none)
