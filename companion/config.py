@@ -99,6 +99,15 @@ class SurpriseConfig:
     region_top: int = field(default=3, metadata=rng(1, 4096))
     region_scale_s: float = field(default=30.0, metadata=rng(0.5, 3600.0))
     region_slow_s: float = field(default=2.0, metadata=rng(0.0, 60.0))
+    # the region score's onset channels (companion/surprise/onset.py), scored from the region means
+    # (not part of the replay's output): the frozen reference's averaging time (s; 0: off), the
+    # departure that freezes a region's reference (x its median), how long a frozen region waits
+    # before adopting its state (s), the offset rule, the one-step prediction ("still" | "flow")
+    onset_ref_s: float = field(default=0.0, metadata=rng(0.0, 600.0))
+    onset_freeze: float = field(default=3.0, metadata=rng(0.1, 1000.0))
+    onset_release_s: float = field(default=20.0, metadata=rng(0.0, 3600.0))
+    onset_gate: bool = True
+    onset_predict: Literal["still", "flow"] = "still"
 
     def __post_init__(self) -> None:
         # the region score's own checks across these keys (a top larger than the grid)

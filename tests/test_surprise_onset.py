@@ -92,3 +92,37 @@ def test_bad_inputs_are_refused():
         OnsetParams(ref_s=-1.0)
     with pytest.raises(ValueError, match="finite"):
         RegionChannels(RATE).push(np.full((4, 3), np.nan))
+
+
+def test_the_engine_stage_equals_the_offline_channels_of_its_region_means():
+    """[surprise] onset_* on: the region detector's channels online are channel_series over the
+    region means the replay stores (regions.npy), so the benchmark scores what the daemon runs."""
+    from companion.config import config_from_dict
+    from companion.surprise.detectors.base import StepInputs
+    from companion.surprise.detectors.stages import Stages
+    from companion.surprise.params import onset_params
+
+    cfg = config_from_dict({"surprise": {"onset_ref_s": 5.0, "onset_predict": "flow"}}, env={})
+    params = onset_params(cfg)
+    assert params is not None and params.ref_s == 5.0 and params.predict == "flow"
+    stages = Stages(cfg, 5)
+    stage = stages.region_channels()
+    rng = np.random.default_rng(4)
+    online, stored = [], []
+    for i in range(80):
+        flow = None if i == 0 else rng.normal(0, 3, (36, 64, 2)).astype(np.float32)
+        x = StepInputs(index=i, t_s=i / RATE, z=np.zeros(5, np.float32),
+                       patches=rng.standard_normal((6, 8, 5)).astype(np.float32), cue=np.zeros(2, np.float32),
+                       telemetry=np.zeros(0, np.float32), affine=np.zeros(6), flow=flow)
+        online.append(stage(x))
+        stored.append(stages.region_means())
+    offline = channel_series(np.stack(stored), RATE, params)
+    assert np.allclose(np.asarray(online, float), offline, rtol=1e-5, atol=1e-7, equal_nan=True)
+    assert np.isfinite(offline[1:, 2]).all()  # the reference channel runs
+
+
+def test_onset_off_in_the_config_means_the_region_score_unchanged():
+    from companion.config import config_from_dict
+    from companion.surprise.params import onset_params
+
+    assert onset_params(config_from_dict({}, env={})) is None

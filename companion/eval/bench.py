@@ -34,7 +34,7 @@ from companion.eval.scenedetect_baseline import DEFAULT_THRESHOLDS, scenedetect_
 from companion.eval.sweep import DEFAULT_ALPHAS, fronts, signal_policies
 from companion.surprise.extractor import round_half_up
 from companion.surprise.onset import OnsetParams, channel_series
-from companion.surprise.params import extractor_params
+from companion.surprise.params import extractor_params, onset_params
 from companion.video import probe
 
 log = logging.getLogger(__name__)
@@ -191,10 +191,11 @@ def bench_video(item: VideoItem, bench: BenchConfig) -> VideoResult:
     d = cached_replay(item, bench, sha)
     rate = float(json.loads((d / "triggers.json").read_text())["rate_hz"])
     channels = None
-    if bench.onset is not None:
+    onset = bench.onset if bench.onset is not None else onset_params(bench.config)
+    if onset is not None and bench.config.surprise.mode == "excess" and bench.config.surprise.score == "region":
         if not (d / "regions.npy").is_file():
             raise UserError(f"bench: {d} has no regions.npy (a replay made before it): delete the cache entry")
-        channels = channel_series(np.load(d / "regions.npy", allow_pickle=False), rate, bench.onset)
+        channels = channel_series(np.load(d / "regions.npy", allow_pickle=False), rate, onset)
     signals = trigger_signals(load_signals(d / "signals.csv"), bench.config, rate, channels)
     latents = load_latents(d / "latents.npy", len(signals.t_s))
     policies = signal_policies(signals, rate, extractor_params(bench.config), bench.sweep_alphas)

@@ -7,6 +7,7 @@ from dataclasses import replace
 from companion.config import Config
 from companion.surprise.excess import ExcessParams
 from companion.surprise.extractor import ExtractorParams
+from companion.surprise.onset import OnsetParams
 from companion.surprise.region import RegionParams
 
 
@@ -39,4 +40,23 @@ def region_params(cfg: Config) -> RegionParams:
     s = cfg.surprise
     return RegionParams(
         s.region_rows, s.region_cols, s.region_top, s.region_scale_s, s.region_slow_s, cfg.predictor.lam
+    )
+
+
+def onset_params(cfg: Config) -> OnsetParams | None:
+    """The region score's onset channels; None when they are off (no reference, the still
+    prediction): the region score's own two channels are then the same numbers."""
+    s = cfg.surprise
+    if s.onset_ref_s <= 0 and s.onset_predict == "still":
+        return None
+    return OnsetParams(
+        ref_s=s.onset_ref_s,
+        freeze=s.onset_freeze,
+        release_s=s.onset_release_s,
+        gate=s.onset_gate,
+        predict=s.onset_predict,
+        scale_s=s.region_scale_s,
+        slow_s=s.region_slow_s,
+        top=s.region_top,
+        lam=cfg.predictor.lam,
     )

@@ -1,5 +1,6 @@
 """``region`` (the default): the region score's excess over what the current ego-motion makes
-expected (:mod:`companion.surprise.region`, :class:`companion.surprise.excess.RegionExcess`)."""
+expected (:mod:`companion.surprise.region`, :class:`companion.surprise.excess.RegionExcess`), with
+the onset channels of :mod:`companion.surprise.onset` where ``[surprise] onset_*`` turns them on."""
 
 from __future__ import annotations
 
@@ -15,12 +16,12 @@ class RegionExcessDetector:
     raw_names = ("region", "region_slow")
 
     def __init__(self, stages: Stages) -> None:
-        self._region = stages.region_score()
+        self._region = stages.region_channels()
         self._features = stages.motion_features()
         self._excess = RegionExcess(stages.rate_hz, stages.excess(), stages.motion_features_dims)
         self.extractor: ExtractorParams = excess_extractor(stages.cfg)
 
     def step(self, x: StepInputs) -> Detection:
-        fast, slow = self._region(x)
-        score = self._excess.push(fast, slow, self._features(x))
-        return Detection(score=score, raw={"region": fast, "region_slow": slow})
+        channels = self._region(x)
+        score = self._excess.push_channels(channels, self._features(x))
+        return Detection(score=score, raw={"region": channels[0], "region_slow": channels[1]})

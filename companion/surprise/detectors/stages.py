@@ -7,9 +7,10 @@ import logging
 import numpy as np
 
 from companion.config import Config
-from companion.surprise.detectors.base import Shared
+from companion.surprise.detectors.base import Shared, StepInputs
 from companion.surprise.excess import MOTION_FEATURES, ExcessParams, MotionFeatures
-from companion.surprise.params import excess_settings, region_params
+from companion.surprise.onset import RegionChannels
+from companion.surprise.params import excess_settings, onset_params, region_params
 from companion.surprise.predictors import MOTION_DIMS, Predictor, build_predictor
 from companion.surprise.region import RegionSurprise
 
@@ -27,6 +28,7 @@ class Stages:
         self.rate_hz = cfg.analysis.rate_hz
         self._comp: Shared[float] | None = None
         self._region: Shared[tuple[float, float]] | None = None
+        self._channels: Shared[tuple[float, ...]] | None = None
         self._features: Shared[np.ndarray] | None = None
         self.comp_predictor: Predictor | None = None  # once built (for tools that inspect it)
         self.region: RegionSurprise | None = None  # once built (its region means, for the replay)
@@ -54,6 +56,25 @@ class Stages:
             self.region = region
             self._region = Shared(lambda x: region.push(x.patches, x.flow))
         return self._region
+
+    def region_channels(self) -> Shared[tuple[float, ...]]:
+        """The region score's channels: ``(one-step, slow)``, or with ``[surprise] onset_*`` on
+        :class:`~companion.surprise.onset.RegionChannels` ``(one-step, slow, reference)`` of its means."""
+        if self._channels is None:
+            region = self.region_score()
+            params = onset_params(self.cfg)
+            if params is None:
+                self._channels = Shared(lambda x: tuple(region(x)))
+            else:
+                channels = RegionChannels(self.rate_hz, params)
+
+                def run(x: StepInputs) -> tuple[float, ...]:
+                    region(x)
+                    assert self.region is not None and self.region.means is not None
+                    return channels.push(self.region.means, self.region.warped)
+
+                self._channels = Shared(run)
+        return self._channels
 
     def region_means(self) -> np.ndarray | None:
         """This step's region means and the flow-warped previous grid's, ``(2, regions, D)`` float32
