@@ -25,11 +25,13 @@ from typing import Any
 import numpy as np
 
 from companion.config import Config
-from companion.eval.bench import BenchConfig, run
+from companion.eval.bench import REPLAY_BASELINES, BenchConfig, run
 from companion.surprise.onset import OnsetParams
 from dino_explorer.benchmarks.sampled_sets import BASES, BSR_CAMERA_FPS, SampledDive, world_of, render_set, sampled_set
 
 WARMUP_S = 20.0
+CHEAP_BASELINES = ("direct",)  # the configured region detector and Direct Δz: no GRU runs
+NEEDS_GRU = ("paper", "pooled")
 BOOTSTRAP = 2000
 GOALS = {"f1": 0.70, "over_uniform": 0.15, "spcr": 0.80, "bsr": 0.50, "maneuver_ratio": 0.55, "quiet_per_min": 0.5}
 
@@ -60,8 +62,12 @@ def variants(base: Config) -> dict[str, tuple[Config, OnsetParams | None]]:
     }
 
 
+NA_ROW = {"peak_matched": np.nan, "n_triggers": np.nan, "n_false_maneuver": np.nan}
+
+
 def _at(rows: list[dict[str, Any]], method: str, value: float) -> dict[str, Any]:
-    return next(r for r in rows if r["method"] == method and abs(float(r["value"]) - value) < 1e-9)
+    """The row of ``method`` at ``value``; a variant the replay did not run reads as NaN counts."""
+    return next((r for r in rows if r["method"] == method and abs(float(r["value"]) - value) < 1e-9), NA_ROW)
 
 
 def per_dive_counts(doc: dict[str, Any], dives: Sequence[SampledDive], alpha: float) -> dict[str, np.ndarray]:
@@ -127,7 +133,7 @@ def summarize(c: dict[str, np.ndarray], seed: int = 0) -> dict[str, Any]:
         "goal_f1": point["f1"] >= GOALS["f1"] and point["f1"] >= point["uniform_f1"] + GOALS["over_uniform"],
         "goal_spcr": point["spcr"] >= GOALS["spcr"],
         "goal_bsr": point["bsr"] >= GOALS["bsr"],
-        "goal_maneuver": tot["fa_man_naive"] > 0 and tot["fa_man"] <= GOALS["maneuver_ratio"] * tot["fa_man_naive"],
+        "goal_maneuver": bool(tot["fa_man_naive"] > 0 and tot["fa_man"] <= GOALS["maneuver_ratio"] * tot["fa_man_naive"]),
         "goal_quiet": tot["quiet_min"] > 0 and tot["quiet_fa"] / tot["quiet_min"] <= GOALS["quiet_per_min"],
     }
     return {"point": point, "ci90": ci, "totals": tot, "goals": g}
@@ -187,6 +193,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--encoder", default="")
     p.add_argument("--encoder-path", default="")
     p.add_argument("--jobs", type=int, default=1, help="render processes")
+    p.add_argument("--tier", choices=("full", "cheap"), default="full",
+                   help="cheap: replays without the GRUs (no naive, paper or pooled rows), ~3x faster")
     args = p.parse_args(argv)
     base = Config()
     if args.encoder:
@@ -203,10 +211,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     render_set(dives, data, args.jobs)
     bench_out = args.out / "bench" / (args.set + (f"-{args.encoder}" if args.encoder else ""))
     results, recall = {}, None
+    baselines = REPLAY_BASELINES if args.tier == "full" else CHEAP_BASELINES
+    if args.tier == "cheap":
+        names = [n for n in names if n not in NEEDS_GRU]
     for name in names:
         cfg, onset = table_of[name]
         doc = run(BenchConfig(data, bench_out, config=cfg, scenedetect=False, progress=False,
-                              camera_fps=BSR_CAMERA_FPS, onset=onset))
+                              camera_fps=BSR_CAMERA_FPS, onset=onset, baselines=baselines))
         results[name] = summarize(per_dive_counts(doc, dives, cfg.extractor.alpha))
         if recall is None:
             recall = recall_by_kind(doc, dives, 2.0)
@@ -217,6 +228,7 @@ def main(argv: Sequence[str] | None = None) -> int:
           + ", ".join(f"{k} {h}/{t}" for k, (h, t) in (recall or {}).items()))
     args.out.mkdir(parents=True, exist_ok=True)
     tag = args.set + (f"-{args.encoder}" if args.encoder else "")
+    tag += "" if args.tier == "full" else "-cheap"
     (args.out / f"sampled-{tag}.json").write_text(json.dumps({"results": results, "recall": recall}, indent=2))
     return 0
 

@@ -32,6 +32,7 @@ from companion.eval.plots import PANELS, plot_pareto
 from companion.eval.report import consensus_summary, markdown_report, operating_points, rows, table_json
 from companion.eval.scenedetect_baseline import DEFAULT_THRESHOLDS, scenedetect_policies
 from companion.eval.sweep import DEFAULT_ALPHAS, fronts, signal_policies
+from companion.signals import VARIANT_COLUMNS
 from companion.surprise.extractor import round_half_up
 from companion.surprise.onset import OnsetParams, channel_series
 from companion.surprise.params import extractor_params, onset_params
@@ -66,6 +67,9 @@ class BenchConfig:
     # region channels computed from the replay's regions.npy (companion.surprise.onset) in place of
     # the stored region score columns (None: the stored columns)
     onset: OnsetParams | None = None
+    # the detectors the replay runs beside the configured one; fewer is cheaper (the GRUs are ~70 %
+    # of a replay's time), and a variant whose columns a replay lacks is left out of its scores
+    baselines: tuple[str, ...] = REPLAY_BASELINES
     progress: bool = True
     replay: Callable[..., Any] | None = field(default=None, compare=False)  # tests may inject
 
@@ -150,7 +154,7 @@ def cached_replay(item: VideoItem, bench: BenchConfig, video_sha: str) -> Path:
         "video_sha256": video_sha,
         "config_sha256": config_hash(bench.config),
         "format": CACHE_FORMAT,
-        "baselines": list(REPLAY_BASELINES),
+        "baselines": list(bench.baselines),
     }
     d = bench.out_dir / "cache" / f"{item.name}-{video_sha[:12]}-{key['config_sha256'][:12]}"
     key_file = d / "key.json"
@@ -163,7 +167,7 @@ def cached_replay(item: VideoItem, bench: BenchConfig, video_sha: str) -> Path:
         from companion.replay import run_replay
 
         replay = run_replay
-    replay(item.video, d, bench.config, progress=bench.progress, baselines=REPLAY_BASELINES)
+    replay(item.video, d, bench.config, progress=bench.progress, baselines=bench.baselines)
     key_file.write_text(json.dumps(key))
     return d
 
@@ -198,7 +202,8 @@ def bench_video(item: VideoItem, bench: BenchConfig) -> VideoResult:
         channels = channel_series(np.load(d / "regions.npy", allow_pickle=False), rate, onset)
     signals = trigger_signals(load_signals(d / "signals.csv"), bench.config, rate, channels)
     latents = load_latents(d / "latents.npy", len(signals.t_s))
-    policies = signal_policies(signals, rate, extractor_params(bench.config), bench.sweep_alphas)
+    present = [v for v, c in VARIANT_COLUMNS.items() if c in signals.columns and np.isfinite(signals.columns[c]).all()]
+    policies = signal_policies(signals, rate, extractor_params(bench.config), bench.sweep_alphas, present)
     policies |= uniform_policies(duration, bench.periods)
     if bench.scenedetect:
         policies |= cached_scenedetect(item, bench, sha)
