@@ -59,6 +59,9 @@ def variants(base: Config) -> dict[str, tuple[Config, OnsetParams | None]]:
         "ref-freeze4": (base, dataclasses.replace(ref, freeze=4.0)),
         "ref-release10": (base, dataclasses.replace(ref, release_s=10.0)),
         "ref-release40": (base, dataclasses.replace(ref, release_s=40.0)),
+        "ref-floor2": (surp(excess_floor=2.0), ref),
+        "ref-floor3": (surp(excess_floor=3.0), ref),
+        "ref-floor2-freeze2": (surp(excess_floor=2.0), dataclasses.replace(ref, freeze=2.0)),
     }
 
 
@@ -193,6 +196,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--encoder", default="")
     p.add_argument("--encoder-path", default="")
     p.add_argument("--jobs", type=int, default=1, help="render processes")
+    p.add_argument("--only", default="", help="comma-separated dive names of the set (a partial run)")
     p.add_argument("--tier", choices=("full", "cheap"), default="full",
                    help="cheap: replays without the GRUs (no naive, paper or pooled rows), ~3x faster")
     args = p.parse_args(argv)
@@ -209,6 +213,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     dives = sampled_set(args.set)
     data = args.out / "dives" / args.set
     render_set(dives, data, args.jobs)
+    only = [x for x in args.only.split(",") if x]
+    if only:  # bench reads a folder: the subset links the set's rendered dives
+        dives = tuple(d for d in dives if d.name in only)
+        sub = args.out / "dives" / f"{args.set}-only-{'-'.join(only)}"
+        sub.mkdir(parents=True, exist_ok=True)
+        for d in dives:
+            if not (sub / d.name).exists():
+                (sub / d.name).symlink_to(data / d.name, target_is_directory=True)
+        data = sub
     bench_out = args.out / "bench" / (args.set + (f"-{args.encoder}" if args.encoder else ""))
     results, recall = {}, None
     baselines = REPLAY_BASELINES if args.tier == "full" else CHEAP_BASELINES
