@@ -22,6 +22,7 @@ from typing import Any, Literal
 from companion.errors import UserError
 from companion.surprise.excess import ExcessParams
 from companion.surprise.extractor import ExtractorParams
+from companion.surprise.onset import OnsetParams
 from companion.surprise.region import RegionParams
 from companion.tomlconfig import Where, build, rng
 
@@ -81,7 +82,8 @@ class PredictorConfig:
 class SurpriseConfig:
     """``[surprise]``: which detector the daemon's triggers come from, and each detector family's
     parameters as its own sub-table that is its params dataclass (``[surprise.excess]`` is
-    :class:`ExcessParams`, ``[surprise.region]`` :class:`RegionParams`): a field added there is a
+    :class:`ExcessParams`, ``[surprise.region]`` :class:`RegionParams`, ``[surprise.onset]``
+    :class:`OnsetParams`): a field added there is a
     key, with its bounds, without more wiring."""
 
     # companion/surprise/detectors/registry.py: "region" (the region score's excess), "pooled"
@@ -89,6 +91,8 @@ class SurpriseConfig:
     detector: Literal["region", "pooled", "paper"] = "region"
     excess: ExcessParams = ExcessParams()
     region: RegionParams = RegionParams()
+    # the region detector's onset channels (companion/surprise/onset.py); off by default
+    onset: OnsetParams = OnsetParams()
 
 
 @dataclass(frozen=True)

@@ -51,6 +51,8 @@ class StepResult:
     raw: RawErrors  # the prediction errors the engine's detectors computed (NaN: none did)
     baselines: Mapping[str, float] = field(default_factory=dict)  # each baseline detector's score
     timings: dict[str, float] = field(default_factory=dict)
+    # the region means and the flow-warped previous grid's (Stages.region_means), for offline scoring
+    regions: np.ndarray | None = None
 
     @property
     def s_comp(self) -> float:
@@ -137,6 +139,7 @@ class Engine:
         tm: dict[str, float] = {"encoder": encode_s}
         z = encoding.pooled.astype(np.float32)
         t1 = time.perf_counter()
+        flow = None
         if self._prev_frame is None:
             m = np.zeros(MOTION_DIMS, np.float32)
             affine = np.zeros(AFFINE_DIMS)
@@ -150,7 +153,14 @@ class Engine:
             tel = np.asarray(telemetry, np.float32).reshape(self.telemetry_dims)
         cue = np.concatenate([m, tel])
         x = StepInputs(
-            index=self.n, t_s=float(t_s), z=z, patches=encoding.patches, cue=cue, telemetry=tel, affine=affine
+            index=self.n,
+            t_s=float(t_s),
+            z=z,
+            patches=encoding.patches,
+            cue=cue,
+            telemetry=tel,
+            affine=affine,
+            flow=flow,
         )
         raw: dict[str, float] = {}
         scores: dict[str, float] = {}
@@ -178,6 +188,7 @@ class Engine:
             raw=RawErrors.merged(raw),
             baselines=scores,
             timings=tm,
+            regions=self.stages.region_means() if self.stages is not None else None,
         )
         self._prev_frame = frame_rgb
         self.n += 1

@@ -5,7 +5,9 @@
 baseline beside it; only the stages those read run. Writes into ``out_dir``: ``signals.csv`` (the
 columns of :mod:`companion.signals`; NaN where no detector of this replay computes a value),
 ``latents.npy`` (the ``z_t`` sequence), ``triggers.json`` (per variant, batch extractor over the
-whole signal — identical to the streaming one) and ``surprise.png``. Frames are decoded on the
+whole signal — identical to the streaming one), ``regions.npy`` where the region score runs (its
+region means and the flow-warped previous grid's, per step, for offline region scores) and
+``surprise.png``. Frames are decoded on the
 calling thread while the daemon's :class:`~companion.analysis_worker.AnalysisWorker` runs the
 engine (encoder one frame ahead).
 """
@@ -121,12 +123,14 @@ def _replay(engine: Engine, video: Path, out_dir: Path, config: Config, progress
     )
     rows: list[dict[str, float]] = []
     latents: list[np.ndarray] = []
+    regions: list[np.ndarray | None] = []
     frame_of_step: list[int] = []
 
     def take() -> None:
         for r in worker.results():
             rows.append(signal_row(r, frame_of_step[r.index]))
             latents.append(r.z)
+            regions.append(r.regions)
         worker.check()
 
     total = info.n_frames or None
@@ -165,6 +169,9 @@ def _replay(engine: Engine, video: Path, out_dir: Path, config: Config, progress
     }
     write_signals(files["signals"], arr, columns)
     np.save(files["latents"], np.stack(latents))
+    if regions and all(r is not None for r in regions):  # region means for offline region scores
+        files["regions"] = out_dir / "regions.npy"
+        np.save(files["regions"], np.stack([r for r in regions if r is not None]))
     duration = info.duration_s or float(arr[-1, 0] + 1.0 / (info.fps or 30.0))
     payload = {
         "video": {

@@ -32,12 +32,15 @@ from companion.eval.plots import PANELS, plot_pareto
 from companion.eval.report import consensus_summary, markdown_report, operating_points, rows, table_json
 from companion.eval.scenedetect_baseline import DEFAULT_THRESHOLDS, scenedetect_policies
 from companion.eval.sweep import DEFAULT_ALPHAS, fronts, signal_policies
+from companion.signals import VARIANT_COLUMNS
 from companion.surprise.extractor import round_half_up
-from companion.surprise.params import extractor_params
+from companion.surprise.onset import OnsetParams, channel_series
+from companion.surprise.params import extractor_params, onset_params
 from companion.video import probe
 
 log = logging.getLogger(__name__)
 
+CACHE_FORMAT = 2
 # what the benchmark's replay runs beside the configured detector: every prediction error the
 # scoring may re-score (``trigger_signals``: paper, pooled and region modes, naive, Direct Δz)
 REPLAY_BASELINES = ("naive", "direct", "paper", "region")
@@ -58,6 +61,15 @@ class BenchConfig:
     base_fps: float = BASE_FPS
     window_s: float = WINDOW_S
     context_s: float = 1.0
+    # BSR (and LER's r_low) for a camera at this rate instead of the video's: a dive rendered at
+    # the analysis rate stands for a 30 FPS camera's (None: the video's rate)
+    camera_fps: float | None = None
+    # region channels computed from the replay's regions.npy (companion.surprise.onset) in place of
+    # the stored region score columns (None: the stored columns)
+    onset: OnsetParams | None = None
+    # the detectors the replay runs beside the configured one; fewer is cheaper (the GRUs are ~70 %
+    # of a replay's time), and a variant whose columns a replay lacks is left out of its scores
+    baselines: tuple[str, ...] = REPLAY_BASELINES
     progress: bool = True
     replay: Callable[..., Any] | None = field(default=None, compare=False)  # tests may inject
 
@@ -83,6 +95,8 @@ class VideoResult:
     duration_s: float
     camera_fps: float
     scores: dict[Policy, Score]
+    # trigger times of the surprise variants at the operating α
+    triggers: dict[str, list[float]] = field(default_factory=dict)
 
 
 def find_videos(data_dir: Path) -> list[VideoItem]:
@@ -134,7 +148,13 @@ def config_hash(config: Config) -> str:
 
 def cached_replay(item: VideoItem, bench: BenchConfig, video_sha: str) -> Path:
     """Replay directory for ``item`` (replaying only when video or config changed)."""
-    key = {"video_sha256": video_sha, "config_sha256": config_hash(bench.config), "baselines": list(REPLAY_BASELINES)}
+    # format 2: the replay also writes regions.npy (the offline region scores read it)
+    key: dict[str, Any] = {
+        "video_sha256": video_sha,
+        "config_sha256": config_hash(bench.config),
+        "format": CACHE_FORMAT,
+        "baselines": list(bench.baselines),
+    }
     d = bench.out_dir / "cache" / f"{item.name}-{video_sha[:12]}-{key['config_sha256'][:12]}"
     key_file = d / "key.json"
     needed = [d / "signals.csv", d / "latents.npy", d / "triggers.json"]
@@ -146,7 +166,7 @@ def cached_replay(item: VideoItem, bench: BenchConfig, video_sha: str) -> Path:
         from companion.replay import run_replay
 
         replay = run_replay
-    replay(item.video, d, bench.config, progress=bench.progress, baselines=REPLAY_BASELINES)
+    replay(item.video, d, bench.config, progress=bench.progress, baselines=bench.baselines)
     key_file.write_text(json.dumps(key))
     return d
 
@@ -166,15 +186,23 @@ def cached_scenedetect(item: VideoItem, bench: BenchConfig, video_sha: str) -> d
 
 def bench_video(item: VideoItem, bench: BenchConfig) -> VideoResult:
     info = probe(item.video)
-    fps = info.fps if info.fps > 0 else 30.0
-    duration = info.n_frames / fps if info.n_frames > 0 else info.duration_s
+    video_fps = info.fps if info.fps > 0 else 30.0
+    duration = info.n_frames / video_fps if info.n_frames > 0 else info.duration_s
+    fps = bench.camera_fps or video_fps
     ann = load_annotations(item.annotations, duration)
     sha = file_sha256(item.video)
     d = cached_replay(item, bench, sha)
     rate = float(json.loads((d / "triggers.json").read_text())["rate_hz"])
-    signals = trigger_signals(load_signals(d / "signals.csv"), bench.config, rate)
+    channels = None
+    onset = bench.onset if bench.onset is not None else onset_params(bench.config)
+    if onset is not None and bench.config.surprise.detector == "region":
+        if not (d / "regions.npy").is_file():
+            raise UserError(f"bench: {d} has no regions.npy (a replay made before it): delete the cache entry")
+        channels = channel_series(np.load(d / "regions.npy", allow_pickle=False), rate, onset)
+    signals = trigger_signals(load_signals(d / "signals.csv"), bench.config, rate, channels)
     latents = load_latents(d / "latents.npy", len(signals.t_s))
-    policies = signal_policies(signals, rate, extractor_params(bench.config), bench.sweep_alphas)
+    present = [v for v, c in VARIANT_COLUMNS.items() if c in signals.columns and np.isfinite(signals.columns[c]).all()]
+    policies = signal_policies(signals, rate, extractor_params(bench.config), bench.sweep_alphas, present)
     policies |= uniform_policies(duration, bench.periods)
     if bench.scenedetect:
         policies |= cached_scenedetect(item, bench, sha)
@@ -195,7 +223,9 @@ def bench_video(item: VideoItem, bench: BenchConfig) -> VideoResult:
         )
         for p, t in policies.items()
     }
-    return VideoResult(item.name, duration, fps, scores)
+    alpha = bench.operating_alpha
+    ops = {p.method: t for p, t in policies.items() if p.knob == "alpha" and abs(p.value - alpha) < 1e-9}
+    return VideoResult(item.name, duration, fps, scores, ops)
 
 
 def run(bench: BenchConfig) -> dict[str, Any]:
@@ -221,6 +251,7 @@ def run(bench: BenchConfig) -> dict[str, Any]:
         "fronts": {key: fronts(pooled, key) for key, _ in PANELS},  # per method: [(bsr, value)]
         "pooled": pooled,
         "per_video": per_video,
+        "operating_triggers": {r.name: r.triggers for r in results},
     }
     (bench.out_dir / "results.json").write_text(json.dumps(doc, indent=2, default=_json_default))
     (bench.out_dir / "table.json").write_text(

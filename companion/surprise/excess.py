@@ -238,18 +238,32 @@ class MotionFeatures:
 
 
 class RegionExcess:
-    """The region score's excess: its one-step part against the current motion, its slow part
-    against the largest motion of the last ``slow_s`` seconds (the span it compares over); the
-    larger of the two counts."""
+    """The region score's excess over its channels ``(one-step, slow, ...)``: each channel has its
+    own expectation, the one-step one against the current motion, every other against the largest
+    motion of the last ``slow_s`` seconds (the span it compares over); a NaN channel is off; the
+    largest excess counts."""
 
     def __init__(self, rate_hz: float, params: ExcessParams, n_features: int) -> None:
+        self.rate_hz, self.params, self.n_features = rate_hz, params, n_features
         self.fast = ExpectedSurprise(n_features, rate_hz, params)
         self.slow = ExpectedSurprise(n_features, rate_hz, params)
+        self._channels: list[ExpectedSurprise] = [self.fast, self.slow]
         self._recent = RowWindow(round(params.slow_s * rate_hz), n_features)
 
+    def _channel(self, k: int) -> ExpectedSurprise:
+        while len(self._channels) <= k:
+            self._channels.append(ExpectedSurprise(self.n_features, self.rate_hz, self.params))
+        return self._channels[k]
+
     def push(self, fast: float, slow: float, g: np.ndarray) -> float:
-        recent = self._recent.push(g)
-        return max(self.fast.push(fast, g), self.slow.push(slow, np.max(recent, axis=0)))
+        return self.push_channels((fast, slow), g)
+
+    def push_channels(self, channels: tuple[float, ...], g: np.ndarray) -> float:
+        recent = np.max(self._recent.push(g), axis=0)
+        return max(
+            (self._channel(k).push(v, g if k == 0 else recent) for k, v in enumerate(channels) if not math.isnan(v)),
+            default=0.0,
+        )
 
 
 class ExcessScorer:
@@ -274,31 +288,39 @@ class ExcessScorer:
         s_comp: float,
         s_naive: float,
         s_direct: float,
-        region: tuple[float, float] = (0.0, 0.0),
+        region: tuple[float, ...] = (0.0, 0.0),
     ) -> tuple[float, float, float]:
         """Excess of each variant for one step; ``s_naive`` NaN (naive off) stays NaN; ``region``:
-        the region score ``(one-step, slow)``, used in place of ``s_comp`` with ``score = "region"``."""
+        the region score's channels, used in place of ``s_comp`` with ``score = "region"``."""
         g = self.features.push(affine, telemetry)
         r_naive = math.nan if math.isnan(s_naive) else self.naive.push(s_naive, self._none)
         if self.region is not None:
-            r_comp = self.region.push(region[0], region[1], g)
+            r_comp = self.region.push_channels(region, g)
         else:
             r_comp = self.comp.push(s_comp, g)
         return r_comp, r_naive, self.direct.push(s_direct, self._none)
 
 
 def excess_series(
-    raw: dict[str, np.ndarray], affine: np.ndarray, rate_hz: float, params: ExcessParams = ExcessParams()
+    raw: dict[str, np.ndarray],
+    affine: np.ndarray,
+    rate_hz: float,
+    params: ExcessParams = ExcessParams(),
+    channels: np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
     """Batch form over a replay's columns: ``raw`` = {"comp", "direct"[, "naive"]} errors ``(N,)``
-    and, for ``score = "region"``, {"region", "region_slow"}; ``affine`` ``(N, 6)``; returns
-    {"comp", "direct"[, "naive"]} as excess. Runs :class:`ExcessScorer` sample by sample, so it
-    equals the engine's streaming values (no telemetry offline)."""
+    and, for ``score = "region"``, {"region", "region_slow"} -- or ``channels`` ``(N, k)``, region
+    channels computed offline (:mod:`companion.surprise.onset`) in their place; ``affine``
+    ``(N, 6)``; returns {"comp", "direct"[, "naive"]} as excess. Runs :class:`ExcessScorer` sample
+    by sample, so it equals the engine's streaming values (no telemetry offline)."""
     n = len(raw["comp"])
     naive = raw.get("naive", np.full(n, np.nan))
-    if params.score == "region" and not ("region" in raw and "region_slow" in raw):
-        raise ValueError("score = 'region' needs the region score columns (a replay made before they existed?)")
-    fast, slow = raw.get("region", np.zeros(n)), raw.get("region_slow", np.zeros(n))
+    if channels is None:
+        if params.score == "region" and not ("region" in raw and "region_slow" in raw):
+            raise ValueError("score = 'region' needs the region score columns (a replay made before they existed?)")
+        channels = np.stack([raw.get("region", np.zeros(n)), raw.get("region_slow", np.zeros(n))], axis=1)
+    if channels.shape[0] != n:
+        raise ValueError(f"{channels.shape[0]} region channel rows but {n} samples")
     sc = ExcessScorer(rate_hz, params)
     out = np.array(
         [
@@ -308,7 +330,7 @@ def excess_series(
                 float(raw["comp"][i]),
                 float(naive[i]),
                 float(raw["direct"][i]),
-                (float(fast[i]), float(slow[i])),
+                tuple(float(v) for v in channels[i]),
             )
             for i in range(n)
         ]

@@ -3,7 +3,8 @@
 ``[surprise.excess]`` is :class:`ExcessParams` and ``[surprise.region]`` :class:`RegionParams`;
 the few fields that are not keys (``metadata=INTERNAL``) are set here from the one key they
 follow: the excess model's ``score`` from ``[surprise] detector``, its ``slow_s`` from
-``[surprise.region] slow_s``, the region score's ``lam`` from ``[predictor] lam``.
+``[surprise.region] slow_s``, the region score's ``lam`` from ``[predictor] lam``, the onset
+channels' ``scale_s``, ``slow_s``, ``top`` and ``lam`` from ``[surprise.region]`` and ``[predictor]``.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from dataclasses import replace
 from companion.config import Config
 from companion.surprise.excess import ExcessParams
 from companion.surprise.extractor import ExtractorParams
+from companion.surprise.onset import OnsetParams
 from companion.surprise.region import RegionParams
 
 
@@ -50,3 +52,12 @@ def excess_params(cfg: Config) -> ExcessParams | None:
 def region_params(cfg: Config) -> RegionParams:
     """``[surprise.region]`` with the paper's λ of ``[predictor] lam``."""
     return replace(cfg.surprise.region, lam=cfg.predictor.lam)
+
+
+def onset_params(cfg: Config) -> OnsetParams | None:
+    """``[surprise.onset]`` completed from the region score's keys; None when its channels are off
+    (no reference, the still prediction): the region score's own two channels are then the same numbers."""
+    o, r = cfg.surprise.onset, cfg.surprise.region
+    if o.ref_s <= 0 and o.predict == "still":
+        return None
+    return replace(o, scale_s=r.scale_s, slow_s=r.slow_s, top=r.top, lam=cfg.predictor.lam)

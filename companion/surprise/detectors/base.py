@@ -35,6 +35,7 @@ class StepInputs:
     cue: np.ndarray  # the compensated predictor's cue [m_t, telemetry]
     telemetry: np.ndarray  # the scaled ATTITUDE rates (zeros-length when the cue has none)
     affine: np.ndarray  # the step's affine ego-motion (6,), zeros at step 0
+    flow: np.ndarray | None = None  # the step's flow field in pixels (H, W, 2); None at step 0
 
 
 @dataclass(frozen=True)
