@@ -198,6 +198,8 @@ class ClipsConfig:
     http_token: str = ""
     http_token_file: str = ""
     http_max_connections: int = field(default=8, metadata=rng(1, 1024))
+    # from one client address at once: slow clients from one place cannot take every slot
+    http_max_per_client: int = field(default=4, metadata=rng(1, 1024))
     http_timeout_s: float = field(default=10.0, metadata=rng(0.1, 600.0))
 
 

@@ -99,7 +99,14 @@ def assemble(cfg: Config, clock: Clock, frame_source: FrameSource | None = None)
         server: ClipServer | NoClipServer = NoClipServer()
         if serve:
             server = ClipServer(
-                sdir / c.dir, c.http_bind, c.http_port, c.url_host, token, c.http_max_connections, c.http_timeout_s
+                sdir / c.dir,
+                c.http_bind,
+                c.http_port,
+                c.url_host,
+                token,
+                c.http_max_connections,
+                c.http_timeout_s,
+                max_per_client=c.http_max_per_client,
             )
             opened.callback(server.stop)
         video = VideoPath(cfg, sdir / c.dir, sdp_path, camera, events, server.url_for)

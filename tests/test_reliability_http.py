@@ -36,7 +36,12 @@ TOKEN = "s3cret-token_0123456789"
     ("bytes=5-1", 1000, None),              # invalid: ignored, the whole file
     ("bytes=0-1,5-9", 1000, None),          # several ranges: the whole file
     ("items=0-1", 1000, None),
-    ("bytes=-", 1000, None),
+    ("bytes=-", 1000, "unsatisfiable"),      # a bytes= value that does not parse: 416
+    ("bytes=abc-", 1000, "unsatisfiable"),
+    ("bytes=" + "9" * 5000 + "-", 1000, "unsatisfiable"),   # the probe's 5,000 digits: past any end
+    ("bytes=0-" + "9" * 5000, 1000, (0, 999)),              # a last byte that large: to the end
+    ("bytes=-" + "9" * 5000, 1000, (0, 999)),               # a suffix that large: all of it
+    ("bytes=" + "0" * 40 + "7-" + "0" * 30 + "9", 1000, (7, 9)),  # leading zeros are not size
     (None, 1000, None),
 ])
 def test_parse_range_hand_computed(header, size, want) -> None:
@@ -166,7 +171,8 @@ def test_read_timeout_and_connection_cap(tmp_path: Path) -> None:
         for s in idle + extra:
             s.close()
         assert get(srv, "/event_000000.mp4")[2] == b"clip"  # and serves again
-        assert srv.counts["busy"] == 20 and srv.counts["request"] == 3  # 3 x "Request timed out"
+        # 3 x "Request timed out" (the read) or "deadline" (the reaper), whichever came first
+        assert srv.counts["busy"] == 20 and srv.counts["request"] + srv.counts["deadline"] == 3
     finally:
         srv.stop()
 
@@ -203,3 +209,94 @@ def test_a_file_url_longer_than_mavlink_holds_is_refused(tmp_path: Path) -> None
     with pytest.raises(UserError, match=r"file_url would be \d+ characters, CAMERA_IMAGE_CAPTURED holds 205"):
         ClipServer(tmp_path, "127.0.0.1", 0, url_host="h" * 100, token="t" * 100)
     ClipServer(tmp_path, "127.0.0.1", 0, url_host="h" * 20, token="t" * 100).stop()
+
+
+def test_huge_range_gets_416_not_silence(served) -> None:
+    srv, _data = served
+    st, h, body = get(srv, "/event_000000.mp4", {"Range": "bytes=" + "1" * 5000 + "-"})
+    assert (st, h["Content-Range"], body) == (416, "bytes */300000", b"")
+    assert get(srv, "/event_000000.mp4")[0] == 200  # and the server is fine
+
+
+def _fds() -> int:
+    return len(os.listdir("/proc/self/fd"))
+
+
+@pytest.mark.skipif(not Path("/proc/self/fd").is_dir(), reason="needs /proc")
+def test_a_directory_or_fifo_named_like_a_clip_is_404_without_blocking_or_leaking(tmp_path: Path) -> None:
+    clips = tmp_path / "c"
+    clips.mkdir()
+    (clips / "dir.mp4").mkdir()
+    os.mkfifo(clips / "fifo.mp4")
+    (clips / "event_000000.mp4").write_bytes(b"clip")
+    srv = ClipServer(clips, "127.0.0.1", 0, timeout_s=5.0, max_connections=2, max_per_client=2)
+    srv.start()
+    try:
+        before = _fds()
+        t0 = time.monotonic()
+        for _ in range(25):
+            assert get(srv, "/dir.mp4")[0] == 404
+            assert get(srv, "/fifo.mp4")[0] == 404  # opening the FIFO did not wait for a writer
+        assert time.monotonic() - t0 < 4.0
+        assert get(srv, "/event_000000.mp4")[2] == b"clip"
+        deadline = time.monotonic() + 2.0  # the handler threads close their sockets as they end
+        while _fds() > before + 2 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert _fds() <= before + 2, (before, _fds())  # the probe saw one more fd per request
+        assert srv.counts["not-a-clip"] == 50
+    finally:
+        srv.stop()
+
+
+def _drip(sock: socket.socket, stop: threading.Event) -> None:
+    """A slow-header client: one byte of a request head every 0.25 s, never the end."""
+    head = b"GET /event_000000.mp4 HTTP/1.1\r\nHost: x\r\nX-Slow: " + b"a" * 10_000
+    for b in head:
+        if stop.wait(0.25):
+            return
+        try:
+            sock.send(bytes([b]))
+        except OSError:
+            return
+
+
+@pytest.mark.integration  # real-time: waits out a 1.2 s request deadline on loopback
+def test_slow_header_clients_cannot_hold_the_slots(tmp_path: Path) -> None:
+    """The probe's attack: 8 connections from one address, each dripping header bytes faster than
+    the read timeout. They get at most max_per_client slots, and lose them at the deadline."""
+    clips = tmp_path / "c"
+    clips.mkdir()
+    (clips / "event_000000.mp4").write_bytes(b"clip")
+    srv = ClipServer(clips, "127.0.0.1", 0, timeout_s=1.2, max_connections=4, max_per_client=2)
+    srv.start()
+    stop = threading.Event()
+    slow = [socket.create_connection(("127.0.0.1", srv.port), timeout=5) for _ in range(8)]
+    drips = [threading.Thread(target=_drip, args=(s, stop), daemon=True) for s in slow]
+    try:
+        for t in drips:
+            t.start()
+        time.sleep(0.3)
+        # another address on the loopback net: served at once while the 8 drip
+        other = http.client.HTTPConnection("127.0.0.1", srv.port, timeout=5, source_address=("127.0.0.2", 0))
+        other.request("GET", "/event_000000.mp4")
+        r = other.getresponse()
+        assert (r.status, r.read()) == (200, b"clip")
+        other.close()
+        t0 = time.monotonic()
+        for s in slow:  # 6 got 503 at once; the 2 admitted are cut at the deadline, dripping or not
+            s.settimeout(5)
+            out = b""
+            try:
+                while chunk := s.recv(4096):
+                    out += chunk
+            except ConnectionResetError:
+                pass
+            assert out == b"" or out.startswith(b"HTTP/1.0 503"), out[:80]
+        assert time.monotonic() - t0 < 3.0, "the deadline did not cut the dripping clients"
+        assert srv.counts["busy-client"] == 6 and srv.counts["deadline"] == 2, srv.counts
+        assert get(srv, "/event_000000.mp4")[2] == b"clip"  # the same address is served again
+    finally:
+        stop.set()
+        for s in slow:
+            s.close()
+        srv.stop()

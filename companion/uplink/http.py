@@ -10,8 +10,12 @@ Stdlib ``ThreadingHTTPServer`` with a hostile network in mind:
 - single byte ranges (``Range: bytes=a-b`` / ``a-`` / ``-n`` -> 206 with ``Content-Range``,
   416 when unsatisfiable, ``If-Range`` against the ETag): a download cut by a flaky tether
   resumes where it stopped (``curl -C -``, ``wget -c``); multiple ranges get the whole file;
-- a per-socket timeout (``http_timeout_s``) for reading the request and writing the answer,
-  and at most ``http_max_connections`` at once (the rest get 503 at once, no thread);
+- a deadline of ``http_timeout_s`` for the whole request head (a client dripping one header byte
+  at a time is cut off when it passes: :class:`_Deadlines`), the same timeout for each write of
+  the answer, at most ``http_max_connections`` at once and ``http_max_per_client`` from one
+  address (the rest get 503 at once, no thread): slow clients cannot hold every slot;
+- only regular files are opened, without blocking (``O_NONBLOCK``: a FIFO named ``x.mp4`` does
+  not hang a slot), and the descriptor is closed on every path;
 - an optional token (``http_token`` or ``http_token_file``): ``Authorization: Bearer <token>``
   or ``?token=<token>``; the ``file_url`` then carries the query form;
 - no tracebacks: each kind of bad request or failed connection is logged once (WARNING),
@@ -30,7 +34,9 @@ import socket
 import stat
 import sys
 import threading
+import time
 from collections import Counter
+from collections.abc import Callable
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 from urllib.parse import parse_qs, unquote
@@ -42,26 +48,36 @@ log = logging.getLogger(__name__)
 FILE_URL_MAX = 205  # CAMERA_IMAGE_CAPTURED.file_url: char[205]
 TOKEN_RE = re.compile(r"^[A-Za-z0-9._~-]{16,128}$")  # URL-safe: it may travel in the file_url query
 _RANGE_RE = re.compile(r"^bytes=(\d*)-(\d*)$")
+_RANGE_DIGITS = 18  # a longer number is beyond any file (and int() of 5,000 digits raises)
 
 
 def parse_range(header: str | None, size: int) -> tuple[int, int] | str | None:
     """A ``Range`` header against a file of ``size`` bytes (RFC 9110 section 14): ``(first,
-    last)`` inclusive, ``"unsatisfiable"`` (416), or None (absent, invalid or several ranges:
-    the whole file, as the RFC allows)."""
+    last)`` inclusive, ``"unsatisfiable"`` (416: past the end, or a ``bytes=`` value that does
+    not parse), or None (absent, another unit, an inverted or several ranges: the whole file,
+    as the RFC allows). Numbers longer than :data:`_RANGE_DIGITS` digits are never converted: a
+    first byte that large is past the end, a last byte or a suffix that large means all of it."""
     if not header:
         return None
-    m = _RANGE_RE.match(header.strip().replace(" ", ""))
-    if m is None or (not m[1] and not m[2]):
+    spec = header.strip().replace(" ", "")
+    if not spec.startswith("bytes=") or "," in spec:
         return None
-    if not m[1]:  # suffix: the last n bytes
-        n = int(m[2])
+    m = _RANGE_RE.match(spec)
+    if m is None or (not m[1] and not m[2]):
+        return "unsatisfiable"
+    first_s, last_s = m[1].lstrip("0") or ("0" if m[1] else ""), m[2].lstrip("0") or ("0" if m[2] else "")
+    if not first_s:  # suffix: the last n bytes
+        n = size if len(last_s) > _RANGE_DIGITS else int(last_s)
         return (max(0, size - n), size - 1) if n > 0 and size > 0 else "unsatisfiable"
-    first = int(m[1])
-    if m[2] and int(m[2]) < first:
+    if len(first_s) > _RANGE_DIGITS:
+        return "unsatisfiable"
+    first = int(first_s)
+    last = size - 1 if not last_s or len(last_s) > _RANGE_DIGITS else int(last_s)
+    if last_s and last < first:
         return None  # invalid: ignored
     if first >= size:
         return "unsatisfiable"
-    return first, min(int(m[2]), size - 1) if m[2] else size - 1
+    return first, min(last, size - 1)
 
 
 def read_token(token: str, token_file: str) -> str:
@@ -81,39 +97,109 @@ def read_token(token: str, token_file: str) -> str:
     return token
 
 
+class _Deadlines:
+    """The whole-request deadline: a connection whose request head has not arrived
+    ``timeout_s`` after it was accepted is shut down by one reaper thread (the per-read socket
+    timeout alone lets a client that sends a byte every few seconds hold its slot forever)."""
+
+    def __init__(self, timeout_s: float, on_expired: Callable[[], None]) -> None:
+        self.timeout_s = timeout_s
+        self.on_expired = on_expired
+        self._due: dict[socket.socket, float] = {}
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="clip-http-deadline", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(2.0)
+
+    def add(self, sock: socket.socket) -> None:
+        with self._lock:
+            self._due[sock] = time.monotonic() + self.timeout_s
+
+    def discard(self, sock: socket.socket) -> None:
+        with self._lock:
+            self._due.pop(sock, None)
+
+    def _run(self) -> None:
+        tick = min(0.2, self.timeout_s / 4)
+        while not self._stop.wait(tick):
+            now = time.monotonic()
+            with self._lock:
+                late = [s for s, t in self._due.items() if t <= now]
+                for s in late:
+                    del self._due[s]
+            for s in late:
+                self.on_expired()  # counted before the client can see the end
+                try:
+                    s.shutdown(socket.SHUT_RDWR)  # the handler's blocked read returns: it ends
+                except OSError:
+                    pass
+
+
 class _Server(ThreadingHTTPServer):
     daemon_threads = True
     request_queue_size = 64  # listen backlog: a burst gets its 503s at once, not SYN retries
 
-    def __init__(self, addr: tuple[str, int], owner: ClipServer, max_connections: int) -> None:
+    def __init__(self, addr: tuple[str, int], owner: ClipServer) -> None:
         self.owner = owner
-        self.slots = threading.BoundedSemaphore(max_connections)
+        self.slots = threading.BoundedSemaphore(owner.max_connections)
+        self.per_client: Counter[str] = Counter()  # open connections by client address
+        self._clients_lock = threading.Lock()
         super().__init__(addr, _ClipHandler)
 
+    def _busy(self, request: socket.socket, kind: str, why: str) -> None:
+        self.owner.count(kind, why)
+        try:
+            request.settimeout(0.5)
+            request.sendall(
+                b"HTTP/1.0 503 Service Unavailable\r\nRetry-After: 2\r\nContent-Length: 0\r\nConnection: close\r\n\r\n"
+            )
+        except OSError:
+            pass
+        self.shutdown_request(request)
+
+    def _leave(self, client: str) -> None:
+        with self._clients_lock:
+            self.per_client[client] -= 1
+            if self.per_client[client] <= 0:
+                del self.per_client[client]
+
     def process_request(self, request, client_address) -> None:  # accept thread
+        client = str(client_address[0])
+        cap = self.owner.max_per_client
+        with self._clients_lock:
+            over = self.per_client[client] >= cap
+            if not over:
+                self.per_client[client] += 1
+        if over:
+            return self._busy(request, "busy-client", f"more than {cap} connections from one address: 503")
         if not self.slots.acquire(blocking=False):
-            self.owner.count("busy", f"more than {self.owner.max_connections} connections: 503")
-            try:
-                request.settimeout(0.5)
-                request.sendall(
-                    b"HTTP/1.0 503 Service Unavailable\r\nRetry-After: 2\r\n"
-                    b"Content-Length: 0\r\nConnection: close\r\n\r\n"
-                )
-            except OSError:
-                pass
-            self.shutdown_request(request)
-            return
+            self._leave(client)
+            return self._busy(request, "busy", f"more than {self.owner.max_connections} connections: 503")
+        self.owner.deadlines.add(request)
         try:
             super().process_request(request, client_address)
         except BaseException:
+            self.owner.deadlines.discard(request)
             self.slots.release()
+            self._leave(client)
             raise
+        return None
 
     def finish_request(self, request, client_address) -> None:  # on the request's thread
         try:
             super().finish_request(request, client_address)
         finally:
-            self.slots.release()  # before the socket is closed: a client that saw the end may come again
+            self.owner.deadlines.discard(request)
+            # before the socket is closed: a client that saw the end may come again
+            self.slots.release()
+            self._leave(str(client_address[0]))
 
     def handle_error(self, request, client_address) -> None:  # instead of a traceback on stderr
         exc = sys.exc_info()[1]
@@ -157,6 +243,7 @@ class _ClipHandler(BaseHTTPRequestHandler):
 
     def _serve(self, body: bool) -> None:
         owner = self.server.owner
+        owner.deadlines.discard(self.connection)  # the head is in: each write has the socket timeout
         raw, _, query = self.path.partition("?")
         if not raw.startswith("/"):
             return self._refuse(400, "bad-path", "not an origin-form path")
@@ -176,18 +263,24 @@ class _ClipHandler(BaseHTTPRequestHandler):
         if path.resolve().parent != owner.dir:
             return self._refuse(403, "symlink", "resolves outside the clip directory")
         try:
-            fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_CLOEXEC)
+            # O_NONBLOCK: opening a FIFO for reading would wait for a writer (regular files ignore it)
+            fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_CLOEXEC | os.O_NONBLOCK)
         except FileNotFoundError:
             return self._refuse(404, "missing", "no such clip")
         except OSError as exc:
             if exc.errno == errno.ELOOP:
                 return self._refuse(403, "symlink", "a symlink")
             return self._refuse(404, "missing", exc.strerror or "cannot be opened")
-        with os.fdopen(fd, "rb") as fh:
+        try:
             st = os.fstat(fd)
-            if not stat.S_ISREG(st.st_mode):
+            if not stat.S_ISREG(st.st_mode):  # a directory, FIFO, socket or device named *.mp4
                 return self._refuse(404, "not-a-clip", "not a regular file")
-            self._send_file(fh, st, body)
+            with os.fdopen(fd, "rb") as fh:
+                fd = -1  # the file object owns it now
+                self._send_file(fh, st, body)
+        finally:
+            if fd >= 0:
+                os.close(fd)
         return None
 
     def _authorised(self, query: str) -> bool:
@@ -239,17 +332,21 @@ class ClipServer:
         token: str = "",
         max_connections: int = 8,
         timeout_s: float = 10.0,
+        max_per_client: int = 4,
     ) -> None:
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
         self.dir = directory.resolve()
         self.token = token
         self.max_connections = max_connections
+        self.max_per_client = max_per_client
         self.timeout_s = timeout_s
         self.counts: Counter[str] = Counter()
         self._count_lock = threading.Lock()
+        late = f"no request head within {timeout_s:g} s"
+        self.deadlines = _Deadlines(timeout_s, lambda: self.count("deadline", late))
         try:
-            self.httpd = _Server((bind, port), self, max_connections)
+            self.httpd = _Server((bind, port), self)
         except (OSError, OverflowError) as exc:
             why = getattr(exc, "strerror", None) or exc
             raise UserError(f"[clips].http_bind/http_port {bind}:{port}: cannot listen ({why})") from None
@@ -280,6 +377,7 @@ class ClipServer:
             log.warning("clip http: %s (%s); further ones of this kind are only counted", kind, detail)
 
     def start(self) -> None:
+        self.deadlines.start()
         self._thread.start()
         addr = self.httpd.socket.getsockname()[0]  # = server_address[0], typed str (AF_INET)
         where = "every network this computer is on" if self.exposed else f"{addr} only"
@@ -295,4 +393,5 @@ class ClipServer:
         if self._thread.is_alive():
             self.httpd.shutdown()
             self._thread.join(2.0)
+        self.deadlines.stop()
         self.httpd.server_close()
