@@ -19,6 +19,10 @@ Without signing a source id is only a claim; ``[mavlink] signing_key_file`` make
 ``foreign.COMMAND_LONG``, ``stale.ATTITUDE``, ``error.COMMAND_LONG`` for a callback that raised)
 or as a frame-level reason (``junk``, ``crc``, ``truncated``, ``unsigned``, ``badsig``;
 ``oldstamp``: signed with our key but a minute or more behind our signing clock, see signing.py).
+
+:class:`RejectReport`: rejected frames reach the log as one summary line per ``period_s`` at
+most (the first at once), never one per frame: radio noise or an attacker sending 20,000 frames
+adds a handful of lines, not megabytes on the vehicle's SD card.
 """
 
 from __future__ import annotations
@@ -133,3 +137,26 @@ class DropCounts:
         if len(items) > top:
             parts.append(f"+{len(items) - top}")
         return f"{total}({','.join(parts)})"
+
+
+class RejectReport:
+    """Rejected frames since the last report; :meth:`add` returns the report's text when one is
+    due (the first rejection, then at most one per ``period_s``), else None."""
+
+    def __init__(self, period_s: float = 60.0) -> None:
+        self.period_s = period_s
+        self._since: Counter[str] = Counter()
+        self._next = -float("inf")
+        self._last = -float("inf")
+
+    def add(self, reason: str, now: float) -> str | None:
+        self._since[reason] += 1
+        if now < self._next:
+            return None
+        span = now - self._last
+        total = sum(self._since.values())
+        kinds = ",".join(f"{k}:{n}" for k, n in self._since.most_common())
+        text = f"{total} frame(s) ({kinds})" + (f" in the last {span:.0f} s" if span != float("inf") else "")
+        self._since.clear()
+        self._last, self._next = now, now + self.period_s
+        return text

@@ -35,13 +35,14 @@ import companion.mavlink  # noqa: F401  (MAVLINK20 before pymavlink)
 from companion.config import MavlinkConfig
 from companion.errors import UserError
 from companion.mavlink import messages, signing, validate
-from companion.mavlink.guard import DropCounts, Sources, frame_reason, is_autopilot_heartbeat
+from companion.mavlink.guard import DropCounts, RejectReport, Sources, frame_reason, is_autopilot_heartbeat
 from companion.mavlink.peers import PeerSet, PeerUdpIn, open_udpin
 
 log = logging.getLogger(__name__)
 
 NET_SCHEMES = ("udpin", "udpout", "tcp")
 REOPEN_S = 3.0
+REJECT_REPORT_S = 60.0  # at most one log line of rejected frames per this many seconds
 
 Callback = Callable[[Any, float], object]  # (message, receive time); the result is ignored
 
@@ -78,6 +79,7 @@ class MavLink:
         self.component_id = cfg.component_id
         self.sources = Sources(cfg.allowed_sysids, cfg.system_id)
         self.drops = DropCounts()
+        self._rejects = RejectReport(REJECT_REPORT_S)
         self._order = validate.TimeOrder()
         self._logged: set[str] = set()  # message types whose callback failure was logged
         self._key = signing.load_key(cfg.signing_key_file) if cfg.signing_key_file else None
@@ -297,6 +299,13 @@ class MavLink:
                 if isinstance(self._conn, PeerUdpIn) and self._conn.source_addr is not None:
                     self.peers.heard(self._conn.source_addr)
             self.drops.add(reason)
+            report = self._rejects.add(reason, self.clock())
+            if report is not None:
+                log.warning(
+                    "MAVLink: rejected %s; counted in the status line's mav_drop, at most one line per %.0f s",
+                    report,
+                    REJECT_REPORT_S,
+                )
             return
         self.received += 1
         if mtype == "PARAM_VALUE" and self._conn is not None:

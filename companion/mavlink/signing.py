@@ -115,3 +115,6 @@ def enable(conn: Any, key: bytes) -> None:
     """Sign outgoing, verify incoming on a pymavlink connection (``mavfile``)."""
     conn.setup_signing(key, sign_outgoing=True, allow_unsigned_callback=allow_unsigned)
     guard_stream_timestamps(conn.mav)
+    # pymavlink's check_signature logs "new stream", "sig mismatch", "old timestamp" at INFO for
+    # each frame it rejects (two lines per hostile frame): the link counts those frames instead
+    logging.getLogger("pymavlink").setLevel(logging.WARNING)
