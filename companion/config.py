@@ -5,7 +5,8 @@ Loading (:mod:`companion.tomlconfig`, the loader the simulator's scenarios use t
 unknown sections/keys (naming the valid ones), wrong types, out-of-range values and invalid
 ``Literal`` choices with a :class:`~companion.errors.UserError` that names the file, the key
 and the value. Environment variables ``DINO_EXPLORER_<SECTION>_<KEY>``
-(upper case) override file values, parsed as the field's type.
+(upper case) override file values, parsed as the field's type; one with the prefix that names
+no key is an error like an unknown key in the file (a typo must not be ignored).
 """
 
 from __future__ import annotations
@@ -22,9 +23,11 @@ from typing import Any, Literal
 from companion.errors import UserError
 from companion.surprise.extractor import ExtractorParams
 from companion.surprise.region import RegionParams
-from companion.tomlconfig import Where, build, rng
+from companion.tomlconfig import Where, build, check_env, rng
 
 ENV_PREFIX = "DINO_EXPLORER_"
+# variables with the prefix that are not configuration keys (sim/ardusub.py's SITL binary)
+ENV_OTHER = frozenset({"DINO_EXPLORER_ARDUSUB"})
 DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "config" / "default.toml"
 
 
@@ -244,6 +247,7 @@ def config_from_dict(data: Mapping[str, Any], source: str = "<dict>", env: Mappi
     unknown = sorted(set(data) - sections)
     if unknown:
         raise UserError(f"{source}: unknown section [{unknown[0]}]; valid sections: {', '.join(sorted(sections))}")
+    check_env(Config, env, ENV_PREFIX, ENV_OTHER, skip=("source",))
     kwargs: dict[str, Any] = {"source": source}
     for name in sections:
         raw = data.get(name, {})
@@ -264,6 +268,12 @@ def load_config(path: Path | str | None = None, env: Mapping[str, str] | None = 
         raise UserError(f"config file {path}: no such file") from None
     except OSError as exc:
         raise UserError(f"config file {path}: cannot be read ({exc.strerror})") from None
+    except UnicodeDecodeError as exc:
+        line = path.read_bytes()[: exc.start].count(b"\n") + 1
+        raise UserError(
+            f"config file {path}: not UTF-8 text (byte 0x{exc.object[exc.start]:02x} at offset {exc.start}, "
+            f"line {line}); TOML files are UTF-8"
+        ) from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

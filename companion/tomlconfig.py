@@ -13,12 +13,14 @@ Used by the daemon's configuration (:mod:`companion.config`) and the simulator's
 
 Every problem is one :class:`~companion.errors.UserError` line naming the file, the key, the
 value and what is valid. Environment overrides (``<PREFIX><TABLE>_<KEY>``, upper case) are
-parsed as the field's type and checked like file values.
+parsed as the field's type and checked like file values; :func:`check_env` makes a variable
+with the prefix that names no key an error.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import math
 import typing
 from collections.abc import Mapping
@@ -224,3 +226,21 @@ def leaf_keys(cls: type, prefix: str = "") -> list[str]:
         else:
             keys.append(f"{prefix}{f.name}")
     return keys
+
+
+def env_names(cls: type, prefix: str, skip: tuple[str, ...] = ()) -> list[str]:
+    """The environment variable of every leaf key of ``cls`` (as :func:`build` reads them)."""
+    return [prefix + k.replace(".", "_").upper() for k in leaf_keys(cls) if k.split(".")[0] not in skip]
+
+
+def check_env(
+    cls: type, env: Mapping[str, str], prefix: str, other: frozenset[str] = frozenset(), skip: tuple[str, ...] = ()
+) -> None:
+    """A UserError for the first variable in ``env`` that starts with ``prefix`` but names no key
+    of ``cls`` (and is not one of ``other``), with the closest valid name."""
+    valid = env_names(cls, prefix, skip)
+    known = set(valid) | other
+    for name in sorted(k for k in env if k.startswith(prefix) and k not in known):
+        close = difflib.get_close_matches(name, valid, n=1, cutoff=0.6)
+        hint = f"; did you mean {close[0]}?" if close else f"; variables are {prefix}<SECTION>_<KEY>"
+        raise UserError(f"environment variable {name}: unknown key{hint}")

@@ -209,3 +209,29 @@ def test_truncated_mp4_replay_states_the_warning(tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stderr
     assert "decoded of the 90 frames the container lists" in proc.stderr and "Traceback" not in proc.stderr
     assert (tmp_path / "out" / "signals.csv").exists()
+
+
+def test_a_config_file_that_is_not_utf8_is_one_line_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    conf = tmp_path / "latin1.toml"
+    conf.write_bytes(b"[camera]\nsource = '/dev/video0'\n# caf\xe9 on the second dive\n")
+    rc, err = _cli(["run", "--config", str(conf)], capsys)
+    assert rc == 2 and len(err.splitlines()) == 1, err  # the probe saw a 21-line traceback, exit 1
+    assert "latin1.toml" in err and "UTF-8" in err and "0xe9" in err and "line 3" in err
+
+
+def test_an_unknown_environment_override_is_an_error_like_an_unknown_key(
+        tmp_path: Path, capsys: pytest.CaptureFixture, monkeypatch: pytest.MonkeyPatch) -> None:
+    from companion.config import config_from_dict
+
+    with pytest.raises(UserError, match="DINO_EXPLORER_ANALYSIS_RATEHZ: unknown key; did you mean "
+                                        "DINO_EXPLORER_ANALYSIS_RATE_HZ"):
+        config_from_dict({}, env={"DINO_EXPLORER_ANALYSIS_RATEHZ": "5"})
+    with pytest.raises(UserError, match="DINO_EXPLORER_SOURCE: unknown key"):
+        config_from_dict({}, env={"DINO_EXPLORER_SOURCE": "x"})  # Config.source is not a key
+    cfg = config_from_dict({}, env={"DINO_EXPLORER_ANALYSIS_RATE_HZ": "5", "DINO_EXPLORER_ARDUSUB": "/x",
+                                    "DINO_EXPLORER_SURPRISE_REGION_ROWS": "2", "OTHER_RATEHZ": "1"})
+    assert cfg.analysis.rate_hz == 5.0 and cfg.surprise.region_rows == 2
+    monkeypatch.setenv("DINO_EXPLORER_ANALYSIS_RATEHZ", "5")  # and the daemon's exit: 2, one line
+    conf = _daemon_toml(tmp_path, "")
+    rc, err = _cli(["run", "--config", str(conf)], capsys)
+    assert rc == 2 and len(err.splitlines()) == 1 and "DINO_EXPLORER_ANALYSIS_RATEHZ" in err, err
