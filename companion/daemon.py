@@ -48,6 +48,7 @@ from companion.services import Clock, NoClipServer, Services, VideoPath, state_d
 from companion.signal_capture import SignalCapture
 from companion.uplink.http import ClipServer, read_token
 from companion.uplink.rtp import write_sdp
+from companion.uplink.segments import finish_interrupted
 
 log = logging.getLogger(__name__)
 
@@ -72,6 +73,8 @@ def assemble(cfg: Config, clock: Clock, frame_source: FrameSource | None = None)
         sdir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise UserError(f"[state].dir {sdir}: cannot be created ({exc.strerror})") from None
+    if c.enabled:  # clips a crash left as durable segments, before the log settles which exist
+        finish_interrupted(sdir / c.dir)
     with contextlib.ExitStack() as opened:  # closed again only if a later part fails
         events = EventLog(sdir / cfg.state.event_log, exclusive=True)
         opened.callback(events.close)

@@ -16,6 +16,9 @@ after the imports keeps each start well under a second, so a test can afford doz
 - ``clip_renamed``: the clip is renamed, its directory not yet fsynced;
 - ``clip_note``: the clip is on disk, its ``written`` note not yet in the log;
 - ``after_announce``: the trigger was announced;
+- ``announce_plus``: ``delay`` seconds (0-0.5) after the trigger was announced, from a timer
+  thread (the daemon goes on meanwhile: the clip's later segments, the next frames);
+- ``segment``: a clip's segment after the first is complete under its ``.part`` name;
 - ``none``: no hook (the test kills from outside at a random moment, or stops it).
 """
 
@@ -34,9 +37,11 @@ def _die() -> None:
     os.kill(os.getpid(), signal.SIGKILL)
 
 
-def install(point: str, n: int) -> None:
+def install(point: str, n: int, delay: float = 0.0) -> None:
+    import threading
+
     from companion import announce, eventlog
-    from companion.uplink import clips
+    from companion.uplink import mp4, segments
 
     hits = [0]
 
@@ -65,16 +70,25 @@ def install(point: str, n: int) -> None:
             orig_write(self, line)
         log_cls._write = _write
     elif point in ("clip_part", "clip_renamed"):
-        orig_fsync = clips.fsync_path
-        calls = [0]
+        orig_fsync = mp4.fsync_path
 
         def fsync_path(path):
-            calls[0] += 1
-            first = calls[0] % 2 == 1  # write_mp4: the .part file, then the directory after the rename
-            if first == (point == "clip_part") and hit():
+            # write_mp4: the .part file, then the directory after the rename; clips, not segments
+            final = path.name.startswith("event_") or path.name == "clips"
+            if final and path.name.endswith(".part") == (point == "clip_part") and hit():
                 _die()
             orig_fsync(path)
-        clips.fsync_path = fsync_path
+        mp4.fsync_path = fsync_path
+    elif point == "segment":
+        orig_fsync = mp4.fsync_path
+
+        def fsync_seg(path):
+            if path.name.endswith(".mp4.part") and path.parent.name.endswith(".seg") \
+                    and not path.name.startswith("0000") and hit():
+                _die()
+            orig_fsync(path)
+        mp4.fsync_path = fsync_seg
+        assert segments.SEGMENT_S > 0
     elif point == "clip_note":
         orig_mark = log_cls.mark_clip
 
@@ -91,6 +105,14 @@ def install(point: str, n: int) -> None:
             if hit():
                 _die()
         announce.Announcer.announce = announce_
+    elif point == "announce_plus":
+        orig_announce = announce.Announcer.announce
+
+        def announce_later(self, rec):
+            orig_announce(self, rec)
+            if hit():
+                threading.Timer(delay, _die).start()
+        announce.Announcer.announce = announce_later
     elif point != "none":
         raise SystemExit(f"unknown kill point {point!r}")
 
@@ -107,7 +129,7 @@ def serve() -> None:
                 fd = os.open(req["log"], os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
                 os.dup2(fd, 1)
                 os.dup2(fd, 2)
-                install(req["point"], int(req["n"]))
+                install(req["point"], int(req["n"]), float(req.get("delay", 0.0)))
                 from companion.cli import main
 
                 rc = main(["-v", "run", "--config", req["conf"]])

@@ -76,14 +76,15 @@ def test_clip_confirmed_after_its_window_comes_from_the_raw_ring_and_decodes(tmp
         ring.add(i, i / 10, rng.integers(0, 255, (48, 64, 3), np.uint8))
     w = ClipWriter(tmp_path / "clips", 64, 48, 10.0, 0.5, 10, 10**9, lambda: H264Encoder(64, 48, 10.0, 500_000))
     late = w.schedule(0, 3.75, ring, last_index=49)  # [3.25, 4.25]: frames 33..42, all past
-    gone = w.schedule(1, 0.5, ring, last_index=49)  # [0, 1]: no longer in the ring
-    assert not w.wants(50, 5.0)  # no frame to come is in either window
-    assert w.poll(4.9, b"") == []  # the past part is not encoded yet
-    assert w.work(100) == 10
+    gone = w.schedule(1, 0.5, ring, last_index=49)  # [0, 1]: no longer in the ring: no clip
+    assert gone is None and late is not None
+    assert not w.wants(50, 5.0)  # no frame to come is in the window
+    assert w.poll(4.9, b"") == []  # the part after t* is not encoded yet (33..37 are: before t*)
+    assert w.work(100) == 5
     assert w.poll(4.9, H264Encoder(64, 48, 10.0, 500_000).extradata) == [late]
     with av.open(str(late)) as c:
         assert sum(1 for _ in c.decode(video=0)) == 10
-    assert not gone.exists() and w.pending == []
+    assert w.pending == [] and sorted(p.name for p in late.parent.iterdir()) == [late.name]  # segments gone
 
 
 def test_clip_retention_by_count_and_bytes(tmp_path: Path) -> None:

@@ -181,7 +181,7 @@ def _encoded(n: int, fps: float = 10.0) -> tuple[list[EncodedFrame], bytes]:
 def test_clips_are_fsynced_file_then_directory(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     synced: list[str] = []
     real = os.fsync
-    monkeypatch.setattr("companion.uplink.clips.os.fsync",
+    monkeypatch.setattr("companion.uplink.mp4.os.fsync",
                         lambda fd: (synced.append(os.readlink(f"/proc/self/fd/{fd}")), real(fd)))
     frames, extra = _encoded(12)
     out = tmp_path / "event_000000.mp4"
@@ -198,11 +198,12 @@ def test_clip_writer_reports_every_clip_state(tmp_path: Path) -> None:
     rng = np.random.default_rng(1)
     for i in range(40):
         ring.add(i, i / 10, rng.integers(0, 255, (48, 64, 3), np.uint8))
-    w.schedule(0, -50.0, ring, last_index=39)  # before the ring: no frames
+    # before the ring: no frames, so no clip to announce (None: the record carries no URL)
+    assert w.schedule(0, -50.0, ring, last_index=39) is None
     for seq, t in ((1, 1.0), (2, 2.0), (3, 3.0)):
-        w.schedule(seq, t, ring, last_index=39)
+        assert w.schedule(seq, t, ring, last_index=39) == tmp_path / "clips" / f"event_{seq:06d}.mp4"
     w.poll(3.9, H264Encoder(64, 48, 10.0, 300_000).extradata, final=True)
-    assert states == [(0, "unavailable"), (1, "written"), (2, "written"), (3, "written"), (1, "deleted")]
+    assert states == [(1, "written"), (2, "written"), (3, "written"), (1, "deleted")]
     assert sorted(p.name for p in (tmp_path / "clips").iterdir()) == ["event_000002.mp4", "event_000003.mp4"]
 
 

@@ -1,10 +1,13 @@
-"""kill -9 at 24 points of the trigger path, real daemon processes (tests/kill_harness.py forks
+"""kill -9 at 26 points of the trigger path, real daemon processes (tests/kill_harness.py forks
 them), one state directory throughout, a MAVLink ground station listening on 127.0.0.1.
 
 After every kill the next daemon must start on the same log; at the end every trigger that went
 out over MAVLink is in the log with the same times, no sequence number was handed out twice,
-torn lines were cut and their numbers retired, and every clip is either a file that decodes or
-marked unavailable/deleted -- which is also what the MAV_CMD_REQUEST_MESSAGE answer says.
+torn lines were cut and their numbers retired, and every clip that was announced with a URL was
+written -- finished by the restart from its durable segments when the kill came before the
+clip was (shorter, decodable) -- and is a file that decodes unless retention deleted it later,
+which is also what the MAV_CMD_REQUEST_MESSAGE answer says. Eight of the kills come 0-0.5 s
+after an announcement, while the clip's window is still running.
 """
 
 from __future__ import annotations
@@ -28,8 +31,9 @@ from companion.eventlog import EventLog
 from tests.daemon_support import make_video
 
 ROOT = Path(__file__).resolve().parent.parent
-POINTS = (["after_log"] * 3 + ["mid_line"] * 3 + ["before_fsync"] * 2 + ["clip_part"] * 3
-          + ["clip_renamed"] * 2 + ["clip_note"] * 3 + ["after_announce"] * 2 + ["none"] * 6)
+POINTS = (["after_log"] * 2 + ["mid_line"] * 2 + ["before_fsync"] * 2 + ["clip_part"] * 2
+          + ["clip_renamed"] * 2 + ["clip_note"] * 2 + ["after_announce"] * 2 + ["announce_plus"] * 8
+          + ["segment"] * 2 + ["none"] * 2)
 HOOK_TIMEOUT_S = 20.0  # a hook that has not fired by then: killed from outside instead
 
 
@@ -117,13 +121,15 @@ def test_kill_9_at_random_points_loses_nothing_announced(tmp_path: Path) -> None
                               stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1)
     points = POINTS[:]
     rng.shuffle(points)
+    delays = [0.5 * j / 7 for j in range(8)] + [0.0] * len(points)  # announce_plus: 0, 0.07, ..., 0.5 s
+    rng.shuffle(delays)
     fired: list[str] = []  # the points whose hook fired (the others were killed from outside)
     t_start = time.monotonic()
     try:
         for k, point in enumerate(points):
             log = tmp_path / f"run{k:02d}.log"
             server.stdin.write(json.dumps({"conf": str(conf), "log": str(log), "point": point,
-                                           "n": rng.randint(1, 3)}) + "\n")
+                                           "n": rng.randint(1, 3), "delay": delays.pop()}) + "\n")
             pid = json.loads(server.stdout.readline())["pid"]
             limit = rng.uniform(0.5, 2.5) if point == "none" else HOOK_TIMEOUT_S
             done = _wait_exit(server, pid, limit)
@@ -152,7 +158,8 @@ def test_kill_9_at_random_points_loses_nothing_announced(tmp_path: Path) -> None
                 states.setdefault(n.seq, []).append(n.state)
         lost = [s for s, st in states.items() if st[0] == "unavailable"]
         kept = [s for s, st in states.items() if st == ["written"] and Path(records[s].clip).is_file()]
-        asks = (lost[:2] + kept[-2:])
+        deleted = [s for s, st in states.items() if st[-1] == "deleted"]
+        asks = (deleted[:2] + kept[-2:])
         mark = len(ground.snapshot()[0])
         for seq in asks:
             ground.conn.mav.command_long_send(0, 0, 512, 0, 263, seq, 0, 0, 0, 0, 0)
@@ -192,29 +199,32 @@ def test_kill_9_at_random_points_loses_nothing_announced(tmp_path: Path) -> None
     for n in notes:
         if n.kind == "clip":
             fate.setdefault(n.seq, []).append(n.state)
+    finished = 0  # clips the restart made from segments ("found on open")
     for seq, rec in records.items():
         if not rec.clip:
             continue
         st = fate.get(seq, ["(none)"])
         on_disk = Path(rec.clip).is_file()
-        assert st[0] in ("written", "unavailable"), (seq, st)
+        # nothing announced is lost: every clip with a URL was written (by its daemon or the restart)
+        assert rec.file_url and st[0] == "written", (seq, st)
+        finished += any(n.seq == seq and n.detail == "found on open" for n in notes)
         if on_disk:
             assert st == ["written"], (seq, st)
             with av.open(rec.clip) as c:
                 assert sum(1 for _ in c.decode(video=0)) > 0
         else:
-            assert st[-1] in ("unavailable", "deleted"), (seq, st)
+            assert st[-1] == "deleted", (seq, st)
         assert (log.get(seq).file_url != "") == on_disk, seq  # what a recovery request gets
-    assert fired.count("clip_part") <= sum(1 for st in fate.values() if st[0] == "unavailable")
     assert not list((tmp_path / "state" / "clips").glob("*.part"))
+    assert not list((tmp_path / "state" / "clips").glob(".event_*.seg"))
     log.close()
     # 4. the live recovery answers of the last daemon said the same
     for seq in asks:
         assert (answers[seq] != "") == (seq in kept), (seq, answers[seq])
-    assert lost and kept, "the kills should have left both lost and kept clips"
+    assert not lost and kept, (lost, kept)
     print(f"{len(points)} kills ({len(fired)} at hooks: {sorted(set(fired))}) in {kill_s:.1f} s; "
           f"{len(announced)} triggers announced, {len(records)} logged, {len(gaps)} torn lines cut, "
-          f"{sum(1 for st in fate.values() if st[0] == 'unavailable')} clips unavailable")
+          f"{finished} clips finished from segments on restart, 0 unavailable")
 
 
 def _wait_exit(server: subprocess.Popen, pid: int, limit: float) -> dict | None:

@@ -7,65 +7,43 @@ the ones before were kept raw (:class:`~companion.uplink.ring.FrameRing`) and th
 them with an encoder of its own, a few per camera frame (:meth:`ClipWriter.work`), so that no
 camera frame waits for a whole second of encoding. Both encoders have the same settings, hence
 the same SPS/PPS, and each part starts at an IDR: the two parts remux into one stream that
-decodes. The clip is written once the live part has passed ``t* + w`` and its past part is
-encoded (or at shutdown with what there is). Files appear atomically (written under a
-``.part`` name, fsynced, renamed, the directory fsynced), so the HTTP server never serves half
-a clip and a clip that was announced as written survives a power cut. What became of each
-clip (written / unavailable / deleted by retention) goes to ``on_state`` -- the event log.
+decodes.
+
+Nothing announced is lost (:mod:`companion.uplink.segments`): when the trigger is confirmed the
+seconds before ``t*`` are encoded at once and written as the clip's first durable segment
+before :meth:`ClipWriter.schedule` returns the path that the announcement carries (a clip whose
+first segment cannot be written is not announced: ``schedule`` returns None); the later frames
+follow as segments at least every :data:`~companion.uplink.segments.SEGMENT_S` seconds. After
+a crash the restart finishes the clip from its segments. The clip is written once the live part
+has passed ``t* + w`` and its past part is encoded (or at shutdown with what there is). Files
+appear atomically (:func:`~companion.uplink.mp4.write_mp4`), so the HTTP server never serves
+half a clip. A full disk evicts finished clips oldest first to make room. What became of each
+clip (written / unavailable / deleted) goes to ``on_state`` -- the event log.
 """
 
 from __future__ import annotations
 
 import logging
-import os
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
-from fractions import Fraction
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import av
 
-from companion.uplink.h264 import EncodedFrame, H264Encoder, remux_stream, to_av_packet
+from companion.uplink.h264 import EncodedFrame, H264Encoder
+from companion.uplink.mp4 import fsync_path, write_mp4
 from companion.uplink.policy import EPS
 from companion.uplink.ring import FrameRing, RawFrame
+from companion.uplink.segments import SEGMENT_S, Segments, finish_interrupted, is_no_space
 
 log = logging.getLogger(__name__)
+
+__all__ = ["ClipWriter", "PendingClip", "clip_name", "clip_seq", "enforce_retention", "fsync_path", "write_mp4"]
 
 
 def clip_name(seq: int) -> str:
     return f"event_{seq:06d}.mp4"
-
-
-def write_mp4(path: Path, frames: list[EncodedFrame], extradata: bytes, width: int, height: int, fps: float) -> int:
-    """Remux ``frames`` into ``path`` (timestamps start at 0); returns the frames written."""
-    path = Path(path)
-    tmp = path.with_name(path.name + ".part")
-    out = av.open(str(tmp), "w", format="mp4")
-    try:
-        st = remux_stream(out, extradata, width, height)
-        st.codec_context.framerate = Fraction(fps).limit_denominator(1001)
-        base = frames[0].packets[0].dts if frames and frames[0].packets else 0
-        n = 0
-        for f in frames:
-            for p in f.packets:
-                out.mux(to_av_packet(p, st, base))
-            n += 1
-    finally:
-        out.close()
-    fsync_path(tmp)
-    os.replace(tmp, path)
-    fsync_path(path.parent)
-    return n
-
-
-def fsync_path(path: Path) -> None:
-    """fsync a file or a directory (a rename is durable once its directory is)."""
-    fd = os.open(path, os.O_RDONLY | (os.O_DIRECTORY if path.is_dir() else 0))
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
 
 
 def clip_seq(path: Path) -> int | None:
@@ -102,8 +80,11 @@ class PendingClip:
     after_index: int  # frames with a larger index come from the live encoder (its part)
     past: deque[RawFrame]  # frames from before the trigger was confirmed, still to encode
     encoder: H264Encoder  # the past part's own encoder: its first frame is an IDR
-    head: list[EncodedFrame]  # the past part, encoded
-    tail: list[EncodedFrame]  # the live encoder's frames in [lo, hi] after ``after_index``
+    segments: Segments  # what is durable so far
+    head: list[EncodedFrame] = field(default_factory=list)  # the past part, encoded
+    tail: list[EncodedFrame] = field(default_factory=list)  # the live encoder's frames in [lo, hi]
+    head_done: bool = False  # the past part is encoded and its encoder flushed
+    seg_t: float = 0.0  # camera time of the last segment written
 
     def covers(self, index: int, t_s: float) -> bool:
         return index > self.after_index and self.lo - EPS <= t_s <= self.hi + EPS
@@ -114,7 +95,14 @@ class PendingClip:
         for _ in range(n):
             f = self.past.popleft()
             self.head.extend(self.encoder.encode(f.yuv, f.index, f.t_s))
+        if not self.past and not self.head_done:
+            self.head.extend(self.encoder.flush())
+            self.head_done = True
         return n
+
+    def ordered(self) -> list[EncodedFrame]:
+        """The clip's frames in order so far (the live part only once the past part is done)."""
+        return self.head + self.tail if self.head_done else self.head
 
 
 def no_clip_state(seq: int, state: str, detail: str) -> None:
@@ -139,6 +127,7 @@ class ClipWriter:
         self.dir = Path(directory).resolve()  # absolute paths in the event log: any cwd finds them
         self.on_state = on_state
         self.dir.mkdir(parents=True, exist_ok=True)
+        finish_interrupted(self.dir)  # (the daemon does this before its event log settles)
         for stale in self.dir.glob("*.part"):
             stale.unlink(missing_ok=True)
         self.width, self.height, self.fps = width, height, fps
@@ -147,17 +136,36 @@ class ClipWriter:
         self.make_encoder = make_encoder
         self.pending: list[PendingClip] = []
         self.n_written = 0
+        self.segment_failures = 0
 
     def path_for(self, seq: int) -> Path:
         return self.dir / clip_name(seq)
 
-    def schedule(self, seq: int, t_star: float, ring: FrameRing, last_index: int) -> Path:
+    def schedule(self, seq: int, t_star: float, ring: FrameRing, last_index: int) -> Path | None:
         """A clip for the trigger at ``t_star``, confirmed after camera frame ``last_index``: its
-        frames up to that one come from ``ring``, the later ones through :meth:`take`."""
+        frames up to that one come from ``ring``, the later ones through :meth:`take`. The
+        seconds before ``t_star`` are encoded and durable when this returns the clip's path;
+        None (no clip to announce) when the ring holds none of them or they cannot be written."""
         lo, hi = t_star - self.window_s, t_star + self.window_s
-        past = deque(f for f in ring.span(lo - EPS, hi + EPS) if f.index <= last_index)
+        past = [f for f in ring.span(lo - EPS, hi + EPS) if f.index <= last_index]
+        pre = [f for f in past if f.t_s <= t_star + EPS]
         path = self.path_for(seq)
-        self.pending.append(PendingClip(seq, lo, hi, path, last_index, past, self.make_encoder(), [], []))
+        if not pre:
+            log.warning("clip #%d: the ring holds no frame of [%.2f, %.2f] s: no clip", seq, lo, t_star)
+            return None
+        path.unlink(missing_ok=True)  # a crash's orphan (finished from segments, never logged)
+        enc = self.make_encoder()
+        clip = PendingClip(seq, lo, hi, path, last_index, deque(past), enc,
+                           Segments(path, enc.extradata, self.width, self.height, self.fps), seg_t=t_star)  # fmt: skip
+        clip.encode_past(len(pre))  # the seconds before t*, now: durable before the announcement
+        try:
+            self._with_room(lambda: clip.segments.append(clip.ordered()), keep=path)
+        except OSError as exc:
+            log.error("clip #%d: its first %d frames cannot be written (%s): announced without a clip",
+                      seq, len(pre), exc.strerror or exc)  # fmt: skip
+            clip.segments.remove()
+            return None
+        self.pending.append(clip)
         return path
 
     def wants(self, index: int, t_s: float) -> bool:
@@ -181,32 +189,75 @@ class ClipWriter:
         return done
 
     def poll(self, latest_t: float, extradata: bytes, final: bool = False) -> list[Path]:
-        """Write the clips whose window the live encoder has passed and whose past part is
-        encoded (all of them when ``final``, encoding what is left)."""
+        """Make the frames of pending clips durable every :data:`SEGMENT_S`; write the clips whose
+        window the live encoder has passed and whose past part is encoded (all of them when
+        ``final``, encoding what is left)."""
         done = []
         for clip in list(self.pending):
             if not final and (clip.past or latest_t + EPS < clip.hi):
+                if latest_t - clip.seg_t >= SEGMENT_S - EPS:
+                    self._append_segment(clip, latest_t)
                 continue
             self.pending.remove(clip)
             clip.encode_past(len(clip.past))
-            clip.head.extend(clip.encoder.flush())
-            path = self._write(clip, clip.head + clip.tail, extradata)
+            path = self._write(clip, clip.ordered(), extradata)
             if path is not None:
                 done.append(path)
         return done
 
+    def _append_segment(self, clip: PendingClip, now_t: float) -> None:
+        new = clip.ordered()[clip.segments.frames :]
+        clip.seg_t = now_t
+        if not new:
+            return
+        try:
+            self._with_room(lambda: clip.segments.append(new), keep=clip.path)
+        except OSError as exc:  # kept in memory: the next segment or the clip tries again
+            self.segment_failures += 1
+            if self.segment_failures == 1 or self.segment_failures % 100 == 0:
+                log.warning("clip #%d: a segment of %d frames cannot be written (%s); %d failures so far",
+                            clip.seq, len(new), exc.strerror or exc, self.segment_failures)  # fmt: skip
+
+    def _with_room(self, write: Callable[[], object], keep: Path) -> None:
+        """``write()``; on a full disk, delete finished clips oldest first and try again."""
+        while True:
+            try:
+                write()
+                return
+            except (OSError, av.FFmpegError) as exc:
+                if not is_no_space(exc):
+                    raise
+                busy = {c.path for c in self.pending} | {keep}
+                victims = [p for p in sorted(self.dir.glob("event_*.mp4")) if p not in busy]
+                if not victims:
+                    raise
+                victims[0].unlink(missing_ok=True)
+                log.warning("clips: disk full: deleted the oldest clip %s to make room", victims[0].name)
+                seq = clip_seq(victims[0])
+                if seq is not None:
+                    self.on_state(seq, "deleted", "disk full")
+
     def _write(self, clip: PendingClip, frames: list[EncodedFrame], extradata: bytes) -> Path | None:
         if not frames:
             log.warning("clip #%d: no frames held for [%.2f, %.2f] s", clip.seq, clip.lo, clip.hi)
+            clip.segments.remove()
             self.on_state(clip.seq, "unavailable", "no frames held for its window")
             return None
         try:
-            n = write_mp4(clip.path, frames, extradata, self.width, self.height, self.fps)
+            n = 0
+
+            def write() -> None:
+                nonlocal n
+                n = write_mp4(clip.path, frames, extradata, self.width, self.height, self.fps)
+
+            self._with_room(write, keep=clip.path)
         except (av.FFmpegError, OSError) as exc:
             log.error("clip #%d: cannot write %s (%s)", clip.seq, clip.path, exc)
             clip.path.with_name(clip.path.name + ".part").unlink(missing_ok=True)
+            clip.segments.remove()
             self.on_state(clip.seq, "unavailable", f"write failed: {exc}")
             return None
+        clip.segments.remove()  # after the clip's rename is durable
         log.info("clip #%d: %s, %d frames [%.2f, %.2f] s", clip.seq, clip.path.name, n, frames[0].t_s, frames[-1].t_s)
         self.on_state(clip.seq, "written", f"{n} frames, {clip.path.stat().st_size} bytes")
         self.n_written += 1
