@@ -20,6 +20,11 @@ Crash consistency (kill -9 or a power cut at any point):
   file is not there and not pending.
 - Bounded memory: records are not kept. :meth:`get` bisects the file by byte offset (sequence
   numbers grow with the offset); a small cache holds the most recent records.
+- A full disk: the writer keeps :data:`RESERVE_BYTES` allocated in ``<log>.reserve``. A write
+  that fails for want of space is undone (``ftruncate`` to the last complete line: never a torn
+  line in the middle), the reserve is given up and the line written again; the reserve is taken
+  back once there is room. The records of a full disk's hours fit in it (an event line is < 2
+  KB) while clips give way (:mod:`companion.uplink.clips`).
 - One writer: an exclusive ``flock``. A second opener gets a read-only view (no repairs, no
   appends) unless it asks for ``exclusive=True`` (the daemon), which is then an error.
 """
@@ -46,6 +51,8 @@ MAX_LINE = 64 * 1024  # an event line is < 2 KB; anything longer is damage
 SCAN_WINDOW = 64 * 1024  # get(): bisect down to this many bytes, then read them in order
 CACHE = 256  # recent records kept for get()
 CLIP_STATES = ("written", "unavailable", "deleted")
+RESERVE_BYTES = 512 * 1024  # kept free for the log on the file system it shares with the clips
+NO_SPACE = (errno.ENOSPC, errno.EDQUOT)
 
 
 @dataclass(frozen=True)
@@ -154,7 +161,7 @@ class EventLog:
         fh: BinaryIO | None
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            fh = open(self.path, "ab")
+            fh = open(self.path, "ab", buffering=0)  # unbuffered: a failed write is undone exactly
         except OSError as exc:
             if exc.errno not in (errno.EACCES, errno.EPERM, errno.EROFS) or exclusive or not self.path.is_file():
                 raise UserError(f"event log {self.path}: cannot be opened for append ({exc.strerror})") from None
@@ -173,7 +180,11 @@ class EventLog:
         # (readonly is set whenever fh is None; the second test tells mypy)
         self._fh: BinaryIO = open(self.path, "rb") if self.readonly or fh is None else fh
         self._size = os.fstat(self._fh.fileno()).st_size
+        self.reserve_path = self.path.with_name(self.path.name + ".reserve")
+        self.reserve_used = 0  # times the reserve was given up for a write
         self.next_seq = self._open()
+        if not self.readonly:
+            self._keep_reserve()
 
     # ------------------------------------------------------------------ open: scan and repair
     def _open(self) -> int:
@@ -252,10 +263,52 @@ class EventLog:
         if self.readonly:
             raise UserError(f"event log {self.path}: opened read-only (in use by another process)")
         data = (line + "\n").encode("utf-8")
-        self._fh.write(data)
-        self._fh.flush()
-        os.fsync(self._fh.fileno())
+        fd = self._fh.fileno()
+        try:
+            self._write_all(fd, data)
+        except OSError as exc:
+            os.ftruncate(fd, self._size)  # what got out of the line goes: no torn line in the middle
+            if exc.errno not in NO_SPACE or not self._release_reserve():
+                raise
+            self._write_all(fd, data)
+        os.fsync(fd)
         self._size += len(data)
+        if self.reserve_used and not self.reserve_path.exists():
+            self._keep_reserve()
+
+    def _write_all(self, fd: int, data: bytes) -> None:
+        view = memoryview(data)
+        while view:
+            view = view[os.write(fd, view) :]
+
+    def _release_reserve(self) -> bool:
+        """Free the reserve for the log's next lines; False when there was none."""
+        try:
+            self.reserve_path.unlink()
+        except FileNotFoundError:
+            return False
+        self.reserve_used += 1
+        log.error(
+            "event log %s: the disk is full; writing into the %d bytes kept for the log", self.path, RESERVE_BYTES
+        )
+        return True
+
+    def _keep_reserve(self) -> None:
+        """(Re)allocate the reserve; quietly not while the disk is still full."""
+        try:
+            fd = os.open(self.reserve_path, os.O_WRONLY | os.O_CREAT | os.O_CLOEXEC, 0o600)
+        except OSError:
+            return
+        try:
+            os.posix_fallocate(fd, 0, RESERVE_BYTES)
+            os.fsync(fd)
+        except OSError:
+            os.close(fd)
+            self.reserve_path.unlink(missing_ok=True)  # a part of it would pretend to be all of it
+            return
+        os.close(fd)
+        if self.reserve_used:
+            log.warning("event log %s: room again: %d bytes kept for the log", self.path, RESERVE_BYTES)
 
     def append(self, rec: EventRecord) -> None:
         """Write ``rec`` durably (flush + fsync) before returning."""

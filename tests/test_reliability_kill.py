@@ -93,7 +93,7 @@ wait_vehicle_s = 0.0
 heartbeat_hz = 10.0
 [uplink]
 enabled = false
-window_s = 0.6
+window_s = 1.5
 [clips]
 http_bind = "127.0.0.1"
 http_port = 0

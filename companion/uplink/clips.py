@@ -23,7 +23,9 @@ clip (written / unavailable / deleted) goes to ``on_state`` -- the event log.
 
 from __future__ import annotations
 
+import errno
 import logging
+import shutil
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -31,6 +33,7 @@ from pathlib import Path
 
 import av
 
+from companion.eventlog import RESERVE_BYTES as KEEP_FREE  # never taken from the event log
 from companion.uplink.h264 import EncodedFrame, H264Encoder
 from companion.uplink.mp4 import fsync_path, write_mp4
 from companion.uplink.policy import EPS
@@ -85,6 +88,8 @@ class PendingClip:
     tail: list[EncodedFrame] = field(default_factory=list)  # the live encoder's frames in [lo, hi]
     head_done: bool = False  # the past part is encoded and its encoder flushed
     seg_t: float = 0.0  # camera time of the last segment written
+    stuck: bool = False  # its final write found the disk full
+    retry_t: float = -float("inf")  # then: tried again from this camera time
 
     def covers(self, index: int, t_s: float) -> bool:
         return index > self.after_index and self.lo - EPS <= t_s <= self.hi + EPS
@@ -159,6 +164,10 @@ class ClipWriter:
                            Segments(path, enc.extradata, self.width, self.height, self.fps), seg_t=t_star)  # fmt: skip
         clip.encode_past(len(pre))  # the seconds before t*, now: durable before the announcement
         try:
+            # room for the whole clip (about twice its first part) and its segments at once, beyond
+            # what the event log keeps for itself: a clip announced must be finished
+            need = 4 * sum(len(p.data) for f in clip.head for p in f.packets) + KEEP_FREE
+            self._make_room(need, keep=path)
             self._with_room(lambda: clip.segments.append(clip.ordered()), keep=path)
         except OSError as exc:
             log.error("clip #%d: its first %d frames cannot be written (%s): announced without a clip",
@@ -194,7 +203,7 @@ class ClipWriter:
         ``final``, encoding what is left)."""
         done = []
         for clip in list(self.pending):
-            if not final and (clip.past or latest_t + EPS < clip.hi):
+            if not final and (clip.past or latest_t + EPS < clip.hi or latest_t < clip.retry_t):
                 if latest_t - clip.seg_t >= SEGMENT_S - EPS:
                     self._append_segment(clip, latest_t)
                 continue
@@ -203,6 +212,9 @@ class ClipWriter:
             path = self._write(clip, clip.ordered(), extradata)
             if path is not None:
                 done.append(path)
+            elif clip.stuck and not final:  # the disk filled meanwhile: again in a while
+                clip.retry_t = latest_t + SEGMENT_S
+                self.pending.append(clip)
         return done
 
     def _append_segment(self, clip: PendingClip, now_t: float) -> None:
@@ -218,6 +230,25 @@ class ClipWriter:
                 log.warning("clip #%d: a segment of %d frames cannot be written (%s); %d failures so far",
                             clip.seq, len(new), exc.strerror or exc, self.segment_failures)  # fmt: skip
 
+    def _make_room(self, need: int, keep: Path) -> None:
+        """Evict finished clips oldest first until ``need`` bytes are free; OSError(ENOSPC) when
+        they cannot be."""
+        while shutil.disk_usage(self.dir).free < need:
+            if not self._evict_oldest(keep):
+                raise OSError(errno.ENOSPC, f"{need} bytes needed, {shutil.disk_usage(self.dir).free} free")
+
+    def _evict_oldest(self, keep: Path) -> bool:
+        busy = {c.path for c in self.pending} | {keep}
+        victims = [p for p in sorted(self.dir.glob("event_*.mp4")) if p not in busy]
+        if not victims:
+            return False
+        victims[0].unlink(missing_ok=True)
+        log.warning("clips: disk full: deleted the oldest clip %s to make room", victims[0].name)
+        seq = clip_seq(victims[0])
+        if seq is not None:
+            self.on_state(seq, "deleted", "disk full")
+        return True
+
     def _with_room(self, write: Callable[[], object], keep: Path) -> None:
         """``write()``; on a full disk, delete finished clips oldest first and try again."""
         while True:
@@ -225,17 +256,8 @@ class ClipWriter:
                 write()
                 return
             except (OSError, av.FFmpegError) as exc:
-                if not is_no_space(exc):
+                if not is_no_space(exc) or not self._evict_oldest(keep):
                     raise
-                busy = {c.path for c in self.pending} | {keep}
-                victims = [p for p in sorted(self.dir.glob("event_*.mp4")) if p not in busy]
-                if not victims:
-                    raise
-                victims[0].unlink(missing_ok=True)
-                log.warning("clips: disk full: deleted the oldest clip %s to make room", victims[0].name)
-                seq = clip_seq(victims[0])
-                if seq is not None:
-                    self.on_state(seq, "deleted", "disk full")
 
     def _write(self, clip: PendingClip, frames: list[EncodedFrame], extradata: bytes) -> Path | None:
         if not frames:
@@ -252,8 +274,15 @@ class ClipWriter:
 
             self._with_room(write, keep=clip.path)
         except (av.FFmpegError, OSError) as exc:
-            log.error("clip #%d: cannot write %s (%s)", clip.seq, clip.path, exc)
             clip.path.with_name(clip.path.name + ".part").unlink(missing_ok=True)
+            if is_no_space(exc) and clip.segments.count:
+                # announced and partly durable: never given up for want of space. Tried again
+                # every SEGMENT_S; at shutdown the segments stay for the restart to finish
+                if not clip.stuck:
+                    log.warning("clip #%d: the disk is full; its segments are kept, writing it is retried", clip.seq)
+                clip.stuck = True
+                return None
+            log.error("clip #%d: cannot write %s (%s)", clip.seq, clip.path, exc)
             clip.segments.remove()
             self.on_state(clip.seq, "unavailable", f"write failed: {exc}")
             return None
