@@ -371,10 +371,17 @@ class EventLog:
         return None
 
     def iter_records(self) -> Iterator[EventRecord]:
-        """Every event in the file, in order (streamed)."""
+        """Every event in the file, in order (streamed); as on open, a line whose number does not
+        follow the one before is damage and skipped."""
+        last = -1
         with open(self.path, "rb") as fh:
-            for _s, _e, rec in _events(fh, 0, None):
-                yield rec
+            for _s, _e, raw in _lines(fh, 0):
+                item = parse_line(raw) if raw else None
+                if isinstance(item, Note) and item.kind == "gap":
+                    last = max(last, item.seq)  # a retired number: an event of it is damage
+                elif isinstance(item, EventRecord) and item.seq > last:
+                    last = item.seq
+                    yield item
 
     def iter_notes(self) -> Iterator[Note]:
         with open(self.path, "rb") as fh:

@@ -61,23 +61,29 @@ def concat_mp4(inputs: list[Path], path: Path) -> int:
         for src in inputs:
             try:
                 inp = av.open(str(src))
-            except (av.FFmpegError, OSError):
-                break
+            except (av.FFmpegError, OSError, UnicodeDecodeError, ValueError):
+                break  # damaged (a crash does not leave one: segments appear whole): the clip ends here
             with inp:
-                ist = inp.streams.video[0]
-                if out is None:
-                    out = av.open(str(tmp), "w", format="mp4")
-                    ost = out.add_stream_from_template(ist)
-                for pkt in inp.demux(ist):
-                    if not pkt.size or pkt.dts is None or (last_dts is not None and pkt.dts <= last_dts):
-                        continue  # the demuxer's flush packet; a step back a container rounded
-                    last_dts = pkt.dts
-                    pkt.stream = ost
-                    out.mux(pkt)
-                    n += 1
+                try:
+                    ist = inp.streams.video[0]
+                    if out is None:
+                        out = av.open(str(tmp), "w", format="mp4")
+                        ost = out.add_stream_from_template(ist)
+                    for pkt in inp.demux(ist):
+                        if not pkt.size or pkt.dts is None or (last_dts is not None and pkt.dts <= last_dts):
+                            continue  # the demuxer's flush packet; a step back a container rounded
+                        last_dts = pkt.dts
+                        pkt.stream = ost
+                        out.mux(pkt)
+                        n += 1
+                except (av.FFmpegError, IndexError, ValueError, UnicodeDecodeError):
+                    break
     finally:
         if out is not None:
-            out.close()
+            try:
+                out.close()
+            except (av.FFmpegError, ValueError):
+                n = 0  # a trailer that cannot be written: no clip
     if n == 0:
         tmp.unlink(missing_ok=True)
         return 0
