@@ -94,6 +94,7 @@ def test_fuzz_http_requests(data: bytes, tok: bool) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1800)  # 10,000 examples: minutes on a loaded 2-core box
 @fuzz(BIG)
 @given(requests, st.booleans())
 def test_fuzz_http_requests_10k(data: bytes, tok: bool) -> None:
@@ -117,6 +118,7 @@ def test_fuzz_range(header: str, size: int) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1800)  # 10,000 examples: minutes on a loaded 2-core box
 @fuzz(BIG)
 @given(range_headers, st.integers(0, 10**12))
 def test_fuzz_range_10k(header: str, size: int) -> None:
@@ -182,6 +184,7 @@ def test_fuzz_config_files(data: bytes) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1800)  # 10,000 examples: minutes on a loaded 2-core box
 @fuzz(BIG)
 @given(tables, envs)
 def test_fuzz_config_tables_and_env_10k(data: dict, env: dict) -> None:
@@ -189,6 +192,7 @@ def test_fuzz_config_tables_and_env_10k(data: dict, env: dict) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1800)  # 10,000 examples: minutes on a loaded 2-core box
 @fuzz(BIG)
 @given(config_bytes)
 def test_fuzz_config_files_10k(data: bytes) -> None:
@@ -311,6 +315,7 @@ def test_fuzz_key_and_token_files(data: bytes) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1800)  # 10,000 examples: minutes on a loaded 2-core box
 @fuzz(BIG)
 @given(event_logs)
 def test_fuzz_event_log_open_10k(data: bytes) -> None:
@@ -318,6 +323,7 @@ def test_fuzz_event_log_open_10k(data: bytes) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1800)  # 10,000 examples: minutes on a loaded 2-core box
 @fuzz(BIG)
 @given(segments)
 def test_fuzz_clip_segments_10k(parts) -> None:
@@ -325,6 +331,7 @@ def test_fuzz_clip_segments_10k(parts) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1800)  # 10,000 examples: minutes on a loaded 2-core box
 @fuzz(BIG)
 @given(st.binary(max_size=100))
 def test_fuzz_key_and_token_files_10k(data: bytes) -> None:
