@@ -73,10 +73,10 @@ def assemble(cfg: Config, clock: Clock, frame_source: FrameSource | None = None)
         sdir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise UserError(f"[state].dir {sdir}: cannot be created ({exc.strerror})") from None
-    if c.enabled:  # clips a crash left as durable segments, before the log settles which exist
-        finish_interrupted(sdir / c.dir)
+    # clips a crash left as durable segments: finished under the log's lock, before it settles which exist
+    recover = (lambda: finish_interrupted(sdir / c.dir)) if c.enabled else None
     with contextlib.ExitStack() as opened:  # closed again only if a later part fails
-        events = EventLog(sdir / cfg.state.event_log, exclusive=True)
+        events = EventLog(sdir / cfg.state.event_log, exclusive=True, recover=recover)
         opened.callback(events.close)
         log.info("state directory %s; event log continues at #%d", sdir, events.next_seq)
         telemetry = cfg.mavlink.enabled and cfg.mavlink.telemetry

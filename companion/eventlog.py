@@ -38,7 +38,7 @@ import logging
 import os
 import threading
 from collections import OrderedDict
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, BinaryIO
@@ -150,7 +150,10 @@ def _lines(fh: BinaryIO, start: int, end: int | None = None) -> Iterator[tuple[i
 
 
 class EventLog:
-    def __init__(self, path: Path | str, exclusive: bool = False) -> None:
+    def __init__(self, path: Path | str, exclusive: bool = False, recover: Callable[[], object] | None = None) -> None:
+        """``recover``: called once the writer's lock is held, before the log settles what
+        became of each announced clip (the daemon finishes a crash's clips from their segments
+        there; a second daemon, refused the lock, never touches the first one's)."""
         self.path = Path(path)
         self._lock = threading.Lock()
         self._recent: OrderedDict[int, EventRecord] = OrderedDict()
@@ -182,6 +185,8 @@ class EventLog:
         self._size = os.fstat(self._fh.fileno()).st_size
         self.reserve_path = self.path.with_name(self.path.name + ".reserve")
         self.reserve_used = 0  # times the reserve was given up for a write
+        if recover is not None and not self.readonly:
+            recover()
         self.next_seq = self._open()
         if not self.readonly:
             self._keep_reserve()

@@ -71,3 +71,17 @@ def test_clean_end_leaves_the_clip_and_no_segments(tmp_path: Path) -> None:
     assert w.poll(2.9, _enc().extradata) == [path]
     assert sorted(p.name for p in clips.iterdir()) == [path.name] and len(_decoded(path)) == 11
     assert finish_interrupted(clips) == []  # nothing left to finish
+
+
+def test_a_second_daemon_refused_the_log_never_finishes_the_first_ones_clips(tmp_path: Path) -> None:
+    import pytest
+
+    from companion.errors import UserError
+    from companion.eventlog import EventLog
+
+    called: list[str] = []
+    with EventLog(tmp_path / "events.jsonl", exclusive=True, recover=lambda: called.append("first")):
+        with pytest.raises(UserError, match="in use by another process"):
+            EventLog(tmp_path / "events.jsonl", exclusive=True, recover=lambda: called.append("second"))
+        EventLog(tmp_path / "events.jsonl", recover=lambda: called.append("reader")).close()  # read-only view
+    assert called == ["first"]
