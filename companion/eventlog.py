@@ -43,6 +43,7 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, BinaryIO
 
+from companion.diskreserve import NO_SPACE, DiskReserve
 from companion.errors import UserError
 
 log = logging.getLogger(__name__)
@@ -52,7 +53,6 @@ SCAN_WINDOW = 64 * 1024  # get(): bisect down to this many bytes, then read them
 CACHE = 256  # recent records kept for get()
 CLIP_STATES = ("written", "unavailable", "deleted")
 RESERVE_BYTES = 512 * 1024  # kept free for the log on the file system it shares with the clips
-NO_SPACE = (errno.ENOSPC, errno.EDQUOT)
 
 
 @dataclass(frozen=True)
@@ -183,13 +183,12 @@ class EventLog:
         # (readonly is set whenever fh is None; the second test tells mypy)
         self._fh: BinaryIO = open(self.path, "rb") if self.readonly or fh is None else fh
         self._size = os.fstat(self._fh.fileno()).st_size
-        self.reserve_path = self.path.with_name(self.path.name + ".reserve")
-        self.reserve_used = 0  # times the reserve was given up for a write
+        self.reserve = DiskReserve(self.path.with_name(self.path.name + ".reserve"), RESERVE_BYTES)
         if recover is not None and not self.readonly:
             recover()
         self.next_seq = self._open()
         if not self.readonly:
-            self._keep_reserve()
+            self.reserve.keep()
 
     # ------------------------------------------------------------------ open: scan and repair
     def _open(self) -> int:
@@ -273,47 +272,18 @@ class EventLog:
             self._write_all(fd, data)
         except OSError as exc:
             os.ftruncate(fd, self._size)  # what got out of the line goes: no torn line in the middle
-            if exc.errno not in NO_SPACE or not self._release_reserve():
+            if exc.errno not in NO_SPACE or not self.reserve.release():
                 raise
             self._write_all(fd, data)
         os.fsync(fd)
         self._size += len(data)
-        if self.reserve_used and not self.reserve_path.exists():
-            self._keep_reserve()
+        if self.reserve.used:
+            self.reserve.keep()
 
     def _write_all(self, fd: int, data: bytes) -> None:
         view = memoryview(data)
         while view:
             view = view[os.write(fd, view) :]
-
-    def _release_reserve(self) -> bool:
-        """Free the reserve for the log's next lines; False when there was none."""
-        try:
-            self.reserve_path.unlink()
-        except FileNotFoundError:
-            return False
-        self.reserve_used += 1
-        log.error(
-            "event log %s: the disk is full; writing into the %d bytes kept for the log", self.path, RESERVE_BYTES
-        )
-        return True
-
-    def _keep_reserve(self) -> None:
-        """(Re)allocate the reserve; quietly not while the disk is still full."""
-        try:
-            fd = os.open(self.reserve_path, os.O_WRONLY | os.O_CREAT | os.O_CLOEXEC, 0o600)
-        except OSError:
-            return
-        try:
-            os.posix_fallocate(fd, 0, RESERVE_BYTES)
-            os.fsync(fd)
-        except OSError:
-            os.close(fd)
-            self.reserve_path.unlink(missing_ok=True)  # a part of it would pretend to be all of it
-            return
-        os.close(fd)
-        if self.reserve_used:
-            log.warning("event log %s: room again: %d bytes kept for the log", self.path, RESERVE_BYTES)
 
     def append(self, rec: EventRecord) -> None:
         """Write ``rec`` durably (flush + fsync) before returning."""

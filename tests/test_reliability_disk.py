@@ -111,7 +111,7 @@ def test_a_full_disk_evicts_clips_keeps_the_log_and_recovers(small_fs: Path) -> 
     _fill(small_fs / "filler2")
     lost = [v.trigger() for _ in range(30)]
     assert all(r.file_url == "" and r.clip == "" for r in lost)
-    assert v.events.reserve_used == 1 and not (root / "events.jsonl.reserve").exists()
+    assert v.events.reserve.used == 1 and not (root / "events.jsonl.reserve").exists()
     assert not list(clips.glob(".event_*.seg")) and not list(clips.glob("*.part"))
     # 4. space returns: clips again, the reserve is taken back
     filler.unlink()
