@@ -148,3 +148,14 @@ def test_an_event_line_that_hits_the_full_disk_is_never_torn(small_fs: Path) -> 
     with EventLog(root / "events.jsonl") as reader:  # read-only view: no repairs
         assert [r.seq for r in reader.iter_records()] == list(range(n)) and reader.damaged == 0
     assert (root / "events.jsonl").read_bytes().endswith(b"\n")  # the failed line left nothing
+
+
+def test_the_sdp_on_a_full_disk_keeps_the_last_one_and_the_daemon_runs_on(small_fs: Path) -> None:
+    """The fault soak's find: ``write_sdp`` at start-up on a full disk was a traceback and exit 1."""
+    from companion.uplink.rtp import sdp_text, write_sdp
+
+    sdp = small_fs / "state" / "uplink.sdp"
+    assert write_sdp(sdp, "127.0.0.1", 5600)
+    _fill(small_fs / "filler")
+    assert write_sdp(sdp, "192.168.2.1", 5601) is False
+    assert sdp.read_bytes() == sdp_text("127.0.0.1", 5600).encode() and not list(sdp.parent.glob("*.part"))

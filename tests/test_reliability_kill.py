@@ -109,6 +109,7 @@ status_interval_s = 0.0
 
 @pytest.mark.slow
 @pytest.mark.integration
+@pytest.mark.timeout(1200)  # 26 daemon runs: 1.5 min on an idle 2-core box, 4-6 min loaded
 def test_kill_9_at_random_points_loses_nothing_announced(tmp_path: Path) -> None:
     rng = random.Random(int(os.environ.get("DINO_KILL_SEED", "13")))
     video = make_video(tmp_path / "dive.mp4", seconds=8.0, fps=15, change_every_s=1.5)

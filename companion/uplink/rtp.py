@@ -15,12 +15,14 @@ Receive with ``ffplay -protocol_whitelist file,rtp,udp -i uplink.sdp`` or
 from __future__ import annotations
 
 import logging
+import os
 from collections.abc import Iterable
 from pathlib import Path
 
 import av
 import numpy as np
 
+from companion.diskreserve import NO_SPACE
 from companion.errors import UserError
 from companion.uplink.h264 import CLOCK_HZ, EncodedPacket, H264Encoder, remux_stream, to_av_packet
 
@@ -44,10 +46,22 @@ def sdp_text(host: str, port: int, payload_type: int = PAYLOAD_TYPE) -> str:
     )
 
 
-def write_sdp(path: Path, host: str, port: int) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(sdp_text(host, port), encoding="ascii")
+def write_sdp(path: Path, host: str, port: int) -> bool:
+    """Write the SDP (atomically: a full disk leaves the last one whole); False, with a WARNING,
+    when the disk is full -- the daemon runs on, receivers use the SDP they have."""
+    tmp = path.with_name(path.name + ".part")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp.write_text(sdp_text(host, port), encoding="ascii")
+        os.replace(tmp, path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        if exc.errno in NO_SPACE:
+            log.warning("uplink SDP %s cannot be written: the disk is full (the last one is kept)", path)
+            return False
+        raise UserError(f"[uplink].sdp_path {path}: cannot be written ({exc.strerror or exc})") from None
     log.info("uplink SDP written to %s", path)
+    return True
 
 
 class RtpSender:
