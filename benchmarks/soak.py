@@ -105,6 +105,7 @@ alpha = 1.0
 refractory_sec = 1.0
 [camera]
 source = "{video}"
+first_frame_timeout_s = 300.0
 loop = true
 realtime = {"false" if fast else "true"}
 [mavlink]

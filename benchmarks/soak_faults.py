@@ -91,8 +91,12 @@ class CameraFeed:
             raise RuntimeError("ffmpeg is not installed: no camera drops")
         with open(log, "w") as lf:
             self.proc = subprocess.Popen(
+                # re-encoded with an IDR and SPS/PPS every second: a receiver joining (or coming
+                # back after a drop) decodes within a second, as from a real camera encoder
                 [ffmpeg, "-nostdin", "-loglevel", "error", "-re", "-stream_loop", "-1", "-i", str(video),
-                 "-c", "copy", "-f", "mpegts", f"{self.url}?pkt_size=1316"], stdout=lf, stderr=lf)
+                 "-c:v", "libx264", "-preset", "ultrafast", "-tune", "zerolatency", "-g", "15",
+                 "-x264-params", "repeat-headers=1", "-f", "mpegts", f"{self.url}?pkt_size=1316"],
+                stdout=lf, stderr=lf)  # fmt: skip
         self._paused = False
         self.stop = threading.Event()
         self.thread = threading.Thread(target=self._run, name="camera-feed", daemon=True)
