@@ -159,3 +159,20 @@ def test_the_sdp_on_a_full_disk_keeps_the_last_one_and_the_daemon_runs_on(small_
     _fill(small_fs / "filler")
     assert write_sdp(sdp, "192.168.2.1", 5601) is False
     assert sdp.read_bytes() == sdp_text("127.0.0.1", 5600).encode() and not list(sdp.parent.glob("*.part"))
+
+
+def test_a_clip_write_that_finds_the_disk_full_leaks_no_descriptor(small_fs: Path) -> None:
+    """The fault soak's find: FFmpeg's failed close kept the .part's descriptor (11 deleted files
+    held open after a few minutes of a filling disk)."""
+    from companion.uplink.mp4 import write_mp4
+
+    enc = _enc()
+    rng = np.random.default_rng(5)
+    frames = [f for i in range(20) for f in enc.encode(rng.integers(0, 255, (H, W, 3), np.uint8), i, i / FPS)]
+    _fill(small_fs / "filler")
+    before = len(os.listdir("/proc/self/fd"))
+    for k in range(5):
+        with pytest.raises((OSError, av.FFmpegError)):
+            write_mp4(small_fs / f"event_{k:06d}.mp4", frames, enc.extradata, W, H, FPS)
+        (small_fs / f"event_{k:06d}.mp4.part").unlink(missing_ok=True)
+    assert len(os.listdir("/proc/self/fd")) == before

@@ -30,19 +30,22 @@ def write_mp4(
     dts, so the file starts at 0); returns the frames written."""
     path = Path(path)
     tmp = path.with_name(path.name + ".part")
-    out = av.open(str(tmp), "w", format="mp4")
-    try:
-        st = remux_stream(out, extradata, width, height)
-        st.codec_context.framerate = Fraction(fps).limit_denominator(1001)
-        if base is None:
-            base = frames[0].packets[0].dts if frames and frames[0].packets else 0
-        n = 0
-        for f in frames:
-            for p in f.packets:
-                out.mux(to_av_packet(p, st, base))
-            n += 1
-    finally:
-        out.close()
+    # our own file object: FFmpeg's close that fails (a full disk, writing the trailer) would
+    # leave its descriptor open; this one is closed on every path
+    with open(tmp, "wb") as fh:
+        out = av.open(fh, "w", format="mp4")
+        try:
+            st = remux_stream(out, extradata, width, height)
+            st.codec_context.framerate = Fraction(fps).limit_denominator(1001)
+            if base is None:
+                base = frames[0].packets[0].dts if frames and frames[0].packets else 0
+            n = 0
+            for f in frames:
+                for p in f.packets:
+                    out.mux(to_av_packet(p, st, base))
+                n += 1
+        finally:
+            out.close()
     fsync_path(tmp)
     os.replace(tmp, path)
     fsync_path(path.parent)
@@ -57,6 +60,7 @@ def concat_mp4(inputs: list[Path], path: Path) -> int:
     tmp = path.with_name(path.name + ".part")
     out: av.container.OutputContainer | None = None
     n, last_dts = 0, None
+    fh = open(tmp, "wb")  # ours: closed on every path (see write_mp4)
     try:
         for src in inputs:
             try:
@@ -67,7 +71,7 @@ def concat_mp4(inputs: list[Path], path: Path) -> int:
                 try:
                     ist = inp.streams.video[0]
                     if out is None:
-                        out = av.open(str(tmp), "w", format="mp4")
+                        out = av.open(fh, "w", format="mp4")
                         ost = out.add_stream_from_template(ist)
                     for pkt in inp.demux(ist):
                         if not pkt.size or pkt.dts is None or (last_dts is not None and pkt.dts <= last_dts):
@@ -79,11 +83,13 @@ def concat_mp4(inputs: list[Path], path: Path) -> int:
                 except (av.FFmpegError, IndexError, ValueError, UnicodeDecodeError):
                     break
     finally:
-        if out is not None:
-            try:
+        try:
+            if out is not None:
                 out.close()
-            except (av.FFmpegError, ValueError):
-                n = 0  # a trailer that cannot be written: no clip
+        except (av.FFmpegError, ValueError, OSError):
+            n = 0  # a trailer that cannot be written: no clip
+        finally:
+            fh.close()
     if n == 0:
         tmp.unlink(missing_ok=True)
         return 0
