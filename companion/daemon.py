@@ -48,6 +48,7 @@ from companion.services import Clock, NoClipServer, Services, VideoPath, state_d
 from companion.signal_capture import SignalCapture
 from companion.uplink.http import ClipServer, read_token
 from companion.uplink.rtp import write_sdp
+from companion.uplink.segments import finish_interrupted
 
 log = logging.getLogger(__name__)
 
@@ -72,8 +73,10 @@ def assemble(cfg: Config, clock: Clock, frame_source: FrameSource | None = None)
         sdir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise UserError(f"[state].dir {sdir}: cannot be created ({exc.strerror})") from None
+    # clips a crash left as durable segments: finished under the log's lock, before it settles which exist
+    recover = (lambda: finish_interrupted(sdir / c.dir)) if c.enabled else None
     with contextlib.ExitStack() as opened:  # closed again only if a later part fails
-        events = EventLog(sdir / cfg.state.event_log, exclusive=True)
+        events = EventLog(sdir / cfg.state.event_log, exclusive=True, recover=recover)
         opened.callback(events.close)
         log.info("state directory %s; event log continues at #%d", sdir, events.next_seq)
         telemetry = cfg.mavlink.enabled and cfg.mavlink.telemetry
@@ -99,7 +102,14 @@ def assemble(cfg: Config, clock: Clock, frame_source: FrameSource | None = None)
         server: ClipServer | NoClipServer = NoClipServer()
         if serve:
             server = ClipServer(
-                sdir / c.dir, c.http_bind, c.http_port, c.url_host, token, c.http_max_connections, c.http_timeout_s
+                sdir / c.dir,
+                c.http_bind,
+                c.http_port,
+                c.url_host,
+                token,
+                c.http_max_connections,
+                c.http_timeout_s,
+                max_per_client=c.http_max_per_client,
             )
             opened.callback(server.stop)
         video = VideoPath(cfg, sdir / c.dir, sdp_path, camera, events, server.url_for)

@@ -20,6 +20,11 @@ Crash consistency (kill -9 or a power cut at any point):
   file is not there and not pending.
 - Bounded memory: records are not kept. :meth:`get` bisects the file by byte offset (sequence
   numbers grow with the offset); a small cache holds the most recent records.
+- A full disk: the writer keeps :data:`RESERVE_BYTES` allocated in ``<log>.reserve``. A write
+  that fails for want of space is undone (``ftruncate`` to the last complete line: never a torn
+  line in the middle), the reserve is given up and the line written again; the reserve is taken
+  back once there is room. The records of a full disk's hours fit in it (an event line is < 2
+  KB) while clips give way (:mod:`companion.uplink.clips`).
 - One writer: an exclusive ``flock``. A second opener gets a read-only view (no repairs, no
   appends) unless it asks for ``exclusive=True`` (the daemon), which is then an error.
 """
@@ -33,11 +38,12 @@ import logging
 import os
 import threading
 from collections import OrderedDict
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, BinaryIO
 
+from companion.diskreserve import NO_SPACE, DiskReserve
 from companion.errors import UserError
 
 log = logging.getLogger(__name__)
@@ -46,6 +52,7 @@ MAX_LINE = 64 * 1024  # an event line is < 2 KB; anything longer is damage
 SCAN_WINDOW = 64 * 1024  # get(): bisect down to this many bytes, then read them in order
 CACHE = 256  # recent records kept for get()
 CLIP_STATES = ("written", "unavailable", "deleted")
+RESERVE_BYTES = 512 * 1024  # kept free for the log on the file system it shares with the clips
 
 
 @dataclass(frozen=True)
@@ -143,7 +150,10 @@ def _lines(fh: BinaryIO, start: int, end: int | None = None) -> Iterator[tuple[i
 
 
 class EventLog:
-    def __init__(self, path: Path | str, exclusive: bool = False) -> None:
+    def __init__(self, path: Path | str, exclusive: bool = False, recover: Callable[[], object] | None = None) -> None:
+        """``recover``: called once the writer's lock is held, before the log settles what
+        became of each announced clip (the daemon finishes a crash's clips from their segments
+        there; a second daemon, refused the lock, never touches the first one's)."""
         self.path = Path(path)
         self._lock = threading.Lock()
         self._recent: OrderedDict[int, EventRecord] = OrderedDict()
@@ -154,7 +164,7 @@ class EventLog:
         fh: BinaryIO | None
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            fh = open(self.path, "ab")
+            fh = open(self.path, "ab", buffering=0)  # unbuffered: a failed write is undone exactly
         except OSError as exc:
             if exc.errno not in (errno.EACCES, errno.EPERM, errno.EROFS) or exclusive or not self.path.is_file():
                 raise UserError(f"event log {self.path}: cannot be opened for append ({exc.strerror})") from None
@@ -173,7 +183,12 @@ class EventLog:
         # (readonly is set whenever fh is None; the second test tells mypy)
         self._fh: BinaryIO = open(self.path, "rb") if self.readonly or fh is None else fh
         self._size = os.fstat(self._fh.fileno()).st_size
+        self.reserve = DiskReserve(self.path.with_name(self.path.name + ".reserve"), RESERVE_BYTES)
+        if recover is not None and not self.readonly:
+            recover()
         self.next_seq = self._open()
+        if not self.readonly:
+            self.reserve.keep()
 
     # ------------------------------------------------------------------ open: scan and repair
     def _open(self) -> int:
@@ -252,10 +267,23 @@ class EventLog:
         if self.readonly:
             raise UserError(f"event log {self.path}: opened read-only (in use by another process)")
         data = (line + "\n").encode("utf-8")
-        self._fh.write(data)
-        self._fh.flush()
-        os.fsync(self._fh.fileno())
+        fd = self._fh.fileno()
+        try:
+            self._write_all(fd, data)
+        except OSError as exc:
+            os.ftruncate(fd, self._size)  # what got out of the line goes: no torn line in the middle
+            if exc.errno not in NO_SPACE or not self.reserve.release():
+                raise
+            self._write_all(fd, data)
+        os.fsync(fd)
         self._size += len(data)
+        if self.reserve.used:
+            self.reserve.keep()
+
+    def _write_all(self, fd: int, data: bytes) -> None:
+        view = memoryview(data)
+        while view:
+            view = view[os.write(fd, view) :]
 
     def append(self, rec: EventRecord) -> None:
         """Write ``rec`` durably (flush + fsync) before returning."""
@@ -318,10 +346,17 @@ class EventLog:
         return None
 
     def iter_records(self) -> Iterator[EventRecord]:
-        """Every event in the file, in order (streamed)."""
+        """Every event in the file, in order (streamed); as on open, a line whose number does not
+        follow the one before is damage and skipped."""
+        last = -1
         with open(self.path, "rb") as fh:
-            for _s, _e, rec in _events(fh, 0, None):
-                yield rec
+            for _s, _e, raw in _lines(fh, 0):
+                item = parse_line(raw) if raw else None
+                if isinstance(item, Note) and item.kind == "gap":
+                    last = max(last, item.seq)  # a retired number: an event of it is damage
+                elif isinstance(item, EventRecord) and item.seq > last:
+                    last = item.seq
+                    yield item
 
     def iter_notes(self) -> Iterator[Note]:
         with open(self.path, "rb") as fh:
