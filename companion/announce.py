@@ -20,6 +20,7 @@ from companion.eventlog import EventLog, EventRecord
 from companion.mavlink import messages
 from companion.mavlink.telemetry import Position
 from companion.surprise.extractor import Trigger
+from companion.surprise.where import Where
 
 log = logging.getLogger(__name__)
 
@@ -56,8 +57,9 @@ class Announcer:
         self.pose_at = pose_at
         self.wall0 = wall0  # wall-clock time (s since the epoch) of daemon time 0
 
-    def record(self, trig: Trigger, confirmed_t: float) -> EventRecord:
-        """The event record of a trigger confirmed at ``confirmed_t`` (daemon clock)."""
+    def record(self, trig: Trigger, confirmed_t: float, where: Where | None = None) -> EventRecord:
+        """The event record of a trigger confirmed at ``confirmed_t`` (daemon clock); ``where``:
+        the image regions of its step (companion/surprise/where.py)."""
         seq = self.events.next_seq
         clip, url = self.clip_for(seq, trig.t_s)
         q, pos = self.pose_at(trig.t_s)
@@ -78,10 +80,11 @@ class Announcer:
             q=q,
             clip=clip,
             file_url=url,
+            where=where,
         )
 
-    def trigger(self, trig: Trigger, confirmed_t: float) -> EventRecord:
-        rec = self.record(trig, confirmed_t)
+    def trigger(self, trig: Trigger, confirmed_t: float, where: Where | None = None) -> EventRecord:
+        rec = self.record(trig, confirmed_t, where)
         self.announce(rec)
         return rec
 

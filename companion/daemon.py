@@ -27,6 +27,7 @@ import math
 import os
 import threading
 import time
+from collections import deque
 from pathlib import Path
 
 import numpy as np
@@ -46,6 +47,7 @@ from companion.mavlink.vehicle import NoVehicle, Vehicle, VehicleLink, VehicleSt
 from companion.sdnotify import Notifier
 from companion.services import Clock, NoClipServer, Services, VideoPath, state_dir, storage_of
 from companion.signal_capture import SignalCapture
+from companion.surprise.where import Where
 from companion.uplink.http import ClipServer, read_token
 from companion.uplink.rtp import write_sdp
 
@@ -126,6 +128,8 @@ class Daemon:
         self.steps = 0
         self.fps = 0.0
         self.last_result: StepResult | None = None  # None until the first analysis step
+        # the regions of the last steps: a trigger is confirmed a step or more after its own
+        self._wheres: deque[tuple[int, Where | None]] = deque(maxlen=16)
 
     def time_boot_ms(self) -> int:
         return self.clock.time_boot_ms()
@@ -214,8 +218,10 @@ class Daemon:
             every = self.cfg.mavlink.surprise_every
             if every and res.index % every == 0:
                 svc.vehicle.send(messages.named_value_float("SURPRISE", res.s_comp, int(res.t_s * 1000)))
+            self._wheres.append((res.index, res.where))
             for trig in res.triggers:
-                svc.announcer.trigger(trig, res.t_s)
+                where = next((w for i, w in self._wheres if i == trig.index), None)
+                svc.announcer.trigger(trig, res.t_s, where)
 
     def _periodic_status(self) -> None:
         t_ms = self.time_boot_ms()

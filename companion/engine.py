@@ -31,6 +31,7 @@ from companion.surprise.params import excess_params, extractor_params, region_pa
 from companion.surprise.predictors import MOTION_DIMS, Predictor, build_predictors, naive_wanted
 from companion.surprise.region import RegionParams, RegionSurprise
 from companion.surprise.score import direct_surprise
+from companion.surprise.where import Where, where_of
 
 log = logging.getLogger(__name__)
 
@@ -55,6 +56,7 @@ class StepResult:
     raw: tuple[float, float, float, float, float]
     affine: tuple[float, ...]  # the step's affine ego-motion (zeros at step 0)
     timings: dict[str, float] = field(default_factory=dict)
+    where: Where | None = None  # the regions that carried the region score (None where it does not run)
 
 
 class Engine:
@@ -192,8 +194,13 @@ class Engine:
             raw,
             tuple(float(a) for a in affine),
             tm,
+            self._where(encoding.patches.shape) if self.region_runs else None,
         )
         self._prev_frame = frame_rgb
         self._prev_z = z
         self.n += 1
         return res
+
+    def _where(self, grid_shape: tuple[int, ...]) -> Where | None:
+        p = self.region.params
+        return where_of(self.region.last_ratios(), (grid_shape[0], grid_shape[1]), p.rows, p.cols, p.top)

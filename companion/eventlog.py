@@ -39,6 +39,7 @@ from pathlib import Path
 from typing import Any, BinaryIO
 
 from companion.errors import UserError
+from companion.surprise.where import Where
 
 log = logging.getLogger(__name__)
 
@@ -70,15 +71,25 @@ class EventRecord:
     clip: str = ""
     file_url: str = ""
     extra: dict[str, float] = field(default_factory=dict)
+    # the image regions that carried the score (companion/surprise/where.py; docs/operator.md);
+    # absent in lines written before it existed, and dropped on reading when it does not check out
+    where: Where | None = None
 
     def to_json(self) -> str:
-        return json.dumps(asdict(self), sort_keys=True, allow_nan=False)
+        d = asdict(self)
+        d["where"] = self.where.to_dict() if self.where is not None else None
+        return json.dumps(d, sort_keys=True, allow_nan=False)
 
     @classmethod
     def from_dict(cls, d: dict) -> EventRecord:
         d = dict(d)
         if d.get("q") is not None:
             d["q"] = tuple(d["q"])
+        if d.get("where") is not None:
+            try:
+                d["where"] = Where.from_dict(d["where"])
+            except ValueError:
+                d["where"] = None  # the trigger itself stands; only the region is lost
         return cls(**d)
 
 

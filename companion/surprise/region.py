@@ -90,13 +90,16 @@ class _LagScore:
     def __init__(self, lag: int, horizon: int, top: int, lam: float) -> None:
         self.lag, self.top, self.lam = lag, top, lam
         self._hist: deque[np.ndarray] = deque(maxlen=horizon)
+        self.last: tuple[np.ndarray, np.ndarray] | None = None  # (errors, scale) of the last push
 
     def push(self, cur: np.ndarray, past: np.ndarray | None) -> float:
         if past is None or past.shape != cur.shape:
+            self.last = None
             return 0.0
         err = hybrid_rows(cur, past, self.lam)
         self._hist.append(err)
-        return region_score(err, np.median(np.stack(self._hist), axis=0), self.top)
+        self.last = (err, np.median(np.stack(self._hist), axis=0))
+        return region_score(*self.last, self.top)
 
 
 class RegionSurprise:
@@ -124,3 +127,11 @@ class RegionSurprise:
         slow = self._slow.push(cur, lagged) if self.slow_lag else 0.0
         self._past.append(cur)
         return fast, slow
+
+    def last_ratios(self) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """Each region's ``error / scale`` of the last :meth:`push`, ``(fast, slow)`` (None: no
+        value at that scale): the numbers :func:`region_score` ranked (companion/surprise/where.py)."""
+        out: list[np.ndarray | None] = []
+        for lag, runs in ((self._fast, True), (self._slow, bool(self.slow_lag))):
+            out.append(lag.last[0] / np.maximum(lag.last[1], EPS) if runs and lag.last is not None else None)
+        return out[0], out[1]
