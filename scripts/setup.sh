@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # One command from a fresh Debian/Ubuntu machine with Python 3.11 to a running demo:
 #   1. system packages (apt, with sudo when not root): ffmpeg, systemd, libsystemd-dev, pkg-config,
-#      gcc (systemd-python builds from source), GStreamer's RTP/H.264 receive plugins (a test peer)
+#      gcc (systemd-python builds from source), GStreamer's RTP/H.264 receive plugins (a test peer),
+#      chromium (the operator page's headless browser tests)
 #      and, when this Python lacks them, its venv/headers;
 #   2. .venv (python3.11) and torch (--torch): the pinned pair torch 2.14.1 + torchvision 0.29.1
 #      (the `raft` extra: RAFT export; ~5.5 GB, a CUDA build) or the CPU wheel torch 2.13.0 (~0.8 GB,
@@ -51,6 +52,8 @@ if command -v apt-get >/dev/null 2>&1; then
   pkgs=(ffmpeg systemd libsystemd-dev pkg-config gcc)
   # QGroundControl's RTP/H.264 receive chain (rtph264depay ! h264parse ! avdec_h264): a test peer of the uplink
   pkgs+=(gstreamer1.0-tools gstreamer1.0-plugins-good gstreamer1.0-plugins-bad gstreamer1.0-libav)
+  # the operator page's real-browser tests (headless; Playwright drives it, downloads no browser)
+  pkgs+=(chromium)
   if ! command -v "$PY" >/dev/null 2>&1; then
     pkgs+=(python3.11 python3.11-venv python3.11-dev)
   else

@@ -1,5 +1,6 @@
-"""Read-only HTTP server of the clip directory (and nothing else), for CAMERA_IMAGE_CAPTURED's
-``file_url``.
+"""Read-only HTTP server of the clip directory, for CAMERA_IMAGE_CAPTURED's ``file_url``, and of
+the exact paths another part registers as :class:`Route`\\ s (the operator page,
+companion/operator/routes.py: each says whether it needs the token and which methods it takes).
 
 Stdlib ``ThreadingHTTPServer`` with a hostile network in mind:
 
@@ -31,6 +32,8 @@ import stat
 import sys
 import threading
 from collections import Counter
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 from urllib.parse import parse_qs, unquote
@@ -79,6 +82,16 @@ def read_token(token: str, token_file: str) -> str:
         where = f"the token in {token_file}" if token_file else "[clips].http_token"
         raise UserError(f"{where} must be 16-128 characters of A-Z a-z 0-9 . _ ~ -")
     return token
+
+
+@dataclass(frozen=True)
+class Route:
+    """A path served by another part (the operator page, companion/operator/routes.py):
+    ``serve(handler, query, body)`` answers it; ``public`` ones need no token."""
+
+    serve: Callable[[BaseHTTPRequestHandler, str, bool], None]
+    public: bool = False
+    methods: tuple[str, ...] = ("GET", "HEAD")
 
 
 class _Server(ThreadingHTTPServer):
@@ -155,11 +168,21 @@ class _ClipHandler(BaseHTTPRequestHandler):
     def do_HEAD(self) -> None:
         self._serve(body=False)
 
+    def do_POST(self) -> None:  # only routes that are an action take it
+        self._serve(body=True)
+
     def _serve(self, body: bool) -> None:
         owner = self.server.owner
         raw, _, query = self.path.partition("?")
         if not raw.startswith("/"):
             return self._refuse(400, "bad-path", "not an origin-form path")
+        route = owner.routes.get(raw)
+        if route is not None or self.command not in ("GET", "HEAD"):
+            if route is None or self.command not in route.methods:
+                return self._refuse(405, "method", f"{self.command[:10]} not allowed here")
+            if owner.token and not route.public and not self._authorised(query):
+                return self._refuse(401, "token", "missing or wrong token")
+            return route.serve(self, query, body)
         if owner.token and not self._authorised(query):
             return self._refuse(401, "token", "missing or wrong token")
         try:
@@ -239,8 +262,11 @@ class ClipServer:
         token: str = "",
         max_connections: int = 8,
         timeout_s: float = 10.0,
+        routes: Mapping[str, Route] | None = None,
     ) -> None:
+        """``routes``: exact paths answered by :class:`Route`\\ s instead of as clip names."""
         directory = Path(directory)
+        self.routes: Mapping[str, Route] = routes or {}
         directory.mkdir(parents=True, exist_ok=True)
         self.dir = directory.resolve()
         self.token = token
