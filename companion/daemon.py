@@ -44,11 +44,15 @@ from companion.mavlink.link import check_connection
 from companion.mavlink.signing import load_key
 from companion.mavlink.telemetry import TELEMETRY_DIMS
 from companion.mavlink.vehicle import NoVehicle, Vehicle, VehicleLink, VehicleState
+from companion.operator.feed import OperatorFeed
+from companion.operator.routes import OperatorRoutes
+from companion.operator.thumbs import FrameRing, marked_jpeg
 from companion.sdnotify import Notifier
 from companion.services import Clock, NoClipServer, Services, VideoPath, state_dir, storage_of
 from companion.signal_capture import SignalCapture
 from companion.surprise.where import Where
 from companion.uplink.http import ClipServer, read_token
+from companion.uplink.policy import Ledger
 from companion.uplink.rtp import write_sdp
 
 log = logging.getLogger(__name__)
@@ -98,10 +102,20 @@ def assemble(cfg: Config, clock: Clock, frame_source: FrameSource | None = None)
 
         block = cfg.analysis.when_behind == "wait" or not camera.realtime
         worker = AnalysisWorker(engine, telemetry_at, block=block, overlap=cfg.analysis.overlap)
+        info = {"encoder": cfg.models.encoder, "motion": cfg.models.motion, "score": _score_name(cfg)}
+        feed = OperatorFeed(events, sdir / c.dir, info)
         server: ClipServer | NoClipServer = NoClipServer()
         if serve:
+            routes = OperatorRoutes(feed, c.http_max_connections).routes()  # the operator page on the clip port
             server = ClipServer(
-                sdir / c.dir, c.http_bind, c.http_port, c.url_host, token, c.http_max_connections, c.http_timeout_s
+                sdir / c.dir,
+                c.http_bind,
+                c.http_port,
+                c.url_host,
+                token,
+                c.http_max_connections,
+                c.http_timeout_s,
+                routes,
             )
             opened.callback(server.stop)
         video = VideoPath(cfg, sdir / c.dir, sdp_path, camera, events, server.url_for)
@@ -111,9 +125,28 @@ def assemble(cfg: Config, clock: Clock, frame_source: FrameSource | None = None)
             else NoVehicle()
         )
         announcer = Announcer(events, vehicle.send, vehicle.send_capture, video.clip_for, state.pose, clock.wall0)
-        services = Services(cfg, clock, sdir, events, engine, camera, worker, state, vehicle, video, server, announcer)
+        services = Services(
+            cfg,
+            clock,
+            sdir,
+            events,
+            engine,
+            camera,
+            worker,
+            state,
+            vehicle,
+            video,
+            server,
+            announcer,
+            feed,
+            FrameRing(),
+        )
         opened.pop_all()
     return services
+
+
+def _score_name(cfg: Config) -> str:
+    return f"excess/{cfg.surprise.score}" if cfg.surprise.mode == "excess" else "paper"
 
 
 class Daemon:
@@ -129,6 +162,7 @@ class Daemon:
         self.fps = 0.0
         self.last_result: StepResult | None = None  # None until the first analysis step
         # the regions of the last steps: a trigger is confirmed a step or more after its own
+        self._stalled = False  # no camera frame for [camera] stall_timeout_s
         self._wheres: deque[tuple[int, Where | None]] = deque(maxlen=16)
 
     def time_boot_ms(self) -> int:
@@ -154,7 +188,7 @@ class Daemon:
         cfg, svc = self.cfg, self.services
         camera, worker, vehicle = svc.camera, svc.worker, svc.vehicle
         last_frame_t = self.clock()
-        stalled = False
+        self._stalled = False
         next_status = next_log = next_wd = 0.0
         fps_mark, fps_frames = self.clock(), 0
         wd_period = min(WATCHDOG_PERIOD_S, self.notifier.watchdog_interval_s() or WATCHDOG_PERIOD_S)
@@ -177,14 +211,14 @@ class Daemon:
                     worker.check()
                     self._take_results()
                     break
-                if not stalled and now - last_frame_t > cfg.camera.stall_timeout_s:
-                    stalled = True
+                if not self._stalled and now - last_frame_t > cfg.camera.stall_timeout_s:
+                    self._stalled = True
                     log.warning("camera stalled: no frame for %.1f s", now - last_frame_t)
                     vehicle.send(messages.warning("DINO camera stalled"))
             else:
-                if stalled:
+                if self._stalled:
                     log.info("camera frames flowing again")
-                    stalled = False
+                    self._stalled = False
                 last_frame_t = now
                 self.process(frame.index, frame.t_s, frame.rgb)
                 fps_frames += 1
@@ -207,6 +241,7 @@ class Daemon:
         svc.video.frame(index, t_s, rgb)
         self.frames += 1
         if svc.gate.accept(t_s):
+            svc.frames.add(t_s, rgb)  # kept small for the trigger's thumbnail
             svc.worker.submit(t_s, rgb)
 
     def _take_results(self) -> None:
@@ -219,9 +254,12 @@ class Daemon:
             if every and res.index % every == 0:
                 svc.vehicle.send(messages.named_value_float("SURPRISE", res.s_comp, int(res.t_s * 1000)))
             self._wheres.append((res.index, res.where))
+            svc.operator.step(res.index, res.t_s, res.s_comp, res.smoothed, res.threshold)
             for trig in res.triggers:
                 where = next((w for i, w in self._wheres if i == trig.index), None)
-                svc.announcer.trigger(trig, res.t_s, where)
+                rec = svc.announcer.trigger(trig, res.t_s, where)
+                frame = svc.frames.get(trig.t_s)
+                svc.operator.trigger(rec, marked_jpeg(frame, where) if frame is not None else None)
 
     def _periodic_status(self) -> None:
         t_ms = self.time_boot_ms()
@@ -234,6 +272,23 @@ class Daemon:
         if led is not None:
             send(messages.named_value_float("BSR", led.bsr, t_ms))
         self.notifier.status(self.status_text())
+        self._operator_status(led)
+
+    def _operator_status(self, led: Ledger | None) -> None:
+        """The operator page's status line, and the captures it asked to resend (its one action)."""
+        svc = self.services
+        svc.operator.status(
+            link=svc.vehicle.state,
+            fps=self.fps,
+            camera="stalled" if self._stalled else "ok",
+            analysed=self.steps,
+            skipped=svc.worker.skipped,
+            bsr=led.bsr if led is not None else None,
+        )
+        for seq in svc.operator.take_resend():
+            rec = svc.events.get(seq)
+            if rec is not None:
+                svc.vehicle.send_capture(rec)
 
     def status_text(self) -> str:
         svc = self.services

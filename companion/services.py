@@ -33,6 +33,8 @@ from companion.engine import Engine
 from companion.eventlog import EventLog
 from companion.mavlink.camera import Storage, StreamInfo
 from companion.mavlink.vehicle import Vehicle, VehicleState
+from companion.operator.feed import OperatorFeed
+from companion.operator.thumbs import FrameRing
 from companion.uplink.http import ClipServer
 from companion.uplink.policy import Ledger
 from companion.uplink.video_out import VideoOut
@@ -155,11 +157,14 @@ class Services:
         video: VideoPath,
         server: ClipServer | NoClipServer,
         announcer: Announcer,
+        operator: OperatorFeed,
+        frames: FrameRing,
     ) -> None:
         self.cfg, self.clock, self.state_dir = cfg, clock, state_dir
         self.events, self.engine, self.camera, self.worker = events, engine, camera, worker
         self.vehicle_state, self.vehicle = vehicle_state, vehicle
         self.video, self.server, self.announcer = video, server, announcer
+        self.operator, self.frames = operator, frames  # the operator page's view (companion/operator/)
         self.gate = RateGate(cfg.analysis.rate_hz)  # which camera frames go to the engine
 
     def start(self, stop: threading.Event) -> None:
@@ -173,6 +178,7 @@ class Services:
         """Bounded: the joins take at most 0.8 x ``timeout_s``, plus writing the pending clips."""
         with contextlib.ExitStack() as steps:  # run last to first, each even if an earlier one raised
             steps.callback(self.server.stop)
+            steps.callback(self.operator.close)  # its open WebSockets end before the server stops
             steps.callback(self.vehicle.stop, min(1.0, 0.1 * timeout_s))
             steps.callback(self.events.close)
             steps.callback(self.video.close)
