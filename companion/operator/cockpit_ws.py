@@ -28,7 +28,6 @@ from collections import Counter
 from collections.abc import Callable, Mapping
 from http.server import BaseHTTPRequestHandler
 
-from websockets.datastructures import Headers
 from websockets.frames import Frame, Opcode
 from websockets.http11 import Request
 from websockets.protocol import State
@@ -58,6 +57,14 @@ def lines(values: Mapping[str, float | int | str | None]) -> list[str]:
     return out
 
 
+def _utf8(data: bytes | bytearray) -> bool:
+    try:
+        bytes(data).decode("utf-8")
+    except UnicodeDecodeError:
+        return False
+    return True
+
+
 class CockpitSocket:
     def __init__(
         self, feed: OperatorFeed, max_clients: int, count: Callable[[str, str], None], period_s: float = PERIOD_S
@@ -72,10 +79,15 @@ class CockpitSocket:
     def serve(self, h: BaseHTTPRequestHandler, query: str, body: bool) -> None:
         h.close_connection = True
         proto = ServerProtocol(max_size=MAX_IN)
-        headers = Headers()
-        for k, v in h.headers.items():
-            headers[k] = v
-        request = Request(h.path, headers)
+        # http.server has read the request; the protocol parses it again, as it came, so that its
+        # own parser then reads frames (it takes the HTTP request first)
+        head = h.raw_requestline + b"".join(f"{k}: {v}\r\n".encode("latin-1") for k, v in h.headers.items())
+        proto.receive_data(head + b"\r\n")
+        request = next((ev for ev in proto.events_received() if isinstance(ev, Request)), None)
+        if request is None:  # (HTTP/1.0, say) the protocol's 400, if it made one, goes out
+            self.count("ws-handshake", f"request not parsed ({proto.handshake_exc})")
+            self._flush(h.connection, proto)
+            return
         if not self._slots.acquire(blocking=False):
             self.count("ws-busy", "too many WebSocket clients: 503")
             proto.send_response(proto.reject(503, "Too many WebSocket clients\n"))
@@ -117,6 +129,8 @@ class CockpitSocket:
                 for ev in proto.events_received():
                     if isinstance(ev, Frame) and ev.opcode in (Opcode.TEXT, Opcode.BINARY, Opcode.CONT):
                         self.ignored[ev.opcode.name.lower()] += 1
+                        if ev.opcode is Opcode.TEXT and ev.fin and not _utf8(ev.data):
+                            proto.fail(1007, "invalid UTF-8")  # the protocol leaves this check to us
             if proto.state is State.CLOSED:
                 if proto.close_code not in (1000, 1001):  # a bad frame, or the client vanished
                     self.count("ws-frame", f"closed with code {proto.close_code} ({proto.close_reason or '-'})")
