@@ -57,7 +57,7 @@ def lines(values: Mapping[str, float | int | str | None]) -> list[str]:
     return out
 
 
-def _utf8(data: bytes | bytearray) -> bool:
+def _utf8(data: bytes | bytearray | memoryview) -> bool:
     try:
         bytes(data).decode("utf-8")
     except UnicodeDecodeError:
@@ -81,8 +81,8 @@ class CockpitSocket:
         proto = ServerProtocol(max_size=MAX_IN)
         # http.server has read the request; the protocol parses it again, as it came, so that its
         # own parser then reads frames (it takes the HTTP request first)
-        head = h.raw_requestline + b"".join(f"{k}: {v}\r\n".encode("latin-1") for k, v in h.headers.items())
-        proto.receive_data(head + b"\r\n")
+        head = [h.requestline, *(f"{k}: {v}" for k, v in h.headers.items()), "", ""]
+        proto.receive_data("\r\n".join(head).encode("latin-1"))  # http.server decoded it as latin-1
         request = next((ev for ev in proto.events_received() if isinstance(ev, Request)), None)
         if request is None:  # (HTTP/1.0, say) the protocol's 400, if it made one, goes out
             self.count("ws-handshake", f"request not parsed ({proto.handshake_exc})")
