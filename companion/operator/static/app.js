@@ -2,7 +2,7 @@
 // Everything from the feed is put into the page as text (textContent) or numbers, never as HTML.
 "use strict";
 (() => {
-  const POLL_MS = 400;
+  const POLL_MS = 250; // a trigger shows well within a second of its MAVLink message
   const WINDOW_S = 180;
   const MAX_POINTS = 900;
   const W = 600, H = 160;
@@ -27,6 +27,7 @@
   let since = -1;
   let shown = "";
   let triggerTimes = [];
+  const firstShown = new Map(); // seq -> when this page first showed it (ms since the epoch)
 
   function polyline(points, cls) {
     const p = document.createElementNS(SVGNS, "polyline");
@@ -112,6 +113,8 @@
     for (const v of list) {
       const li = el("li");
       li.dataset.seq = String(v.seq);
+      if (!firstShown.has(v.seq)) firstShown.set(v.seq, Date.now());
+      li.dataset.shownMs = String(firstShown.get(v.seq));
       li.appendChild(thumb(v));
       const meta = el("div", "meta");
       meta.appendChild(el("b", "", "#" + v.seq));
@@ -141,8 +144,9 @@
     while (box.firstChild) box.removeChild(box.firstChild);
     for (const [k, label] of STATUS) {
       if (!(k in s)) continue;
-      const v = typeof s[k] === "number" ? num(s[k]) : String(s[k]);
-      const bad = (k === "link" && v !== "connected") || (k === "camera" && v !== "ok");
+      const v = typeof s[k] === "number" ? (Number.isInteger(s[k]) ? String(s[k]) : num(s[k])) : String(s[k]);
+      // link states: companion/mavlink/link.py ("up", "lost", "no-vehicle", "closed"; "disabled": off)
+      const bad = (k === "link" && v !== "up" && v !== "disabled") || (k === "camera" && v !== "ok");
       box.appendChild(el("span", "chip" + (bad ? " bad" : ""), label + ": " + v));
     }
     for (const [k, label] of INFO) if (k in info) box.appendChild(el("span", "chip", label + ": " + info[k]));
