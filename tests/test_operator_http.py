@@ -204,7 +204,7 @@ def test_hostile_queries_and_paths_are_refused(served, path: str, want: int) -> 
 
 def test_wrong_methods_long_urls_and_many_connections(served) -> None:
     srv, _, _ = served
-    assert get(srv, f"/event_000001.mp4?token={TOKEN}", "POST")[0] == 405
+    assert get(srv, f"/event_000001.mp4?token={TOKEN}", "POST")[0] == 501  # clips: GET/HEAD only, as before
     assert get(srv, f"/api/feed?token={TOKEN}", "POST")[0] == 405
     assert get(srv, f"/api/feed?token={TOKEN}", "DELETE")[0] == 501  # http.server: no such method
     assert get(srv, "/api/feed?since=1&token=" + TOKEN + "&x=" + "a" * 70_000)[0] == 414

@@ -178,7 +178,9 @@ class _ClipHandler(BaseHTTPRequestHandler):
             return self._refuse(400, "bad-path", "not an origin-form path")
         route = owner.routes.get(raw)
         if route is not None or self.command not in ("GET", "HEAD"):
-            if route is None or self.command not in route.methods:
+            if route is None:  # as before routes existed: no method but GET/HEAD on clips
+                return self._refuse(501, "method", f"{self.command[:10]} is not served here")
+            if self.command not in route.methods:
                 return self._refuse(405, "method", f"{self.command[:10]} not allowed here")
             if owner.token and not route.public and not self._authorised(query):
                 return self._refuse(401, "token", "missing or wrong token")
