@@ -48,6 +48,30 @@ def browser():
             shutil.rmtree(profile, ignore_errors=True)
 
 
+COCKPIT_JS = """new Promise((resolve) => {
+  const machinize = (s) => s.toLowerCase().trim().replace(/[^a-zA-Z0-9-]/g, '-').replace(/-+/g, '-')
+    .replace(/^-+|-+$/g, '');
+  const guessed = (s) => { const v = s.toString().toLowerCase();
+    if (v === 'true' || v === 'false') return 'boolean';
+    if (!isNaN(Number(v)) && v !== '') return 'number'; return 'string'; };
+  const types = {}, values = {}, invalid = [];
+  const ws = new WebSocket(%r);
+  ws.onmessage = (event) => {
+    const trimmed = event.data.trim(); const eq = trimmed.indexOf('=');
+    if (eq === -1) { invalid.push(trimmed); return; }
+    const name = trimmed.substring(0, eq).trim(); let value = trimmed.substring(eq + 1);
+    const quoted = (value.startsWith('"') && value.endsWith('"')) || (value.startsWith("'") && value.endsWith("'"));
+    if (quoted) value = value.slice(1, -1);
+    const id = 'external/' + machinize(name);
+    if (!(id in types)) types[id] = quoted ? 'string' : guessed(value);
+    values[id] = types[id] === 'number' ? Number(value) : types[id] === 'boolean' ? value.toLowerCase() === 'true' : value;
+    if (Object.keys(types).length >= 4) { ws.close(); resolve({types, values, invalid}); }
+  };
+  ws.onerror = () => resolve({error: 'websocket error', types, values, invalid});
+  setTimeout(() => resolve({error: 'timeout', types, values, invalid}), 8000);
+})"""
+
+
 def until(page, expr: str, timeout_s: float) -> None:
     """Poll a JavaScript expression from here (Playwright's wait_for_function evaluates its predicate
     with eval inside the page, which the page's Content-Security-Policy forbids, as it should)."""
@@ -102,6 +126,14 @@ def test_live_page_follows_the_daemon(tmp_path: Path, browser) -> None:
         first = int(page.get_attribute("#trace", "data-last"))
         until(page, f"Number(document.getElementById('trace').dataset.last) > {first + 3}", 10.0)
         assert int(page.get_attribute("#trace", "data-points")) > first
+
+        # the browser's own WebSocket (what Cockpit, a web page, uses), read with Cockpit's parsing
+        # (src/libs/generic-websocket.ts parseAndInjectMessage, src/libs/utils.ts machinizeString,
+        # src/libs/utils-data-lake.ts guessedTypeFromString), from this page (its CSP allows 'self')
+        lake = page.evaluate(COCKPIT_JS % (f"ws://127.0.0.1:{daemon.services.server.port}/ws?token={TOKEN}",))
+        assert lake["types"] == {"external/dino-surprise": "number", "external/dino-threshold": "number",
+                                 "external/dino-triggers": "number", "external/dino-link": "string"}, lake
+        assert lake["values"]["external/dino-link"] == "up" and lake["values"]["external/dino-surprise"] >= 0
 
         # each of the first two triggers is on the page within 1 s of its STATUSTEXT at the GCS: the
         # page stamps when it first showed a trigger (Date.now()), the peer when the message came
