@@ -73,7 +73,8 @@ class CockpitSocket:
         ``count``: the server's one-warning-per-kind counter."""
         self.feed, self.period_s, self.count = feed, period_s, count
         self._slots = threading.BoundedSemaphore(max(1, max_clients))
-        self.open = 0
+        self._lock = threading.Lock()
+        self.open = 0  # sockets open now
         self.ignored: Counter[str] = Counter()  # messages clients sent, by kind
 
     def serve(self, h: BaseHTTPRequestHandler, query: str, body: bool) -> None:
@@ -99,11 +100,13 @@ class CockpitSocket:
             if proto.handshake_exc is not None:
                 self.count("ws-handshake", f"not a WebSocket handshake ({proto.handshake_exc})")
                 return
-            self.open += 1
+            with self._lock:
+                self.open += 1
             try:
                 self._run(h.connection, proto)
             finally:
-                self.open -= 1
+                with self._lock:
+                    self.open -= 1
         except OSError as exc:  # the client went away or stopped reading (the send timeout)
             self.count("ws-io", f"{type(exc).__name__}: {exc}")
         finally:
