@@ -24,6 +24,7 @@ from companion.eventlog import EventLog, EventRecord
 from companion.mavlink import messages
 from companion.mavlink.telemetry import Position
 from companion.surprise.extractor import Trigger
+from companion.surprise.where import Where
 
 log = logging.getLogger(__name__)
 
@@ -71,13 +72,14 @@ class Announcer:
         self.pose_at = pose_at
         self.wall0 = wall0  # wall-clock time (s since the epoch) of daemon time 0
 
-    def trigger(self, trig: Trigger, confirmed_t: float) -> EventRecord:
+    def trigger(self, trig: Trigger, confirmed_t: float, where: Where | None = None) -> EventRecord:
         """The trigger path for a trigger confirmed at ``confirmed_t`` (daemon clock): open the
-        event on the video side, record it, announce it."""
+        event on the video side, record it, announce it; ``where``: the image regions of its step
+        (companion/surprise/where.py)."""
         seq = self.events.next_seq
         clip = self.open_event(seq, trig.t_s)  # side effect: the full-rate window, the clip scheduled
         q, pos = self.pose_at(trig.t_s)
-        rec = event_record(trig, confirmed_t, seq, clip, q, pos, self.wall0)
+        rec = event_record(trig, confirmed_t, seq, clip, q, pos, self.wall0, where)
         self.announce(rec)
         return rec
 
@@ -103,6 +105,7 @@ def event_record(
     q: Quaternion | None,
     pos: Position | None,
     wall0: float,
+    where: Where | None = None,
 ) -> EventRecord:
     """The event record of trigger ``seq``, confirmed at ``confirmed_t``; ``wall0``: wall-clock
     time (s since the epoch) of daemon time 0."""
@@ -123,4 +126,5 @@ def event_record(
         q=q,
         clip=clip.path,
         file_url=clip.url,
+        where=where,
     )

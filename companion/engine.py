@@ -30,6 +30,7 @@ from companion.surprise.excess import AFFINE_DIMS, flow_affine
 from companion.surprise.extractor import StreamingExtractor, Trigger
 from companion.surprise.params import extractor_params
 from companion.surprise.predictors import MOTION_DIMS, naive_wanted
+from companion.surprise.where import Where, where_of
 
 log = logging.getLogger(__name__)
 
@@ -66,6 +67,7 @@ class StepResult:
     @property
     def s_direct(self) -> float:
         return self.baselines.get("direct", math.nan)
+    where: Where | None = None  # the regions that carried the region score (None where it does not run)
 
 
 class Engine:
@@ -189,7 +191,16 @@ class Engine:
             baselines=scores,
             timings=tm,
             regions=self.stages.region_means() if self.stages is not None else None,
+            where=self._where(encoding.patches.shape),
         )
         self._prev_frame = frame_rgb
         self.n += 1
         return res
+
+    def _where(self, grid_shape: tuple[int, ...]) -> Where | None:
+        """The regions that carried this step's region score; None where no detector runs it."""
+        region = self.stages.region if self.stages is not None else None
+        if region is None:
+            return None
+        p = region.params
+        return where_of(region.last_ratios(), (grid_shape[0], grid_shape[1]), p.rows, p.cols, p.top)

@@ -132,13 +132,16 @@ class _LagScore:
         self.lag, self.top, self.lam = lag, top, lam
         self._hist: deque[np.ndarray] = deque(maxlen=horizon)
         self.top_regions: tuple[int, ...] = ()
+        self.last: tuple[np.ndarray, np.ndarray] | None = None  # (errors, scale) of the last push
 
     def push(self, cur: np.ndarray, past: np.ndarray | None) -> float:
         if past is None or past.shape != cur.shape:
+            self.last = None
             return 0.0
         err = hybrid_rows(cur, past, self.lam)
         self._hist.append(err)
         scale = np.median(np.stack(self._hist), axis=0)
+        self.last = (err, scale)
         self.top_regions = top_regions(err, scale, self.top)
         return region_score(err, scale, self.top)
 
@@ -190,3 +193,11 @@ class RegionSurprise:
         self._prev_grid = patches
         self.means = cur
         return fast, slow
+
+    def last_ratios(self) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """Each region's ``error / scale`` of the last :meth:`push`, ``(fast, slow)`` (None: no
+        value at that scale): the numbers :func:`region_score` ranked (companion/surprise/where.py)."""
+        out: list[np.ndarray | None] = []
+        for lag, runs in ((self._fast, True), (self._slow, bool(self.slow_lag))):
+            out.append(lag.last[0] / np.maximum(lag.last[1], EPS) if runs and lag.last is not None else None)
+        return out[0], out[1]
