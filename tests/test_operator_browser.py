@@ -95,7 +95,7 @@ def test_live_page_follows_the_daemon(tmp_path: Path, browser) -> None:
                         clips={"http_token": TOKEN},
                         # the default detector (excess, region score: the triggers say where), with
                         # daemon_config's short refractory: several triggers in 12 s
-                        surprise={"refractory_sec": 1.0})
+                        surprise={"excess": {"refractory_sec": 1.0}})
     frames = video_frames(video)
     peer = Peer(port)
     arrived: dict[int, float] = {}  # id(message) -> wall-clock time the peer took it

@@ -16,7 +16,7 @@ from tests.daemon_support import ListSource, daemon_config, make_video, video_fr
 
 def test_daemon_feeds_trace_triggers_where_and_thumbnails(tmp_path: Path) -> None:
     video = make_video(tmp_path / "dive.mp4", seconds=10.0, fps=10, change_every_s=3.0)
-    cfg = daemon_config(tmp_path, video, surprise={"refractory_sec": 1.0}, mavlink={"status_hz": 5.0})
+    cfg = daemon_config(tmp_path, video, surprise={"excess": {"refractory_sec": 1.0}}, mavlink={"status_hz": 5.0})
     frames = video_frames(video)
     src = ListSource(frames, fps=10)
     daemon = Daemon(cfg, src)

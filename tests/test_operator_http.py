@@ -52,7 +52,7 @@ def served(tmp_path: Path):
         log.append(rec(0, clip=str(clips / "event_000000.mp4")))
         log.append(rec(1, clip=str(clips / "event_000001.mp4"), where=WHERE))
     events = EventLog(tmp_path / "events.jsonl")
-    feed = OperatorFeed(events, clips, {"encoder": "lite", "motion": "dis", "score": "excess/region"})
+    feed = OperatorFeed(events, clips, {"encoder": "lite", "motion": "dis", "score": "region"})
     srv = ClipServer(clips, "127.0.0.1", 0, token=TOKEN, timeout_s=1.0, max_connections=4,
                      routes=OperatorRoutes(feed, 4).routes())
     srv.start()

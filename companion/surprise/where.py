@@ -48,7 +48,7 @@ def region_boxes(grid_h: int, grid_w: int, rows: int, cols: int) -> list[Box]:
 class Where:
     rows: int  # the region grid as used (a patch grid smaller than the config's gives fewer)
     cols: int
-    scale: str  # "fast" (change over one step) or "slow" (over [surprise] region_slow_s)
+    scale: str  # "fast" (change over one step) or "slow" (over [surprise.region] slow_s)
     regions: tuple[int, ...]  # region indices (row-major), strongest first
     ratios: tuple[float, ...]  # each one's change over its running median
     boxes: tuple[Box, ...]
