@@ -31,6 +31,7 @@ VERBS: dict[str, tuple[str, str]] = {
     ),
     "train": ("dino_explorer.models.export.train_cli", "pre-train the naive and compensated predictors"),
     "metrics": ("companion.eval.metrics_cli", "score one trigger list against annotations"),
+    "archive": ("companion.archive.cli", "a whole video archive through replay on Ray: catalogue and review page"),
     "bench": ("companion.eval.bench_cli", "replay benchmark over a folder of annotated videos"),
     "review": ("companion.eval.review_cli", "two-phase review kit (export clips / import verdicts)"),
     "bench-speed": ("dino_explorer.benchmarks.speed_cli", "stage-by-stage latency benchmark"),
