@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from companion.archive.executor import Executor, SerialExecutor
 from companion.config import Config
 from companion.errors import UserError
 from companion.eval.annotations import load_annotations
@@ -57,6 +58,8 @@ class BenchConfig:
     context_s: float = 1.0
     progress: bool = True
     replay: Callable[..., Any] | None = field(default=None, compare=False)  # tests may inject
+    # where bench_video runs, one call per video (companion.archive.executor: serial, Ray tasks)
+    executor: Executor | None = field(default=None, compare=False)
 
     @property
     def operating_alpha(self) -> float:
@@ -200,9 +203,16 @@ def run(bench: BenchConfig) -> dict[str, Any]:
     """Run the benchmark; returns (and writes to ``OUT/results.json``) pooled and per-video rows."""
     items = find_videos(bench.data_dir)
     bench.out_dir.mkdir(parents=True, exist_ok=True)
-    results = []
-    for item in tqdm(items, unit="video", desc="bench", disable=not bench.progress):
-        results.append(bench_video(item, bench))
+    executor = bench.executor if bench.executor is not None else SerialExecutor()
+    task = dataclasses.replace(bench, executor=None)  # what each call gets (the executor stays here)
+    by_item: dict[int, VideoResult] = {}
+    with tqdm(total=len(items), unit="video", desc="bench", disable=not bench.progress) as bar:
+        for i, res, exc in executor.map_unordered(bench_video, items, task):
+            if exc is not None:
+                raise exc
+            by_item[i] = res
+            bar.update()
+    results = [by_item[i] for i in range(len(items))]
     common = set.intersection(*(set(r.scores) for r in results))
     pooled = rows({p: pool([r.scores[p] for r in results]) for p in common})
     per_video = {r.name: rows(r.scores) for r in results}

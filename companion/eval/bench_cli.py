@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from pathlib import Path
 
+from companion.archive.executor import EXECUTORS, build_executor
 from companion.config import load_config
 from companion.errors import UserError
 from companion.eval.bench import DEFAULT_PERIODS, BenchConfig, run
@@ -56,6 +58,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-scenedetect", action="store_true", help="skip the PySceneDetect baselines")
     p.add_argument("--tol", type=float, default=TOL_S, help="match tolerance in s (default 2)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("--executor", choices=tuple(EXECUTORS), default="serial", help="where videos run (default serial)")
+    p.add_argument("--ray", metavar="ADDRESS", default=None, help="with --executor ray: join this cluster")
+    p.add_argument("--workers", type=int, default=None, help="with --executor ray: parallel videos")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -73,7 +78,11 @@ def main(args: argparse.Namespace) -> int:
         tol_s=args.tol,
         progress=not args.no_progress,
     )
-    doc = run(bench)
+    executor = build_executor(args.executor, args.ray, args.workers)
+    try:
+        doc = run(dataclasses.replace(bench, executor=executor))
+    finally:
+        executor.close()
     print(f"{len(doc['videos'])} video(s); operating points (pooled, %):")
     for r in doc["operating_points"]:
         print(
