@@ -51,6 +51,8 @@ if command -v apt-get >/dev/null 2>&1; then
   pkgs=(ffmpeg systemd libsystemd-dev pkg-config gcc)
   # QGroundControl's RTP/H.264 receive chain (rtph264depay ! h264parse ! avdec_h264): a test peer of the uplink
   pkgs+=(gstreamer1.0-tools gstreamer1.0-plugins-good gstreamer1.0-plugins-bad gstreamer1.0-libav)
+  # headless Chromium: the test peer of `dino-explorer archive`'s static review page
+  pkgs+=(chromium)
   if ! command -v "$PY" >/dev/null 2>&1; then
     pkgs+=(python3.11 python3.11-venv python3.11-dev)
   else

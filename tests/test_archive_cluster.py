@@ -1,0 +1,102 @@
+"""The archive on a two-node Ray cluster on 127.0.0.1: ``ray start --head`` plus one worker node
+joined with ``ray start --address``, both started and stopped here (``--block``: ending that
+process stops the node's Ray processes, so nothing else on the machine is touched)."""
+
+from __future__ import annotations
+
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("ray")
+
+from companion.archive.executor import RayExecutor
+from companion.archive.runner import run_archive
+from tests.archive_support import assert_equal_to_serial, config, make_dives, serial_replays
+
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(900)]
+RAY = Path(sys.executable).with_name("ray")
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _wait_port(port: int, proc: subprocess.Popen[bytes], timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise RuntimeError(f"ray start exited with {proc.returncode}")
+        try:
+            socket.create_connection(("127.0.0.1", port), timeout=1.0).close()
+            return
+        except OSError:
+            time.sleep(0.2)
+    raise TimeoutError(f"the Ray head did not listen on 127.0.0.1:{port} in {timeout_s:.0f} s")
+
+
+def _node(*args: str, log: Path) -> subprocess.Popen[bytes]:
+    common = ["--block", "--node-ip-address", "127.0.0.1", "--num-cpus", "1", "--object-store-memory", "100000000",
+              "--dashboard-agent-listen-port", str(_free_port()), "--disable-usage-stats"]
+    with log.open("wb") as fh:
+        return subprocess.Popen([str(RAY), "start", *args, *common], stdout=fh, stderr=subprocess.STDOUT,
+                                start_new_session=True)
+
+
+def _stop(proc: subprocess.Popen[bytes]) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)  # ray start --block stops what it started
+        try:
+            proc.wait(60)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(10)
+
+
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory) -> Iterator[str]:
+    logs = tmp_path_factory.mktemp("ray-logs")
+    temp = tempfile.mkdtemp(prefix="ray-", dir="/tmp")  # Ray's socket paths must stay short
+    port = _free_port()
+    head = _node("--head", "--port", str(port), "--include-dashboard", "false", "--temp-dir", temp,
+                 log=logs / "head.log")
+    worker = None
+    try:
+        _wait_port(port, head, 120)
+        worker = _node("--address", f"127.0.0.1:{port}", log=logs / "worker.log")
+        yield f"127.0.0.1:{port}"
+    finally:
+        if worker is not None:
+            _stop(worker)
+        _stop(head)
+
+
+def test_archive_on_a_head_and_a_worker_node_equals_serial_replay(cluster, tmp_path_factory) -> None:
+    root = tmp_path_factory.mktemp("dives")
+    videos = make_dives(root)
+    serial = serial_replays(videos, tmp_path_factory.mktemp("serial"))
+    ex = RayExecutor(cluster)
+    try:
+        import ray
+
+        deadline = time.monotonic() + 120
+        while sum(n["Alive"] for n in ray.nodes()) < 2:  # the worker node joins after the driver may
+            assert time.monotonic() < deadline, "the worker node did not join"
+            time.sleep(0.2)
+        assert ray.cluster_resources().get("CPU") == 2.0
+        out = tmp_path_factory.mktemp("archive")
+        summary = run_archive([root], out, config(), ex, progress=False)
+    finally:
+        ex.close()
+    status = {o["name"]: o["status"] for o in summary.outcomes}
+    assert status == {"cutA": "done", "cutB": "done", "sim__dive": "done", "broken": "error", "truncated": "error"}
+    assert assert_equal_to_serial(out, serial) >= 2
