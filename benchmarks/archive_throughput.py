@@ -78,6 +78,7 @@ def one_run(label: str, ex: Executor, dives: Path, out: Path, cfg: Config) -> di
         "h_per_h": s.hours / (s.wall_s / 3600.0),
         "task_s": task_s,
         "overhead_s_per_video": (s.wall_s - task_s) / len(s.outcomes) if ex.workers == 1 else None,
+        "worker_peak_rss_mb": max(o["worker_peak_rss_mb"] for o in s.outcomes),
     }
 
 
@@ -112,12 +113,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     load = os.getloadavg()
     print(f"{args.dives} dives x {args.seconds:g} s at {width}x{height}, {os.cpu_count()} CPU(s); "
           f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
-    print("| run | workers | wall s | video h | h video / h | tasks' own s | overhead s / video |")
-    print("| --- | --- | --- | --- | --- | --- | --- |")
+    print("| run | workers | wall s | video h | h video / h | tasks' own s | overhead s / video | worker peak RSS MB |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
     for r in runs:
         ov = "" if r["overhead_s_per_video"] is None else f"{r['overhead_s_per_video']:.2f}"
         print(f"| {r['label']} | {r['workers']} | {r['wall_s']:.1f} | {r['video_h']:.4f} | {r['h_per_h']:.2f} | "
-              f"{r['task_s']:.1f} | {ov} |")
+              f"{r['task_s']:.1f} | {ov} | {r['worker_peak_rss_mb']:.0f} |")
     print(f"2 workers / 1 worker: {ratio:.2f}x; Ray start {ray1['ray_start_s']:.1f} s (1), "
           f"{ray2['ray_start_s']:.1f} s (2); "
           f"empty task round trip {overhead['roundtrip_ms']:.2f} ms, {overhead['in_flight_ms_per_task']:.2f} ms/task "

@@ -78,17 +78,20 @@ def assert_equal_to_serial(archive_out: Path, serial: dict[str, Path]) -> int:
 
 
 class WorkerKiller(threading.Thread):
-    """SIGKILLs the first worker process that starts filling a result folder (its attempt.json)."""
+    """SIGKILLs the first worker process that starts filling the result folder of one of ``names``
+    (its attempt.json holds the pid)."""
 
-    def __init__(self, out: Path, timeout_s: float = 300.0) -> None:
+    def __init__(self, out: Path, names: set[str], timeout_s: float = 600.0) -> None:
         super().__init__(daemon=True)
-        self.out, self.deadline = out, time.monotonic() + timeout_s
+        self.out, self.names, self.deadline = out, names, time.monotonic() + timeout_s
         self.killed: tuple[str, int] | None = None
         self._stop = threading.Event()
 
     def run(self) -> None:
         while not self._stop.is_set() and time.monotonic() < self.deadline:
             for attempt in (self.out / "videos").glob(".tmp-*/attempt.json"):
+                if attempt.parent.name.removeprefix(".tmp-").rsplit("-", 1)[0] not in self.names:
+                    continue
                 try:
                     pid = int(json.loads(attempt.read_text())["pid"])
                 except (OSError, ValueError, KeyError):

@@ -153,7 +153,10 @@ def test_review_page_in_headless_chromium(archive_dir: Path, tmp_path: Path) -> 
         assert filled == f"{len(expected) - 1} of {len(expected)} trigger(s) judged"
         all_csv = _eval(dt, session, "window.reviewForm.csv(null)")
         one_csv = _eval(dt, session, "window.reviewForm.csv('dive_one')")
-        shot = dt.call("Page.captureScreenshot", {"format": "png"}, session)["data"]
+        size = dt.call("Page.getLayoutMetrics", session=session)["cssContentSize"]
+        clip = {"x": 0, "y": 0, "width": size["width"], "height": size["height"], "scale": 1}
+        shot = dt.call("Page.captureScreenshot", {"format": "png", "clip": clip, "captureBeyondViewport": True},
+                       session)["data"]
         errors = [
             m for m in dt.events
             if m.get("method") == "Runtime.exceptionThrown"

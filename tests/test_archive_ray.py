@@ -3,6 +3,7 @@ results equal serial replay, resume, a killed worker, corrupt files, and the ben
 
 from __future__ import annotations
 
+import csv
 import json
 from dataclasses import replace
 from pathlib import Path
@@ -48,9 +49,10 @@ def test_archive_equals_serial_replay_and_reports_corrupt_files(dives, archived)
     assert "cannot be opened as a video" in errors["broken"] and "truncated.mp4" in errors["truncated"]
     n = assert_equal_to_serial(out, serial)
     assert n >= 2  # each cut clip triggers: the page and the catalogue have something to show
-    rows = (out / "catalogue.csv").read_text().splitlines()
-    assert len(rows) == 1 + n + 2  # header, one row per trigger, one per failed video
-    assert sum(",error," in r for r in rows) == 2
+    with (out / "catalogue.csv").open(newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == n + 2  # one row per trigger, one per failed video
+    assert sorted(r["video"] for r in rows if r["status"] == "error") == ["broken", "truncated"]
     assert not list((out / "videos").glob(".*"))  # no attempt folder left behind
 
 
@@ -70,7 +72,7 @@ def test_resume_skips_finished_videos(dives, archived, local_ray) -> None:
 
 def test_killed_worker_is_retried_and_nothing_is_lost_or_doubled(dives, local_ray, tmp_path) -> None:
     root, serial = dives
-    killer = WorkerKiller(tmp_path)
+    killer = WorkerKiller(tmp_path, set(serial))
     killer.start()
     try:
         summary = run_archive([root], tmp_path, config(), local_ray, progress=False)

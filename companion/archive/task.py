@@ -15,6 +15,7 @@ import hashlib
 import json
 import logging
 import os
+import resource
 import shutil
 import socket
 import time
@@ -121,6 +122,8 @@ def process_video(job: VideoJob, out_root: Path, config: Config, options: Archiv
             "config_sha256": chash,
             "elapsed_s": time.monotonic() - t0,
             "host": attempt["host"],
+            # the worker process's peak so far (Linux: kB), for sizing workers per node
+            "worker_peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
         }
         (tmp / ATTEMPT).unlink()
         (tmp / RESULT).write_text(json.dumps(result, indent=2))
