@@ -85,10 +85,10 @@ class WorkerKiller(threading.Thread):
         super().__init__(daemon=True)
         self.out, self.names, self.deadline = out, names, time.monotonic() + timeout_s
         self.killed: tuple[str, int] | None = None
-        self._stop = threading.Event()
+        self._halt = threading.Event()
 
     def run(self) -> None:
-        while not self._stop.is_set() and time.monotonic() < self.deadline:
+        while not self._halt.is_set() and time.monotonic() < self.deadline:
             for attempt in (self.out / "videos").glob(".tmp-*/attempt.json"):
                 if attempt.parent.name.removeprefix(".tmp-").rsplit("-", 1)[0] not in self.names:
                     continue
@@ -101,8 +101,8 @@ class WorkerKiller(threading.Thread):
                 os.kill(pid, signal.SIGKILL)
                 self.killed = (attempt.parent.name, pid)
                 return
-            self._stop.wait(0.05)
+            self._halt.wait(0.05)
 
     def stop(self) -> None:
-        self._stop.set()
+        self._halt.set()
         self.join(5.0)

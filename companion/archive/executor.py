@@ -2,8 +2,8 @@
 
 Ray is imported here only, when a :class:`RayExecutor` is built. Its local runtime is started
 with ``address="local"`` (a new runtime on this machine's cores even when another one is
-running; ``ray.init()`` with no address would attach to that one), bound to 127.0.0.1, without
-the dashboard and with usage statistics off, so a laptop run opens nothing beyond loopback. With
+running; ``ray.init()`` with no address would attach to that one), registered as 127.0.0.1,
+without the dashboard and with usage statistics off (nothing is reported anywhere). With
 an address the driver joins that cluster (``ray start --head`` on a lab server) and every node
 must have this project installed and see the videos and the output folder under the same paths.
 
@@ -81,10 +81,18 @@ class RayExecutor:
                 kwargs["object_store_memory"] = object_store_mb * 1024 * 1024
         else:
             kwargs["address"] = address
-        try:
-            ray.init(**kwargs)
-        except (ConnectionError, ValueError, RuntimeError) as exc:
-            raise UserError(f"Ray: cannot {'join ' + address if address else 'start a local runtime'}: {exc}") from None
+        # Ray gives a new node's raylet 30 s to register (fixed in ray/_private/node.py): on an
+        # overloaded machine a local start can miss it once and make it on a second try
+        for attempt in (1, 2):
+            try:
+                ray.init(**kwargs)
+                break
+            except Exception as exc:  # ray.init raises a bare Exception for that timeout
+                ray.shutdown()
+                what = f"join {address}" if address else "start a local runtime"
+                if address is not None or attempt == 2:
+                    raise UserError(f"Ray: cannot {what}: {exc}") from None
+                log.warning("Ray: could not %s (%s); trying once more", what, exc)
         resources = ray.cluster_resources()
         self.workers = max(1, int(resources.get("CPU", 1)))
         if address is not None and num_cpus is not None:
