@@ -63,7 +63,21 @@ def _stop(proc: subprocess.Popen[bytes]) -> None:
 
 
 @pytest.fixture(scope="module")
-def cluster(tmp_path_factory) -> Iterator[str]:
+def reference(tmp_path_factory) -> tuple[Path, dict[str, Path]]:
+    """The dives and their serial replays, made before the cluster starts (which then is not kept idle)."""
+    root = tmp_path_factory.mktemp("dives")
+    return root, serial_replays(make_dives(root), tmp_path_factory.mktemp("serial"))
+
+
+def _alive(*procs: subprocess.Popen[bytes], logs: Path) -> None:
+    for proc, name in zip(procs, ("head", "worker"), strict=False):
+        if proc.poll() is not None:
+            tail = (logs / f"{name}.log").read_text(errors="replace")[-2000:]
+            raise AssertionError(f"the Ray {name} node exited with {proc.returncode}:\n{tail}")
+
+
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory) -> Iterator[tuple[str, Path, list[subprocess.Popen[bytes]]]]:
     logs = tmp_path_factory.mktemp("ray-logs")
     temp = tempfile.mkdtemp(prefix="ray-", dir="/tmp")  # Ray's socket paths must stay short
     port = _free_port()
@@ -73,23 +87,24 @@ def cluster(tmp_path_factory) -> Iterator[str]:
     try:
         _wait_port(port, head, 120)
         worker = _node("--address", f"127.0.0.1:{port}", log=logs / "worker.log")
-        yield f"127.0.0.1:{port}"
+        yield f"127.0.0.1:{port}", logs, [head, worker]
     finally:
         if worker is not None:
             _stop(worker)
         _stop(head)
 
 
-def test_archive_on_a_head_and_a_worker_node_equals_serial_replay(cluster, tmp_path_factory) -> None:
-    root = tmp_path_factory.mktemp("dives")
-    videos = make_dives(root)
-    serial = serial_replays(videos, tmp_path_factory.mktemp("serial"))
-    ex = RayExecutor(cluster)
+def test_archive_on_a_head_and_a_worker_node_equals_serial_replay(reference, cluster, tmp_path_factory) -> None:
+    root, serial = reference
+    address, logs, procs = cluster
+    _alive(*procs, logs=logs)
+    ex = RayExecutor(address)
     try:
         import ray
 
         deadline = time.monotonic() + 120
         while sum(n["Alive"] for n in ray.nodes()) < 2:  # the worker node joins after the driver may
+            _alive(*procs, logs=logs)
             assert time.monotonic() < deadline, "the worker node did not join"
             time.sleep(0.2)
         assert ray.cluster_resources().get("CPU") == 2.0
