@@ -52,7 +52,8 @@ if command -v apt-get >/dev/null 2>&1; then
   pkgs=(ffmpeg systemd libsystemd-dev pkg-config gcc)
   # QGroundControl's RTP/H.264 receive chain (rtph264depay ! h264parse ! avdec_h264): a test peer of the uplink
   pkgs+=(gstreamer1.0-tools gstreamer1.0-plugins-good gstreamer1.0-plugins-bad gstreamer1.0-libav)
-  # the operator page's real-browser tests (headless; Playwright drives it, downloads no browser)
+  # headless Chromium: the real-browser test peer of the operator page (Playwright drives it, downloads no
+  # browser) and of `dino-explorer archive`'s static review page
   pkgs+=(chromium)
   if ! command -v "$PY" >/dev/null 2>&1; then
     pkgs+=(python3.11 python3.11-venv python3.11-dev)
