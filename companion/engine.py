@@ -15,11 +15,12 @@ from __future__ import annotations
 
 import logging
 import math
+import sys
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
-import torch
+from threadpoolctl import threadpool_limits
 
 from companion.config import Config
 from companion.errors import UserError
@@ -105,12 +106,16 @@ class Engine:
         ``all_columns``: whether the stage no trigger reads still runs -- the compensated GRU under
         the region score, the region score otherwise (the daemon passes False: it would only be a
         replay column)."""
-        # The GRU is small: intra-op threads only add synchronisation (measured: 33 ms CPU per
-        # online step on 1 thread vs 720 ms on 2 threads on a loaded 2-core box).
-        torch.set_num_threads(cfg.predictor.torch_threads)
         encoder = build_encoder(cfg.models)
         motion = build_motion(cfg.models)
         comp, naive = build_predictors(cfg, encoder.dim, MOTION_DIMS + telemetry_dims, naive_wanted(cfg, naive_default))
+        # The GRU is small: intra-op threads only add synchronisation (measured: 33 ms CPU per
+        # online step on 1 thread vs 720 ms on 2 threads on a loaded 2-core box; the numpy GRU
+        # 50 vs 181 ms with OpenBLAS's default threads, load 8). The runtime's GRU is numpy (BLAS);
+        # torch's threads are set only where something (a torch checkpoint) imported it.
+        threadpool_limits(cfg.predictor.torch_threads, user_api="blas")
+        if "torch" in sys.modules:
+            sys.modules["torch"].set_num_threads(cfg.predictor.torch_threads)
         return cls(
             encoder,
             motion,
