@@ -109,11 +109,11 @@ def _preprocess_stats(encoder, source: Iterator[Frame]) -> LatencyStats | None: 
 
 def _forward_only(engine, zs: list[np.ndarray], cues: list[np.ndarray]) -> list[float]:  # noqa: ANN001
     """Per-step time of the compensated predictor without its online update, same inputs."""
-    from companion.surprise.streaming import StreamingPredictor, make_predictor
+    from companion.surprise.predictor_numpy import NumpyStreamingPredictor, make_online
 
     p = engine.comp
-    twin = make_predictor(p.model, "stream" if isinstance(p, StreamingPredictor) else "window",
-                          p.window, 0.0, p.lam, False, 1, getattr(p, "cue_align", "lagged"))
+    twin = make_online(p.weights.copy(), "stream" if isinstance(p, NumpyStreamingPredictor) else "window",
+                       p.window, 0.0, p.lam, False, 1, p.cue_align)
     times = []
     for z, c in zip(zs, cues):
         t0 = time.perf_counter()

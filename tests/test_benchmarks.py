@@ -148,10 +148,12 @@ def test_first_online_update_is_identical() -> None:
 
 
 def test_engine_predictor_mode_from_config() -> None:
+    from companion.surprise.predictor_numpy import NumpyOnlinePredictor, NumpyStreamingPredictor
+
     default = Engine.from_config(config_from_dict({}, env={}))
-    assert type(default.comp) is OnlinePredictor and type(default.naive) is OnlinePredictor
+    assert type(default.comp) is NumpyOnlinePredictor and type(default.naive) is NumpyOnlinePredictor
     eng = Engine.from_config(config_from_dict({"predictor": {"mode": "stream", "hidden": 8}}, env={}))
-    assert isinstance(eng.comp, StreamingPredictor) and isinstance(eng.naive, StreamingPredictor)
+    assert isinstance(eng.comp, NumpyStreamingPredictor) and isinstance(eng.naive, NumpyStreamingPredictor)
     with pytest.raises(UserError, match="mode.*'window'.*'stream'"):
         config_from_dict({"predictor": {"mode": "fast"}}, env={})
 

@@ -1,4 +1,7 @@
-"""Online predictor: history window, prediction ``ẑ_t = z_{t-1} + Δẑ_t``, surprise, SGD step.
+"""Online predictor in torch: history window, prediction ``ẑ_t = z_{t-1} + Δẑ_t``, surprise, SGD step.
+
+The torch form is the reference (training, export, benchmarks, the tests' autograd check); the
+daemon and replay run :mod:`companion.surprise.predictor_numpy`, the same numbers without torch.
 
 At step ``t`` the window ``C_{t-L:t-1}`` (what exists of it, DESIGN.md) is fed to the GRU, the
 surprise ``S_t`` of ``z_t`` against ``ẑ_t(θ_t)`` is returned, and, when adapting, one SGD step
@@ -27,33 +30,12 @@ from torch.optim.sgd import sgd
 from companion.errors import UserError
 from companion.surprise.gru import GRUPredictor
 from companion.surprise.gru_bptt import gru_last_output
+from companion.surprise.predictor_numpy import align_window, cue_input
 from companion.surprise.score import surprise_torch
 
 log = logging.getLogger(__name__)
 
 CHECKPOINT_FORMAT = "dino-explorer-predictor/1"
-
-
-def cue_input(z: np.ndarray, cue: np.ndarray | None, d_latent: int, d_cue: int) -> np.ndarray:
-    """``c_t = [z_t, cue_t]`` as float32, checking sizes; a missing cue is zeros."""
-    z = np.asarray(z, dtype=np.float32).reshape(-1)
-    if z.shape[0] != d_latent:
-        raise ValueError(f"z has {z.shape[0]} dims, predictor expects {d_latent}")
-    if d_cue == 0:
-        return z
-    c = np.zeros(d_cue, np.float32) if cue is None else np.asarray(cue, np.float32)
-    if c.shape != (d_cue,):
-        raise ValueError(f"cue has shape {c.shape}, predictor expects ({d_cue},)")
-    return np.concatenate([z, c])
-
-
-def align_window(w: np.ndarray, cue_t: np.ndarray | None, d_latent: int, cue_align: str) -> np.ndarray:
-    """History rows ``c_{t-n..t-1}``; for ``"current"`` the cue column moves up one row and the
-    last row gets ``cue_t`` (so ``z_i`` is paired with ``cue_{i+1}``). ``w`` is modified in place."""
-    if cue_align == "current" and w.shape[1] > d_latent:
-        assert cue_t is not None
-        w[:, d_latent:] = np.concatenate([w[1:, d_latent:], cue_t[None]], axis=0)
-    return w
 
 
 def build_model(

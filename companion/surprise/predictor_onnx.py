@@ -17,7 +17,7 @@ import numpy as np
 
 from companion.errors import UserError
 from companion.models.onnx_session import PredictorMeta, Shape, load_model
-from companion.surprise.predictor import align_window, cue_input
+from companion.surprise.predictor_numpy import align_window, cue_input
 from companion.surprise.score import surprise
 
 

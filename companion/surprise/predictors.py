@@ -1,9 +1,10 @@
 """The predictor stage: what the engine needs of a predictor, and the configured pair built.
 
-Implementations: :class:`~companion.surprise.predictor.OnlinePredictor` (windowed GRU, online
-SGD), its streaming subclass, and :class:`~companion.surprise.predictor_onnx.OnnxPredictor`
-(an exported GRU, inference only). The compensated predictor's cue is ``[m_t, telemetry]``: its
-first :data:`MOTION_DIMS` entries are the global motion, the rest the scaled telemetry rates.
+Implementations: :class:`~companion.surprise.predictor_numpy.NumpyOnlinePredictor` (windowed GRU,
+online SGD, numpy: the vehicle has no torch), its streaming subclass, and
+:class:`~companion.surprise.predictor_onnx.OnnxPredictor` (an exported GRU, inference only). The
+compensated predictor's cue is ``[m_t, telemetry]``: its first :data:`MOTION_DIMS` entries are the
+global motion, the rest the scaled telemetry rates.
 """
 
 from __future__ import annotations
@@ -16,9 +17,8 @@ import numpy as np
 
 from companion.config import Config
 from companion.errors import UserError
-from companion.surprise.gru import GRUPredictor
-from companion.surprise.predictor import OnlinePredictor, build_model, load_checkpoint
-from companion.surprise.streaming import make_predictor
+from companion.surprise.gru_numpy import GRUWeights, init_weights
+from companion.surprise.predictor_numpy import NumpyOnlinePredictor, make_online, weights_from_checkpoint
 
 log = logging.getLogger(__name__)
 
@@ -48,11 +48,11 @@ def build_predictors(
     """(comp, naive) from ``[models]``: ONNX files, a trained checkpoint, or fresh seeded GRUs;
     naive is None unless ``with_naive``."""
     m, p = cfg.models, cfg.predictor
-    naive_model: GRUPredictor | None
+    naive_model: GRUWeights | None
     align = p.cue_align
     if m.predictor_checkpoint:
         path = m.predictor_checkpoint
-        models, meta = load_checkpoint(path)
+        models, meta = weights_from_checkpoint(path)
         missing = ({"comp", "naive"} if with_naive else {"comp"}) - set(models)
         if missing:
             raise UserError(f"predictor checkpoint {path}: lacks model(s) {', '.join(sorted(missing))}")
@@ -73,11 +73,11 @@ def build_predictors(
             align = meta["cue_align"]
     else:
         log.info("no predictor checkpoint: GRUs start from seed %d (online adaptation only)", p.seed)
-        comp_model = build_model(d_latent, d_cue, p.hidden, p.layers, p.seed, zero_head=True)
-        naive_model = build_model(d_latent, 0, p.hidden, p.layers, p.seed, zero_head=True)
+        comp_model = init_weights(d_latent, d_cue, p.hidden, p.layers, p.seed, zero_head=True)
+        naive_model = init_weights(d_latent, 0, p.hidden, p.layers, p.seed, zero_head=True)
 
-    def online(model: GRUPredictor) -> OnlinePredictor:
-        return make_predictor(model, p.mode, p.window, p.lr, p.lam, p.adapt, p.update_every, align)
+    def online(model: GRUWeights) -> NumpyOnlinePredictor:
+        return make_online(model, p.mode, p.window, p.lr, p.lam, p.adapt, p.update_every, align)
 
     comp: Predictor = online(comp_model)
     naive: Predictor | None = online(naive_model) if with_naive and naive_model is not None else None

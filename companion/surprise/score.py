@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-import torch
+
+if TYPE_CHECKING:  # torch only where training / the torch reference call surprise_torch
+    import torch
 
 EPS = 1e-12
 
@@ -23,6 +27,8 @@ def surprise(z: np.ndarray, z_hat: np.ndarray, lam: float = 0.5) -> float:
 
 def surprise_torch(z: torch.Tensor, z_hat: torch.Tensor, lam: float = 0.5) -> torch.Tensor:
     """Batched torch form over the last dimension; differentiable w.r.t. ``z_hat``."""
+    import torch
+
     mse = ((z - z_hat) ** 2).sum(dim=-1)
     cos = torch.nn.functional.cosine_similarity(z, z_hat, dim=-1, eps=1e-8)
     return mse + lam * (1.0 - cos)
