@@ -5,11 +5,17 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+
+from companion.errors import UserError
+
+try:  # not in the vehicle install: the plot extra
+    import matplotlib
+except ModuleNotFoundError as exc:
+    raise UserError("plots need matplotlib: pip install 'dino-explorer[plot]'") from exc
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
-import numpy as np
 
 from companion.signals import VARIANT_COLUMNS as COLUMNS
 from companion.surprise.extractor import Trigger

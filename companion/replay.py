@@ -159,9 +159,12 @@ def _replay(engine: Engine, video: Path, out_dir: Path, config: Config, progress
         "variants": {v: {"triggers": [tr.to_dict() for tr in trs]} for v, trs in triggers.items()},
     }
     files["triggers"].write_text(json.dumps(payload, indent=2))
-    from companion.plot import plot_traces  # matplotlib only when writing
-
-    plot_traces(files["plot"], signals, triggers, title=video.name)
+    try:
+        from companion.plot import plot_traces  # matplotlib only when writing
+    except UserError as exc:  # the vehicle install has no matplotlib (the plot extra)
+        log.info("replay: no %s (%s)", files.pop("plot").name, exc)
+    else:
+        plot_traces(files["plot"], signals, triggers, title=video.name)
     return ReplayResult(out_dir, info, rate, len(rows), triggers, files)
 
 

@@ -159,10 +159,11 @@ def test_hostile_weights_and_arguments_are_refused():
 
 _NO_TORCH = """
 import importlib.abc, sys
-class NoTorch(importlib.abc.MetaPathFinder):
+class NoTorch(importlib.abc.MetaPathFinder):  # nor matplotlib: the vehicle install has neither
     def find_spec(self, name, path=None, target=None):
-        if name == "torch" or name.startswith("torch."):
-            raise ModuleNotFoundError("No module named 'torch' (made unimportable)", name="torch")
+        top = name.partition(".")[0]
+        if top in ("torch", "matplotlib"):
+            raise ModuleNotFoundError(f"No module named {top!r} (made unimportable)", name=top)
 sys.meta_path.insert(0, NoTorch())
 """
 
@@ -174,8 +175,11 @@ def _run_without_torch(body: str) -> subprocess.CompletedProcess[str]:
 
 @pytest.mark.slow  # a fresh interpreter importing the daemon (OpenCV, onnxruntime, PyAV): ~2 s
 def test_daemon_path_imports_no_torch(tmp_path):
-    """The daemon, replay and the ONNX predictor import and run with torch unimportable; a torch
-    checkpoint then fails with a one-line error naming the extra."""
+    """The daemon, replay and the ONNX predictor import and run with torch (and matplotlib)
+    unimportable; a torch checkpoint then fails with a one-line error naming the extra."""
+    from tests.daemon_support import make_video
+
+    video = make_video(tmp_path / "v.mp4", seconds=3.0, fps=10)
     out = _run_without_torch(f"""
         import numpy as np
         import companion.daemon, companion.daemon_cli, companion.replay, companion.surprise.predictor_onnx
@@ -187,6 +191,8 @@ def test_daemon_path_imports_no_torch(tmp_path):
         for k in range(4):
             eng.step(rng.integers(0, 255, (64, 96, 3), dtype=np.uint8), k / 10)
         assert eng.n == 4, eng.n
+        res = companion.replay.run_replay("{video}", "{tmp_path}/replay", config_from_dict({{}}, env={{}}), False)
+        print("REPLAY", res.n_samples, sorted(res.files))
         try:
             Engine.from_config(config_from_dict({{"models": {{"predictor_checkpoint": "{tmp_path}/x.pt"}}}}, env={{}}))
         except UserError as exc:
@@ -195,4 +201,5 @@ def test_daemon_path_imports_no_torch(tmp_path):
     """)
     assert out.returncode == 0, out.stderr
     assert "TORCH []" in out.stdout
+    assert "REPLAY 30 ['latents', 'signals', 'triggers']" in out.stdout  # no plot without matplotlib
     assert "ERR predictor checkpoint" in out.stdout and "dino-explorer[torch]" in out.stdout
