@@ -145,8 +145,12 @@ class MavlinkConfig:
     surprise_every: int = field(default=1, metadata=rng(0, 10_000))
     status_hz: float = field(default=1.0, metadata=rng(0.01, 50.0))
     # MAVLink camera protocol component (companion/mavlink/camera.py); 0 = off. QGroundControl
-    # discovers cameras only at MAV_COMP_ID_CAMERA..CAMERA6 (100-105); BlueOS's camera manager is 100.
-    camera_component_id: int = field(default=101, metadata=rng(0, 105))
+    # discovers cameras only at MAV_COMP_ID_CAMERA..CAMERA6 (100-105); BlueOS's camera manager
+    # numbers its streams from 100 up, so the preferred id is the top one. The id is taken after
+    # listening camera_id_probe_s for the other cameras' heartbeats (0: at once); the highest free
+    # id when the preferred one is in use, then or later.
+    camera_component_id: int = field(default=105, metadata=rng(0, 105))
+    camera_id_probe_s: float = field(default=3.0, metadata=rng(0.0, 60.0))
     # Source control (companion/mavlink/guard.py): systems whose commands are answered; empty =
     # the vehicle's own system id and 255 (GCS).
     allowed_sysids: tuple[int, ...] = ()
@@ -172,7 +176,8 @@ class MavlinkConfig:
 class UplinkConfig:
     enabled: bool = True
     host: str = "192.168.2.1"
-    port: int = field(default=5600, metadata=rng(1, 65535))
+    # not 5600: BlueOS's camera manager sends its streams to 192.168.2.1:5600, 5602, ... (docs/blueos.md)
+    port: int = field(default=5620, metadata=rng(1, 65535))
     codec: Literal["libx264", "h264_v4l2m2m"] = "libx264"
     bitrate: int = field(default=2_000_000, metadata=rng(10_000, 100_000_000))
     width: int = field(default=0, metadata=rng(0, 8192))
