@@ -51,7 +51,8 @@ def daemon_config(tmp: Path, video: Path, **sections: dict[str, Any]) -> Config:
         "predictor": {"hidden": 32, "layers": 1, "window": 10},
         "extractor": {"warmup": 5, "sigma": 0.6, "window_sec": 6.0, "alpha": 1.0, "refractory_sec": 1.0},
         "camera": {"source": str(video), "realtime": False},
-        "mavlink": {"enabled": False, "wait_vehicle_s": 0.0},
+        # camera id at once: the tests' peers play no other camera (tests/test_camera_ids.py does)
+        "mavlink": {"enabled": False, "wait_vehicle_s": 0.0, "camera_id_probe_s": 0.0},
         "uplink": {"enabled": False, "host": "127.0.0.1"},
         "clips": {"http_bind": "127.0.0.1", "http_port": 0},
         "state": {"dir": str(tmp / "state")},

@@ -230,7 +230,7 @@ def run_case(tmp_path: Path, peer_url: str, daemon_conn: str, sysid: int, ready=
         assert peer.wait(lambda: daemon.services.vehicle.link.link_up, 30.0), "vehicle never seen"
         daemon.services.camera.release.set()
         cam = discover(peer, sysid)
-        assert cam == 101
+        assert cam == 105  # the default: the top camera id (no other camera on this system)
         got = qgc_session(peer, sysid, cam)
         port = check_session(got)
         assert port == up_port

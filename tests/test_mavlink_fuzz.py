@@ -19,7 +19,7 @@ from companion.daemon import Daemon
 from tests.daemon_support import ListSource, daemon_config, make_video, video_frames
 
 VEHICLE = (7, 1)
-CAMERA_COMPID = 101  # [mavlink] camera_component_id default
+CAMERA_COMPID = 105  # [mavlink] camera_component_id default (taken at once: daemon_config has no probe)
 CAMERA_COMMANDS = (mav.MAV_CMD_REQUEST_MESSAGE, mav.MAV_CMD_REQUEST_CAMERA_INFORMATION,
                    mav.MAV_CMD_REQUEST_CAMERA_SETTINGS, mav.MAV_CMD_REQUEST_CAMERA_CAPTURE_STATUS,
                    mav.MAV_CMD_REQUEST_STORAGE_INFORMATION, mav.MAV_CMD_REQUEST_VIDEO_STREAM_INFORMATION,
@@ -80,7 +80,7 @@ class Fuzzer:
         cls = TYPES[self.rng.integers(len(TYPES))]
         args = [self.value(t) for t in cls.fieldtypes]
         if cls is mav.MAVLink_command_long_message and self.rng.random() < 0.5:
-            # aimed at the daemon (192) or its camera component (101), with commands they answer
+            # aimed at the daemon (192) or its camera component (105), with commands they answer
             args[0], args[1] = VEHICLE[0], (192, CAMERA_COMPID)[self.rng.integers(2)]
             args[2] = CAMERA_COMMANDS[self.rng.integers(len(CAMERA_COMMANDS))]
         return cls(*args)

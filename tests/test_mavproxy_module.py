@@ -36,7 +36,7 @@ LINE_RE = re.compile(r"^DINO trigger #(\d+) t=([\d.]+)s utc=(\S+) S=(\S+) thr=(\
 
 def capture(index: int, t_ms: int = 1000, url: str = "http://h/e.mp4", utc: int = 1_765_000_000_000_000):
     return SimpleNamespace(image_index=index, time_boot_ms=t_ms, time_utc=utc, file_url=url.encode(),
-                           get_srcSystem=lambda: 1, get_srcComponent=lambda: 101)
+                           get_srcSystem=lambda: 1, get_srcComponent=lambda: 105)
 
 
 def test_trigger_text_parsing_and_lines() -> None:

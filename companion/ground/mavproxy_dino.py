@@ -20,7 +20,7 @@ SURPRISE / SURP_THR / BSR in the console's status area. Commands:
   not written it yet: a clip is complete only after the window after its trigger);
 - ``dino request N``: MAV_CMD_REQUEST_MESSAGE(CAMERA_IMAGE_CAPTURED, param2 = N) to the daemon;
 - ``dino set NAME VALUE``: ``compid`` (the daemon's component, 192), ``camcompid`` (its camera
-  component, 101; 0 = none), ``autorequest`` (ask for missing indices by itself, bounded),
+  component, 105 = the daemon's default; 0 = none), ``autorequest`` (ask for missing indices by itself, bounded),
   ``clipdir``.
 
 Missing indices (a gap in image_index, a trigger STATUSTEXT without its capture, or
@@ -54,7 +54,7 @@ class DinoModule(mp_module.MPModule):
         self.dino_settings = mp_settings.MPSettings(
             [
                 ("compid", int, 192),
-                ("camcompid", int, 101),
+                ("camcompid", int, 105),
                 ("autorequest", bool, True),
                 ("clipdir", str, "dino_clips"),
                 ("status_s", float, 5.0),

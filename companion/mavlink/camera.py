@@ -1,8 +1,15 @@
 """MAVLink camera protocol for the uplink: a camera component QGroundControl finds by itself.
 
-The component has its own id (``[mavlink] camera_component_id``, default 101 =
-MAV_COMP_ID_CAMERA2: BlueOS's camera manager takes 100, the daemon itself is 192), sends its own
-HEARTBEAT (type MAV_TYPE_CAMERA, autopilot INVALID) and answers what QGroundControl asks.
+The component has its own id in 100-105 (the daemon itself is 192), sends its own HEARTBEAT
+(type MAV_TYPE_CAMERA, autopilot INVALID) and answers what QGroundControl asks. The id is
+chosen beside BlueOS's camera manager (MCM), which gives each of its streams the lowest free id
+of ``--mavlink-camera-component-id-range`` (``MavlinkManager::new_component_id`` in
+mavlink-camera-manager's src/lib/mavlink/manager.rs; BlueOS starts it with ``100-105``, in
+core/start-blueos-core): :class:`CameraIdChooser` listens for the camera heartbeats of the
+vehicle's system for ``[mavlink] camera_id_probe_s``, then takes ``camera_component_id``
+(default 105, the top) if no one else uses it, else the highest free id; another camera heard
+later on our id moves us to the highest free one (logged). Routers do not echo a component's
+own messages back to it (mavlink-router, MAVProxy, mavp2p), so a heartbeat on our id is another's.
 What QGroundControl does, from its source (src/Camera/QGCCameraManager.cc,
 CameraDiscoveryStateMachine.cc, VehicleCameraControl.cc; src/VideoManager/VideoManager.cc):
 
@@ -31,6 +38,7 @@ from __future__ import annotations  # noqa: I001  (MAVLINK20 is set before pymav
 
 import logging
 import math
+import threading
 from dataclasses import dataclass
 from collections.abc import Callable
 from typing import Any
@@ -49,6 +57,71 @@ STREAM_NAME = "DINO uplink"
 STORAGE_ID = 1
 FLAGS = mav.CAMERA_CAP_FLAGS_HAS_VIDEO_STREAM | mav.CAMERA_CAP_FLAGS_CAPTURE_IMAGE
 MAX_INDEX = 2**31 - 1  # image_index is int32
+CAMERA_IDS = tuple(range(mav.MAV_COMP_ID_CAMERA, mav.MAV_COMP_ID_CAMERA6 + 1))  # 100-105, what QGroundControl tracks
+# a camera id not heard for this long is free again (QGroundControl drops a camera after 5 s;
+# MCM's cameras send their HEARTBEAT at 1 Hz)
+CAMERA_ID_TIMEOUT_S = 10.0
+
+
+class CameraIdChooser:
+    """The camera component id this daemon uses (None: none yet, or all six are taken).
+
+    Thread-safe: :meth:`heard` runs on the link's I/O thread, :meth:`current` on the loop's."""
+
+    def __init__(self, preferred: int, probe_s: float) -> None:
+        if preferred not in CAMERA_IDS:
+            raise ValueError(f"camera component id {preferred} is not in {CAMERA_IDS[0]}-{CAMERA_IDS[-1]}")
+        self.preferred = preferred
+        self.probe_s = probe_s
+        self._lock = threading.Lock()
+        self._probe_end: float | None = None  # set by begin(): no id before the probe is over
+        self._id: int | None = None
+        self._heard: dict[int, float] = {}  # other cameras of our system: id -> last HEARTBEAT
+        self._none_logged = False
+        self.moves = 0
+
+    def begin(self, now: float) -> None:
+        """Start the probe (the link is open: heartbeats arrive from now on)."""
+        with self._lock:
+            self._probe_end = now + self.probe_s
+
+    def heard(self, compid: int, now: float) -> None:
+        """A HEARTBEAT of component ``compid`` of our system (not from us: routers do not echo)."""
+        if compid not in CAMERA_IDS:
+            return
+        with self._lock:
+            self._heard[compid] = now
+            if compid == self._id:
+                log.warning(
+                    "camera component id %d: another camera of this system uses it too (MCM gives its "
+                    "streams the lowest free id); moving to the highest free one",
+                    compid,
+                )
+                self._id = None
+                self.moves += 1
+                self._choose(now)
+
+    def current(self, now: float) -> int | None:
+        with self._lock:
+            if self._id is None and self._probe_end is not None and now >= self._probe_end:
+                self._choose(now)
+            return self._id
+
+    def _choose(self, now: float) -> None:
+        taken = {c for c, t in self._heard.items() if now - t < CAMERA_ID_TIMEOUT_S}
+        free = [c for c in (self.preferred, *reversed(CAMERA_IDS)) if c not in taken]
+        if not free:
+            if not self._none_logged:
+                self._none_logged = True
+                log.error(
+                    "camera component: ids %d-%d are all taken by other cameras of this system; "
+                    "no camera component until one is free",
+                    CAMERA_IDS[0],
+                    CAMERA_IDS[-1],
+                )
+            return
+        self._id, self._none_logged = free[0], False
+        log.info("camera component id %d (other cameras of this system: %s)", self._id, sorted(taken) or "none")
 
 
 @dataclass(frozen=True)
@@ -179,13 +252,13 @@ class CameraComponent:
     def __init__(
         self,
         events: EventLog,
-        ids: Callable[[], tuple[int, int]],
+        ids: Callable[[], tuple[int, int | None]],
         time_boot_ms: Callable[[], int],
         stream: Callable[[], StreamInfo | None],
         storage: Callable[[], Storage],
     ) -> None:
         self.events = events
-        self.ids = ids  # -> (our system id, this component's id)
+        self.ids = ids  # -> (our system id, this component's id; None: not chosen yet)
         self.time_boot_ms = time_boot_ms
         self.stream = stream  # None: no live uplink (then no video stream is advertised)
         self.storage = storage
@@ -204,7 +277,7 @@ class CameraComponent:
         if msg.get_type() != "COMMAND_LONG":
             return []
         sysid, compid = self.ids()
-        if msg.target_system not in (0, sysid) or msg.target_component != compid:
+        if compid is None or msg.target_system not in (0, sysid) or msg.target_component != compid:
             return []
         cmd = int(msg.command)
         src_s, src_c = msg.get_srcSystem(), msg.get_srcComponent()

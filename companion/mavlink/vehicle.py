@@ -22,7 +22,7 @@ import numpy as np
 from companion.config import MavlinkConfig
 from companion.eventlog import EventLog, EventRecord
 from companion.mavlink import messages
-from companion.mavlink.camera import CameraComponent, Storage, StreamInfo
+from companion.mavlink.camera import CameraComponent, CameraIdChooser, Storage, StreamInfo
 from companion.mavlink.commands import CommandHandler, stream_requests
 from companion.mavlink.link import MavLink
 from companion.mavlink.telemetry import AttitudeBuffer, Position
@@ -85,7 +85,12 @@ class VehicleLink:
         self.cfg = cfg
         self.link = MavLink(cfg, clock)
         link = self.link
-        self._cam_id = cfg.camera_component_id
+        self.clock = clock
+        # the camera component's id: chosen beside the other cameras of the system (camera.py)
+        self.camera_ids = (
+            CameraIdChooser(cfg.camera_component_id, cfg.camera_id_probe_s) if cfg.camera_component_id else None
+        )
+        self._cam_id: int | None = None
         self._next_cam_hb = 0.0
 
         def time_boot_ms() -> int:
@@ -96,12 +101,13 @@ class VehicleLink:
         # the MAVLink camera protocol as its own component (0: off)
         self.camera = (
             CameraComponent(events, lambda: (link.system_id, self._cam_id), time_boot_ms, stream, storage)
-            if self._cam_id
+            if self.camera_ids is not None
             else None
         )
         if self.camera is not None:
             cam = self.camera
             link.on("COMMAND_LONG", lambda msg, t: self._send_all_as_camera(cam.handle(msg)))
+            link.on("HEARTBEAT", self._on_heartbeat)
         link.on("ATTITUDE", state.on_attitude)
         link.on("GLOBAL_POSITION_INT", state.on_position)
         rates = {"ATTITUDE": cfg.attitude_hz, "GLOBAL_POSITION_INT": cfg.position_hz, "SERVO_OUTPUT_RAW": cfg.servo_hz}
@@ -113,9 +119,18 @@ class VehicleLink:
         for msg in msgs:
             self.link.send(msg)
 
+    def _on_heartbeat(self, msg: Any, t: float) -> None:
+        if self.camera_ids is not None and msg.get_srcSystem() == self.link.system_id:
+            self.camera_ids.heard(msg.get_srcComponent(), t)
+            self._cam_id = self.camera_ids.current(t)
+
     def _send_all_as_camera(self, msgs: list[Any]) -> None:
+        cam_id = self._cam_id
         for msg in msgs:
-            self.link.send_as(msg, self._cam_id)
+            if cam_id is None:  # no id yet (probing) or none free: the daemon's own component
+                self.link.send(msg)
+            else:
+                self.link.send_as(msg, cam_id)
 
     @property
     def state(self) -> str:
@@ -140,7 +155,10 @@ class VehicleLink:
 
     def tick(self, now: float) -> None:
         """Periodic output of the loop: the camera component's heartbeat when due."""
-        if self.camera is not None and now >= self._next_cam_hb:
+        if self.camera is None or self.camera_ids is None:
+            return
+        self._cam_id = self.camera_ids.current(now)
+        if self._cam_id is not None and now >= self._next_cam_hb:
             self._next_cam_hb = now + 1.0 / self.cfg.heartbeat_hz
             self.link.send_as(self.camera.heartbeat(), self._cam_id)
 
@@ -148,6 +166,8 @@ class VehicleLink:
         """Open the link and wait up to ``wait_vehicle_s`` for the vehicle (or ``stop``)."""
         m = self.cfg
         self.link.start()
+        if self.camera_ids is not None:
+            self.camera_ids.begin(self.clock())
         if self.link.wait_vehicle(m.wait_vehicle_s, stop):
             log.info("vehicle link up (system %s)", self.link.vehicle_sysid)
         else:

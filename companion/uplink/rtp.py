@@ -8,8 +8,8 @@ around events) plays with the right timing. :class:`RtpH264Sender` is encoder + 
 stream that sends every frame it encodes (the simulated camera, tests).
 
 Receive with ``ffplay -protocol_whitelist file,rtp,udp -i uplink.sdp`` or
-``ffmpeg -protocol_whitelist file,rtp,udp -i uplink.sdp ...``; QGroundControl listens on UDP
-5600 for RTP/H.264 by default.
+``ffmpeg -protocol_whitelist file,rtp,udp -i uplink.sdp ...``; QGroundControl listens where the
+daemon's camera component says (``[uplink] port``, 5620: 5600 is BlueOS's camera manager's).
 """
 
 from __future__ import annotations
@@ -26,7 +26,6 @@ from companion.uplink.h264 import CLOCK_HZ, EncodedPacket, H264Encoder, remux_st
 
 log = logging.getLogger(__name__)
 
-DEFAULT_PORT = 5600
 PAYLOAD_TYPE = 96
 
 
