@@ -5,7 +5,7 @@
 #      and, when this Python lacks them, its venv/headers;
 #   2. .venv (python3.11) and torch (--torch): the pinned pair torch 2.14.1 + torchvision 0.29.1
 #      (the `raft` extra: RAFT export; ~5.5 GB, a CUDA build) or the CPU wheel torch 2.13.0 (~0.8 GB,
-#      what the vehicle runs; RAFT's export and its tests are then skipped, with the reason);
+#      RAFT's export and its tests are then skipped, with the reason; the vehicle needs no torch);
 #   3. this project with every extra in pyproject.toml but [tool.dino-explorer] setup-skips
 #      (pip install -e), the [tool.dino-explorer] no-deps packages with --no-deps;
 #   4. `python -m pip check` (fatal; only the dependencies a no-deps package declares may be absent);
