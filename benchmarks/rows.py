@@ -249,18 +249,30 @@ def run_signal_compare(encoder: str, ctx: RowContext, n_samples: int,
 
 
 def run_gru_step(d_latent: int, backward: str, ctx: RowContext, steps: int = 60) -> RowResult:
-    """One adapting windowed online step (L = 50, the default GRU) with PyTorch's GRU backward
-    or the batched BPTT of :mod:`companion.surprise.gru_bptt`, on a random cue sequence."""
+    """One adapting windowed online step (L = 50, the default GRU) with PyTorch's GRU backward,
+    the batched BPTT of :mod:`companion.surprise.gru_bptt`, or the numpy GRU the daemon runs
+    (:mod:`companion.surprise.gru_numpy`, ``backward = "numpy"``), on a random cue sequence."""
     import torch
+    from threadpoolctl import threadpool_limits
 
+    from companion.surprise.gru_numpy import init_weights
     from companion.surprise.predictor import OnlinePredictor, build_model
+    from companion.surprise.predictor_numpy import NumpyOnlinePredictor
 
-    torch.set_num_threads(ctx.torch_threads or PredictorConfig.torch_threads)
+    threads = ctx.torch_threads or PredictorConfig.torch_threads
+    torch.set_num_threads(threads)
+    threadpool_limits(threads, user_api="blas")
     rng = np.random.default_rng(0)
     zs = rng.standard_normal((steps + 50, d_latent)).astype(np.float32)
     ms = rng.standard_normal((steps + 50, 2)).astype(np.float32)
-    p = OnlinePredictor(build_model(d_latent, 2, seed=0), window=50)
-    p.fast_bptt = backward == "bptt"
+    p: OnlinePredictor | NumpyOnlinePredictor
+    if backward == "numpy":
+        p = NumpyOnlinePredictor(init_weights(d_latent, 2, seed=0), window=50)
+        how = "numpy GRU (gru_numpy), the daemon's"
+    else:
+        p = OnlinePredictor(build_model(d_latent, 2, seed=0), window=50)
+        p.fast_bptt = backward == "bptt"
+        how = "batched BPTT (gru_bptt)" if p.fast_bptt else "PyTorch GRU autograd"
     for z, m in zip(zs[:50], ms[:50]):  # fill the window
         p.step(z, m)
     times = []
@@ -269,7 +281,6 @@ def run_gru_step(d_latent: int, backward: str, ctx: RowContext, steps: int = 60)
         p.step(z, m)
         times.append(time.perf_counter() - t0)
     st = summarize(times)
-    how = "batched BPTT (gru_bptt)" if p.fast_bptt else "PyTorch GRU autograd"
     return RowResult("gru", f"gru-D{d_latent}-{backward}", f"window L=50, D={d_latent}: {how}",
                      {"step": st}, {"fps": 1e3 / st.mean_ms, "peak_rss_mb": peak_rss_mb()})
 

@@ -130,7 +130,7 @@ def plan(cfg: SpeedConfig) -> list[Task]:
     for regime in ("base", "full"):
         tasks.append(Task("uplink", daemon_rate.run_video_out, (regime,)))
     for d in ((24,) if cfg.quick else (24, 384)):  # lite / ViT-S latents
-        for backward in ("autograd", "bptt"):
+        for backward in ("autograd", "bptt", "numpy"):
             tasks.append(Task("gru", rows.run_gru_step, (d, backward)))
     for mname in cfg.motions:
         tasks.append(Task("motion", rows.run_motion, (mname,)))

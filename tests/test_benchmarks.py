@@ -77,7 +77,7 @@ def test_quick_benchmark_runs_with_finite_numbers(clip: Path, tmp_path: Path) ->
     up = {r.name: r.metrics for r in report.rows if r.kind == "uplink"}
     assert up["uplink-full"]["live_frames"] == up["uplink-full"]["frames"] + 1  # + the warm-up frame
     assert up["uplink-full"]["uplink_kbit_s"] > up["uplink-base"]["uplink_kbit_s"] > 0
-    assert {r.name for r in report.rows if r.kind == "gru"} == {"gru-D24-autograd", "gru-D24-bptt"}
+    assert {r.name for r in report.rows if r.kind == "gru"} == {"gru-D24-autograd", "gru-D24-bptt", "gru-D24-numpy"}
     (sig,) = report.signals
     assert sig.n_samples == 30 and sig.exact_max_abs_diff < 1e-5
     assert all(math.isfinite(v.corr_raw) for v in sig.variants)
