@@ -141,6 +141,18 @@ def test_without_adaptation_no_weight_moves():
     assert len(p._hist) == 5
 
 
+def test_a_non_finite_sample_does_not_poison_the_weights():
+    p = NumpyOnlinePredictor(init_weights(4, 2, 8, 1, seed=0), window=5, lr=0.1)
+    rng = np.random.default_rng(2)
+    for _ in range(3):
+        p.step(rng.standard_normal(4).astype(np.float32), rng.standard_normal(2).astype(np.float32))
+    before = p.weights.copy()
+    bad = np.array([np.nan, 0, 0, 0], np.float32)
+    assert np.isnan(p.step(bad, np.zeros(2, np.float32)))  # scored as computed (NaN) ...
+    assert p.skipped_updates == 1  # ... but no SGD step
+    assert all(np.array_equal(p.weights.arrays[k], before.arrays[k]) for k in before.arrays)
+
+
 def test_hostile_weights_and_arguments_are_refused():
     good = init_weights(3, 0, 4, 1, 0).arrays
     with pytest.raises(ValueError, match=r"head\.bias has shape"):

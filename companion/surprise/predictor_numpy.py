@@ -11,6 +11,7 @@ both forms side by side. No torch is imported here (the vehicle install has none
 
 from __future__ import annotations
 
+import logging
 from collections import deque
 from pathlib import Path
 from typing import Any
@@ -19,6 +20,8 @@ import numpy as np
 
 from companion.errors import UserError
 from companion.surprise.gru_numpy import F32, GRUWeights, backward, final_states, forward, surprise_and_grad
+
+log = logging.getLogger(__name__)
 
 MODES: tuple[str, ...] = ("window", "stream")
 ALIGNS: tuple[str, ...] = ("lagged", "current")
@@ -78,6 +81,7 @@ class NumpyOnlinePredictor:
         self._z_prev: np.ndarray | None = None
         self.z_hat: np.ndarray | None = None
         self.n = 0
+        self.skipped_updates = 0
 
     @property
     def d_latent(self) -> int:
@@ -103,9 +107,17 @@ class NumpyOnlinePredictor:
         z_hat = self._z_prev + tape.delta
         s, d_zhat = surprise_and_grad(c_t[: self.weights.d_latent], z_hat, self.lam)
         if self.adapt and self.n % self.update_every == 0:
-            arrays = self.weights.arrays
-            for name, g in backward(self.weights, tape, d_zhat).items():
-                arrays[name] -= self.lr * g
+            grads = backward(self.weights, tape, d_zhat)
+            # a non-finite sample (or an overflowing step) would poison the weights for good:
+            # its step is skipped and counted; its score goes out as computed
+            if all(np.isfinite(g).all() for g in grads.values()):
+                arrays = self.weights.arrays
+                for name, g in grads.items():
+                    arrays[name] -= self.lr * g
+            else:
+                self.skipped_updates += 1
+                if self.skipped_updates == 1:
+                    log.warning("online GRU: a non-finite gradient; that SGD step is skipped (further ones counted)")
         self.z_hat = z_hat
         return s, final_states(tape)
 
