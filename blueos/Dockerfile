@@ -11,7 +11,9 @@
 # The vehicle install has no torch (numpy, OpenCV, onnxruntime, PyAV, pymavlink: PyPI wheels for
 # both architectures) and fetches nothing at run time: the default encoder and motion need no
 # weights; ONNX files go into the bind mount and [models] names them.
-FROM python:3.11-slim-bookworm
+# BASE: the official image; blueos/build-local.sh passes one made here (no registry reachable)
+ARG BASE=python:3.11-slim-bookworm
+FROM ${BASE}
 
 ARG VERSION=0.1.0
 ARG PROJECT_URL

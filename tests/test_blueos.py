@@ -150,7 +150,8 @@ def test_permissions_are_a_container_create_payload_that_leaves_the_vehicle_its_
 
 def test_dockerfile_base_entry_point_and_no_torch():
     text = (BLUEOS / "Dockerfile").read_text()
-    assert re.search(r"^FROM python:3\.11-slim-bookworm$", text, re.M)  # Debian 12 slim, Python 3.11, multi-arch
+    # Debian 12 slim, Python 3.11, multi-arch (blueos/build-local.sh substitutes a local copy)
+    assert re.search(r"^ARG BASE=python:3\.11-slim-bookworm\nFROM \$\{BASE\}$", text, re.M)
     assert 'ENTRYPOINT ["/app/blueos/entrypoint.sh"]' in text
     assert "torch" not in re.sub(r"#.*", "", text.split("ENTRYPOINT")[0]).replace("'torch' in sys.modules", "")
     meta = json.loads((BLUEOS / "metadata.json").read_text())
