@@ -17,6 +17,12 @@ import json
 import math
 import sys
 from pathlib import Path
+from typing import NoReturn
+
+
+def _fail(msg: str) -> NoReturn:
+    print(f"compare_replays: {msg}", file=sys.stderr)
+    sys.exit(2)
 
 
 def _load(d: Path) -> tuple[list[str], list[list[float]], dict[str, list[dict]]]:
@@ -26,9 +32,9 @@ def _load(d: Path) -> tuple[list[str], list[list[float]], dict[str, list[dict]]]
         header, body = rows[0], [[float(x) for x in r] for r in rows[1:]]
         variants = json.loads((d / "triggers.json").read_text())["variants"]
     except (OSError, ValueError, KeyError, IndexError) as exc:
-        sys.exit(f"compare_replays: {d}: not a readable replay folder ({exc.__class__.__name__}: {exc})")
+        _fail(f"{d}: not a readable replay folder ({exc.__class__.__name__}: {exc})")
     if any(len(r) != len(header) for r in body):
-        sys.exit(f"compare_replays: {d}/signals.csv: ragged rows")
+        _fail(f"{d}/signals.csv: ragged rows")
     return header, body, {v: t["triggers"] for v, t in variants.items()}
 
 
