@@ -41,7 +41,8 @@ if ! podman image exists "$BASE"; then
   tar -C "$ROOT" --exclude=./.debootstrap-done -c . | podman import --arch "$ARCH" - "$BASE" >/dev/null
 fi
 stamp "podman build -> $IMAGE"
-podman build --network host --platform "linux/$ARCH" -f blueos/Dockerfile --build-arg BASE="$BASE" \
+# --isolation chroot: RUN steps without an OCI runtime (crun refuses this machine's hybrid cgroups)
+podman build --isolation chroot --network host --platform "linux/$ARCH" -f blueos/Dockerfile --build-arg BASE="$BASE" \
   --build-arg PROJECT_URL=https://github.com/OWNER/dino-explorer \
   --build-arg MAINTAINER_NAME="DINO-Explorer maintainers" --build-arg MAINTAINER_EMAIL=maintainers@invalid \
   -t "$IMAGE" .

@@ -102,7 +102,8 @@ done
 [ -x "$ROOT/opt/venv/bin/python" ] || in_root python3 -m venv /opt/venv
 stamp "arm64: pip install dino-explorer (the vehicle install: base dependencies) under emulation"
 t0=$(date +%s)
-in_root pip install --quiet --no-index --find-links /wheels --force-reinstall --no-deps /wheels/dino_explorer-*.whl
+whl=$(basename "$(ls "$WHEELS"/dino_explorer-*.whl)")  # expanded here: the chroot's /wheels is $WHEELS
+in_root pip install --quiet --no-index --find-links /wheels --force-reinstall --no-deps "/wheels/$whl"
 in_root pip install --quiet --no-index --find-links /wheels dino-explorer
 in_root pip check
 stamp "installed in $(( $(date +%s) - t0 )) s"
