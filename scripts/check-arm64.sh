@@ -17,6 +17,7 @@
 #   --root DIR       the root file system (default /var/tmp/dino-explorer-arm64; reused when there)
 #   --prepare-only   steps 1-2 only
 #   --out DIR        where the replays and the report go (default ROOT/check)
+#   --reuse-venv     keep the arm64 venv as it is (step 2 skipped: the companion code is unchanged)
 # Needs root (debootstrap, chroot, mounts), qemu-user-static and debootstrap (apt), this checkout's
 # .venv (scripts/setup.sh) for the host run, ../shared/data/noaa-rov-clips next to the checkout.
 set -euo pipefail
@@ -26,12 +27,14 @@ REPO=$(pwd)
 ROOT=/var/tmp/dino-explorer-arm64
 OUT=""
 PREPARE_ONLY=0
+REUSE_VENV=0
 while [ $# -gt 0 ]; do
   case "$1" in
     --root) ROOT="${2:?--root needs a directory}"; shift 2 ;;
     --out) OUT="${2:?--out needs a directory}"; shift 2 ;;
     --prepare-only) PREPARE_ONLY=1; shift ;;
-    -h|--help) sed -n '2,22p' "$0"; exit 0 ;;
+    --reuse-venv) REUSE_VENV=1; shift ;;
+    -h|--help) sed -n '2,23p' "$0"; exit 0 ;;
     *) echo "check-arm64.sh: unknown argument '$1' (see --help)" >&2; exit 2 ;;
   esac
 done
@@ -42,6 +45,7 @@ SIGNAL_RTOL=${SIGNAL_RTOL:-1e-3}
 NOAA_CLIP=${NOAA_CLIP:-$REPO/../shared/data/noaa-rov-clips/coral_trimmed.mp4}
 DIVE_SECONDS=${DIVE_SECONDS:-20}
 PY_HOST=$REPO/.venv/bin/python
+DINO_HOST=$REPO/.venv/bin/dino-explorer
 
 [ "$(id -u)" -eq 0 ] || { echo "check-arm64.sh: needs root (debootstrap, chroot, mounts)" >&2; exit 1; }
 for tool in debootstrap qemu-aarch64-static chroot; do
@@ -90,6 +94,7 @@ echo "arm64 root: $(in_root uname -m), $(in_root python3 --version)"
 # speed; the same files an arm64 pip picks), with this checkout's own wheel built on the host;
 # the arm64 pip installs them offline (--no-index): under emulation it only unpacks.
 WHEELS=$ROOT/wheels
+if [ "$REUSE_VENV" -eq 0 ] || [ ! -x "$ROOT/opt/venv/bin/dino-explorer" ]; then
 mkdir -p "$WHEELS" && rm -f "$WHEELS"/dino_explorer-*.whl
 stamp "host: this checkout's wheel and the aarch64 wheels of its base dependencies from PyPI"
 "$PY_HOST" -m pip wheel -q --no-deps --no-build-isolation -w "$WHEELS" "$REPO"
@@ -107,6 +112,7 @@ in_root pip install --quiet --no-index --find-links /wheels --force-reinstall --
 in_root pip install --quiet --no-index --find-links /wheels dino-explorer
 in_root pip check
 stamp "installed in $(( $(date +%s) - t0 )) s"
+fi
 rm -rf "$ROOT/src" && mkdir -p "$ROOT/src/blueos"  # the extension's entry point and profile, for step 4
 cp "$REPO"/blueos/entrypoint.sh "$REPO"/blueos/blueos.toml "$ROOT/src/blueos/"
 in_root python - <<'EOF'
@@ -129,7 +135,7 @@ rm -rf "$ROOT/check" && mkdir -p "$ROOT/check"
 # the defaults but a warm-up of 50 samples (5 s instead of 20 s), so that a short dive has triggers
 printf '[extractor]\nwarmup = 50\n' > "$ROOT/check/check.toml"
 stamp "rendering a ${DIVE_SECONDS} s simulated dive on the host"
-"$PY_HOST" -m companion.cli sim world --minutes "$(awk "BEGIN {print $DIVE_SECONDS / 60}")" --seed 3 \
+"$DINO_HOST" sim world --minutes "$(awk "BEGIN {print $DIVE_SECONDS / 60}")" --seed 3 \
   --out "$ROOT/check/dive" --no-progress >/dev/null
 cp "$NOAA_CLIP" "$ROOT/check/noaa.mp4"
 pairs=()
@@ -137,7 +143,7 @@ for name in dive noaa; do
   video=/check/noaa.mp4
   [ "$name" = dive ] && video=/check/dive/dive.mp4
   stamp "replay $name on x86_64"
-  "$PY_HOST" -m companion.cli replay "$ROOT$video" --config "$ROOT/check/check.toml" --out "$OUT/x86_64-$name" --no-progress
+  "$DINO_HOST" replay "$ROOT$video" --config "$ROOT/check/check.toml" --out "$OUT/x86_64-$name" --no-progress
   stamp "replay $name on arm64 (emulated)"
   t0=$(date +%s)
   in_root dino-explorer replay "$video" --config /check/check.toml --out "/check/arm64-$name" --no-progress
