@@ -193,10 +193,13 @@ def _replay(engine: Engine, video: Path, out_dir: Path, config: Config, progress
         },
     }
     files["triggers"].write_text(json.dumps(payload, indent=2))
-    from companion.plot import plot_traces  # matplotlib only when writing
-
-    plot_columns = {v: variant_column(v) for v in variants}
-    plot_traces(files["plot"], signals, triggers, title=video.name, columns=plot_columns)
+    try:
+        from companion.plot import plot_traces  # matplotlib only when writing
+    except UserError as exc:  # the vehicle install has no matplotlib (the plot extra)
+        log.info("replay: no %s (%s)", files.pop("plot").name, exc)
+    else:
+        plot_columns = {v: variant_column(v) for v in variants}
+        plot_traces(files["plot"], signals, triggers, title=video.name, columns=plot_columns)
     return ReplayResult(out_dir, info, rate, len(rows), triggers, files)
 
 

@@ -77,7 +77,7 @@ def test_quick_benchmark_runs_with_finite_numbers(clip: Path, tmp_path: Path) ->
     up = {r.name: r.metrics for r in report.rows if r.kind == "uplink"}
     assert up["uplink-full"]["live_frames"] == up["uplink-full"]["frames"] + 1  # + the warm-up frame
     assert up["uplink-full"]["uplink_kbit_s"] > up["uplink-base"]["uplink_kbit_s"] > 0
-    assert {r.name for r in report.rows if r.kind == "gru"} == {"gru-D24-autograd", "gru-D24-bptt"}
+    assert {r.name for r in report.rows if r.kind == "gru"} == {"gru-D24-autograd", "gru-D24-bptt", "gru-D24-numpy"}
     (sig,) = report.signals
     assert sig.n_samples == 30 and sig.exact_max_abs_diff < 1e-5
     assert all(math.isfinite(v.corr_raw) for v in sig.variants)
@@ -148,10 +148,12 @@ def test_first_online_update_is_identical() -> None:
 
 
 def test_engine_predictor_mode_from_config() -> None:
+    from companion.surprise.predictor_numpy import NumpyOnlinePredictor, NumpyStreamingPredictor
+
     default_comp, default_naive = build_predictors(config_from_dict({}, env={}), 24, 2)
-    assert type(default_comp) is OnlinePredictor and type(default_naive) is OnlinePredictor
+    assert type(default_comp) is NumpyOnlinePredictor and type(default_naive) is NumpyOnlinePredictor
     comp, naive = build_predictors(config_from_dict({"predictor": {"mode": "stream", "hidden": 8}}, env={}), 24, 2)
-    assert isinstance(comp, StreamingPredictor) and isinstance(naive, StreamingPredictor)
+    assert isinstance(comp, NumpyStreamingPredictor) and isinstance(naive, NumpyStreamingPredictor)
     with pytest.raises(UserError, match="mode.*'window'.*'stream'"):
         config_from_dict({"predictor": {"mode": "fast"}}, env={})
 

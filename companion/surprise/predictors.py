@@ -1,21 +1,26 @@
 """The predictor stage: what the engine needs of a predictor, and the configured pair built.
 
-Implementations: :class:`~companion.surprise.predictor.OnlinePredictor` (windowed GRU, online
-SGD), its streaming subclass, and :class:`~companion.surprise.predictor_onnx.OnnxPredictor`
-(an exported GRU, inference only). The compensated predictor's cue is ``[m_t, telemetry]``: its
-first :data:`MOTION_DIMS` entries are the global motion, the rest the scaled telemetry rates.
+Implementations: :class:`~companion.surprise.predictor_numpy.NumpyOnlinePredictor` (windowed GRU,
+online SGD, numpy: the vehicle has no torch), its streaming subclass, and
+:class:`~companion.surprise.predictor_onnx.OnnxPredictor` (an exported GRU, inference only). The
+compensated predictor's cue is ``[m_t, telemetry]``: its first :data:`MOTION_DIMS` entries are the
+global motion, the rest the scaled telemetry rates.
 """
 
 from __future__ import annotations
 
 import logging
+import sys
 from pathlib import Path
 from typing import Literal, Protocol
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from companion.config import Config
 from companion.errors import UserError
+from companion.surprise.gru_numpy import GRUWeights, init_weights
+from companion.surprise.predictor_numpy import make_online, weights_from_checkpoint
 
 log = logging.getLogger(__name__)
 
@@ -36,10 +41,11 @@ class Predictor(Protocol):
 
 def set_gru_threads(n: int) -> None:
     """``[predictor] torch_threads``: the GRU is small, so intra-op threads only add
-    synchronisation (docs/performance.md)."""
-    import torch
-
-    torch.set_num_threads(n)
+    synchronisation (docs/performance.md). The runtime's GRU is numpy (BLAS); torch's threads are
+    set only where something (a torch checkpoint) imported it."""
+    threadpool_limits(n, user_api="blas")
+    if "torch" in sys.modules:
+        sys.modules["torch"].set_num_threads(n)
 
 
 def naive_wanted(cfg: Config, default: bool) -> bool:
@@ -50,11 +56,6 @@ def naive_wanted(cfg: Config, default: bool) -> bool:
 def build_predictor(cfg: Config, role: Literal["comp", "naive"], d_latent: int, d_cue: int) -> Predictor:
     """The compensated (``role = "comp"``, cue of ``d_cue`` values) or the naive predictor
     (``d_cue = 0``) from ``[models]``: an ONNX file, a trained checkpoint, or a fresh seeded GRU."""
-    # imported here: a configuration whose detectors read no GRU never loads the GRU's libraries
-    from companion.surprise.gru import GRUPredictor
-    from companion.surprise.predictor import build_model, load_checkpoint
-    from companion.surprise.streaming import make_predictor
-
     m, p = cfg.models, cfg.predictor
     onnx_key = "predictor_onnx" if role == "comp" else "predictor_onnx_naive"
     onnx_path = getattr(m, onnx_key)
@@ -68,11 +69,11 @@ def build_predictor(cfg: Config, role: Literal["comp", "naive"], d_latent: int, 
             raise UserError(f"predictor {onnx_path}: takes a {onnx.d_cue}-dim cue, this configuration gives {d_cue}")
         return onnx
     align = p.cue_align
-    model: GRUPredictor
+    model: GRUWeights
     set_gru_threads(p.torch_threads)
     if m.predictor_checkpoint:
         path = m.predictor_checkpoint
-        models, meta = load_checkpoint(path)
+        models, meta = weights_from_checkpoint(path)
         if role not in models:
             raise UserError(f"predictor checkpoint {path}: lacks model(s) {role}")
         for name, other in models.items():
@@ -92,8 +93,8 @@ def build_predictor(cfg: Config, role: Literal["comp", "naive"], d_latent: int, 
             align = meta["cue_align"]
     else:
         log.info("no predictor checkpoint: the %s GRU starts from seed %d (online adaptation only)", role, p.seed)
-        model = build_model(d_latent, d_cue, p.hidden, p.layers, p.seed, zero_head=True)
-    return make_predictor(model, p.mode, p.window, p.lr, p.lam, p.adapt, p.update_every, align)
+        model = init_weights(d_latent, d_cue, p.hidden, p.layers, p.seed, zero_head=True)
+    return make_online(model, p.mode, p.window, p.lr, p.lam, p.adapt, p.update_every, align)
 
 
 def build_predictors(cfg: Config, d_latent: int, d_cue: int) -> tuple[Predictor, Predictor]:
