@@ -54,6 +54,7 @@ class StepResult:
     timings: dict[str, float] = field(default_factory=dict)
     # the region means and the flow-warped previous grid's (Stages.region_means), for offline scoring
     regions: np.ndarray | None = None
+    where: Where | None = None  # the regions that carried the region score (None where it does not run)
 
     @property
     def s_comp(self) -> float:
@@ -67,7 +68,6 @@ class StepResult:
     @property
     def s_direct(self) -> float:
         return self.baselines.get("direct", math.nan)
-    where: Where | None = None  # the regions that carried the region score (None where it does not run)
 
 
 class Engine:

@@ -75,7 +75,7 @@ def test_changed_region_is_the_region_that_changed() -> None:
 def _outcome(name: str, triggers: list[dict[str, object]]) -> dict[str, object]:
     return {
         "name": name, "video": f"/v/{name}.mp4", "status": "done", "warning": None, "duration_s": 12.0,
-        "variant": "comp", "encoder": "lite", "motion": "dis", "surprise_mode": "excess", "config_sha256": "c" * 64,
+        "variant": "comp", "encoder": "lite", "motion": "dis", "detector": "region", "config_sha256": "c" * 64,
         "video_sha256": "v" * 64, "plot": "surprise.png", "triggers": triggers,
     }
 
@@ -121,7 +121,7 @@ def test_config_hash_follows_what_replay_reads() -> None:
     base = config_from_dict({})
     h = archive_config_hash(base)
     assert archive_config_hash(config_from_dict({"extractor": {"alpha": 3.0}})) != h
-    assert archive_config_hash(config_from_dict({"surprise": {"mode": "paper"}})) != h
+    assert archive_config_hash(config_from_dict({"surprise": {"detector": "paper"}})) != h
     assert archive_config_hash(base, ArchiveOptions(variant="direct")) != h
     # the daemon's own sections leave a replay unchanged
     assert archive_config_hash(config_from_dict({"mavlink": {"system_id": 7}})) == h

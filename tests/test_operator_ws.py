@@ -157,7 +157,7 @@ def close_code(s: socket.socket) -> int | None:
     (frame(0x1, b"\xff\xfe\xfd"), 1007),         # text that is not UTF-8
     (frame(0x3, b"?"), 1002),                    # a reserved opcode
     (b"\x0f" * 40, 1002),                        # junk
-])
+], ids=["unmasked", "oversized", "not-utf8", "reserved-opcode", "junk"])
 def test_bad_frames_close_with_the_rfc_code(served, bad: bytes, code: int) -> None:
     srv, _ = served
     with open_raw(srv) as s:

@@ -230,7 +230,7 @@ def test_an_unknown_environment_override_is_an_error_like_an_unknown_key(
         config_from_dict({}, env={"DINO_EXPLORER_SOURCE": "x"})  # Config.source is not a key
     cfg = config_from_dict({}, env={"DINO_EXPLORER_ANALYSIS_RATE_HZ": "5", "DINO_EXPLORER_ARDUSUB": "/x",
                                     "DINO_EXPLORER_SURPRISE_REGION_ROWS": "2", "OTHER_RATEHZ": "1"})
-    assert cfg.analysis.rate_hz == 5.0 and cfg.surprise.region_rows == 2
+    assert cfg.analysis.rate_hz == 5.0 and cfg.surprise.region.rows == 2
     monkeypatch.setenv("DINO_EXPLORER_ANALYSIS_RATEHZ", "5")  # and the daemon's exit: 2, one line
     conf = _daemon_toml(tmp_path, "")
     rc, err = _cli(["run", "--config", str(conf)], capsys)

@@ -28,7 +28,7 @@ COLUMNS: tuple[tuple[str, str], ...] = (  # (name, arrow type)
     ("threshold", "float64"),
     ("encoder", "string"),
     ("motion", "string"),
-    ("surprise_mode", "string"),
+    ("detector", "string"),
     ("config_sha256", "string"),
     ("video_sha256", "string"),
     ("thumbnail", "string"),
@@ -60,7 +60,7 @@ def rows(outcomes: Iterable[Mapping[str, Any]]) -> list[dict[str, Any]]:
         if o["status"] == "error":
             out.append(base)
             continue
-        base |= {k: o.get(k) for k in ("warning", "duration_s", "variant", "encoder", "motion", "surprise_mode")}
+        base |= {k: o.get(k) for k in ("warning", "duration_s", "variant", "encoder", "motion", "detector")}
         base |= {"config_sha256": o["config_sha256"], "video_sha256": o["video_sha256"]}
         base["plot"] = _rel(o["name"], o.get("plot"))
         for n, tr in enumerate(o["triggers"]):

@@ -59,7 +59,7 @@ def _video(o: dict[str, Any]) -> str:
         return f'<section class="video failed" data-video="{_e(name)}">{head}{err}</section>'
     trs = o.get("triggers", [])
     meta = (
-        f"{o['duration_s']:.1f} s · {o['encoder']} / {o['motion']} · {o['surprise_mode']} · "
+        f"{o['duration_s']:.1f} s · {o['encoder']} / {o['motion']} · {o['detector']} · "
         f"{len(trs)} {o['variant']} trigger(s)" + (" · finished by an earlier run" if o["status"] == "skipped" else "")
     )
     warn = f'<p class="warning">{_e(o["warning"])}</p>' if o.get("warning") else ""

@@ -172,7 +172,7 @@ def _replay_and_annotate(job: VideoJob, tmp: Path, config: Config, options: Arch
         "n_samples": res.n_samples,
         "encoder": meta["encoder"],
         "motion": meta["motion"],
-        "surprise_mode": meta["surprise_mode"],
+        "detector": meta["detector"],
         "variant": options.variant,
         "n_triggers": {v: len(t) for v, t in res.triggers.items()},
         "warning": _truncation(res.files["signals"], info.n_frames, info.fps, res.rate_hz),
