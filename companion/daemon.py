@@ -105,7 +105,11 @@ def assemble(cfg: Config, clock: Clock, frame_source: FrameSource | None = None)
 
         block = cfg.analysis.when_behind == "wait" or not camera.realtime
         worker = AnalysisWorker(engine, telemetry_at, block=block, overlap=cfg.analysis.overlap)
-        info: dict[str, str] = {"encoder": cfg.models.encoder, "motion": cfg.models.motion, "score": cfg.surprise.detector}
+        info: dict[str, str] = {
+            "encoder": cfg.models.encoder,
+            "motion": cfg.models.motion,
+            "score": cfg.surprise.detector,
+        }
         feed = OperatorFeed(events, sdir / c.dir, info)
         server: ClipServer | NoClipServer = NoClipServer()
         if serve:
