@@ -198,7 +198,9 @@ class Vehicle:
             return gap
 
     def daemon_addr(self) -> tuple[str, int] | None:
-        return getattr(self.conn, "last_address", None)
+        """Where the daemon's packets come from (pymavlink's udpin keeps its senders in ``clients``)."""
+        clients = getattr(self.conn, "clients", None) or ()
+        return next(iter(clients), None)
 
 
 def proc_stats(pid: int) -> dict[str, float]:
