@@ -113,7 +113,7 @@ def plan_moves(files: Iterable[str]) -> list[tuple[str, str]]:
     """Every tracked file under an old folder, with its new path (files, so merges into an
     existing destination work the same as a first run)."""
     plan = []
-    for f in files:
+    for f in sorted(files, key=lambda f: -len(PurePosixPath(f).parts)):  # models/export/ before models/
         new = map_path(f)
         if new is not None and new != f:
             plan.append((f, new))
@@ -345,8 +345,8 @@ def rewrite_root_joins(text: str) -> str:
 # -------------------------------------------------------------- files that state the layout itself
 
 PYPROJECT_PACKAGES = re.compile(
-    r"# The repository's top-level folders.*?\n\[tool\.setuptools\]\npackages = \[.*?\]\n\n"
-    r"\[tool\.setuptools\.package-dir\]\n(?:\".*\n)+", re.S)
+    r"# The repository's top-level folders[^\n]*\n(?:#[^\n]*\n)*\[tool\.setuptools\]\npackages = \[[^\]]*\]\n\n"
+    r"\[tool\.setuptools\.package-dir\]\n(?:\"[^\n]*\n)+")
 PYPROJECT_NEW = """\
 # One rule for import names: every package is a folder under dino_explorer/ and its import name is
 # its path (README, "Layout"); site-packages gets the one top-level name dino_explorer. Found, not
@@ -355,7 +355,7 @@ PYPROJECT_NEW = """\
 include = ["dino_explorer", "dino_explorer.*"]
 """
 
-README_RULE_OLD = re.compile(r"The folders `sim/`, `models/` and `benchmarks/` install under.*?\n\n", re.S)
+README_RULE_OLD = re.compile(r"The folders `sim/`, `models/` and `benchmarks/` install under.*?(?:\n\n|\n?\Z)", re.S)
 README_RULE = """\
 **One rule for names.** Every module is a file under `dino_explorer/` and its import name is its
 path: `dino_explorer.companion.surprise.region` is `dino_explorer/companion/surprise/region.py`,
@@ -422,7 +422,9 @@ TEST_PACKAGING_EDITS: list[tuple[str, str]] = [
      '    load a second copy of each module beside dino_explorer.sim: nothing may use that name."""\n',
      '    """No source uses a former or generic top-level name (``import companion``, ``from sim ...``): none\n'
      '    is installed, and one that resolved from some folder on sys.path would be another package."""\n'),
-    ('        "from dino_explorer.sim import demo\\n"', '        "from dino_explorer.sim import demo\\nimport dino_explorer.companion.engine\\n"'),
+    ('from dino_explorer.sim import demo\\n"',
+     'from dino_explorer.sim import demo\\nimport dino_explorer.companion.engine\\nfrom companion import config\\n"'),
+    ('== ["sim.world", "benchmarks.speed"]', '== ["sim.world", "companion", "benchmarks.speed"]'),
     ('            if mod.split(".")[0] in ("dino_explorer", "companion"):\n',
      '            if mod.split(".")[0] == "dino_explorer":\n'),
     ('        assert module.split(".")[0] in ("companion", "dino_explorer"), verb\n',
@@ -502,7 +504,7 @@ LEFTOVER = [
     (re.compile(r"(?<![\w.])dino_explorer\.(?:models|sim\.ground)\w*"), "old module name"),
     (re.compile(r"(?<![\w./~:@-])(?:companion|models|sim|benchmarks)/[\w.]+"), "old path"),
     (re.compile(r"^\s*(?:from\s+companion\s+import|import\s+companion\b)", re.M), "old import"),
-    (re.compile(r"/\s*\"(?:companion|sim|models|benchmarks)\"\s*/"), "path join into an old folder"),
+    (re.compile(r"\bROOT\s*/\s*\"(?:companion|sim|models|benchmarks)\""), "path join into an old folder"),
 ]
 
 
