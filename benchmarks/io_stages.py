@@ -15,8 +15,9 @@ from companion.engine import StepResult
 
 class MavlinkEncodeStage:
     def __init__(self, system: int = 1, component: int = 191) -> None:
-        import companion.mavlink  # noqa: F401  (selects MAVLink 2 before pymavlink loads)
         from pymavlink.dialects.v20 import common as mav
+
+        import companion.mavlink  # noqa: F401  (selects MAVLink 2 before pymavlink loads)
 
         self._mav = mav.MAVLink(None, srcSystem=system, srcComponent=component)
 

@@ -90,8 +90,8 @@ def missing_export_prerequisites(raft: bool = False) -> str | None:
         except ImportError as exc:
             return f"{mod} is not installed ({exc.__class__.__name__}); install the [{extra}] extra"
     try:
-        import dino_explorer.models.export.dinov3  # noqa: F401
-        import dino_explorer.models.export.quantize  # noqa: F401
+        import dino_explorer.models.export.dinov3
+        import dino_explorer.models.export.quantize
 
         if raft:
             import dino_explorer.models.export.raft  # noqa: F401

@@ -13,8 +13,9 @@ from __future__ import annotations
 import queue
 import threading
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
-from typing import Any, Iterator
+from typing import Any
 
 import numpy as np
 
@@ -57,7 +58,7 @@ class FrameReader:
             self._error = exc
         self._put(_END)
 
-    def __iter__(self) -> "FrameReader":
+    def __iter__(self) -> FrameReader:
         return self
 
     def __next__(self) -> tuple[int, float, np.ndarray]:
@@ -80,7 +81,7 @@ class FrameReader:
             raise RuntimeError("capture thread did not stop")
 
 
-def _encoder_alone(encoder, source: Iterator[Frame], warmup: int) -> LatencyStats:  # noqa: ANN001
+def _encoder_alone(encoder, source: Iterator[Frame], warmup: int) -> LatencyStats:
     """The encoder alone over the frames the pipeline times (decoded again, one at a time, so the
     row's peak RSS is not inflated by a list of frames the daemon would never hold)."""
     times = []
@@ -92,7 +93,7 @@ def _encoder_alone(encoder, source: Iterator[Frame], warmup: int) -> LatencyStat
     return summarize(times)
 
 
-def _preprocess_stats(encoder, source: Iterator[Frame]) -> LatencyStats | None:  # noqa: ANN001
+def _preprocess_stats(encoder, source: Iterator[Frame]) -> LatencyStats | None:
     """Resize + normalise of the ONNX encoders (part of their ``encoder`` time)."""
     meta = getattr(encoder, "meta", None)
     if meta is None:
@@ -107,7 +108,7 @@ def _preprocess_stats(encoder, source: Iterator[Frame]) -> LatencyStats | None: 
     return summarize(times)
 
 
-def _forward_only(engine, zs: list[np.ndarray], cues: list[np.ndarray]) -> list[float]:  # noqa: ANN001
+def _forward_only(engine, zs: list[np.ndarray], cues: list[np.ndarray]) -> list[float]:
     """Per-step time of the compensated predictor without its online update, same inputs."""
     from companion.surprise.streaming import StreamingPredictor, make_predictor
 
@@ -115,7 +116,7 @@ def _forward_only(engine, zs: list[np.ndarray], cues: list[np.ndarray]) -> list[
     twin = make_predictor(p.model, "stream" if isinstance(p, StreamingPredictor) else "window",
                           p.window, 0.0, p.lam, False, 1, getattr(p, "cue_align", "lagged"))
     times = []
-    for z, c in zip(zs, cues):
+    for z, c in zip(zs, cues, strict=True):  # appended together, one pair a step
         t0 = time.perf_counter()
         twin.step(z, c)
         times.append(time.perf_counter() - t0)
@@ -155,7 +156,7 @@ def run_pipeline(spec: PipelineSpec, ctx: RowContext) -> RowResult:
     if prep is not None:
         st["preprocess"] = prep
     st["predictor_fwd"] = summarize(fwd)
-    st["online_update"] = summarize([max(0.0, a - b) for a, b in zip(rec["predictor_comp"], fwd)])
+    st["online_update"] = summarize([max(0.0, a - b) for a, b in zip(rec["predictor_comp"], fwd, strict=False)])
     st["encoder_alone"] = alone
     n_done = len(rec["latency"])
     fps = n_done / wall if wall > 0 else float("nan")

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 from dino_explorer.benchmarks.rows import RowResult
 from dino_explorer.benchmarks.speed import SpeedReport
@@ -40,7 +41,7 @@ def _f(x: Any, nd: int = 1) -> str:
 
 def table(headers: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
     widths = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h) for i, h in enumerate(headers)]
-    line = lambda cells: "| " + " | ".join(c.ljust(w) for c, w in zip(cells, widths)) + " |"  # noqa: E731
+    line = lambda cells: "| " + " | ".join(c.ljust(w) for c, w in zip(cells, widths, strict=False)) + " |"  # noqa: E731
     return "\n".join([line(headers), "|" + "|".join("-" * (w + 2) for w in widths) + "|", *map(line, rows)])
 
 
@@ -95,9 +96,12 @@ def simple_table(rows: Sequence[RowResult], stage: str, title: str, uncached: bo
 
 
 def metric_table(rows: Sequence[RowResult], keys: Sequence[str], title: str) -> str:
-    out = [[r.label if not r.skipped else r.name] + (["skipped: " + r.skipped] + ["-"] * (len(keys) - 1)
-                                                     if r.skipped else [_f(r.metrics.get(k), 4 if "cos" in k else 2) for k in keys])
-           for r in rows]
+    out = [
+        [r.label if not r.skipped else r.name]
+        + (["skipped: " + r.skipped] + ["-"] * (len(keys) - 1) if r.skipped
+           else [_f(r.metrics.get(k), 4 if "cos" in k else 2) for k in keys])
+        for r in rows
+    ]
     return table([title, *keys], out)
 
 
@@ -121,7 +125,8 @@ def signal_tables(report: SpeedReport) -> list[str]:
 
 
 def target_table(report: SpeedReport) -> str:
-    rows = [[t.target, t.row, f"{_f(t.measured, 2 if t.unit else 4)} {t.unit}".strip(), f"{t.op} {t.threshold:g} {t.unit}".strip(),
+    rows = [[t.target, t.row, f"{_f(t.measured, 2 if t.unit else 4)} {t.unit}".strip(),
+             f"{t.op} {t.threshold:g} {t.unit}".strip(),
              "not measured" if t.passed is None else ("pass" if t.passed else "FAIL")] for t in report.targets]
     return table(["target", "row", "measured", "target", "result"], rows)
 

@@ -9,9 +9,9 @@ import itertools
 import logging
 import tempfile
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Iterator
 
 import numpy as np
 
@@ -261,10 +261,10 @@ def run_gru_step(d_latent: int, backward: str, ctx: RowContext, steps: int = 60)
     ms = rng.standard_normal((steps + 50, 2)).astype(np.float32)
     p = OnlinePredictor(build_model(d_latent, 2, seed=0), window=50)
     p.fast_bptt = backward == "bptt"
-    for z, m in zip(zs[:50], ms[:50]):  # fill the window
+    for z, m in zip(zs[:50], ms[:50], strict=True):  # fill the window
         p.step(z, m)
     times = []
-    for z, m in zip(zs[50:], ms[50:]):
+    for z, m in zip(zs[50:], ms[50:], strict=True):
         t0 = time.perf_counter()
         p.step(z, m)
         times.append(time.perf_counter() - t0)
@@ -278,10 +278,11 @@ def run_baseline_rss(ctx: RowContext) -> RowResult:
     """Peak RSS of a process that only imports the runtime (torch, onnxruntime, OpenCV, PyAV)."""
     import torch
 
-    import companion.engine  # noqa: F401
-    import companion.mavlink.messages  # noqa: F401
-    import companion.perception.encoders.onnx_dinov3  # noqa: F401
+    import companion.engine
+    import companion.mavlink.messages
+    import companion.perception.encoders.onnx_dinov3
     import companion.uplink.ring  # noqa: F401
 
-    build = f"torch {torch.__version__}" + (f" (CUDA {torch.version.cuda} build)" if torch.version.cuda else " (CPU build)")
+    cuda = f" (CUDA {torch.version.cuda} build)" if torch.version.cuda else " (CPU build)"
+    build = f"torch {torch.__version__}{cuda}"
     return RowResult("baseline", "imports", f"imports only: {build}", metrics={"peak_rss_mb": peak_rss_mb()})

@@ -60,7 +60,7 @@ class SignalComparison:
     exact_max_abs_diff: float  # stream vs window, no adaptation, window >= sequence length
 
 
-def cue_sequence(videos: tuple[Path, ...], encoder: Encoder, motion, n_samples: int  # noqa: ANN001
+def cue_sequence(videos: tuple[Path, ...], encoder: Encoder, motion, n_samples: int
                  ) -> tuple[np.ndarray, np.ndarray]:
     """``(z (N, D), m (N, 2))`` over every frame of ``videos``, played forwards then backwards
     (ping-pong) until ``n_samples``; each distinct frame is encoded once."""

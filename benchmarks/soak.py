@@ -5,11 +5,12 @@
 It generates a dive (textured scenes with an abrupt change every ``--change-every`` seconds,
 so triggers keep coming), starts ``dino-explorer run`` on it in its own process (camera file
 looped at real time -- with ``--fast`` as fast as the daemon goes, for many more triggers --
-MAVLink to a vehicle played by this script, RTP uplink and HTTP clips on 127.0.0.1), and every ``--every`` seconds samples the daemon's RSS, open fds, threads, the state
-directory's disk use and the trigger count. The vehicle side sends HEARTBEAT + ATTITUDE and,
-each sample, asks MAV_CMD_REQUEST_MESSAGE for an old trigger and fetches a byte range of a
-clip, so the recovery answer and the clip server are exercised throughout. At the end it stops
-the daemon with SIGTERM and checks that every CAMERA_IMAGE_CAPTURED received is in the event log.
+MAVLink to a vehicle played by this script, RTP uplink and HTTP clips on 127.0.0.1), and every
+``--every`` seconds samples the daemon's RSS, open fds, threads, the state directory's disk use
+and the trigger count. The vehicle side sends HEARTBEAT + ATTITUDE and, each sample, asks
+MAV_CMD_REQUEST_MESSAGE for an old trigger and fetches a byte range of a clip, so the recovery
+answer and the clip server are exercised throughout. At the end it stops the daemon with SIGTERM
+and checks that every CAMERA_IMAGE_CAPTURED received is in the event log.
 
 The result: a table on stdout, JSON (samples + summary) in ``--out``, rewritten after every
 sample so an interrupted run still leaves its numbers. The summary's ``rss_slope_mib_per_h``
@@ -302,7 +303,7 @@ def _result(args, samples, vehicle, rc, ranges_ok, ranges_gone, cmd) -> dict:
         "denied": vehicle.denied, "range_fetches_206": ranges_ok, "range_fetches_failed": ranges_gone,
         "daemon_rc": rc,
     }
-    return {"command": " ".join(["python -m dino_explorer.benchmarks.soak"] + sys.argv[1:]), "daemon": cmd,
+    return {"command": " ".join(["python -m dino_explorer.benchmarks.soak", *sys.argv[1:]]), "daemon": cmd,
             "summary": summary, "samples": samples}
 
 

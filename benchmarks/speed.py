@@ -16,10 +16,11 @@ import os
 import shutil
 import tempfile
 import time
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from companion.errors import UserError
 from dino_explorer.benchmarks import daemon_rate, pipeline, rows
@@ -115,7 +116,8 @@ def plan(cfg: SpeedConfig) -> list[Task]:
         for mode in (("window",) if e in HEAVY else ("window", "stream")):
             tasks.append(Task("pipeline", pipeline.run_pipeline, (PipelineSpec(e, "dis-fast", mode),)))
     if "vits16-224" in cfg.encoders:  # what the naive baseline GRU costs beside it (replay's configuration)
-        tasks.append(Task("pipeline", pipeline.run_pipeline, (PipelineSpec("vits16-224", "dis-fast", "window", naive=True),)))
+        spec = PipelineSpec("vits16-224", "dis-fast", "window", naive=True)
+        tasks.append(Task("pipeline", pipeline.run_pipeline, (spec,)))
     for e in cfg.encoders:
         if e in OVERLAP_ENCODERS:
             tasks.append(Task("pipeline", pipeline.run_pipeline,

@@ -5,8 +5,8 @@ from __future__ import annotations
 import math
 import resource
 import sys
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 

@@ -13,8 +13,8 @@ MAVLink, announcements) <= 15 % of the encoder's, and peak RSS <= 600 MB.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 from dino_explorer.benchmarks.rows import RowResult
 

@@ -63,8 +63,12 @@ MOVES: list[tuple[str, str]] = [
 ]
 OLD_TOPS = ("companion", "sim", "models", "benchmarks")
 # the import name each old top folder had
-OLD_IMPORT_ROOT = {"companion": "companion", "sim": f"{PKG}.sim", "models": f"{PKG}.models",
-                   "benchmarks": f"{PKG}.benchmarks"}
+OLD_IMPORT_ROOT = {
+    "companion": "companion",
+    "sim": f"{PKG}.sim",
+    "models": f"{PKG}.models",
+    "benchmarks": f"{PKG}.benchmarks",
+}
 SELF = "scripts/rename-packages.py"
 TEXT_SUFFIXES = {".py", ".md", ".toml", ".txt", ".cfg", ".ini", ".sh", ".service", ".yml", ".yaml", ".json", ""}
 
@@ -104,6 +108,7 @@ def new_module(path: str) -> str:
 
 # ---------------------------------------------------------------------------------------- moves
 
+
 def tracked() -> list[str]:
     out = sh("git", "ls-files", "-z", "--cached", "--others", "--exclude-standard")
     return sorted({f for f in out.split("\0") if f and Path(f).exists()})
@@ -125,7 +130,8 @@ def is_empty_init(path: str) -> bool:
     text = Path(path).read_text(encoding="utf-8")
     body = re.sub(r'^\s*("""|\'\'\')(.|\n)*?\1', "", text.strip())
     return PurePosixPath(path).name == "__init__.py" and not any(
-        line.strip() and not line.strip().startswith("#") for line in body.splitlines())
+        line.strip() and not line.strip().startswith("#") for line in body.splitlines()
+    )
 
 
 def apply_moves(plan: list[tuple[str, str]], dry: bool, log: Callable[[str], None]) -> dict[str, str]:
@@ -149,7 +155,9 @@ def apply_moves(plan: list[tuple[str, str]], dry: bool, log: Callable[[str], Non
                 Path(old).rename(new)
     if not dry:
         for top in OLD_TOPS:  # folders left with only caches / ignored build output
-            for d in sorted(Path(top).glob("**/"), key=lambda p: len(p.parts), reverse=True) if Path(top).is_dir() else []:
+            for d in (
+                sorted(Path(top).glob("**/"), key=lambda p: len(p.parts), reverse=True) if Path(top).is_dir() else []
+            ):
                 if not any(p.is_file() and "__pycache__" not in p.parts for p in d.rglob("*")):
                     subprocess.run(["rm", "-rf", str(d)], check=True)
     init = Path(PKG) / "__init__.py"
@@ -157,12 +165,15 @@ def apply_moves(plan: list[tuple[str, str]], dry: bool, log: Callable[[str], Non
         log(f"create {init}")
         if not dry:
             init.parent.mkdir(exist_ok=True)
-            init.write_text('"""DINO-Explorer: one import name per file, its path under dino_explorer/ (README, "Layout")."""\n')
+            init.write_text(
+                '"""DINO-Explorer: one import name per file, its path under dino_explorer/ (README, "Layout")."""\n'
+            )
             sh("git", "add", str(init))
     return moved
 
 
 # ------------------------------------------------------------------------------------- rewrites
+
 
 class Renamer:
     """Old -> new names: every old file and folder (of this tree, or moved by an earlier run) with
@@ -230,24 +241,27 @@ DOTTED = re.compile(r"(?<![\w.])(" + ROOTS + r"(?:\.[A-Za-z_]\w*)*)")
 PATHLIKE = re.compile(r"(?<![\w./~:@-])((?:companion|sim|models|benchmarks)/[\w.*{},/-]*)")
 FILE_CHAIN = re.compile(
     r"Path\(__file__\)(?P<res>\.resolve\(\))?(?P<chain>\.parents\[(?P<k>\d+)\]|(?:\.parent(?!s))+)"
-    r"(?P<lits>(?:\s*/\s*\"[^\"]*\")*)")
+    r"(?P<lits>(?:\s*/\s*\"[^\"]*\")*)"
+)
 ROOT_JOIN = re.compile(r"\bROOT(?P<lits>(?:\s*/\s*\"[^\"]*\")+)")
 LIT = re.compile(r"\"([^\"]*)\"")
 
 
 def _import_context(text: str, start: int) -> bool:
     """Whether the name at ``start`` follows ``import`` / ``from`` (``from companion import x``)."""
-    return re.search(r"(?:\bfrom|\bimport)\s+(?:[\w.]+\s*,\s*)*$", text[max(0, start - 60):start]) is not None
+    return re.search(r"(?:\bfrom|\bimport)\s+(?:[\w.]+\s*,\s*)*$", text[max(0, start - 60) : start]) is not None
 
 
 def rewrite_dotted(text: str, r: Renamer) -> str:
     """Old dotted module names -> new ones. A name must go one level into an old package
     (``companion.engine``, not the prose word ``companion``), except right after import / from."""
+
     def sub(m: re.Match[str]) -> str:
         name = m.group(1)
         root_len = 1 if name.startswith("companion") else 2
         new = r.module(name, min_parts=root_len if _import_context(text, m.start()) else root_len + 1)
         return name if new is None else new
+
     return DOTTED.sub(sub, text)
 
 
@@ -258,18 +272,20 @@ def rewrite_paths(text: str, r: Renamer) -> str:
     """Repository paths into the old folders (``companion/uplink/ring.py``, ``sim/``) -> new paths.
     The longest old file / folder at the token's start decides (brace and glob tails are kept); a
     bare top folder only as ``top/`` alone, so that another project's ``models/official/...`` stays."""
+
     def sub(m: re.Match[str]) -> str:
         token = m.group(1)
         core = token.rstrip(TRAIL)
-        trail = token[len(core):]
+        trail = token[len(core) :]
         parts = core.split("/")
         for i in range(len(parts), 1, -1):
             head = "/".join(parts[:i]).rstrip("/")
             if "/" in head and head in r.paths:
-                return r.paths[head] + core[len(head):] + trail
+                return r.paths[head] + core[len(head) :] + trail
         if parts[1:] == [""]:
             return r.paths[parts[0]] + "/" + trail
         return token
+
     return PATHLIKE.sub(sub, text)
 
 
@@ -325,20 +341,23 @@ def rewrite_file_chains(text: str, old_path: str, new_path: str) -> str:
             while common < min(len(new_dir), len(target)) and new_dir[common] == target[common]:
                 common += 1
         ups = len(new_dir) - common + above
-        rest = target[common + above:] if not above else target[above:]
+        rest = target[common + above :] if not above else target[above:]
         head = "Path(__file__)" + (m.group("res") or "")
         return _expr(head, ups, rest, m.group("k") is not None)
+
     return FILE_CHAIN.sub(sub, text)
 
 
 def rewrite_root_joins(text: str) -> str:
     """``ROOT / "sim" / "scenarios"`` (ROOT = the repository root) -> the moved folder."""
+
     def sub(m: re.Match[str]) -> str:
         parts = _join([], m.group("lits"))
         if not parts or parts[0] not in OLD_TOPS:
             return m.group(0)
         new = _map_parts(parts)
         return "ROOT" + "".join(f' / "{p}"' for p in new)
+
     return ROOT_JOIN.sub(sub, text)
 
 
@@ -346,7 +365,8 @@ def rewrite_root_joins(text: str) -> str:
 
 PYPROJECT_PACKAGES = re.compile(
     r"# The repository's top-level folders[^\n]*\n(?:#[^\n]*\n)*\[tool\.setuptools\]\npackages = \[[^\]]*\]\n\n"
-    r"\[tool\.setuptools\.package-dir\]\n(?:\"[^\n]*\n)+")
+    r"\[tool\.setuptools\.package-dir\]\n(?:\"[^\n]*\n)+"
+)
 PYPROJECT_NEW = """\
 # One rule for import names: every package is a folder under dino_explorer/ and its import name is
 # its path (README, "Layout"); site-packages gets the one top-level name dino_explorer. Found, not
@@ -368,75 +388,121 @@ another distribution's `sim` or `models`, and from the repository root the same 
 same files (tests/test_packaging.py; `scripts/rename-packages.py` made this layout).
 
 """
-README_GROUND_ROW = ("| `dino_explorer/ground/` | the ground station: `station.py` (listener: MAVLink as a GCS, gap "
-                     "requests, clip downloads, frame counts), `station_view.py`, `mavproxy_dino.py` (the MAVProxy "
-                     "module), `clip_fetch.py`, `gaps.py` |\n")
+README_GROUND_ROW = (
+    "| `dino_explorer/ground/` | the ground station: `station.py` (listener: MAVLink as a GCS, gap "
+    "requests, clip downloads, frame counts), `station_view.py`, `mavproxy_dino.py` (the MAVProxy "
+    "module), `clip_fetch.py`, `gaps.py` |\n"
+)
 
 TEST_PACKAGING_EDITS: list[tuple[str, str]] = [
-    ('"""Installed import names belong to the project (issue 15 goal 5).\n\n'
-     "The repository keeps its top-level folders sim/, models/, benchmarks/; they install as\n"
-     "dino_explorer.sim, dino_explorer.models, dino_explorer.benchmarks ([tool.setuptools] in\n"
-     "pyproject.toml), so that site-packages gets no top-level ``sim``/``models``/``benchmarks``.\n",
-     '"""Installed import names belong to the project, and each is its file\'s path.\n\n'
-     "Every package is a folder under dino_explorer/ (README, \"Layout\"): site-packages gets the one\n"
-     "top-level name ``dino_explorer``, no ``companion``/``sim``/``models``/``benchmarks``.\n"),
-    ('FOREIGN = {"sim", "models", "benchmarks"}  # generic names another distribution may own\n'
-     'MAPPED = {"sim": "dino_explorer.sim", "models": "dino_explorer.models", "benchmarks": "dino_explorer.benchmarks"}\n'
-     'SOURCE_DIRS = ("companion", "sim", "models", "benchmarks", "tests", "scripts")\n',
-     '# generic names another distribution may own (and this project\'s former top-level names)\n'
-     'FOREIGN = {"companion", "sim", "models", "benchmarks", "ground", "export"}\n'
-     'MAPPED = {"companion": "dino_explorer.companion", "ground": "dino_explorer.ground", "sim": "dino_explorer.sim",\n'
-     '          "export": "dino_explorer.export", "benchmarks": "dino_explorer.benchmarks"}\n'
-     'SOURCE_DIRS = ("dino_explorer", "tests", "scripts")\n'),
+    (
+        '"""Installed import names belong to the project (issue 15 goal 5).\n\n'
+        "The repository keeps its top-level folders sim/, models/, benchmarks/; they install as\n"
+        "dino_explorer.sim, dino_explorer.models, dino_explorer.benchmarks ([tool.setuptools] in\n"
+        "pyproject.toml), so that site-packages gets no top-level ``sim``/``models``/``benchmarks``.\n",
+        '"""Installed import names belong to the project, and each is its file\'s path.\n\n'
+        'Every package is a folder under dino_explorer/ (README, "Layout"): site-packages gets the one\n'
+        "top-level name ``dino_explorer``, no ``companion``/``sim``/``models``/``benchmarks``.\n",
+    ),
+    (
+        'FOREIGN = {"sim", "models", "benchmarks"}  # generic names another distribution may own\n'
+        'MAPPED = {"sim": "dino_explorer.sim", "models": "dino_explorer.models", "benchmarks": "dino_explorer.benchmarks"}\n'
+        'SOURCE_DIRS = ("companion", "sim", "models", "benchmarks", "tests", "scripts")\n',
+        "# generic names another distribution may own (and this project's former top-level names)\n"
+        'FOREIGN = {"companion", "sim", "models", "benchmarks", "ground", "export"}\n'
+        'MAPPED = {"companion": "dino_explorer.companion", "ground": "dino_explorer.ground", "sim": "dino_explorer.sim",\n'
+        '          "export": "dino_explorer.export", "benchmarks": "dino_explorer.benchmarks"}\n'
+        'SOURCE_DIRS = ("dino_explorer", "tests", "scripts")\n',
+    ),
     ('    assert top == {"companion", "dino_explorer"}, (', '    assert top == {"dino_explorer"}, ('),
-    ('            assert origin.parent == ROOT / folder\n', '            assert origin.parent == ROOT / "dino_explorer" / folder\n'),
-    ('    for top in ("companion", *MAPPED):\n        for init in (ROOT / top).rglob("__init__.py"):\n'
-     '            rel = init.parent.relative_to(ROOT).parts\n'
-     '            prefix = ("dino_explorer",) if top in MAPPED else ()\n'
-     '            names.add(".".join(prefix + rel))\n',
-     '    for init in (ROOT / "dino_explorer").rglob("__init__.py"):\n'
-     '        names.add(".".join(init.parent.relative_to(ROOT).parts))\n'),
-    ('    tool = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]\n'
-     '    assert set(tool["packages"]) == _package_dirs(), "a package folder is missing from [tool.setuptools] packages"\n'
-     '    assert tool["package-dir"] == {name: folder for folder, name in MAPPED.items()}\n'
-     '    assert not {p.split(".")[0] for p in tool["packages"]} & FOREIGN\n',
-     '    tool = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]\n'
-     '    assert tool["packages"]["find"]["include"] == ["dino_explorer", "dino_explorer.*"]\n'
-     '    assert "package-dir" not in tool  # an import name is its folder: nothing mapped\n'
-     '    # setuptools finds packages by their __init__.py: a folder of modules without one would not ship\n'
-     '    for py in (ROOT / "dino_explorer").rglob("*.py"):\n'
-     '        if "__pycache__" not in py.parts:\n'
-     '            assert (py.parent / "__init__.py").is_file(), f"{py.parent.relative_to(ROOT)} has no __init__.py"\n'
-     '    assert {".".join(p.split(".")[:2]) for p in _package_dirs()} - {"dino_explorer"} == set(MAPPED.values())\n'
-     '    assert not [d.name for d in ROOT.iterdir() if d.name in FOREIGN]  # the old top-level folders are gone\n'),
-    ('    for top in ("companion", *MAPPED):\n        shutil.copytree(ROOT / top, src / top, ignore=skip)\n',
-     '    shutil.copytree(ROOT / "dino_explorer", src / "dino_explorer", ignore=skip)\n'),
-    ('    assert roots == {"companion", "dino_explorer"} and top_level == roots, (roots, top_level)\n',
-     '    assert roots == {"dino_explorer"} and top_level == roots, (roots, top_level)\n'),
-    ('    assert not any(n.startswith("dino_explorer/__init__") for n in names)  # a namespace package\n',
-     '    assert "dino_explorer/__init__.py" in names  # a regular package: its folder is the import name\n'),
-    ('_MAYBE_OLD = re.compile(r"\\bimport\\b.*\\b(sim|models|benchmarks)\\b|\\bfrom\\s+(sim|models|benchmarks)\\b")\n',
-     '_MAYBE_OLD = re.compile(r"\\bimport\\b.*\\b(companion|sim|models|benchmarks|ground|export)\\b"\n'
-     '                        r"|\\bfrom\\s+(companion|sim|models|benchmarks|ground|export)\\b")\n'),
-    ('    """From the repository root ``import sim`` still resolves (the folder is on sys.path), which would\n'
-     '    load a second copy of each module beside dino_explorer.sim: nothing may use that name."""\n',
-     '    """No source uses a former or generic top-level name (``import companion``, ``from sim ...``): none\n'
-     '    is installed, and one that resolved from some folder on sys.path would be another package."""\n'),
-    ('from dino_explorer.sim import demo\\n"',
-     'from dino_explorer.sim import demo\\nimport dino_explorer.companion.engine\\nfrom companion import config\\n"'),
+    # packages_distributions() also lists a dino-explorer installed elsewhere on sys.path (a stale
+    # copy): what matters is that no former name resolves to this project's files
+    (
+        "    owners = importlib.metadata.packages_distributions()\n    for name in FOREIGN:\n"
+        '        assert "dino-explorer" not in owners.get(name, []), f"dino-explorer installs a top-level {name!r}"\n',
+        "    for name in FOREIGN:\n"
+        "        spec = importlib.util.find_spec(name)\n"
+        '        assert spec is None or not str(spec.origin or "").startswith(str(ROOT)), f"{name!r} imports {spec.origin}"\n',
+    ),
+    (
+        "            assert origin.parent == ROOT / folder\n",
+        '            assert origin.parent == ROOT / "dino_explorer" / folder\n',
+    ),
+    (
+        '    for top in ("companion", *MAPPED):\n        for init in (ROOT / top).rglob("__init__.py"):\n'
+        "            rel = init.parent.relative_to(ROOT).parts\n"
+        '            prefix = ("dino_explorer",) if top in MAPPED else ()\n'
+        '            names.add(".".join(prefix + rel))\n',
+        '    for init in (ROOT / "dino_explorer").rglob("__init__.py"):\n'
+        '        names.add(".".join(init.parent.relative_to(ROOT).parts))\n',
+    ),
+    (
+        '    tool = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]\n'
+        '    assert set(tool["packages"]) == _package_dirs(), "a package folder is missing from [tool.setuptools] packages"\n'
+        '    assert tool["package-dir"] == {name: folder for folder, name in MAPPED.items()}\n'
+        '    assert not {p.split(".")[0] for p in tool["packages"]} & FOREIGN\n',
+        '    tool = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]\n'
+        '    assert tool["packages"]["find"]["include"] == ["dino_explorer", "dino_explorer.*"]\n'
+        '    assert "package-dir" not in tool  # an import name is its folder: nothing mapped\n'
+        "    # setuptools finds packages by their __init__.py: a folder of modules without one would not ship\n"
+        '    for py in (ROOT / "dino_explorer").rglob("*.py"):\n'
+        '        if "__pycache__" not in py.parts:\n'
+        '            assert (py.parent / "__init__.py").is_file(), f"{py.parent.relative_to(ROOT)} has no __init__.py"\n'
+        '    assert {".".join(p.split(".")[:2]) for p in _package_dirs()} - {"dino_explorer"} == set(MAPPED.values())\n'
+        "    assert not [d.name for d in ROOT.iterdir() if d.name in FOREIGN]  # the old top-level folders are gone\n",
+    ),
+    (
+        '    for top in ("companion", *MAPPED):\n        shutil.copytree(ROOT / top, src / top, ignore=skip)\n',
+        '    shutil.copytree(ROOT / "dino_explorer", src / "dino_explorer", ignore=skip)\n',
+    ),
+    (
+        '    assert roots == {"companion", "dino_explorer"} and top_level == roots, (roots, top_level)\n',
+        '    assert roots == {"dino_explorer"} and top_level == roots, (roots, top_level)\n',
+    ),
+    (
+        '    assert not any(n.startswith("dino_explorer/__init__") for n in names)  # a namespace package\n',
+        '    assert "dino_explorer/__init__.py" in names  # a regular package: its folder is the import name\n',
+    ),
+    (
+        '_MAYBE_OLD = re.compile(r"\\bimport\\b.*\\b(sim|models|benchmarks)\\b|\\bfrom\\s+(sim|models|benchmarks)\\b")\n',
+        '_MAYBE_OLD = re.compile(r"\\bimport\\b.*\\b(companion|sim|models|benchmarks|ground|export)\\b"\n'
+        '                        r"|\\bfrom\\s+(companion|sim|models|benchmarks|ground|export)\\b")\n',
+    ),
+    (
+        '    """From the repository root ``import sim`` still resolves (the folder is on sys.path), which would\n'
+        '    load a second copy of each module beside dino_explorer.sim: nothing may use that name."""\n',
+        '    """No source imports a former or generic top-level name (companion, sim, models, ...): none is\n'
+        '    installed, and one that resolved from some folder on sys.path would be another package."""\n',
+    ),
+    (
+        'from dino_explorer.sim import demo\\n"',
+        'from dino_explorer.sim import demo\\nimport dino_explorer.companion.engine\\nfrom companion import config\\n"',
+    ),
     ('== ["sim.world", "benchmarks.speed"]', '== ["sim.world", "companion", "benchmarks.speed"]'),
-    ('            if mod.split(".")[0] in ("dino_explorer", "companion"):\n',
-     '            if mod.split(".")[0] == "dino_explorer":\n'),
-    ('        assert module.split(".")[0] in ("companion", "dino_explorer"), verb\n',
-     '        assert module.split(".")[0] == "dino_explorer", verb\n'),
+    (
+        '            if mod.split(".")[0] in ("dino_explorer", "companion"):\n',
+        '            if mod.split(".")[0] == "dino_explorer":\n',
+    ),
+    (
+        '        assert module.split(".")[0] in ("companion", "dino_explorer"), verb\n',
+        '        assert module.split(".")[0] == "dino_explorer", verb\n',
+    ),
 ]
 
 
-def edit_exact(path: Path, edits: list[tuple[str, str]], log: Callable[[str], None], manual: list[str],
-               dry: bool) -> None:
+# a line only the migrated tests/test_packaging.py has
+MIGRATED_MARK = 'SOURCE_DIRS = ("dino_explorer", "tests", "scripts")'
+
+
+def edit_exact(
+    path: Path, edits: list[tuple[str, str]], log: Callable[[str], None], manual: list[str], dry: bool
+) -> None:
+    """Replace each known passage; one found neither old nor new is listed for a person."""
     if not path.exists():
         return
     text = path.read_text(encoding="utf-8")
+    if MIGRATED_MARK in text:  # done by an earlier run (and maybe reformatted since)
+        return
     for old, new in edits:
         if old in text:
             text = text.replace(old, new)
@@ -455,12 +521,14 @@ def layout_files(log: Callable[[str], None], manual: list[str], dry: bool) -> No
     if "[tool.setuptools.packages.find]" not in text:
         text, n = PYPROJECT_PACKAGES.subn(PYPROJECT_NEW, text)
         if n != 1:
-            manual.append("pyproject.toml: [tool.setuptools] packages / package-dir not found: "
-                          "replace them by [tool.setuptools.packages.find] include = [\"dino_explorer*\"]")
+            manual.append(
+                "pyproject.toml: [tool.setuptools] packages / package-dir not found: "
+                'replace them by [tool.setuptools.packages.find] include = ["dino_explorer*"]'
+            )
         else:
             log("edit pyproject.toml: packages found under dino_explorer/ (no package-dir mapping)")
     new = text.replace('known-first-party = ["companion", "dino_explorer"]', 'known-first-party = ["dino_explorer"]')
-    new = re.sub(r'^files = \[[^\]]*\]', 'files = ["dino_explorer", "tests", "scripts"]', new, count=1, flags=re.M)
+    new = re.sub(r"^files = \[[^\]]*\]", 'files = ["dino_explorer", "tests", "scripts"]', new, count=1, flags=re.M)
     if new != text:
         log("edit pyproject.toml: ruff first-party / mypy files")
     if not dry:
@@ -486,13 +554,18 @@ def layout_rows(log: Callable[[str], None], dry: bool) -> None:
     readme = Path("README.md")
     text = readme.read_text(encoding="utf-8")
     if "`dino_explorer/ground/`" not in text:
-        text, n = re.subn(r"(\| `dino_explorer/companion/eval/` \|.*\n)", lambda m: m.group(1) + README_GROUND_ROW, text)
+        text, n = re.subn(
+            r"(\| `dino_explorer/companion/eval/` \|.*\n)", lambda m: m.group(1) + README_GROUND_ROW, text
+        )
         if n == 1:
             log("edit README.md: layout row for dino_explorer/ground/")
     text = re.sub(r"\| `dino_explorer/(\w+)/` \(`dino_explorer\.\1`\) \|", r"| `dino_explorer/\1/` |", text)
-    text = text.replace("| `dino_explorer/export/` (installed as `dino_explorer.models.export`) |",
-                        "| `dino_explorer/export/` |")
-    text = text.replace("| `dino_explorer/export/` (installed as `dino_explorer.export`) |", "| `dino_explorer/export/` |")
+    text = text.replace(
+        "| `dino_explorer/export/` (installed as `dino_explorer.models.export`) |", "| `dino_explorer/export/` |"
+    )
+    text = text.replace(
+        "| `dino_explorer/export/` (installed as `dino_explorer.export`) |", "| `dino_explorer/export/` |"
+    )
     if not dry:
         readme.write_text(text, encoding="utf-8")
 
@@ -540,6 +613,7 @@ def main(argv: list[str] | None = None) -> int:
     dry = args.dry_run
     root = Path(sh("git", "rev-parse", "--show-toplevel").strip())
     os.chdir(root)
+
     def log(msg: str) -> None:
         print(msg, flush=True)
 
@@ -577,8 +651,10 @@ def main(argv: list[str] | None = None) -> int:
     if not dry:
         layout_rows(log, dry)
     left = scan(tracked(), r) if not dry else []
-    print(f"\nrename-packages: {len(moved)} file(s) moved, {rewritten} file(s) rewritten"
-          f"{' (dry run: nothing changed)' if dry else ''}")
+    print(
+        f"\nrename-packages: {len(moved)} file(s) moved, {rewritten} file(s) rewritten"
+        f"{' (dry run: nothing changed)' if dry else ''}"
+    )
     for m in manual + left:
         print("LEFT:", m)
     if manual or left:

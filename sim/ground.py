@@ -17,9 +17,10 @@ import logging
 import math
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from companion.errors import UserError
 from companion.ground.clip_fetch import ClipFetcher
@@ -104,7 +105,8 @@ class GroundState:
 
     def link_state(self, now: float) -> str:
         up = lambda t: t is not None and now - t < LINK_TIMEOUT_S  # noqa: E731
-        return f"vehicle {'up' if up(self.vehicle_hb) else 'down'}, companion {'up' if up(self.companion_hb) else 'down'}"
+        vehicle, companion = ("up" if up(t) else "down" for t in (self.vehicle_hb, self.companion_hb))
+        return f"vehicle {vehicle}, companion {companion}"
 
 
 @dataclass(frozen=True)
@@ -124,7 +126,7 @@ class GroundResult:
 
 
 class GroundStation:
-    def __init__(self, cfg: GroundConfig, on_refresh: Callable[["GroundStation"], None] | None = None) -> None:
+    def __init__(self, cfg: GroundConfig, on_refresh: Callable[[GroundStation], None] | None = None) -> None:
         self.cfg = cfg
         self.state = GroundState()
         self.tracker = IndexTracker(cfg.first_index, cfg.max_tries, cfg.retry_s)
@@ -247,7 +249,8 @@ class GroundStation:
             idx = int(msg.image_index)
             new = self.tracker.observe(idx)
             if new:
-                url = msg.file_url.rstrip("\x00") if isinstance(msg.file_url, str) else msg.file_url.decode(errors="replace").rstrip("\x00")
+                raw = msg.file_url if isinstance(msg.file_url, str) else msg.file_url.decode(errors="replace")
+                url = raw.rstrip("\x00")
                 via = idx in self.tracker.recovered
                 st.triggers[idx] = Trigger(idx, msg.time_boot_ms / 1000.0, url, via, now)
                 log.info("trigger #%d at t=%.2f s%s", idx, msg.time_boot_ms / 1000.0,
@@ -259,7 +262,7 @@ class GroundStation:
             self.tracker.observe_count(int(msg.image_count))
         elif name == "STATUSTEXT":
             text = msg.text.rstrip("\x00") if isinstance(msg.text, str) else msg.text.decode(errors="replace")
-            st.statustexts = (st.statustexts + [text])[-8:]
+            st.statustexts = [*st.statustexts, text][-8:]
 
     def _log_msg(self, msg: Any) -> None:
         if self._jsonl is None:
@@ -316,7 +319,9 @@ class GroundStation:
         )
 
 
-def run(cfg: GroundConfig, stop: threading.Event, on_refresh: Callable[[GroundStation], None] | None = None) -> GroundResult:
+def run(
+    cfg: GroundConfig, stop: threading.Event, on_refresh: Callable[[GroundStation], None] | None = None
+) -> GroundResult:
     g = GroundStation(cfg, on_refresh)
     try:
         g.start()

@@ -16,7 +16,7 @@ def fmt(v: float | None, spec: str = ".4g") -> str:
     return "-" if v is None else format(v, spec)
 
 
-def render(g: "GroundStation", now: float | None = None, max_triggers: int = 10) -> str:
+def render(g: GroundStation, now: float | None = None, max_triggers: int = 10) -> str:
     """The view as text: link, surprise, threshold, triggers, frames, BSR, recent STATUSTEXT."""
     now = time.monotonic() if now is None else now
     st = g.state
@@ -58,7 +58,7 @@ class TerminalView:
         self.tty = out.isatty()
         self._next = 0.0
 
-    def __call__(self, g: "GroundStation") -> None:
+    def __call__(self, g: GroundStation) -> None:
         if not self.tty:
             now = time.monotonic()
             if now < self._next:

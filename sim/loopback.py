@@ -16,9 +16,10 @@ import socket
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from companion.config import Config, config_from_dict
 from companion.errors import UserError
@@ -200,9 +201,15 @@ def run_loopback(cfg: LoopbackConfig, stop: threading.Event | None = None,
         tap = CaptureTap(Camera(dcfg.camera, clock), captured, rebase=captured is not None,
                          no_skip=captured is not None)
         daemon = Daemon(dcfg, frame_source=tap, clock=clock)
-        threads["ground"] = threading.Thread(target=guard("ground", lambda: ground.run(stops["ground"])), name="demo-ground")
-        threads["vehicle"] = threading.Thread(target=guard("vehicle", lambda: vehicle.run(stops["vehicle"])), name="demo-vehicle")
-        threads["daemon"] = threading.Thread(target=guard("daemon", lambda: daemon.run(stops["daemon"])), name="demo-daemon")
+        threads["ground"] = threading.Thread(
+            target=guard("ground", lambda: ground.run(stops["ground"])), name="demo-ground"
+        )
+        threads["vehicle"] = threading.Thread(
+            target=guard("vehicle", lambda: vehicle.run(stops["vehicle"])), name="demo-vehicle"
+        )
+        threads["daemon"] = threading.Thread(
+            target=guard("daemon", lambda: daemon.run(stops["daemon"])), name="demo-daemon"
+        )
         for t in threads.values():
             t.start()
         deadline = time.monotonic() + 90.0

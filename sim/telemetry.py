@@ -8,8 +8,9 @@ send them. Units follow the MAVLink common message set.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 from dino_explorer.sim import thrusters
 from dino_explorer.sim.mav import mavlink

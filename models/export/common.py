@@ -6,8 +6,9 @@ import hashlib
 import importlib.metadata
 import logging
 import warnings
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any
 
 import onnx
 import torch

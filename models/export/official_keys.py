@@ -40,9 +40,9 @@ kind) and is checked against them. The table agrees with transformers' own
 from __future__ import annotations
 
 import re
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Mapping
 
 import torch
 
