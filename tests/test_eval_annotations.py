@@ -84,9 +84,12 @@ def test_phase2_majority_of_voters() -> None:
     "entry, fragment",
     [
         ({"reviewer": "r1", "start_s": 5, "end_s": 3, "category": "spatial"}, "phase1[1]: end_s 3.0 < start_s 5.0"),
-        ({"reviewer": "r1", "start_s": 1, "end_s": 3, "category": "fish"}, "phase1[1]: unknown category 'fish' (valid: spatial, environmental, behavior)"),
-        ({"reviewer": "r1", "start_s": 1, "end_s": 61, "category": "spatial"}, "phase1[1]: end_s 61.0 is past the video duration 60.0 s"),
-        ({"reviewer": "r1", "start_s": "x", "end_s": 3, "category": "spatial"}, "phase1[1]: start_s must be a finite number"),
+        ({"reviewer": "r1", "start_s": 1, "end_s": 3, "category": "fish"}, "phase1[1]: unknown category 'fish' "
+         "(valid: spatial, environmental, behavior)"),
+        ({"reviewer": "r1", "start_s": 1, "end_s": 61, "category": "spatial"}, "phase1[1]: end_s 61.0 is past "
+         "the video duration 60.0 s"),
+        ({"reviewer": "r1", "start_s": "x", "end_s": 3, "category": "spatial"},
+         "phase1[1]: start_s must be a finite number"),
         ({"reviewer": "r1", "end_s": 3, "category": "spatial"}, "phase1[1]: missing key(s) ['start_s']"),
     ],
 )

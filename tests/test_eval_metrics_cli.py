@@ -55,10 +55,10 @@ def test_metrics_cli_replay_file_variant_and_latents(tmp_path, capsys) -> None:
     assert comp["spcr_p1"] == 0.5 and comp["tcr_p1"] == 1.0
     # energy sits at samples 300..309 (context 10), all outside [9, 15]: LER = r_low = 1/30
     assert comp["ler"] == pytest.approx(1 / 30)
-    assert main(args + ["--variant", "naive"]) == 0
+    assert main([*args, "--variant", "naive"]) == 0
     naive = json.loads(capsys.readouterr().out)
     assert naive["n_triggers"] == 2 and naive["tcr_p1"] == 0.5
-    assert main(args[:-1] + ["--variant", "naive"]) == 0  # text output
+    assert main([*args[:-1], "--variant", "naive"]) == 0  # text output
     assert "spcr_p1 50.0%" in capsys.readouterr().out
 
 
@@ -71,7 +71,7 @@ def test_metrics_cli_replay_file_variant_and_latents(tmp_path, capsys) -> None:
     ],
 )
 def test_metrics_cli_bad_annotations_one_line(tmp_path, capsys, bad, fragment) -> None:
-    ann, trig = _files(tmp_path, P1 + [bad], {"triggers": []})
+    ann, trig = _files(tmp_path, [*P1, bad], {"triggers": []})
     rc = main(["metrics", "--annotations", str(ann), "--triggers", str(trig), "--duration-s", "60", "--json"])
     err = capsys.readouterr().err
     assert rc == 2

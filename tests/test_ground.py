@@ -68,7 +68,8 @@ class FakeCompanion:
                 if msg.get_type() != "COMMAND_LONG" or msg.command != mavlink.MAV_CMD_REQUEST_MESSAGE:
                     continue
                 assert (msg.target_system, msg.target_component) == (1, 192)
-                ack = lambda r: m.command_ack_send(msg.command, r, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())  # noqa: E731
+                ack = lambda r, msg=msg: m.command_ack_send(  # noqa: E731
+                    msg.command, r, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
                 if int(msg.param1) == mavlink.MAVLINK_MSG_ID_CAMERA_CAPTURE_STATUS:
                     ack(mavlink.MAV_RESULT_ACCEPTED)
                     m.camera_capture_status_send(0, 0, 0, 0.0, 0, float("nan"), 5)
@@ -198,6 +199,6 @@ def test_frame_union_tells_jittered_frames_apart() -> None:
 def test_analysis_span_drops_a_flushed_last_sample() -> None:
     t = [0.0, 0.1, 0.2, 0.3]
     assert analysis_span(t) == (0.0, 0.3)
-    assert analysis_span(t + [2.32]) == (0.0, 0.3)  # released at the decoder's read timeout
-    assert analysis_span(t + [0.9]) == (0.0, 0.9)  # a 0.6 s stall is kept
+    assert analysis_span([*t, 2.32]) == (0.0, 0.3)  # released at the decoder's read timeout
+    assert analysis_span([*t, 0.9]) == (0.0, 0.9)  # a 0.6 s stall is kept
     assert analysis_span([]) is None and analysis_span([5.0]) == (5.0, 5.0)

@@ -4,6 +4,7 @@ coming, the analysis keeps stepping, commands are still answered, and the drop c
 
 from __future__ import annotations
 
+import itertools
 import math
 import socket
 import struct
@@ -241,7 +242,7 @@ def test_fuzzed_mavlink_never_stops_the_daemon(tmp_path: Path) -> None:
         assert len(during) >= 0.5 * 4 * (t_end - t_start) and gaps.max() < 2.0, (len(during), gaps.max())
         assert link.link_up and link.vehicle_sysid == VEHICLE[0] and link.vehicle_compid == VEHICLE[1]
         # the analysis kept stepping: progress in every ~2.5 s slice of the fuzz
-        assert all(b > a for a, b in zip(steps, steps[1:])), steps
+        assert all(b > a for a, b in itertools.pairwise(steps)), steps
 
         d = link.drops.as_dict()
         print(f"\nfuzz: {len(frames_out)} frames in {t_end - t_start:.1f} s {kinds}\ndrops: {d}\n"

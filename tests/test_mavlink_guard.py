@@ -229,5 +229,5 @@ def test_daemon_rejects_an_unusable_signing_key_before_loading_models(tmp_path, 
         raise AssertionError("the models were loaded before the signing key was checked")
 
     monkeypatch.setattr("companion.daemon.Engine.from_config", no_models)
-    with pytest.raises(UserError, match="signing_key_file .*absent.key: no such file"):
+    with pytest.raises(UserError, match=r"signing_key_file .*absent\.key: no such file"):
         Daemon(cfg)

@@ -31,7 +31,9 @@ from companion.ground.dino_console import (
 from companion.ground.gaps import IndexTracker
 
 PROMPT_RE = re.compile(r"^([A-Z0-9_]+> )+")  # "MAV> ", then the mode: "MANUAL> "
-LINE_RE = re.compile(r"^DINO trigger #(\d+) t=([\d.]+)s utc=(\S+) S=(\S+) thr=(\S+) image=(\d+) clip=(\S+)( \(recovered\))?$")
+LINE_RE = re.compile(
+    r"^DINO trigger #(\d+) t=([\d.]+)s utc=(\S+) S=(\S+) thr=(\S+) image=(\d+) clip=(\S+)( \(recovered\))?$"
+)
 
 
 def capture(index: int, t_ms: int = 1000, url: str = "http://h/e.mp4", utc: int = 1_765_000_000_000_000):

@@ -132,7 +132,7 @@ def test_runtime_encoder_runs_exported_file(hf_export) -> None:
     frame = np.random.default_rng(2).integers(0, 256, size=(H, W, 3), dtype=np.uint8)
     got = enc.encode(frame)
     x = ((frame / 255.0 - MEAN) / STD).transpose(2, 0, 1)[None].astype(np.float32)
-    ref_pooled, ref_patches = reference(model, x)
+    ref_pooled, _ref_patches = reference(model, x)
     assert got.pooled.shape == (D,) and got.patches.shape == (H // 16, W // 16, D)
     assert cosine(got.pooled, ref_pooled[0]) > 0.9999
     assert enc.encode(np.zeros((480, 640, 3), np.uint8)).pooled.shape == (D,)
@@ -178,7 +178,7 @@ def test_official_pth_through_the_cli(tmp_path: Path, capsys: pytest.CaptureFixt
     assert "does not match --arch vits16" in err and "vitl16" in err and not out.exists()
     assert cli_main(["export", "dinov3", "--checkpoint", str(pth), "--out", str(out)]) == 2
     assert "--arch" in capsys.readouterr().err
-    with pytest.raises(UserError, match="unexpected keys.*head.weight"):
+    with pytest.raises(UserError, match=r"unexpected keys.*head\.weight"):
         build_from_official(to_official(tiny_model(False)) | {"head.weight": torch.zeros(1)},
                             ArchSpec(D, 2, 4, False, "gelu"), "tiny")
 

@@ -69,7 +69,7 @@ def test_wrong_kind_and_missing_key(tmp_path: Path) -> None:
     with pytest.raises(UserError, match=r"e\.onnx: metadata key 'dino_explorer\.dim' is missing"):
         parse_meta(props, EncoderMeta, "e.onnx")
     props = encode_meta(ENC_META) | {"dino_explorer.dim": "\"big\""}
-    with pytest.raises(UserError, match="dino_explorer.dim' is invalid"):
+    with pytest.raises(UserError, match=r"dino_explorer\.dim' is invalid"):
         parse_meta(props, EncoderMeta, "e.onnx")
     path = _encoder_graph(tmp_path / "nometa.onnx", None)
     with pytest.raises(UserError, match=r"nometa\.onnx: expected an exported encoder model.*no dino_explorer"):

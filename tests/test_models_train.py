@@ -103,7 +103,7 @@ def test_resume_equals_uninterrupted_and_uses_cache(clip: Path, tmp_path: Path,
     ma, _ = load_checkpoint(a)
     mb, meta_b = load_checkpoint(b)
     for name in ("naive", "comp"):
-        for (ka, va), (kb, vb) in zip(ma[name].state_dict().items(), mb[name].state_dict().items()):
+        for (ka, va), (kb, vb) in zip(ma[name].state_dict().items(), mb[name].state_dict().items(), strict=True):
             assert ka == kb
             assert_tensors_close(va, vb, rtol=1e-5, atol=1e-6)
     assert resumed.history[-1]["val_comp"] == pytest.approx(meta_b["history"][-1]["val_comp"], rel=1e-5)
@@ -130,8 +130,8 @@ def test_exported_predictor_matches_online_predictor(trained, tmp_path: Path,
         kw = {"cue_align": align} if align != "lagged" else {}
         ref = OnlinePredictor(models["comp"], window=L, adapt=False, **kw)
         got = OnnxPredictor(onnx_path, d_latent=24, cue_align=align)
-        s_ref = [ref.step(z, c) for z, c in zip(zs, cues)]
-        s_got = [got.step(z, c) for z, c in zip(zs, cues)]
+        s_ref = [ref.step(z, c) for z, c in zip(zs, cues, strict=True)]
+        s_got = [got.step(z, c) for z, c in zip(zs, cues, strict=True)]
         assert s_got[0] == 0.0 and s_ref[0] == 0.0
         np.testing.assert_allclose(s_got, s_ref, rtol=1e-4, atol=1e-7)
     with pytest.raises(UserError, match=r"comp\.onnx expects D=24 latents, but the encoder gives D=384"):

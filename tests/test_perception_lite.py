@@ -98,7 +98,7 @@ def test_the_same_frame_encodes_to_the_same_bits() -> None:
     enc = LiteEncoder()
     first = [enc.encode(f).patches.copy() for f in frames]
     held = []
-    for rep in range(15):
+    for _ in range(15):
         held.append(np.empty(int(rng.integers(1, 4096)), np.uint8))  # shift later allocations
-        for f, want in zip(frames, first):
+        for f, want in zip(frames, first, strict=True):
             np.testing.assert_array_equal(enc.encode(f).patches, want)

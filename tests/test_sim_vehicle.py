@@ -115,7 +115,7 @@ def test_heartbeat_rates_and_attitude_match_pose_log(world: World) -> None:
     wall = window[-1][0] - window[0][0]
     boot = (atts[-1].time_boot_ms - atts[0].time_boot_ms) / 1000.0
     assert boot == pytest.approx(wall, abs=0.25)
-    servo = [m for _, m in window if m.get_type() == "SERVO_OUTPUT_RAW"][0]
+    servo = next(m for _, m in window if m.get_type() == "SERVO_OUTPUT_RAW")
     pwm = [getattr(servo, f"servo{k}_raw") for k in range(1, 9)]
     assert all(1100 <= x <= 1900 for x in pwm)
 
