@@ -22,11 +22,10 @@ if grep -q '^# lint-tree.sh pending: begin' pyproject.toml; then
   echo "lint-tree: pyproject.toml: ruff now covers the whole tree"
 fi
 
-changed_before=$(git status --porcelain | wc -l)
 "$PY" -m ruff check --fix --quiet . >/dev/null  # safe fixes only; what is left is reported below
 "$PY" -m ruff format --quiet .
 "$PY" -m ruff check --fix --quiet . >/dev/null  # formatting can join lines an import sort then orders
-echo "lint-tree: ruff fixed and formatted $(( $(git status --porcelain | wc -l) - changed_before )) more file(s) (git status)"
+echo "lint-tree: ruff's safe fixes and the formatter applied (git diff shows what changed)"
 
 rc=0
 echo "lint-tree: ruff check"

@@ -385,7 +385,12 @@ evaluation), `ground` the ground station (listener, MAVProxy module, clip fetche
 simulator, `export` the tools that write model files, `benchmarks` the measurements. Installed,
 site-packages gets the one top-level name `dino_explorer`, so nothing shadows or is shadowed by
 another distribution's `sim` or `models`, and from the repository root the same name imports the
-same files (tests/test_packaging.py; `scripts/rename-packages.py` made this layout).
+same files (tests/test_packaging.py; `scripts/rename-packages.py` made this layout). No two names
+say the same thing: `companion/model_files/` loads model files, `export/` writes them;
+`signal_columns.py` is the signals.csv schema, `stop_signals.py` SIGTERM/SIGINT;
+`surprise/predictor_stage.py` is the predictor stage (protocol, builder), `predictor_online.py` the
+online-SGD predictor beside `predictor_onnx.py`; `eval/score_videos.py` scores detectors on
+annotated videos (`dino-explorer bench`), `benchmarks/` measures speed and detection on dives.
 
 """
 README_GROUND_ROW = (
@@ -476,7 +481,7 @@ TEST_PACKAGING_EDITS: list[tuple[str, str]] = [
     ),
     (
         'from dino_explorer.sim import demo\\n"',
-        'from dino_explorer.sim import demo\\nimport dino_explorer.companion.engine\\nfrom companion import config\\n"',
+        'from dino_explorer.sim import demo\\n"\n        "import dino_explorer.companion.engine\\nfrom companion import config\\n"',
     ),
     ('== ["sim.world", "benchmarks.speed"]', '== ["sim.world", "companion", "benchmarks.speed"]'),
     (
@@ -560,6 +565,8 @@ def layout_rows(log: Callable[[str], None], dry: bool) -> None:
         if n == 1:
             log("edit README.md: layout row for dino_explorer/ground/")
     text = re.sub(r"\| `dino_explorer/(\w+)/` \(`dino_explorer\.\1`\) \|", r"| `dino_explorer/\1/` |", text)
+    text = text.replace("vehicle simulator, ground station, demo", "vehicle simulator, demo")
+    text = text.replace("sweeps, plots, bench, review kit", "sweeps, plots, `score_videos.py` (`dino-explorer bench`), review kit")
     text = text.replace(
         "| `dino_explorer/export/` (installed as `dino_explorer.models.export`) |", "| `dino_explorer/export/` |"
     )

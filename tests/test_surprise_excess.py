@@ -1,4 +1,5 @@
-"""Motion-aware normalisation (companion/surprise/excess.py): affine fit, expectation model, batch == stream."""
+"""Motion-aware normalisation (companion/surprise/excess.py): affine fit, expectation model,
+batch == stream."""
 
 from __future__ import annotations
 

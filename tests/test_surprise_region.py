@@ -1,4 +1,5 @@
-"""Region score (companion/surprise/region.py) against hand-computed values and the paper's hybrid score."""
+"""Region score (companion/surprise/region.py) against hand-computed values and the paper's
+hybrid score."""
 
 from __future__ import annotations
 
