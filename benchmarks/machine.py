@@ -42,7 +42,7 @@ class MachineInfo:
 
 def parse_cpuinfo(text: str) -> tuple[str, tuple[str, ...]]:
     """``/proc/cpuinfo`` text -> (model name, inference-relevant flags in :data:`SIMD_FLAGS` order)."""
-    model, flags = "", set()
+    model, flags = "", set[str]()
     for line in text.splitlines():
         key, _, value = line.partition(":")
         key = key.strip().lower()

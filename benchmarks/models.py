@@ -14,7 +14,7 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 from companion.errors import UserError
 
@@ -48,7 +48,7 @@ class EncoderSpec:
 class MotionSpec:
     name: str
     kind: Literal["dis", "raft"]
-    preset: str = "fast"
+    preset: Literal["ultrafast", "fast", "medium"] = "fast"
     width: int = 320
     raft_size: tuple[int, int] = (184, 320)  # (H, W): multiples of 8 near 640x360 / 2
 
@@ -109,8 +109,9 @@ def random_dinov3(arch: str, image_size: int, seed: int = 0):  # -> dino_explore
     from dino_explorer.models.export.official_keys import ARCHS
 
     spec = ARCHS[arch]
+    eager: dict[str, Any] = {"attn_implementation": "eager"}  # a config **kwarg its signature does not list
     cfg = DINOv3ViTConfig(
-        image_size=image_size, attn_implementation="eager", hidden_size=spec.hidden,
+        image_size=image_size, **eager, hidden_size=spec.hidden,
         intermediate_size=4 * spec.hidden, num_hidden_layers=spec.layers, num_attention_heads=spec.heads,
         patch_size=spec.patch_size, num_register_tokens=REGISTER_TOKENS, use_gated_mlp=spec.gated_mlp,
         hidden_act=spec.act, layer_norm_eps=spec.layer_norm_eps, rope_theta=spec.rope_theta,

@@ -9,15 +9,20 @@ import itertools
 import logging
 import tempfile
 import time
-from collections.abc import Iterator
+from collections.abc import Generator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
 from companion.config import AnalysisConfig, Config, ModelsConfig, PredictorConfig
+from companion.perception.base import global_motion
 from dino_explorer.benchmarks.models import ENCODERS, MOTIONS, EncoderSpec, ModelStore, MotionSpec
 from dino_explorer.benchmarks.stats import LatencyStats, peak_rss_mb, summarize
+
+if TYPE_CHECKING:  # streaming imports torch, which the "imports only" row must not pay for
+    from companion.surprise.streaming import PredictorMode
 
 log = logging.getLogger(__name__)
 
@@ -39,7 +44,7 @@ class RowContext:
 class PipelineSpec:
     encoder: str
     motion: str = "dis-fast"
-    mode: str = "window"
+    mode: PredictorMode = "window"
     overlap: bool = False
     ort_threads: int | None = None  # None: the context's --threads
     naive: bool = False  # also the naive baseline GRU (replay's configuration); off as in the daemon
@@ -63,7 +68,7 @@ class RowResult:
     notes: tuple[str, ...] = ()
 
 
-def chain_frames(videos: tuple[Path, ...], n: int) -> Iterator[Frame]:
+def chain_frames(videos: tuple[Path, ...], n: int) -> Generator[Frame, None, None]:
     """Up to ``n`` frames of the videos one after the other, times continuing across files."""
     from companion.video import iter_frames
 
@@ -85,15 +90,15 @@ def needed_frames(ctx: RowContext, spec: EncoderSpec) -> int:
     return min(ctx.frames, spec.max_frames)
 
 
-def _config(ctx: RowContext, enc: EncoderSpec, mot: MotionSpec, mode: str, threads: int,
-            store: ModelStore, rate_hz: float, naive: str = "auto") -> Config:
+def _config(ctx: RowContext, enc: EncoderSpec, mot: MotionSpec, mode: PredictorMode, threads: int,
+            store: ModelStore, rate_hz: float, naive: Literal["auto", "on", "off"] = "auto") -> Config:
     models = ModelsConfig(
         encoder="lite" if enc.kind == "lite" else "onnx",
         encoder_path="" if enc.kind == "lite" else str(store.encoder(enc)),
         motion=mot.kind, dis_preset=mot.preset if mot.kind == "dis" else "fast", flow_width=mot.width,
         motion_path=str(store.motion(mot)) if mot.kind == "raft" else "", threads=threads,
     )
-    predictor = PredictorConfig(mode=mode, naive=naive,  # type: ignore[arg-type]
+    predictor = PredictorConfig(mode=mode, naive=naive,
                                 torch_threads=ctx.torch_threads or PredictorConfig.torch_threads)
     return Config(analysis=AnalysisConfig(rate_hz=rate_hz), models=models, predictor=predictor)
 
@@ -111,7 +116,7 @@ def run_motion(name: str, ctx: RowContext) -> RowResult:
     times = []
     for k in range(1, len(frames)):
         t0 = time.perf_counter()
-        est.estimate(frames[k - 1], frames[k])
+        global_motion(est.flow(frames[k - 1], frames[k]))
         if k > ctx.warmup:
             times.append(time.perf_counter() - t0)
     stages = {"motion": summarize(times)}
@@ -120,7 +125,7 @@ def run_motion(name: str, ctx: RowContext) -> RowResult:
         for k in range(1, len(frames)):
             prev = frames[k - 1].copy()
             t0 = time.perf_counter()
-            est.estimate(prev, frames[k])
+            global_motion(est.flow(prev, frames[k]))
             if k > ctx.warmup:
                 times.append(time.perf_counter() - t0)
         stages["motion_uncached"] = summarize(times)
@@ -176,7 +181,7 @@ def run_int8_quality(encoder: str, ctx: RowContext, every: int = 4) -> RowResult
                 continue
             a = fp32.encode(rgb).pooled.astype(np.float64)
             b = int8.encode(rgb).pooled.astype(np.float64)
-            cos.append(float(a @ b / max(np.linalg.norm(a) * np.linalg.norm(b), 1e-12)))
+            cos.append(float(a @ b) / max(float(np.linalg.norm(a) * np.linalg.norm(b)), 1e-12))
     return RowResult("int8", f"{encoder}-cosine", f"{spec.label} vs fp32, pooled cosine",
                      metrics={"cosine_mean": float(np.mean(cos)), "cosine_min": float(np.min(cos)),
                               "frames": float(len(cos)), "peak_rss_mb": peak_rss_mb()},
@@ -211,7 +216,7 @@ def long_dive(videos: tuple[Path, ...], seconds: float, out: Path, fps: float = 
     return out
 
 
-def run_replay_speed(encoder: str, mode: str, ctx: RowContext, rate_hz: float = 10.0) -> RowResult:
+def run_replay_speed(encoder: str, mode: PredictorMode, ctx: RowContext, rate_hz: float = 10.0) -> RowResult:
     """``run_replay`` (the ``replay`` verb's library call) at ``rate_hz`` on a dive of
     ``ctx.replay_seconds``."""
     from companion.replay import run_replay

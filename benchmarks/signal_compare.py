@@ -13,6 +13,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 
@@ -20,7 +21,7 @@ from companion.eval.annotations import Event
 from companion.perception.base import Encoder
 from companion.surprise.extractor import ExtractorParams, extract, smooth
 from companion.surprise.predictor import build_model
-from companion.surprise.streaming import make_predictor
+from companion.surprise.streaming import PredictorMode, make_predictor
 
 REFERENCE = ("window", 1)
 DEFAULT_VARIANTS: tuple[tuple[str, int], ...] = (
@@ -87,7 +88,8 @@ def cue_sequence(videos: tuple[Path, ...], encoder: Encoder, motion, n_samples: 
 def run_signal(z: np.ndarray, m: np.ndarray, mode: str, update_every: int, seed: int = 0,
                window: int = 50, adapt: bool = True) -> tuple[np.ndarray, float]:
     """Compensated surprise over the sequence and the mean step time in ms."""
-    p = make_predictor(build_model(z.shape[1], m.shape[1], seed=seed), mode, window,  # type: ignore[arg-type]
+    # a variant's mode is a plain string; make_predictor rejects any but its PredictorMode values
+    p = make_predictor(build_model(z.shape[1], m.shape[1], seed=seed), cast(PredictorMode, mode), window,
                        adapt=adapt, update_every=update_every)
     out = np.empty(len(z))
     t0 = time.perf_counter()
@@ -133,6 +135,7 @@ def compare(z: np.ndarray, m: np.ndarray, rate_hz: float, source: str, encoder: 
         out.append(SignalVariant(mode, k, ms, corr(sig[1:], ref_sig[1:]),
                                  corr(smooth(sig, params.sigma)[1:], ref_smooth[1:]), tuple(agree)))
     n_exact = min(len(z), 60)
-    a, _ = run_signal(z[:n_exact], m[:n_exact], "window", 1, window=n_exact, adapt=False)
-    b, _ = run_signal(z[:n_exact], m[:n_exact], "stream", 1, window=n_exact, adapt=False)
-    return SignalComparison(source, encoder, rate_hz, len(z), tol_s, tuple(out), float(np.max(np.abs(a - b))))
+    exact_window, _ = run_signal(z[:n_exact], m[:n_exact], "window", 1, window=n_exact, adapt=False)
+    exact_stream, _ = run_signal(z[:n_exact], m[:n_exact], "stream", 1, window=n_exact, adapt=False)
+    exact_diff = float(np.max(np.abs(exact_window - exact_stream)))
+    return SignalComparison(source, encoder, rate_hz, len(z), tol_s, tuple(out), exact_diff)

@@ -109,7 +109,7 @@ class LoopbackResult:
 
 def daemon_config(cfg: LoopbackConfig, cam_sdp: Path, mav_conn: str, up_port: int, up_sdp: Path) -> Config:
     base: dict[str, dict[str, Any]] = {k: dict(v) for k, v in cfg.daemon.items()}
-    overrides = {
+    overrides: dict[str, dict[str, Any]] = {
         "camera": {"source": str(cam_sdp)},
         "mavlink": {"connection": mav_conn},
         "uplink": {"host": HOST, "port": up_port, "sdp_path": str(up_sdp)},
@@ -219,9 +219,11 @@ def run_loopback(cfg: LoopbackConfig, stop: threading.Event | None = None,
             time.sleep(0.05)
         time.sleep(0.3)
         vehicle.start_camera()
+        camera = vehicle.camera
+        assert camera is not None  # start_camera() asserts it too
         cam_daemon_t = daemon.clock() - (time.monotonic() - (vehicle.camera_t0 or time.monotonic()))
         # the vehicle keeps routing until we stop it; the dive is over when its camera is
-        while not vehicle.camera.finished and threads["vehicle"].is_alive() and not stop.is_set():
+        while not camera.finished and threads["vehicle"].is_alive() and not stop.is_set():
             time.sleep(0.1)
         # end of the dive = end of the camera stream: the daemon finishes its analysis and stops
         time.sleep(0.5)  # frames in flight

@@ -17,6 +17,7 @@ import threading
 import time
 from collections import Counter
 from dataclasses import dataclass
+from fractions import Fraction
 from pathlib import Path
 
 import av
@@ -29,12 +30,19 @@ log = logging.getLogger(__name__)
 READ_TIMEOUT_S = 3.0
 
 
+def _time_base(stream: av.video.stream.VideoStream, source: Path) -> Fraction:
+    """The stream's time base; a stream without one has no timestamps to count by."""
+    if stream.time_base is None:
+        raise ValueError(f"{source}: the video stream has no time base")
+    return stream.time_base
+
+
 def decode_pts(path: Path) -> list[int]:
     """Presentation times (90 kHz ticks from the first frame) of every frame of a video file."""
     out: list[int] = []
     with av.open(str(path)) as c:
         st = c.streams.video[0]
-        scale = float(st.time_base) * CLOCK_HZ
+        scale = float(_time_base(st, path)) * CLOCK_HZ
         for f in c.decode(st):
             if f.pts is not None:
                 out.append(int(round(f.pts * scale)))
@@ -193,7 +201,7 @@ class RtpFrameCounter:
     def _decode(self, container: av.container.InputContainer) -> None:
         st = container.streams.video[0]
         st.codec_context.thread_count = 1  # frame threading would hold frames back
-        scale = float(st.time_base) * CLOCK_HZ
+        scale = float(_time_base(st, self.sdp_path)) * CLOCK_HZ
         for frame in container.decode(st):
             with self._lock:
                 if frame.pts is None:

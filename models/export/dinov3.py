@@ -13,6 +13,7 @@ import json
 import logging
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import torch
 from torch import nn
@@ -40,7 +41,7 @@ class PooledDino(nn.Module):
 
     def __init__(self, model: nn.Module, height: int, width: int) -> None:
         super().__init__()
-        cfg = model.config
+        cfg: Any = model.config  # a transformers config: its fields are attributes set at run time
         self.model = model
         self.prefix = 1 + int(cfg.num_register_tokens)
         self.grid = (height // int(cfg.patch_size), width // int(cfg.patch_size))
@@ -61,7 +62,7 @@ class LoadedDino:
     std: tuple[float, float, float]
 
 
-def _arch_name(cfg: object) -> str:
+def _arch_name(cfg: Any) -> str:
     for name, spec in ARCHS.items():
         if (spec.hidden, spec.layers, spec.heads, spec.gated_mlp) == (
                 cfg.hidden_size, cfg.num_hidden_layers, cfg.num_attention_heads, cfg.use_gated_mlp):
@@ -100,8 +101,9 @@ def build_from_official(sd: dict[str, torch.Tensor], spec: ArchSpec, arch: str, 
     from transformers import DINOv3ViTConfig, DINOv3ViTModel
 
     hf_sd = official_to_hf(sd, source)
-    cfg = DINOv3ViTConfig(image_size=image_size, attn_implementation="eager",
-                          **hf_config_kwargs(hf_sd, spec, arch, source))
+    # attn_implementation is one of the config's **kwargs, which its signature does not list
+    kwargs: dict[str, Any] = {"image_size": image_size, "attn_implementation": "eager"}
+    cfg = DINOv3ViTConfig(**kwargs, **hf_config_kwargs(hf_sd, spec, arch, source))
     model = DINOv3ViTModel(cfg)
     missing, unexpected = model.load_state_dict(hf_sd, strict=False)
     if missing or unexpected:
@@ -128,7 +130,7 @@ def load_dinov3(checkpoint: Path, arch: str | None) -> LoadedDino:
 
 def export_dinov3(loaded: LoadedDino, out: Path, size: tuple[int, int]) -> EncoderMeta:
     """Export ``loaded`` at input ``size`` (H, W) with a dynamic batch axis and stamp metadata."""
-    cfg = loaded.model.config
+    cfg: Any = loaded.model.config
     patch = int(cfg.patch_size)
     h, w = size
     if h % patch or w % patch or h < patch or w < patch:

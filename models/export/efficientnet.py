@@ -26,7 +26,7 @@ import io
 import logging
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import torch
 from torch import nn
@@ -85,7 +85,7 @@ def build_lite0(size: tuple[int, int], weights: Path | None) -> nn.Module:
     return model.eval()
 
 
-def stage_block(model: nn.Module, stage: Stage) -> int:
+def stage_block(model: Any, stage: Stage) -> int:  # the untyped package's EfficientNet
     """Index of the last block of the cut: the last block (head) or the last stride-16 block."""
     if stage == "head":
         return len(model._blocks) - 1
@@ -104,7 +104,7 @@ class EfficientNetFeatures(nn.Module):
 
     def __init__(self, model: nn.Module, stage: Stage) -> None:
         super().__init__()
-        self.model = model
+        self.model: Any = model  # an EfficientNet of the untyped package: its _blocks, _conv_stem, ...
         self.stage = stage
         self.last = stage_block(model, stage)
 

@@ -43,6 +43,7 @@ import re
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import torch
 
@@ -153,7 +154,7 @@ def official_to_hf(sd: Mapping[str, torch.Tensor], source: str = "checkpoint") -
 
 
 def hf_config_kwargs(hf_sd: Mapping[str, torch.Tensor], spec: ArchSpec, arch: str,
-                     source: str = "checkpoint") -> dict[str, object]:
+                     source: str = "checkpoint") -> dict[str, Any]:
     """``DINOv3ViTConfig`` keyword arguments for converted tensors, checked against ``spec``."""
     try:
         hidden = hf_sd["embeddings.cls_token"].shape[-1]

@@ -17,8 +17,10 @@
 from __future__ import annotations
 
 import logging
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -267,7 +269,7 @@ def train(cfg: TrainConfig) -> TrainResult:
 
 
 def _save(cfg: TrainConfig, ident: dict[str, object], models: dict[str, GRUPredictor],
-          optims: dict[str, torch.optim.Optimizer], epoch: int, history: list[dict[str, float]],
+          optims: Mapping[str, torch.optim.Optimizer], epoch: int, history: list[dict[str, float]],
           state_file: Path) -> None:
     meta = dict(ident, epoch=epoch, history=history, d_cue_comp=D_CUE, videos=[v.name for v in cfg.videos])
     save_checkpoint(cfg.out, models, meta)
@@ -279,7 +281,7 @@ def _save(cfg: TrainConfig, ident: dict[str, object], models: dict[str, GRUPredi
     tmp.replace(state_file)
 
 
-def _load_state(state_file: Path, ident: dict[str, object]) -> dict[str, object]:
+def _load_state(state_file: Path, ident: dict[str, object]) -> dict[str, Any]:  # torch.load's nested dicts
     if not state_file.is_file():
         raise UserError(f"--resume: no training state {state_file} (train once without --resume)")
     try:
