@@ -20,7 +20,7 @@ from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from companion.errors import UserError
 from dino_explorer.benchmarks import daemon_rate, pipeline, rows
@@ -29,6 +29,9 @@ from dino_explorer.benchmarks.models import ENCODERS, MOTIONS
 from dino_explorer.benchmarks.rows import PipelineSpec, RowContext, RowResult
 from dino_explorer.benchmarks.signal_compare import DEFAULT_VARIANTS, SignalComparison
 from dino_explorer.benchmarks.targets import TargetCheck, check_targets
+
+if TYPE_CHECKING:
+    from companion.surprise.streaming import PredictorMode
 
 log = logging.getLogger(__name__)
 
@@ -113,7 +116,8 @@ def plan(cfg: SpeedConfig) -> list[Task]:
     usable = machine_info().usable_cpus
     tasks: list[Task] = [Task("baseline", rows.run_baseline_rss, ("imports",))]
     for e in cfg.encoders:  # the daemon's configuration: compensated GRU only (naive "auto" = off)
-        for mode in (("window",) if e in HEAVY else ("window", "stream")):
+        modes: tuple[PredictorMode, ...] = ("window",) if e in HEAVY else ("window", "stream")
+        for mode in modes:
             tasks.append(Task("pipeline", pipeline.run_pipeline, (PipelineSpec(e, "dis-fast", mode),)))
     if "vits16-224" in cfg.encoders:  # what the naive baseline GRU costs beside it (replay's configuration)
         spec = PipelineSpec("vits16-224", "dis-fast", "window", naive=True)
