@@ -566,7 +566,9 @@ def layout_rows(log: Callable[[str], None], dry: bool) -> None:
             log("edit README.md: layout row for dino_explorer/ground/")
     text = re.sub(r"\| `dino_explorer/(\w+)/` \(`dino_explorer\.\1`\) \|", r"| `dino_explorer/\1/` |", text)
     text = text.replace("vehicle simulator, ground station, demo", "vehicle simulator, demo")
-    text = text.replace("sweeps, plots, bench, review kit", "sweeps, plots, `score_videos.py` (`dino-explorer bench`), review kit")
+    text = text.replace(
+        "sweeps, plots, bench, review kit", "sweeps, plots, `score_videos.py` (`dino-explorer bench`), review kit"
+    )
     text = text.replace(
         "| `dino_explorer/export/` (installed as `dino_explorer.models.export`) |", "| `dino_explorer/export/` |"
     )
