@@ -16,9 +16,10 @@ import socket
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from companion.config import Config, config_from_dict
 from companion.errors import UserError
@@ -108,7 +109,7 @@ class LoopbackResult:
 
 def daemon_config(cfg: LoopbackConfig, cam_sdp: Path, mav_conn: str, up_port: int, up_sdp: Path) -> Config:
     base: dict[str, dict[str, Any]] = {k: dict(v) for k, v in cfg.daemon.items()}
-    overrides = {
+    overrides: dict[str, dict[str, Any]] = {
         "camera": {"source": str(cam_sdp)},
         "mavlink": {"connection": mav_conn},
         "uplink": {"host": HOST, "port": up_port, "sdp_path": str(up_sdp)},
@@ -200,9 +201,15 @@ def run_loopback(cfg: LoopbackConfig, stop: threading.Event | None = None,
         tap = CaptureTap(Camera(dcfg.camera, clock), captured, rebase=captured is not None,
                          no_skip=captured is not None)
         daemon = Daemon(dcfg, frame_source=tap, clock=clock)
-        threads["ground"] = threading.Thread(target=guard("ground", lambda: ground.run(stops["ground"])), name="demo-ground")
-        threads["vehicle"] = threading.Thread(target=guard("vehicle", lambda: vehicle.run(stops["vehicle"])), name="demo-vehicle")
-        threads["daemon"] = threading.Thread(target=guard("daemon", lambda: daemon.run(stops["daemon"])), name="demo-daemon")
+        threads["ground"] = threading.Thread(
+            target=guard("ground", lambda: ground.run(stops["ground"])), name="demo-ground"
+        )
+        threads["vehicle"] = threading.Thread(
+            target=guard("vehicle", lambda: vehicle.run(stops["vehicle"])), name="demo-vehicle"
+        )
+        threads["daemon"] = threading.Thread(
+            target=guard("daemon", lambda: daemon.run(stops["daemon"])), name="demo-daemon"
+        )
         for t in threads.values():
             t.start()
         deadline = time.monotonic() + 90.0
@@ -212,9 +219,11 @@ def run_loopback(cfg: LoopbackConfig, stop: threading.Event | None = None,
             time.sleep(0.05)
         time.sleep(0.3)
         vehicle.start_camera()
+        camera = vehicle.camera
+        assert camera is not None  # start_camera() asserts it too
         cam_daemon_t = daemon.clock() - (time.monotonic() - (vehicle.camera_t0 or time.monotonic()))
         # the vehicle keeps routing until we stop it; the dive is over when its camera is
-        while not vehicle.camera.finished and threads["vehicle"].is_alive() and not stop.is_set():
+        while not camera.finished and threads["vehicle"].is_alive() and not stop.is_set():
             time.sleep(0.1)
         # end of the dive = end of the camera stream: the daemon finishes its analysis and stops
         time.sleep(0.5)  # frames in flight
