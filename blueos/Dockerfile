@@ -26,7 +26,7 @@ ENV PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1
 COPY . /src
 RUN pip install /src \
     && mkdir -p /app && cp -r /src/blueos /app/blueos && rm -rf /src \
-    && python -c "import companion.daemon, sys; sys.exit('torch' in sys.modules)"
+    && python -c "import dino_explorer.companion.daemon, sys; sys.exit('torch' in sys.modules)"
 
 # The bind mount (permissions below): the user's config.toml (optional) and the state directory
 # (event log, clips, SDP), kept across updates of the extension.

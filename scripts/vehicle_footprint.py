@@ -94,7 +94,7 @@ def daemon_rss_mb(src: Path, seconds: float, tmp: Path) -> tuple[float, bool]:
         "import runpy, sys, atexit\n"
         "atexit.register(lambda: print('TORCH', 'torch' in sys.modules, sys.modules['companion'].__file__, file=sys.stderr))\n"
         f"sys.argv = ['dino-explorer', 'run', '--config', {str(cfg)!r}]\n"
-        "from companion.cli import entry\n"
+        "from dino_explorer.companion.cli import entry\n"
         "entry()\n"
     )
     env = dict(os.environ, PYTHONPATH=f"{src}{os.pathsep}{os.environ.get('PYTHONPATH', '')}")

@@ -13,10 +13,10 @@ from pathlib import Path
 
 import numpy as np
 
-from companion.config import Config, config_from_dict
+from dino_explorer.companion.config import Config, config_from_dict
 from tests.conftest import textured, write_video
 
-CLI = "import sys; from companion.cli import main; sys.exit(main(sys.argv[1:]))"
+CLI = "import sys; from dino_explorer.companion.cli import main; sys.exit(main(sys.argv[1:]))"
 CONFIG = {"extractor": {"warmup": 20}, "predictor": {"hidden": 16}}
 
 

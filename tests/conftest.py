@@ -8,7 +8,7 @@ import av
 import numpy as np
 import pytest
 
-import companion.mavlink  # noqa: F401  (sets MAVLINK20 before any test module loads pymavlink)
+import dino_explorer.companion.mavlink  # noqa: F401  (sets MAVLINK20 before any test module loads pymavlink)
 
 
 def write_video(path: Path, frames: np.ndarray | list[np.ndarray], fps: int = 30) -> Path:

@@ -10,7 +10,7 @@ from typing import Any
 import av
 import numpy as np
 
-from companion.config import Config, config_from_dict
+from dino_explorer.companion.config import Config, config_from_dict
 
 
 def scene(k: int, h: int, w: int, rng: np.random.Generator) -> np.ndarray:
@@ -88,7 +88,7 @@ class ListSource:
         pass
 
     def get(self, timeout_s: float):
-        from companion.camera import CapturedFrame
+        from dino_explorer.companion.camera import CapturedFrame
 
         if not self.release.wait(timeout_s) or self.delivered >= len(self._frames):
             if self.delivered >= len(self._frames):
@@ -118,7 +118,7 @@ class ListSource:
 
 
 def video_frames(path: Path, t0: float = 0.0) -> list[tuple[float, np.ndarray]]:
-    from companion.video import iter_frames
+    from dino_explorer.companion.video import iter_frames
 
     return [(t0 + t, rgb) for _i, t, rgb in iter_frames(path)]
 

@@ -40,8 +40,8 @@ def _die() -> None:
 def install(point: str, n: int, delay: float = 0.0) -> None:
     import threading
 
-    from companion import announce, eventlog
-    from companion.uplink import mp4, segments
+    from dino_explorer.companion import announce, eventlog
+    from dino_explorer.companion.uplink import mp4, segments
 
     hits = [0]
 
@@ -118,9 +118,9 @@ def install(point: str, n: int, delay: float = 0.0) -> None:
 
 
 def serve() -> None:
-    import companion.cli  # noqa: F401 - the heavy imports, once, before any fork
-    import companion.daemon  # noqa: F401
-    import companion.surprise.predictor  # noqa: F401 - the GRU's torch (loaded only when a detector reads a GRU)
+    import dino_explorer.companion.cli  # noqa: F401 - the heavy imports, once, before any fork
+    import dino_explorer.companion.daemon  # noqa: F401
+    import dino_explorer.companion.surprise.predictor_online  # noqa: F401 - the GRU's torch (loaded only when a detector reads a GRU)
 
     for line in sys.stdin:
         req = json.loads(line)
@@ -131,7 +131,7 @@ def serve() -> None:
                 os.dup2(fd, 1)
                 os.dup2(fd, 2)
                 install(req["point"], int(req["n"]), float(req.get("delay", 0.0)))
-                from companion.cli import main
+                from dino_explorer.companion.cli import main
 
                 rc = main(["-v", "run", "--config", req["conf"]])
             except BaseException:  # noqa: BLE001 - report it in the log, never return into the server

@@ -11,16 +11,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.archive import catalogue
-from companion.archive.evidence import changed_region, region_boxes
-from companion.archive.executor import SerialExecutor, build_executor
-from companion.archive.page import render
-from companion.archive.runner import run_archive
-from companion.archive.sources import find_jobs
-from companion.archive.task import ArchiveOptions, archive_config_hash, process_video, read_result
-from companion.config import config_from_dict
-from companion.errors import UserError
-from companion.surprise.region import RegionParams
+from dino_explorer.companion.archive import catalogue
+from dino_explorer.companion.archive.evidence import changed_region, region_boxes
+from dino_explorer.companion.archive.executor import SerialExecutor, build_executor
+from dino_explorer.companion.archive.page import render
+from dino_explorer.companion.archive.runner import run_archive
+from dino_explorer.companion.archive.sources import find_jobs
+from dino_explorer.companion.archive.task import ArchiveOptions, archive_config_hash, process_video, read_result
+from dino_explorer.companion.config import config_from_dict
+from dino_explorer.companion.errors import UserError
+from dino_explorer.companion.surprise.region import RegionParams
 
 
 def test_sources_folders_lists_and_unique_names(tmp_path: Path) -> None:

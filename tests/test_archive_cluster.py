@@ -17,8 +17,8 @@ import pytest
 
 pytest.importorskip("ray")
 
-from companion.archive.executor import RayExecutor
-from companion.archive.runner import run_archive
+from dino_explorer.companion.archive.executor import RayExecutor
+from dino_explorer.companion.archive.runner import run_archive
 from tests.archive_support import assert_equal_to_serial, config, make_dives, serial_replays
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(900)]

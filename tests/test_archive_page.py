@@ -16,9 +16,9 @@ from typing import Any
 
 import pytest
 
-from companion.archive.executor import SerialExecutor
-from companion.archive.runner import run_archive
-from companion.eval.review import read_form
+from dino_explorer.companion.archive.executor import SerialExecutor
+from dino_explorer.companion.archive.runner import run_archive
+from dino_explorer.companion.eval.review import read_form
 from tests.archive_support import config, cut_frames
 from tests.conftest import write_video
 

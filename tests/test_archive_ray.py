@@ -12,9 +12,9 @@ import pytest
 
 pytest.importorskip("ray")
 
-from companion.archive.executor import RayExecutor, SerialExecutor
-from companion.archive.runner import run_archive
-from companion.eval.bench import BenchConfig, run
+from dino_explorer.companion.archive.executor import RayExecutor, SerialExecutor
+from dino_explorer.companion.archive.runner import run_archive
+from dino_explorer.companion.eval.score_videos import BenchConfig, run
 from tests.archive_support import WorkerKiller, assert_equal_to_serial, config, make_dives, serial_replays
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(900)]

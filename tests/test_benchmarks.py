@@ -13,12 +13,12 @@ import numpy as np
 import pytest
 import torch
 
-from companion.cli import main as cli_main
-from companion.config import config_from_dict
-from companion.surprise.predictors import build_predictors
-from companion.errors import UserError
-from companion.surprise.predictor import OnlinePredictor, build_model
-from companion.surprise.streaming import StreamingPredictor, make_predictor
+from dino_explorer.companion.cli import main as cli_main
+from dino_explorer.companion.config import config_from_dict
+from dino_explorer.companion.surprise.predictor_stage import build_predictors
+from dino_explorer.companion.errors import UserError
+from dino_explorer.companion.surprise.predictor_online import OnlinePredictor, build_model
+from dino_explorer.companion.surprise.streaming import StreamingPredictor, make_predictor
 from dino_explorer.benchmarks.machine import parse_cpuinfo
 from dino_explorer.benchmarks.pipeline import FrameReader
 from dino_explorer.benchmarks.report import render, write_json
@@ -148,7 +148,7 @@ def test_first_online_update_is_identical() -> None:
 
 
 def test_engine_predictor_mode_from_config() -> None:
-    from companion.surprise.predictor_numpy import NumpyOnlinePredictor, NumpyStreamingPredictor
+    from dino_explorer.companion.surprise.predictor_numpy import NumpyOnlinePredictor, NumpyStreamingPredictor
 
     default_comp, default_naive = build_predictors(config_from_dict({}, env={}), 24, 2)
     assert type(default_comp) is NumpyOnlinePredictor and type(default_naive) is NumpyOnlinePredictor
@@ -195,7 +195,7 @@ def test_frame_reader_reraises_and_joins() -> None:
 
 
 def test_dis_converts_each_frame_once_and_matches_uncached(monkeypatch: pytest.MonkeyPatch) -> None:
-    from companion.perception.motion.dis import DisMotion
+    from dino_explorer.companion.perception.motion.dis import DisMotion
 
     rng = np.random.default_rng(1)
     base = rng.integers(0, 255, (90, 160, 3), dtype=np.uint8)

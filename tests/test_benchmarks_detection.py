@@ -1,4 +1,4 @@
-"""benchmarks/detection.py: the goal checks on a hand-made bench result, and the named dive sets."""
+"""dino_explorer/benchmarks/detection.py: the goal checks on a hand-made bench result, and the named dive sets."""
 
 from __future__ import annotations
 

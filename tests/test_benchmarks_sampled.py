@@ -1,4 +1,4 @@
-"""benchmarks/sampled.py: pooled figures and bootstrap intervals over dives, on hand-made counts."""
+"""dino_explorer/benchmarks/sampled.py: pooled figures and bootstrap intervals over dives, on hand-made counts."""
 
 from __future__ import annotations
 

@@ -34,7 +34,7 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mav
 
-from companion.config import load_config
+from dino_explorer.companion.config import load_config
 from tests.daemon_support import make_video, wait_until
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -18,10 +18,10 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mav
 
-from companion.config import config_from_dict
-from companion.eventlog import EventLog
-from companion.mavlink.camera import CAMERA_ID_TIMEOUT_S, CameraIdChooser, Storage
-from companion.mavlink.vehicle import VehicleLink, VehicleState
+from dino_explorer.companion.config import config_from_dict
+from dino_explorer.companion.eventlog import EventLog
+from dino_explorer.companion.mavlink.camera import CAMERA_ID_TIMEOUT_S, CameraIdChooser, Storage
+from dino_explorer.companion.mavlink.vehicle import VehicleLink, VehicleState
 from tests.daemon_support import wait_until
 
 SYSID = 1
@@ -61,7 +61,7 @@ def test_a_collision_later_moves_and_is_logged(caplog):
     ch = CameraIdChooser(105, probe_s=0.0)
     ch.begin(0.0)
     assert ch.current(0.0) == 105
-    with caplog.at_level(logging.WARNING, logger="companion.mavlink.camera"):
+    with caplog.at_level(logging.WARNING, logger="dino_explorer.companion.mavlink.camera"):
         ch.heard(105, 5.0)
     assert ch.current(5.0) == 104 and ch.moves == 1
     assert "another camera of this system uses it" in caplog.text
@@ -72,7 +72,7 @@ def test_all_taken_means_none_until_one_goes_silent(caplog):
     ch.begin(0.0)
     for cid in range(100, 106):
         ch.heard(cid, 0.5)
-    with caplog.at_level(logging.ERROR, logger="companion.mavlink.camera"):
+    with caplog.at_level(logging.ERROR, logger="dino_explorer.companion.mavlink.camera"):
         assert ch.current(1.0) is None
         assert ch.current(2.0) is None
     assert caplog.text.count("are all taken") == 1  # logged once, not every tick

@@ -1,4 +1,4 @@
-"""The MAVLink camera component (companion/mavlink/camera.py), asked what QGroundControl asks.
+"""The MAVLink camera component (dino_explorer/companion/mavlink/camera.py), asked what QGroundControl asks.
 
 The request sequence is QGroundControl's (src/Camera/CameraDiscoveryStateMachine.cc and
 VehicleCameraControl.cc: CAMERA_INFORMATION on the first heartbeat, then CAMERA_SETTINGS,
@@ -17,8 +17,8 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import common as mav
 
-from companion.eventlog import EventLog, EventRecord
-from companion.mavlink.camera import CameraComponent, Storage, StreamInfo
+from dino_explorer.companion.eventlog import EventLog, EventRecord
+from dino_explorer.companion.mavlink.camera import CameraComponent, Storage, StreamInfo
 
 SYSID, CAM = 1, 101
 GCS = (255, 190)
@@ -172,8 +172,8 @@ def test_without_uplink_no_stream_is_advertised(tmp_path: Path) -> None:
 def test_send_as_signs_with_the_link_and_numbers_its_own_sequence(tmp_path: Path) -> None:
     """The camera component's frames over a signed link: signed with the link's key, signing
     timestamps increasing across both components, sequence numbers per component."""
-    from companion.mavlink import messages
-    from companion.mavlink.camera import heartbeat
+    from dino_explorer.companion.mavlink import messages
+    from dino_explorer.companion.mavlink.camera import heartbeat
     from tests.test_mavlink_link import KEY, Peer, hb, start_link, wait
 
     key_file = tmp_path / "signing.key"
@@ -208,7 +208,7 @@ def test_send_as_signs_with_the_link_and_numbers_its_own_sequence(tmp_path: Path
 
 
 def test_each_capture_goes_out_once_from_the_component_that_owns_it(tmp_path: Path) -> None:
-    from companion.announce import Announcer
+    from dino_explorer.companion.announce import Announcer
 
     for with_camera in (False, True):
         events = EventLog(tmp_path / f"events_{with_camera}.jsonl")

@@ -3,7 +3,7 @@
 A pymavlink peer plays QGroundControl (system 255, component 190, its own HEARTBEAT at 1 Hz, as
 the autopilot forwards nothing to a silent link) and asks exactly what QGroundControl asks, in
 its order and with its delays (src/Camera/CameraDiscoveryStateMachine.cc and
-VehicleCameraControl.cc, see companion/mavlink/camera.py): on the first HEARTBEAT of a component
+VehicleCameraControl.cc, see dino_explorer/companion/mavlink/camera.py): on the first HEARTBEAT of a component
 100-105 of the vehicle, CAMERA_INFORMATION; then +0.5 s CAMERA_SETTINGS, +1 s
 VIDEO_STREAM_INFORMATION (stream 0), +1.5 s CAMERA_CAPTURE_STATUS, +2 s STORAGE_INFORMATION, then
 VIDEO_STREAM_STATUS of the stream it shows; each with MAV_CMD_REQUEST_MESSAGE, and once more with
@@ -208,8 +208,8 @@ def check_session(got: dict[str, Any]) -> int:
 
 
 def run_case(tmp_path: Path, peer_url: str, daemon_conn: str, sysid: int, ready=lambda: None) -> None:
-    from companion.daemon import Daemon
-    from companion.eventlog import EventLog
+    from dino_explorer.companion.daemon import Daemon
+    from dino_explorer.companion.eventlog import EventLog
     from dino_explorer.sim.loopback import free_udp_ports
 
     up_port = free_udp_ports(1, 47700, pairs=True)[0]

@@ -7,10 +7,10 @@ from pathlib import Path
 
 import pytest
 
-from companion.config import config_from_dict, load_config
-from companion.errors import UserError
-from companion.surprise.extractor import ExtractorParams
-from companion.surprise.params import extractor_params
+from dino_explorer.companion.config import config_from_dict, load_config
+from dino_explorer.companion.errors import UserError
+from dino_explorer.companion.surprise.extractor import ExtractorParams
+from dino_explorer.companion.surprise.params import extractor_params
 
 
 def test_the_extractor_section_is_the_extractors_params() -> None:
@@ -49,7 +49,7 @@ def test_the_surprise_mode_picks_floor_and_refractory() -> None:
 def test_surprise_section_defaults_are_the_excess_params_defaults() -> None:
     """[surprise.excess] is ExcessParams, completed from the keys it follows (score from the
     detector, slow_s from [surprise.region]): the defaults agree."""
-    from companion.surprise.excess import ExcessParams
-    from companion.surprise.params import excess_params
+    from dino_explorer.companion.surprise.excess import ExcessParams
+    from dino_explorer.companion.surprise.params import excess_params
 
     assert excess_params(load_config(None, env={})) == ExcessParams()

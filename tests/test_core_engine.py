@@ -9,11 +9,11 @@ import math
 import numpy as np
 import pytest
 
-from companion.config import config_from_dict
-from companion.engine import Engine
-from companion.errors import UserError
-from companion.replay import run_replay
-from companion.surprise.predictors import naive_wanted
+from dino_explorer.companion.config import config_from_dict
+from dino_explorer.companion.engine import Engine
+from dino_explorer.companion.errors import UserError
+from dino_explorer.companion.replay import run_replay
+from dino_explorer.companion.surprise.predictor_stage import naive_wanted
 
 
 def _frames(n: int = 24, seed: int = 3) -> list[np.ndarray]:

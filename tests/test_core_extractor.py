@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from companion.surprise.extractor import (
+from dino_explorer.companion.surprise.extractor import (
     ExtractorParams,
     StreamingExtractor,
     extract,

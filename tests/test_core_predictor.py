@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 import torch
 
-from companion.errors import UserError
-from companion.surprise.gru import GRUPredictor
-from companion.surprise.predictor import OnlinePredictor, build_model, load_checkpoint, save_checkpoint
-from companion.surprise.score import direct_surprise, surprise, surprise_torch
+from dino_explorer.companion.errors import UserError
+from dino_explorer.companion.surprise.gru import GRUPredictor
+from dino_explorer.companion.surprise.predictor_online import OnlinePredictor, build_model, load_checkpoint, save_checkpoint
+from dino_explorer.companion.surprise.score import direct_surprise, surprise, surprise_torch
 from tests.torch_support import assert_tensors_close
 
 
@@ -195,7 +195,7 @@ def test_zero_head_starts_as_the_no_change_predictor():
 @pytest.mark.parametrize("steps,layers,d_in,hidden", [(1, 1, 3, 4), (2, 2, 5, 3), (17, 2, 7, 6), (50, 1, 26, 8)])
 def test_bptt_matches_pytorch_autograd_exactly(steps, layers, d_in, hidden):
     """Outputs and every gradient (input, all weights and biases) against nn.GRU + autograd, float64."""
-    from companion.surprise.gru_bptt import gru_last_output
+    from dino_explorer.companion.surprise.gru_bptt import gru_last_output
 
     torch.manual_seed(steps + layers)
     gru = torch.nn.GRU(d_in, hidden, num_layers=layers, batch_first=True).double()
@@ -212,7 +212,7 @@ def test_bptt_matches_pytorch_autograd_exactly(steps, layers, d_in, hidden):
 
 
 def test_bptt_rejects_batches():
-    from companion.surprise.gru_bptt import gru_last_output
+    from dino_explorer.companion.surprise.gru_bptt import gru_last_output
 
     gru = torch.nn.GRU(3, 4, batch_first=True)
     with pytest.raises(ValueError, match="one batch-first window"):
@@ -262,7 +262,7 @@ def test_online_predictor_does_not_import_dynamo():
     import sys
 
     code = ("import sys, numpy as np\n"
-            "from companion.surprise.predictor import OnlinePredictor, build_model\n"
+            "from dino_explorer.companion.surprise.predictor_online import OnlinePredictor, build_model\n"
             "p = OnlinePredictor(build_model(4, 0, hidden=4))\n"
             "[p.step(np.full(4, float(k), np.float32)) for k in range(3)]\n"
             "print('torch._dynamo' in sys.modules)\n")

@@ -8,10 +8,10 @@ import json
 import numpy as np
 import pytest
 
-from companion.cli import main
-from companion.config import config_from_dict
-from companion.replay import SIGNAL_COLUMNS, run_replay
-from companion.surprise.extractor import ExtractorParams, extract
+from dino_explorer.companion.cli import main
+from dino_explorer.companion.config import config_from_dict
+from dino_explorer.companion.replay import SIGNAL_COLUMNS, run_replay
+from dino_explorer.companion.surprise.extractor import ExtractorParams, extract
 
 
 @pytest.fixture(scope="module")
@@ -144,8 +144,8 @@ def test_one_replay_serves_every_surprise_mode(scene_change_video, tmp_path):
     """The prediction errors and affine motion do not depend on [surprise]: a paper-mode replay's
     columns, re-scored for the excess mode (what ``bench`` does with its cache), equal the
     excess-mode replay's streaming signals."""
-    from companion.config import config_from_dict
-    from companion.eval.inputs import load_signals, trigger_signals
+    from dino_explorer.companion.config import config_from_dict
+    from dino_explorer.companion.eval.inputs import load_signals, trigger_signals
 
     detector = {"paper": "paper", "excess": "region"}
     cfgs = {m: config_from_dict({"surprise": {"detector": detector[m]}, "extractor": {"warmup": 30},

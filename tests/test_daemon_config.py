@@ -6,7 +6,7 @@ import dataclasses
 import tomllib
 from pathlib import Path
 
-from companion.config import Config, load_config
+from dino_explorer.companion.config import Config, load_config
 
 DEFAULT = Path(__file__).resolve().parent.parent / "config" / "default.toml"
 

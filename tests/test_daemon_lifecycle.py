@@ -12,10 +12,10 @@ from pathlib import Path
 
 import pytest
 
-from companion import cli
-from companion.daemon import Daemon
-from companion.sdnotify import Notifier
-from companion.signal_capture import SignalCapture
+from dino_explorer.companion import cli
+from dino_explorer.companion.daemon import Daemon
+from dino_explorer.companion.sdnotify import Notifier
+from dino_explorer.companion.stop_signals import SignalCapture
 from tests.daemon_support import ListSource, daemon_config, make_video, video_frames
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -186,7 +186,7 @@ def test_cli_process_sigterm_exits_0(tmp_path: Path) -> None:
     sock = NotifySocket(tmp_path / "notify.sock")
     env = {k: v for k, v in os.environ.items() if not k.startswith("DINO_EXPLORER_")}
     env["NOTIFY_SOCKET"] = str(tmp_path / "notify.sock")
-    proc = subprocess.Popen([sys.executable, "-c", "from companion.cli import entry; entry()", "run",
+    proc = subprocess.Popen([sys.executable, "-c", "from dino_explorer.companion.cli import entry; entry()", "run",
                              "--config", str(conf)], cwd=ROOT, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:

@@ -12,8 +12,8 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mav
 
-from companion.daemon import Daemon
-from companion.eventlog import EventLog
+from dino_explorer.companion.daemon import Daemon
+from dino_explorer.companion.eventlog import EventLog
 from tests.daemon_support import (
     ListSource,
     daemon_config,

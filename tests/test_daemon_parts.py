@@ -10,16 +10,16 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from pymavlink.dialects.v20 import common as mav  # MAVLINK20: set by companion.mavlink (tests/conftest.py)
+from pymavlink.dialects.v20 import common as mav  # MAVLINK20: set by dino_explorer.companion.mavlink (tests/conftest.py)
 
-from companion.announce import Announcer
-from companion.camera import Camera, classify
-from companion.config import CameraConfig
-from companion.errors import UserError
-from companion.eventlog import EventLog, EventRecord
-from companion.mavlink import messages
-from companion.mavlink.commands import CommandHandler, stream_requests
-from companion.mavlink.telemetry import AttitudeBuffer, euler_to_quaternion
+from dino_explorer.companion.announce import Announcer
+from dino_explorer.companion.camera import Camera, classify
+from dino_explorer.companion.config import CameraConfig
+from dino_explorer.companion.errors import UserError
+from dino_explorer.companion.eventlog import EventLog, EventRecord
+from dino_explorer.companion.mavlink import messages
+from dino_explorer.companion.mavlink.commands import CommandHandler, stream_requests
+from dino_explorer.companion.mavlink.telemetry import AttitudeBuffer, euler_to_quaternion
 from tests.daemon_support import FakeCap, make_video
 
 
@@ -74,7 +74,7 @@ def test_event_log_cuts_torn_last_line_and_skips_damage(tmp_path: Path) -> None:
 def test_fsync_happens_before_the_trigger_is_announced(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     order: list[str] = []
     real_fsync = os.fsync
-    monkeypatch.setattr("companion.eventlog.os.fsync", lambda fd: (order.append("fsync"), real_fsync(fd)))
+    monkeypatch.setattr("dino_explorer.companion.eventlog.os.fsync", lambda fd: (order.append("fsync"), real_fsync(fd)))
     path = tmp_path / "events.jsonl"
     log = EventLog(path)
     order.clear()  # opening a new log fsyncs its directory
@@ -91,9 +91,9 @@ def test_fsync_happens_before_the_trigger_is_announced(tmp_path: Path, monkeypat
 def test_the_trigger_path_opens_the_event_then_logs_then_announces(tmp_path) -> None:
     """Opening the uplink's window / scheduling the clip is a named step of the trigger path,
     before the durable line: the record carries the clip the video side returned for its seq."""
-    from companion.announce import EventClip
-    from companion.mavlink.telemetry import Position
-    from companion.surprise.extractor import Trigger
+    from dino_explorer.companion.announce import EventClip
+    from dino_explorer.companion.mavlink.telemetry import Position
+    from dino_explorer.companion.surprise.extractor import Trigger
 
     path = tmp_path / "events.jsonl"
     log = EventLog(path)
@@ -195,7 +195,7 @@ def test_quaternion_matches_scipy() -> None:
 
 # ----------------------------------------------------------------------------- camera
 def test_file_camera_delivers_all_frames_rgb(tmp_path: Path) -> None:
-    from companion.video import iter_frames
+    from dino_explorer.companion.video import iter_frames
 
     video = make_video(tmp_path / "v.mp4", seconds=1.0, fps=10)
     cam = Camera(CameraConfig(source=str(video), realtime=False, queue_size=2))
@@ -275,7 +275,7 @@ class SlowEngine:
 
 @pytest.mark.parametrize("overlap", [False, True])
 def test_analysis_worker_keeps_newest_frame_when_behind(overlap: bool) -> None:
-    from companion.analysis_worker import AnalysisWorker
+    from dino_explorer.companion.analysis_worker import AnalysisWorker
 
     eng = SlowEngine(0.05)
     w = AnalysisWorker(eng, lambda t: np.array([t]), block=False, overlap=overlap)
@@ -293,7 +293,7 @@ def test_analysis_worker_keeps_newest_frame_when_behind(overlap: bool) -> None:
 
 @pytest.mark.parametrize("overlap", [False, True])
 def test_analysis_worker_blocking_processes_all_and_reraises(overlap: bool) -> None:
-    from companion.analysis_worker import AnalysisWorker
+    from dino_explorer.companion.analysis_worker import AnalysisWorker
 
     w = AnalysisWorker(SlowEngine(0.001), lambda t: None, block=True, overlap=overlap)
     w.start()
@@ -318,9 +318,9 @@ def test_analysis_worker_blocking_processes_all_and_reraises(overlap: bool) -> N
 
 def test_analysis_worker_overlap_gives_the_sequential_numbers() -> None:
     """The real engine: encoder one frame ahead on its own thread == everything in one thread."""
-    from companion.analysis_worker import AnalysisWorker
-    from companion.config import config_from_dict
-    from companion.engine import Engine
+    from dino_explorer.companion.analysis_worker import AnalysisWorker
+    from dino_explorer.companion.config import config_from_dict
+    from dino_explorer.companion.engine import Engine
 
     rng = np.random.default_rng(5)
     scene = rng.integers(0, 255, (90, 300, 3), dtype=np.uint8)
@@ -351,8 +351,8 @@ def test_link_over_a_pty_serial_port_finds_the_vehicle() -> None:
     import pty
     import time
 
-    from companion.config import MavlinkConfig
-    from companion.mavlink.link import MavLink
+    from dino_explorer.companion.config import MavlinkConfig
+    from dino_explorer.companion.mavlink.link import MavLink
 
     master, slave = pty.openpty()
     link = MavLink(MavlinkConfig(connection=os.ttyname(slave), baud=57600, heartbeat_hz=10.0))
@@ -382,8 +382,8 @@ def test_link_over_a_pty_serial_port_finds_the_vehicle() -> None:
 
 
 def test_link_with_absent_serial_device_keeps_running() -> None:
-    from companion.config import MavlinkConfig
-    from companion.mavlink.link import MavLink
+    from dino_explorer.companion.config import MavlinkConfig
+    from dino_explorer.companion.mavlink.link import MavLink
 
     link = MavLink(MavlinkConfig(connection="/dev/ttyDOES_NOT_EXIST", link_timeout_s=0.5))
     link.start()  # warns and retries in the background; never raises
@@ -395,7 +395,7 @@ def test_link_with_absent_serial_device_keeps_running() -> None:
 
 
 def test_bad_connection_strings() -> None:
-    from companion.mavlink.link import check_connection
+    from dino_explorer.companion.mavlink.link import check_connection
 
     for ok in ("/dev/ttyACM0", "udpin:0.0.0.0:14555", "udpout:192.168.2.1:14550", "tcp:127.0.0.1:5760"):
         assert check_connection(ok) == ok

@@ -10,11 +10,11 @@ from pathlib import Path
 
 import pytest
 
-from companion.daemon import Daemon
-from companion.errors import UserError
-from companion.eventlog import EventLog
-from companion.replay import run_replay
-from companion.signal_capture import SECOND_SIGNAL_MIN_S, SignalCapture
+from dino_explorer.companion.daemon import Daemon
+from dino_explorer.companion.errors import UserError
+from dino_explorer.companion.eventlog import EventLog
+from dino_explorer.companion.replay import run_replay
+from dino_explorer.companion.stop_signals import SECOND_SIGNAL_MIN_S, SignalCapture
 from tests.daemon_support import ListSource, daemon_config, make_video, video_frames, wait_until
 
 DAEMON_THREADS = ("analysis", "encoder", "camera", "mavlink-io", "clip-http")

@@ -16,13 +16,13 @@ import av
 import numpy as np
 import pytest
 
-from companion.daemon import Daemon
-from companion.uplink.clips import ClipWriter, enforce_retention
-from companion.uplink.http import ClipServer
-from companion.uplink.policy import UplinkPolicy
-from companion.uplink.h264 import H264Encoder
-from companion.uplink.ring import FrameRing
-from companion.uplink.rtp import RtpH264Sender
+from dino_explorer.companion.daemon import Daemon
+from dino_explorer.companion.uplink.clips import ClipWriter, enforce_retention
+from dino_explorer.companion.uplink.http import ClipServer
+from dino_explorer.companion.uplink.policy import UplinkPolicy
+from dino_explorer.companion.uplink.h264 import H264Encoder
+from dino_explorer.companion.uplink.ring import FrameRing
+from dino_explorer.companion.uplink.rtp import RtpH264Sender
 from tests.daemon_support import ListSource, daemon_config, make_video, video_frames, wait_analysis
 
 FFMPEG = shutil.which("ffmpeg")
@@ -206,7 +206,7 @@ def test_daemon_uplink_decoded_frames_match_ledger(tmp_path: Path) -> None:
 
 def test_live_ledger_bsr_agrees_with_replay_bsr(tmp_path: Path) -> None:
     """docs/design.md: the live, counted BSR equals the replay BSR (eval.metrics) on the same footage."""
-    from companion.eval.metrics import bandwidth
+    from dino_explorer.companion.eval.metrics import bandwidth
 
     fps = 15
     video = make_video(tmp_path / "dive.mp4", seconds=8.0, fps=fps, change_every_s=2.0)
@@ -235,8 +235,8 @@ def test_live_ledger_bsr_agrees_with_replay_bsr(tmp_path: Path) -> None:
 @pytest.mark.integration
 def test_camera_reads_rtp_stream_from_sdp(tmp_path: Path) -> None:
     """The camera opens an .sdp (RTP/H.264 over UDP, as a simulator or a BlueOS stream sends)."""
-    from companion.camera import Camera
-    from companion.config import CameraConfig
+    from dino_explorer.companion.camera import Camera
+    from dino_explorer.companion.config import CameraConfig
 
     port = free_udp_port()
     sdp = tmp_path / "cam.sdp"

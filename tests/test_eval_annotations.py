@@ -6,8 +6,8 @@ import json
 
 import pytest
 
-from companion.errors import UserError
-from companion.eval.annotations import (
+from dino_explorer.companion.errors import UserError
+from dino_explorer.companion.eval.annotations import (
     Annotations,
     Event,
     Interval,

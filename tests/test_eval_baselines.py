@@ -9,12 +9,12 @@ import av
 import numpy as np
 import pytest
 
-from companion.errors import UserError
-from companion.eval.baselines import Policy, uniform_phases, uniform_policies, uniform_triggers
-from companion.eval.inputs import Signals
-from companion.eval.scenedetect_baseline import scenedetect_policies
-from companion.eval.sweep import alpha_sweep, fronts, pareto_front, signal_policies
-from companion.surprise.extractor import ExtractorParams, extract
+from dino_explorer.companion.errors import UserError
+from dino_explorer.companion.eval.baselines import Policy, uniform_phases, uniform_policies, uniform_triggers
+from dino_explorer.companion.eval.inputs import Signals
+from dino_explorer.companion.eval.scenedetect_baseline import scenedetect_policies
+from dino_explorer.companion.eval.sweep import alpha_sweep, fronts, pareto_front, signal_policies
+from dino_explorer.companion.surprise.extractor import ExtractorParams, extract
 
 
 def test_uniform_triggers() -> None:
@@ -118,9 +118,9 @@ def test_bench_rows_average_a_timer_over_its_phases() -> None:
     """Hand-computed: 10 s, every 4 s at phases 0 and 2 s, one event [1.5, 2.5], tol 0. Phase 0
     ticks at 4 and 8 (no hit: F1 0), phase 2 at 2 and 6 (one hit of two ticks: P 1/2, R 1,
     F1 2/3); the row is the mean, F1 1/3, SPCR 1/2, triggers 2."""
-    from companion.eval.annotations import parse_annotations
-    from companion.eval.metrics import build_reference, score
-    from companion.eval.report import rows
+    from dino_explorer.companion.eval.annotations import parse_annotations
+    from dino_explorer.companion.eval.metrics import build_reference, score
+    from dino_explorer.companion.eval.report import rows
 
     ann = parse_annotations({"phase1": [{"reviewer": "r", "start_s": 1.5, "end_s": 2.5, "category": "spatial"}]},
                             "ann", 10.0)

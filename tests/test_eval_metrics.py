@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from companion.eval.annotations import Annotations, Event, Interval, Maneuver, Verdict
-from companion.eval.metrics import (
+from dino_explorer.companion.eval.annotations import Annotations, Event, Interval, Maneuver, Verdict
+from dino_explorer.companion.eval.metrics import (
     Reference,
     bandwidth,
     build_reference,

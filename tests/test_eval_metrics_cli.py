@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from companion.cli import main
+from dino_explorer.companion.cli import main
 
 
 def _files(tmp_path, phase1, triggers_doc):

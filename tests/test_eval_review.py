@@ -8,9 +8,9 @@ import json
 import av
 import pytest
 
-from companion.cli import main
-from companion.eval.annotations import Annotations, Interval, Verdict, load_annotations
-from companion.eval.review import merge_verdicts, plan_review
+from dino_explorer.companion.cli import main
+from dino_explorer.companion.eval.annotations import Annotations, Interval, Verdict, load_annotations
+from dino_explorer.companion.eval.review import merge_verdicts, plan_review
 from tests.test_eval_baselines import make_cut_clip
 
 ANN = {

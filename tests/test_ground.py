@@ -13,8 +13,8 @@ import av
 import numpy as np
 import pytest
 
-from companion.ground.gaps import IndexTracker
-from dino_explorer.sim.ground import GroundConfig, GroundStation, analysis_span
+from dino_explorer.ground.gaps import IndexTracker
+from dino_explorer.ground.station import GroundConfig, GroundStation, analysis_span
 from dino_explorer.sim.mav import connect, drain, mavlink
 from dino_explorer.sim.video_counter import CLOCK_HZ, count_frames, decode_pts
 

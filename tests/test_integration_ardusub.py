@@ -2,7 +2,7 @@
 
 ArduSub (ArduPilot's firmware for the SITL board, ``../shared/ardusub`` or
 ``$DINO_EXPLORER_ARDUSUB``; skipped when absent) runs as a subprocess: the daemon on its SERIAL1
-(TCP 5762 + 10 N), :class:`dino_explorer.sim.ground.GroundStation` on SERIAL0 (TCP 5760 + 10 N). Every message
+(TCP 5762 + 10 N), :class:`dino_explorer.ground.station.GroundStation` on SERIAL0 (TCP 5760 + 10 N). Every message
 between them is routed by the autopilot's own MAVLink routing. One run (module fixture, ~50 s)
 feeds the tests below:
 
@@ -75,8 +75,8 @@ class Run:
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory: pytest.TempPathFactory) -> Run:
-    from companion.daemon import Daemon
-    from dino_explorer.sim.ground import GroundConfig, GroundStation
+    from dino_explorer.companion.daemon import Daemon
+    from dino_explorer.ground.station import GroundConfig, GroundStation
 
     tmp = tmp_path_factory.mktemp("ardusub")
     video = make_video(tmp / "dive.mp4", seconds=VIDEO_S, fps=15, size=(96, 64), change_every_s=4.0)
@@ -361,7 +361,7 @@ def test_demo_with_the_real_autopilot(tmp_path: Path, capsys: pytest.CaptureFixt
     assert "ArduPilot Ready" in texts and not any("simulated ArduSub" in t for t in texts)
     assert any(d["mavpackettype"] == "PARAM_VALUE" and tuple(d["_src"]) == (1, 1) for d in msgs)
     assert sum(d["mavpackettype"] == "NAMED_VALUE_FLOAT" and tuple(d["_src"]) == (1, 192) for d in msgs) > 50
-    from companion.eventlog import EventLog
+    from dino_explorer.companion.eventlog import EventLog
 
     log = EventLog(tmp_path / "demo" / "state" / "events.jsonl")
     n = log.count

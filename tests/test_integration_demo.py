@@ -16,11 +16,11 @@ from pathlib import Path
 
 import pytest
 
-from companion.eval.metrics import bandwidth
-from companion.replay import run_replay
-from companion.video import iter_frames
+from dino_explorer.companion.eval.metrics import bandwidth
+from dino_explorer.companion.replay import run_replay
+from dino_explorer.companion.video import iter_frames
 from dino_explorer.sim.demo import summarise, table
-from dino_explorer.sim.ground import analysis_span
+from dino_explorer.ground.station import analysis_span
 from dino_explorer.sim.loopback import LoopbackConfig, run_loopback
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(300)]
@@ -81,7 +81,7 @@ def test_vehicle_daemon_ground_end_to_end(tmp_path: Path) -> None:
     assert res.captured is not None
     rep = run_replay(res.captured, tmp_path / "replay", res.daemon_config, progress=False)
     times = [t for _i, t, _rgb in iter_frames(res.captured)]
-    span = analysis_span(times)  # the daemon clock's span of the capture (see dino_explorer.sim.ground)
+    span = analysis_span(times)  # the daemon clock's span of the capture (see dino_explorer.ground.station)
     captured_s = span[1] - span[0] + 1 / 30
     replay_trig = [t.t_s for t in rep.triggers["comp"]]
     replay_bsr = bandwidth(captured_s, replay_trig).bsr

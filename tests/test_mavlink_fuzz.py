@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mav
 
-from companion.daemon import Daemon
+from dino_explorer.companion.daemon import Daemon
 from tests.daemon_support import ListSource, daemon_config, make_video, video_frames
 
 VEHICLE = (7, 1)

@@ -8,12 +8,12 @@ import math
 import pytest
 from pymavlink.dialects.v20 import common as mav
 
-from companion.config import config_from_dict
-from companion.errors import UserError
-from companion.mavlink import signing, validate
-from companion.mavlink.guard import DropCounts, Sources, frame_reason
-from companion.mavlink.peers import PeerSet
-from companion.mavlink.telemetry import AttitudeBuffer
+from dino_explorer.companion.config import config_from_dict
+from dino_explorer.companion.errors import UserError
+from dino_explorer.companion.mavlink import signing, validate
+from dino_explorer.companion.mavlink.guard import DropCounts, Sources, frame_reason
+from dino_explorer.companion.mavlink.peers import PeerSet
+from dino_explorer.companion.mavlink.telemetry import AttitudeBuffer
 
 OURS = (1, 192)
 NAN, INF = math.nan, math.inf
@@ -220,7 +220,7 @@ def test_attitude_buffer_ignores_non_finite() -> None:
 
 
 def test_daemon_rejects_an_unusable_signing_key_before_loading_models(tmp_path, monkeypatch) -> None:
-    from companion.daemon import Daemon
+    from dino_explorer.companion.daemon import Daemon
     from tests.daemon_support import daemon_config
 
     cfg = daemon_config(tmp_path, tmp_path / "no-video.mp4",
@@ -228,6 +228,6 @@ def test_daemon_rejects_an_unusable_signing_key_before_loading_models(tmp_path, 
     def no_models(*_args, **_kw):
         raise AssertionError("the models were loaded before the signing key was checked")
 
-    monkeypatch.setattr("companion.daemon.Engine.from_config", no_models)
+    monkeypatch.setattr("dino_explorer.companion.daemon.Engine.from_config", no_models)
     with pytest.raises(UserError, match=r"signing_key_file .*absent\.key: no such file"):
         Daemon(cfg)

@@ -16,9 +16,9 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import common as mav
 
-from companion.config import MavlinkConfig
-from companion.mavlink import signing
-from companion.mavlink.link import MavLink
+from dino_explorer.companion.config import MavlinkConfig
+from dino_explorer.companion.mavlink import signing
+from dino_explorer.companion.mavlink.link import MavLink
 
 VEHICLE = (7, 1)
 KEY = hashlib.sha256(b"deep-sea-secret").digest()
@@ -147,7 +147,7 @@ def start_link(**cfg) -> tuple[MavLink, int]:
 
 @pytest.mark.integration
 def test_hostile_input_is_dropped_counted_and_never_ends_the_link(caplog) -> None:
-    caplog.set_level(logging.INFO, logger="companion.mavlink.link")
+    caplog.set_level(logging.INFO, logger="dino_explorer.companion.mavlink.link")
     link, port = start_link()
     rec = Recorder(link, "ATTITUDE", "COMMAND_LONG")
 

@@ -3,7 +3,7 @@
 The integration test starts the project's simulated vehicle (its router forwards like
 ArduPilot's and drops the first copy of chosen image indices), the daemon on the vehicle's
 companion link and ``mavproxy.py`` on its ground link, with ``module load
-companion.ground.mavproxy_dino`` and commands typed into MAVProxy's standard input (a pipe).
+dino_explorer.ground.mavproxy_dino`` and commands typed into MAVProxy's standard input (a pipe).
 The trigger lines MAVProxy prints must be exactly the daemon's event log.
 """
 
@@ -22,13 +22,13 @@ from types import SimpleNamespace
 
 import pytest
 
-from companion.ground.dino_console import (
+from dino_explorer.ground.dino_console import (
     DinoState,
     parse_trigger_text,
     trigger_line,
     utc_text,
 )
-from companion.ground.gaps import IndexTracker
+from dino_explorer.ground.gaps import IndexTracker
 
 PROMPT_RE = re.compile(r"^([A-Z0-9_]+> )+")  # "MAV> ", then the mode: "MANUAL> "
 LINE_RE = re.compile(
@@ -166,8 +166,8 @@ def test_real_mavproxy_session_prints_the_event_log(tmp_path: Path) -> None:
     script = mavproxy_script()
     if script is None:
         pytest.skip("mavproxy.py not found next to the Python interpreter or on PATH")
-    from companion.daemon import Daemon
-    from companion.eventlog import EventLog
+    from dino_explorer.companion.daemon import Daemon
+    from dino_explorer.companion.eventlog import EventLog
     from dino_explorer.sim.loopback import free_udp_ports
     from dino_explorer.sim.vehicle import Vehicle, VehicleConfig
     from dino_explorer.sim.world import World, load_scenario
@@ -201,10 +201,10 @@ def test_real_mavproxy_session_prints_the_event_log(tmp_path: Path) -> None:
     threads = [threading.Thread(target=vehicle.run, args=(stops["vehicle"],), daemon=True),
                threading.Thread(target=daemon.run, args=(stops["daemon"],), daemon=True)]
     console = Console([sys.executable, str(script), f"--master=udpin:127.0.0.1:{gcs_port}", "--no-state",
-                       "--default-modules=", "--cmd=module load companion.ground.mavproxy_dino; dino set autorequest 0"],
+                       "--default-modules=", "--cmd=module load dino_explorer.ground.mavproxy_dino; dino set autorequest 0"],
                       tmp_path)
     try:
-        assert console.wait_for(lambda ln: "Loaded module companion.ground.mavproxy_dino" in ln, 30.0), console.lines
+        assert console.wait_for(lambda ln: "Loaded module dino_explorer.ground.mavproxy_dino" in ln, 30.0), console.lines
         for t in threads:
             t.start()
         end = time.monotonic() + 20.0
@@ -276,8 +276,8 @@ def test_real_mavproxy_through_ardusub(tmp_path: Path) -> None:
     binary, why = find_binary()
     if binary is None:
         pytest.skip(why)
-    from companion.daemon import Daemon
-    from companion.eventlog import EventLog
+    from dino_explorer.companion.daemon import Daemon
+    from dino_explorer.companion.eventlog import EventLog
     from tests.daemon_support import (
         ListSource,
         daemon_config,
@@ -290,11 +290,11 @@ def test_real_mavproxy_through_ardusub(tmp_path: Path) -> None:
     with ArduSub(binary, tmp_path / "sitl") as sitl:
         # MAVProxy first: SERIAL0 waits for its first client before the autopilot's loop runs
         console = Console([sys.executable, str(script), f"--master=tcp:127.0.0.1:{sitl.gcs_port}", "--no-state",
-                           "--default-modules=", "--cmd=module load companion.ground.mavproxy_dino"], tmp_path)
+                           "--default-modules=", "--cmd=module load dino_explorer.ground.mavproxy_dino"], tmp_path)
         stop = threading.Event()
         th = None
         try:
-            assert console.wait_for(lambda ln: "Loaded module companion.ground.mavproxy_dino" in ln, 30.0)
+            assert console.wait_for(lambda ln: "Loaded module dino_explorer.ground.mavproxy_dino" in ln, 30.0)
             sitl.wait_listening(sitl.companion_port)
             cfg = daemon_config(tmp_path, video,
                                 mavlink={"enabled": True, "connection": f"tcp:127.0.0.1:{sitl.companion_port}",

@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 import torch
 
-from companion.cli import main as cli_main
-from companion.errors import UserError
-from companion.models.onnx_session import EncoderMeta, read_meta
-from companion.perception.encoders.onnx_dinov3 import OnnxDinoEncoder
-from dino_explorer.models.export.dinov3 import LoadedDino, build_from_official, export_dinov3, load_dinov3
-from dino_explorer.models.export.official_keys import ArchSpec
+from dino_explorer.companion.cli import main as cli_main
+from dino_explorer.companion.errors import UserError
+from dino_explorer.companion.model_files.onnx_session import EncoderMeta, read_meta
+from dino_explorer.companion.perception.encoders.onnx_dinov3 import OnnxDinoEncoder
+from dino_explorer.export.dinov3 import LoadedDino, build_from_official, export_dinov3, load_dinov3
+from dino_explorer.export.official_keys import ArchSpec
 
 transformers = pytest.importorskip("transformers")
 

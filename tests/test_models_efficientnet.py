@@ -13,22 +13,22 @@ import torch
 
 pytest.importorskip("efficientnet_lite_pytorch")
 
-from companion.cli import main as cli_main
-from companion.config import ModelsConfig
-from companion.errors import UserError
-from companion.models.onnx_session import (
+from dino_explorer.companion.cli import main as cli_main
+from dino_explorer.companion.config import ModelsConfig
+from dino_explorer.companion.errors import UserError
+from dino_explorer.companion.model_files.onnx_session import (
     EncoderMeta,
     encode_meta,
     parse_meta,
     read_meta,
 )
-from companion.perception.encoders.onnx_dinov3 import OnnxDinoEncoder
-from companion.perception.encoders.pretrained import (
+from dino_explorer.companion.perception.encoders.onnx_dinov3 import OnnxDinoEncoder
+from dino_explorer.companion.perception.encoders.pretrained import (
     Dinov2SmallEncoder,
     EfficientNetLite0Encoder,
 )
-from companion.perception.registry import build_encoder
-from dino_explorer.models.export import efficientnet as eff
+from dino_explorer.companion.perception.registry import build_encoder
+from dino_explorer.export import efficientnet as eff
 
 H, W = 64, 96
 NOAA = Path(__file__).resolve().parents[2] / "shared" / "data" / "noaa-rov-clips"
@@ -202,7 +202,7 @@ def test_pretrained_cli_export_and_runtime_match_torch(tmp_path: Path, capsys: p
 
 
 def _noaa_frames(per_clip: int) -> tuple[list[np.ndarray], np.ndarray]:
-    from companion.video import iter_frames
+    from dino_explorer.companion.video import iter_frames
 
     frames, labels = [], []
     for ci, clip in enumerate(sorted(NOAA.glob("*.mp4"))):
@@ -247,7 +247,7 @@ def test_pretrained_features_separate_real_scenes_random_ones_do_not() -> None:
 
 @pytest.mark.slow  # exports a random EfficientNet-Lite0 to ONNX (module fixture): 1.4-4.1 s of the quick loop on the 2-core box
 def test_dynamic_int8_of_the_cnn_is_refused_not_faked(random_export, tmp_path: Path) -> None:
-    from dino_explorer.models.export.quantize import quantize_encoder
+    from dino_explorer.export.quantize import quantize_encoder
 
     _loaded, out = random_export
     with pytest.raises(UserError, match="no MatMul/Gemm for dynamic INT8"):
@@ -260,9 +260,9 @@ def test_dynamic_int8_of_the_cnn_is_refused_not_faked(random_export, tmp_path: P
 def test_replay_runs_the_pretrained_encoder_from_config(scene_change_video: Path, tmp_path: Path) -> None:
     """``[models] encoder = "efficientnet-lite0"`` through the replay verb: z_t are the file's
     1280-d pooled features of the frames (checked against the encoder on one frame)."""
-    from companion.config import config_from_dict
-    from companion.replay import run_replay
-    from companion.video import iter_frames
+    from dino_explorer.companion.config import config_from_dict
+    from dino_explorer.companion.replay import run_replay
+    from dino_explorer.companion.video import iter_frames
 
     model = tmp_path / "lite0.onnx"
     eff.export_efficientnet(eff.load_pretrained((64, 96)), model)

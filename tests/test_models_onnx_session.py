@@ -9,8 +9,8 @@ import onnx
 import pytest
 from onnx import TensorProto, helper
 
-from companion.errors import UserError
-from companion.models.onnx_session import (
+from dino_explorer.companion.errors import UserError
+from dino_explorer.companion.model_files.onnx_session import (
     EncoderMeta,
     MotionMeta,
     PredictorMeta,
@@ -19,8 +19,8 @@ from companion.models.onnx_session import (
     parse_meta,
     read_meta,
 )
-from companion.perception.encoders.onnx_dinov3 import OnnxDinoEncoder, preprocess
-from companion.perception.motion.raft_onnx import RaftOnnxMotion, to_raft_input
+from dino_explorer.companion.perception.encoders.onnx_dinov3 import OnnxDinoEncoder, preprocess
+from dino_explorer.companion.perception.motion.raft_onnx import RaftOnnxMotion, to_raft_input
 
 ENC_META = EncoderMeta(arch="tiny", patch_size=16, input_size=(32, 48), mean=(0.5, 0.25, 0.125),
                        std=(0.5, 0.5, 0.25), dim=3, num_register_tokens=4, checkpoint_sha256="ab" * 32,

@@ -8,11 +8,11 @@ import numpy as np
 import onnxruntime as ort
 import pytest
 
-from companion.config import config_from_dict
-from companion.errors import UserError
-from companion.models.onnx_session import PROVIDERS, ort_providers
-from companion.perception.encoders.onnx_dinov3 import OnnxDinoEncoder
-from companion.perception.registry import build_encoder
+from dino_explorer.companion.config import config_from_dict
+from dino_explorer.companion.errors import UserError
+from dino_explorer.companion.model_files.onnx_session import PROVIDERS, ort_providers
+from dino_explorer.companion.perception.encoders.onnx_dinov3 import OnnxDinoEncoder
+from dino_explorer.companion.perception.registry import build_encoder
 from tests.test_models_onnx_session import ENC_META, _encoder_graph
 
 AVAILABLE = ort.get_available_providers()
@@ -88,7 +88,7 @@ def test_tensorrt_options(tmp_path: Path) -> None:
 def test_dropped_provider_is_an_error(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """onnxruntime drops a provider whose libraries fail to load with only a log line; the wrapper
     turns that into an error. Simulated: the session reports only CPU for a CUDA request."""
-    from companion.models import onnx_session
+    from dino_explorer.companion.model_files import onnx_session
 
     real = ort.InferenceSession
 

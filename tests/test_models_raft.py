@@ -10,13 +10,13 @@ import numpy as np
 import pytest
 import torch
 
-from companion.cli import main as cli_main
-from companion.models.onnx_session import MotionMeta, read_meta
-from companion.perception.motion.raft_onnx import RaftOnnxMotion
+from dino_explorer.companion.cli import main as cli_main
+from dino_explorer.companion.model_files.onnx_session import MotionMeta, read_meta
+from dino_explorer.companion.perception.motion.raft_onnx import RaftOnnxMotion
 
 pytest.importorskip("torchvision")
 
-from dino_explorer.models.export.raft import build_raft  # noqa: E402
+from dino_explorer.export.raft import build_raft  # noqa: E402
 
 H = W = 128
 ITERS = 3

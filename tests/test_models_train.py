@@ -13,12 +13,12 @@ import numpy as np
 import pytest
 import torch
 
-from companion.cli import main as cli_main
-from companion.errors import UserError
-from companion.surprise.predictor import OnlinePredictor, load_checkpoint
-from companion.surprise.predictor_onnx import OnnxPredictor
-from companion.surprise.score import surprise
-from dino_explorer.models.export.train import TrainConfig, cache_dir, train
+from dino_explorer.companion.cli import main as cli_main
+from dino_explorer.companion.errors import UserError
+from dino_explorer.companion.surprise.predictor_online import OnlinePredictor, load_checkpoint
+from dino_explorer.companion.surprise.predictor_onnx import OnnxPredictor
+from dino_explorer.companion.surprise.score import surprise
+from dino_explorer.export.train import TrainConfig, cache_dir, train
 from tests.torch_support import assert_tensors_close
 
 L = 10
@@ -97,7 +97,7 @@ def test_resume_equals_uninterrupted_and_uses_cache(clip: Path, tmp_path: Path,
     def no_extract(*_args, **_kw):
         raise AssertionError("features must come from the cache")
 
-    monkeypatch.setattr("companion.replay.extract_features", no_extract)
+    monkeypatch.setattr("dino_explorer.companion.replay.extract_features", no_extract)
     resumed = train(TrainConfig(videos=(clip,), encoder="lite", out=a, epochs=4, resume=True, **SMALL))
     assert [r["epoch"] for r in resumed.history] == [0, 1, 2, 3, 4]
     ma, _ = load_checkpoint(a)
@@ -153,7 +153,7 @@ def test_train_cli_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) ->
 
 @pytest.mark.slow  # exports a DINOv3, then two trainings on it: 2.6 s CPU of the quick loop (20:02, load 7)
 def test_train_on_exported_dinov3_and_refuse_other_encoder_on_resume(trained, clip: Path, tmp_path: Path) -> None:
-    from dino_explorer.models.export.dinov3 import LoadedDino, export_dinov3
+    from dino_explorer.export.dinov3 import LoadedDino, export_dinov3
     from tests.test_models_dinov3 import MEAN, STD, tiny_model
 
     enc = tmp_path / "tiny_dino.onnx"

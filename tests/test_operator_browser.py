@@ -15,11 +15,11 @@ from pathlib import Path
 
 import pytest
 
-from companion.daemon import Daemon
-from companion.eventlog import EventLog
-from companion.operator.feed import OperatorFeed
-from companion.operator.routes import OperatorRoutes
-from companion.uplink.http import ClipServer
+from dino_explorer.companion.daemon import Daemon
+from dino_explorer.companion.eventlog import EventLog
+from dino_explorer.companion.operator.feed import OperatorFeed
+from dino_explorer.companion.operator.routes import OperatorRoutes
+from dino_explorer.companion.uplink.http import ClipServer
 from tests.daemon_support import ListSource, daemon_config, make_video, video_frames, wait_until
 from tests.test_daemon_mavlink import Peer, free_udp_port
 

@@ -9,8 +9,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from companion.daemon import Daemon
-from companion.eventlog import EventLog
+from dino_explorer.companion.daemon import Daemon
+from dino_explorer.companion.eventlog import EventLog
 from tests.daemon_support import ListSource, daemon_config, make_video, video_frames, wait_analysis, wait_until
 
 

@@ -1,4 +1,4 @@
-"""The operator page's routes on the clip server (companion/operator/routes.py) with real clients on
+"""The operator page's routes on the clip server (dino_explorer/companion/operator/routes.py) with real clients on
 127.0.0.1: what BlueOS and Cockpit read (checked against their sources' schemas), the feed, the
 thumbnails, the token, and hostile requests (long URLs, bad queries, wrong methods, many connections)."""
 
@@ -14,13 +14,13 @@ import cv2
 import numpy as np
 import pytest
 
-from companion.eventlog import EventLog, EventRecord
-from companion.operator import blueos
-from companion.operator.feed import RECENT, THUMBS, OperatorFeed
-from companion.operator.routes import OperatorRoutes
-from companion.operator.thumbs import FrameRing, marked_jpeg
-from companion.surprise.where import Where
-from companion.uplink.http import ClipServer
+from dino_explorer.companion.eventlog import EventLog, EventRecord
+from dino_explorer.companion.operator import blueos
+from dino_explorer.companion.operator.feed import RECENT, THUMBS, OperatorFeed
+from dino_explorer.companion.operator.routes import OperatorRoutes
+from dino_explorer.companion.operator.thumbs import FrameRing, marked_jpeg
+from dino_explorer.companion.surprise.where import Where
+from dino_explorer.companion.uplink.http import ClipServer
 
 TOKEN = "pilot-token_0123456789"
 WHERE = Where(3, 4, "fast", (6, 1), (9.0, 2.0), ((0.5, 1 / 3, 0.75, 2 / 3), (0.25, 0.0, 0.5, 1 / 3)))

@@ -1,4 +1,4 @@
-"""Where in the image a trigger's change was (companion/surprise/where.py), and its event-log field."""
+"""Where in the image a trigger's change was (dino_explorer/companion/surprise/where.py), and its event-log field."""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.eventlog import EventLog, EventRecord, parse_line
-from companion.surprise.region import RegionParams, RegionSurprise
-from companion.surprise.where import Where, region_boxes, split_bounds, where_of
+from dino_explorer.companion.eventlog import EventLog, EventRecord, parse_line
+from dino_explorer.companion.surprise.region import RegionParams, RegionSurprise
+from dino_explorer.companion.surprise.where import Where, region_boxes, split_bounds, where_of
 
 
 def test_split_bounds_cut_as_array_split() -> None:

@@ -1,4 +1,4 @@
-"""The Cockpit Generic WebSocket (companion/operator/cockpit_ws.py), read by a client that does what
+"""The Cockpit Generic WebSocket (dino_explorer/companion/operator/cockpit_ws.py), read by a client that does what
 Cockpit's src/libs/generic-websocket.ts does with each message, and fed hostile frames over a raw
 socket (RFC 6455's own handshake example, unmasked / oversized / bad UTF-8 frames, too many clients)."""
 
@@ -17,10 +17,10 @@ import pytest
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import connect
 
-from companion.eventlog import EventLog
-from companion.operator.feed import OperatorFeed
-from companion.operator.routes import OperatorRoutes
-from companion.uplink.http import ClipServer
+from dino_explorer.companion.eventlog import EventLog
+from dino_explorer.companion.operator.feed import OperatorFeed
+from dino_explorer.companion.operator.routes import OperatorRoutes
+from dino_explorer.companion.uplink.http import ClipServer
 from tests.daemon_support import wait_until
 
 TOKEN = "pilot-token_0123456789"

@@ -1,8 +1,7 @@
-"""Installed import names belong to the project (issue 15 goal 5).
+"""Installed import names belong to the project, and each is its file's path.
 
-The repository keeps its top-level folders sim/, models/, benchmarks/; they install as
-dino_explorer.sim, dino_explorer.models, dino_explorer.benchmarks ([tool.setuptools] in
-pyproject.toml), so that site-packages gets no top-level ``sim``/``models``/``benchmarks``.
+Every package is a folder under dino_explorer/ (README, "Layout"): site-packages gets the one
+top-level name ``dino_explorer``, no ``companion``/``sim``/``models``/``benchmarks``.
 Checked three ways: the installed distribution's metadata, a wheel built from the current
 pyproject.toml, and the source (no import, ``python -m`` or verb still names the old modules)."""
 
@@ -21,12 +20,14 @@ from pathlib import Path
 
 import pytest
 
-from companion.cli import VERBS
+from dino_explorer.companion.cli import VERBS
 
 ROOT = Path(__file__).resolve().parent.parent
-FOREIGN = {"sim", "models", "benchmarks"}  # generic names another distribution may own
-MAPPED = {"sim": "dino_explorer.sim", "models": "dino_explorer.models", "benchmarks": "dino_explorer.benchmarks"}
-SOURCE_DIRS = ("companion", "sim", "models", "benchmarks", "tests", "scripts")
+# generic names another distribution may own (and this project's former top-level names)
+FOREIGN = {"companion", "sim", "models", "benchmarks", "ground", "export"}
+MAPPED = {"companion": "dino_explorer.companion", "ground": "dino_explorer.ground", "sim": "dino_explorer.sim",
+          "export": "dino_explorer.export", "benchmarks": "dino_explorer.benchmarks"}
+SOURCE_DIRS = ("dino_explorer", "tests", "scripts")
 
 
 def _installed_top_level(dist: importlib.metadata.Distribution) -> set[str]:
@@ -58,26 +59,26 @@ def _installed() -> importlib.metadata.Distribution:
 def test_installed_distribution_has_only_project_top_level_names() -> None:
     dist = _installed()
     top = _installed_top_level(dist)
-    assert top == {"companion", "dino_explorer"}, (
+    assert top == {"dino_explorer"}, (
         f"installed top-level names {sorted(top)}; reinstall (pip install -e .)"
     )
-    owners = importlib.metadata.packages_distributions()
     for name in FOREIGN:
-        assert "dino-explorer" not in owners.get(name, []), f"dino-explorer installs a top-level {name!r}"
+        spec = importlib.util.find_spec(name)
+        assert spec is None or not str(spec.origin or "").startswith(str(ROOT)), f"{name!r} imports {spec.origin}"
     for name in MAPPED.values():
         spec = importlib.util.find_spec(name)
         assert spec is not None and spec.origin is not None, name
 
 
 def test_mapped_modules_are_the_repository_folders() -> None:
-    """dino_explorer.sim is sim/ (editable install) or its installed copy, never another package."""
+    """dino_explorer.sim is dino_explorer/sim/ (editable install) or its installed copy, never another package."""
     for folder, name in MAPPED.items():
         spec = importlib.util.find_spec(name)
         assert spec is not None and spec.origin is not None
         origin = Path(spec.origin)
         assert origin.name == "__init__.py"
         if origin.is_relative_to(ROOT):
-            assert origin.parent == ROOT / folder
+            assert origin.parent == ROOT / "dino_explorer" / folder
         else:
             assert origin.parent.parts[-2:] == ("dino_explorer", folder)
 
@@ -85,19 +86,21 @@ def test_mapped_modules_are_the_repository_folders() -> None:
 def _package_dirs() -> set[str]:
     """Dotted install names of every folder with an __init__.py in the packaged folders."""
     names = set()
-    for top in ("companion", *MAPPED):
-        for init in (ROOT / top).rglob("__init__.py"):
-            rel = init.parent.relative_to(ROOT).parts
-            prefix = ("dino_explorer",) if top in MAPPED else ()
-            names.add(".".join(prefix + rel))
+    for init in (ROOT / "dino_explorer").rglob("__init__.py"):
+        names.add(".".join(init.parent.relative_to(ROOT).parts))
     return names
 
 
 def test_pyproject_lists_every_package_under_the_project_names() -> None:
     tool = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
-    assert set(tool["packages"]) == _package_dirs(), "a package folder is missing from [tool.setuptools] packages"
-    assert tool["package-dir"] == {name: folder for folder, name in MAPPED.items()}
-    assert not {p.split(".")[0] for p in tool["packages"]} & FOREIGN
+    assert tool["packages"]["find"]["include"] == ["dino_explorer", "dino_explorer.*"]
+    assert "package-dir" not in tool  # an import name is its folder: nothing mapped
+    # setuptools finds packages by their __init__.py: a folder of modules without one would not ship
+    for py in (ROOT / "dino_explorer").rglob("*.py"):
+        if "__pycache__" not in py.parts:
+            assert (py.parent / "__init__.py").is_file(), f"{py.parent.relative_to(ROOT)} has no __init__.py"
+    assert {".".join(p.split(".")[:2]) for p in _package_dirs()} - {"dino_explorer"} == set(MAPPED.values())
+    assert not [d.name for d in ROOT.iterdir() if d.name in FOREIGN]  # the old top-level folders are gone
 
 
 @pytest.mark.slow
@@ -111,8 +114,7 @@ def test_built_wheel_has_no_foreign_top_level_names(tmp_path: Path) -> None:
     for name in ("pyproject.toml", "README.md"):
         shutil.copy2(ROOT / name, src / name)
     skip = shutil.ignore_patterns("__pycache__", "*.onnx", "*.pt", "*.pth", "*.mp4", "*.npy")
-    for top in ("companion", *MAPPED):
-        shutil.copytree(ROOT / top, src / top, ignore=skip)
+    shutil.copytree(ROOT / "dino_explorer", src / "dino_explorer", ignore=skip)
     proc = subprocess.run(
         [
             sys.executable,
@@ -137,18 +139,19 @@ def test_built_wheel_has_no_foreign_top_level_names(tmp_path: Path) -> None:
         dist_info = next(n.split("/")[0] for n in names if n.endswith(".dist-info/RECORD"))
         top_level = set(zf.read(f"{dist_info}/top_level.txt").decode().split())
     roots = {n.split("/")[0] for n in names if not n.split("/")[0].endswith(".dist-info")}
-    assert roots == {"companion", "dino_explorer"} and top_level == roots, (roots, top_level)
-    # every package folder is in it, with the scenario files benchmarks/detection.py reads
+    assert roots == {"dino_explorer"} and top_level == roots, (roots, top_level)
+    # every package folder is in it, with the scenario files dino_explorer/benchmarks/detection.py reads
     packaged = {n.rsplit("/", 1)[0].replace("/", ".") for n in names if n.endswith("/__init__.py")}
     assert packaged == _package_dirs()
     assert "dino_explorer/sim/scenarios/default.toml" in names
-    evals = {p.name for p in (ROOT / "sim" / "scenarios" / "eval").glob("*.toml")}
+    evals = {p.name for p in (ROOT / "dino_explorer" / "sim" / "scenarios" / "eval").glob("*.toml")}
     assert evals and evals <= {n.rsplit("/", 1)[1] for n in names if n.startswith("dino_explorer/sim/scenarios/eval/")}
-    assert not any(n.startswith("dino_explorer/__init__") for n in names)  # a namespace package
+    assert "dino_explorer/__init__.py" in names  # a regular package: its folder is the import name
 
 
 # a line that can hold such an import (the AST decides); parsing only those files keeps this test cheap
-_MAYBE_OLD = re.compile(r"\bimport\b.*\b(sim|models|benchmarks)\b|\bfrom\s+(sim|models|benchmarks)\b")
+_MAYBE_OLD = re.compile(r"\bimport\b.*\b(companion|sim|models|benchmarks|ground|export)\b"
+                        r"|\bfrom\s+(companion|sim|models|benchmarks|ground|export)\b")
 
 
 def _old_name_imports(path: Path) -> list[str]:
@@ -168,8 +171,8 @@ def _old_name_imports(path: Path) -> list[str]:
 
 
 def test_no_source_imports_the_old_top_level_names() -> None:
-    """From the repository root ``import sim`` still resolves (the folder is on sys.path), which would
-    load a second copy of each module beside dino_explorer.sim: nothing may use that name."""
+    """No source imports a former or generic top-level name (companion, sim, models, ...): none is
+    installed, and one that resolved from some folder on sys.path would be another package."""
     bad = [b for d in SOURCE_DIRS for p in sorted((ROOT / d).rglob("*.py")) for b in _old_name_imports(p)]
     assert not bad, "\n".join(bad)
 
@@ -178,9 +181,10 @@ def test_old_name_check_catches_an_old_import(tmp_path: Path) -> None:
     probe = tmp_path / "probe.py"
     probe.write_text(
         "import os\nfrom sim.world import World\nfrom dino_explorer.sim import demo\n"
+        "import dino_explorer.companion.engine\nfrom companion import config\n"
         "from . import models\n\ndef f():\n    import benchmarks.speed\n"
     )
-    assert [b.rsplit(": ", 1)[1] for b in _old_name_imports(probe)] == ["sim.world", "benchmarks.speed"]
+    assert [b.rsplit(": ", 1)[1] for b in _old_name_imports(probe)] == ["sim.world", "companion", "benchmarks.speed"]
 
 
 def test_documented_commands_and_verbs_use_the_project_names() -> None:
@@ -195,8 +199,8 @@ def test_documented_commands_and_verbs_use_the_project_names() -> None:
     for doc in docs:
         for mod in run_m.findall(doc.read_text(encoding="utf-8")):
             assert mod.split(".")[0] not in FOREIGN, f"{doc.relative_to(ROOT)}: python -m {mod}"
-            if mod.split(".")[0] in ("dino_explorer", "companion"):
+            if mod.split(".")[0] == "dino_explorer":
                 assert importlib.util.find_spec(mod) is not None, f"{doc.relative_to(ROOT)}: python -m {mod}"
     for verb, (module, _help) in VERBS.items():
-        assert module.split(".")[0] in ("companion", "dino_explorer"), verb
+        assert module.split(".")[0] == "dino_explorer", verb
         assert importlib.util.find_spec(module) is not None, (verb, module)

@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-from companion.perception.encoders.lite import DIM, N_BINS, PRE_BLUR, SCALE, LiteEncoder
+from dino_explorer.companion.perception.encoders.lite import DIM, N_BINS, PRE_BLUR, SCALE, LiteEncoder
 
 CELL = 16
 

@@ -1,6 +1,6 @@
 """Clips that were announced are never lost: the seconds before the trigger are durable before
 ``schedule`` returns the path the announcement carries, later frames follow as segments, and a
-crash's segments become a shorter clip that decodes (companion/uplink/segments.py)."""
+crash's segments become a shorter clip that decodes (dino_explorer/companion/uplink/segments.py)."""
 
 from __future__ import annotations
 
@@ -9,10 +9,10 @@ from pathlib import Path
 import av
 import numpy as np
 
-from companion.uplink.clips import ClipWriter
-from companion.uplink.h264 import H264Encoder
-from companion.uplink.ring import FrameRing
-from companion.uplink.segments import SEGMENT_S, finish_interrupted, segment_dir
+from dino_explorer.companion.uplink.clips import ClipWriter
+from dino_explorer.companion.uplink.h264 import H264Encoder
+from dino_explorer.companion.uplink.ring import FrameRing
+from dino_explorer.companion.uplink.segments import SEGMENT_S, finish_interrupted, segment_dir
 
 FPS = 10.0
 
@@ -76,8 +76,8 @@ def test_clean_end_leaves_the_clip_and_no_segments(tmp_path: Path) -> None:
 def test_a_second_daemon_refused_the_log_never_finishes_the_first_ones_clips(tmp_path: Path) -> None:
     import pytest
 
-    from companion.errors import UserError
-    from companion.eventlog import EventLog
+    from dino_explorer.companion.errors import UserError
+    from dino_explorer.companion.eventlog import EventLog
 
     called: list[str] = []
     with EventLog(tmp_path / "events.jsonl", exclusive=True, recover=lambda: called.append("first")):

@@ -14,10 +14,10 @@ import av
 import numpy as np
 import pytest
 
-from companion.eventlog import RESERVE_BYTES, EventLog, EventRecord
-from companion.uplink.clips import ClipWriter, clip_seq
-from companion.uplink.h264 import H264Encoder
-from companion.uplink.ring import FrameRing
+from dino_explorer.companion.eventlog import RESERVE_BYTES, EventLog, EventRecord
+from dino_explorer.companion.uplink.clips import ClipWriter, clip_seq
+from dino_explorer.companion.uplink.h264 import H264Encoder
+from dino_explorer.companion.uplink.ring import FrameRing
 
 FPS = 10.0
 W, H = 160, 120
@@ -152,7 +152,7 @@ def test_an_event_line_that_hits_the_full_disk_is_never_torn(small_fs: Path) -> 
 
 def test_the_sdp_on_a_full_disk_keeps_the_last_one_and_the_daemon_runs_on(small_fs: Path) -> None:
     """The fault soak's find: ``write_sdp`` at start-up on a full disk was a traceback and exit 1."""
-    from companion.uplink.rtp import sdp_text, write_sdp
+    from dino_explorer.companion.uplink.rtp import sdp_text, write_sdp
 
     sdp = small_fs / "state" / "uplink.sdp"
     assert write_sdp(sdp, "127.0.0.1", 5600)
@@ -164,7 +164,7 @@ def test_the_sdp_on_a_full_disk_keeps_the_last_one_and_the_daemon_runs_on(small_
 def test_a_clip_write_that_finds_the_disk_full_leaks_no_descriptor(small_fs: Path) -> None:
     """The fault soak's find: FFmpeg's failed close kept the .part's descriptor (11 deleted files
     held open after a few minutes of a filling disk)."""
-    from companion.uplink.mp4 import write_mp4
+    from dino_explorer.companion.uplink.mp4 import write_mp4
 
     enc = _enc()
     rng = np.random.default_rng(5)

@@ -14,11 +14,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.errors import UserError
-from companion.eventlog import CACHE, EventLog, EventRecord
-from companion.uplink.clips import ClipWriter, write_mp4
-from companion.uplink.h264 import EncodedFrame, H264Encoder
-from companion.uplink.ring import FrameRing
+from dino_explorer.companion.errors import UserError
+from dino_explorer.companion.eventlog import CACHE, EventLog, EventRecord
+from dino_explorer.companion.uplink.clips import ClipWriter, write_mp4
+from dino_explorer.companion.uplink.h264 import EncodedFrame, H264Encoder
+from dino_explorer.companion.uplink.ring import FrameRing
 
 
 def rec(seq: int, **kw) -> EventRecord:
@@ -43,7 +43,7 @@ def test_torn_tail_is_cut_logged_and_its_number_retired(tmp_path: Path, caplog: 
     path = tmp_path / "events.jsonl"
     good = (rec(0).to_json() + "\n" + rec(1).to_json() + "\n").encode()
     path.write_bytes(good + tail)
-    with caplog.at_level(logging.WARNING, logger="companion.eventlog"):
+    with caplog.at_level(logging.WARNING, logger="dino_explorer.companion.eventlog"):
         log = EventLog(path)
     assert any("cut a torn last line" in r.getMessage() and f"{len(tail)} bytes" in r.getMessage()
                for r in caplog.records)
@@ -55,7 +55,7 @@ def test_torn_tail_is_cut_logged_and_its_number_retired(tmp_path: Path, caplog: 
     assert on_disk[2] == {"kind": "gap", "seq": 2, "detail": "torn line cut on open"}
     assert on_disk[3]["seq"] == 3 and len(on_disk) == 4
     caplog.clear()
-    with caplog.at_level(logging.WARNING, logger="companion.eventlog"):
+    with caplog.at_level(logging.WARNING, logger="dino_explorer.companion.eventlog"):
         again = EventLog(path)  # stable: nothing more to cut, the numbering goes on
     assert again.next_seq == 4 and not caplog.records and again.get(3) == rec(3) and again.get(2) is None
     again.close()
@@ -72,7 +72,7 @@ def test_the_old_joined_line_is_skipped_and_numbers_not_reused(tmp_path: Path) -
 
 
 def test_get_bisects_the_file_with_notes_between_events(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr("companion.eventlog.os.fsync", lambda fd: None)  # speed only
+    monkeypatch.setattr("dino_explorer.companion.eventlog.os.fsync", lambda fd: None)  # speed only
     path = tmp_path / "events.jsonl"
     log = EventLog(path)
     n = 3000
@@ -113,7 +113,7 @@ def retained_bytes(obj: object) -> int:
 
 
 def test_memory_does_not_grow_with_the_number_of_triggers(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr("companion.eventlog.os.fsync", lambda fd: None)
+    monkeypatch.setattr("dino_explorer.companion.eventlog.os.fsync", lambda fd: None)
     log = EventLog(tmp_path / "events.jsonl")
     for i in range(2 * CACHE):  # the cache fills first
         log.append(rec(i, clip=f"/c/event_{i:06d}.mp4"))
@@ -144,7 +144,7 @@ def test_clip_notes_and_the_recovery_answer(tmp_path: Path, caplog: pytest.LogCa
     assert log.get(0).file_url.endswith("event_000000.mp4") and log.get(1).file_url == ""
     log._fh.close()  # kill -9: #2 was announced, its clip never written, no note
     (clips / "event_000000.mp4").unlink()  # and #0 went away (an operator, a full disk)
-    with caplog.at_level(logging.WARNING, logger="companion.eventlog"):
+    with caplog.at_level(logging.WARNING, logger="dino_explorer.companion.eventlog"):
         log = EventLog(path)
     assert any("1 announced clip(s) were never written" in r.getMessage() for r in caplog.records)
     notes = [(n.seq, n.state) for n in log.iter_notes()]
@@ -181,7 +181,7 @@ def _encoded(n: int, fps: float = 10.0) -> tuple[list[EncodedFrame], bytes]:
 def test_clips_are_fsynced_file_then_directory(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     synced: list[str] = []
     real = os.fsync
-    monkeypatch.setattr("companion.uplink.mp4.os.fsync",
+    monkeypatch.setattr("dino_explorer.companion.uplink.mp4.os.fsync",
                         lambda fd: (synced.append(os.readlink(f"/proc/self/fd/{fd}")), real(fd)))
     frames, extra = _encoded(12)
     out = tmp_path / "event_000000.mp4"
@@ -219,7 +219,7 @@ def test_a_log_without_write_permission_is_read_only(tmp_path: Path, monkeypatch
             raise PermissionError(13, "Permission denied", str(file))
         return real_open(file, mode, *a, **kw)
 
-    monkeypatch.setattr("companion.eventlog.open", no_write, raising=False)
+    monkeypatch.setattr("dino_explorer.companion.eventlog.open", no_write, raising=False)
     r = EventLog(path)
     assert r.readonly and r.get(0) == rec(0) and r.count == 1
     r.close()

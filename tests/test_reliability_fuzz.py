@@ -22,12 +22,12 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from companion.config import config_from_dict, load_config
-from companion.errors import UserError
-from companion.eventlog import EventLog, EventRecord, Note
-from companion.mavlink.signing import KEY_LEN, load_key
-from companion.uplink.http import ClipServer, _ClipHandler, parse_range, read_token
-from companion.uplink.segments import finish_interrupted
+from dino_explorer.companion.config import config_from_dict, load_config
+from dino_explorer.companion.errors import UserError
+from dino_explorer.companion.eventlog import EventLog, EventRecord, Note
+from dino_explorer.companion.mavlink.signing import KEY_LEN, load_key
+from dino_explorer.companion.uplink.http import ClipServer, _ClipHandler, parse_range, read_token
+from dino_explorer.companion.uplink.segments import finish_interrupted
 
 FAST = 50
 BIG = 10_000
@@ -238,8 +238,8 @@ def _a_real_segment() -> bytes:
     if _real_segment is None:
         import numpy as np
 
-        from companion.uplink.h264 import H264Encoder
-        from companion.uplink.mp4 import write_mp4
+        from dino_explorer.companion.uplink.h264 import H264Encoder
+        from dino_explorer.companion.uplink.mp4 import write_mp4
 
         enc = H264Encoder(32, 32, 10.0, 100_000)
         frames = [f for i in range(5) for f in enc.encode(np.full((32, 32, 3), 40 * i, np.uint8), i, i / 10)]

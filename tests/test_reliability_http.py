@@ -17,8 +17,8 @@ from pathlib import Path
 
 import pytest
 
-from companion.errors import UserError
-from companion.uplink.http import ClipServer, parse_range, read_token
+from dino_explorer.companion.errors import UserError
+from dino_explorer.companion.uplink.http import ClipServer, parse_range, read_token
 
 TOKEN = "s3cret-token_0123456789"
 
@@ -129,7 +129,7 @@ def test_no_escape_and_malformed_paths(served, capfd: pytest.CaptureFixture,
                                        caplog: pytest.LogCaptureFixture) -> None:
     srv, _data = served
     capfd.readouterr()
-    with caplog.at_level(logging.WARNING, logger="companion.uplink.http"):
+    with caplog.at_level(logging.WARNING, logger="dino_explorer.companion.uplink.http"):
         for path, code in [("/event_000002.mp4", 403), ("/passwd.mp4", 403), ("/event_000003.mp4", 403),
                            ("/event_000001.mp4.part", 404), ("/..%2fsecret.mp4", 404), ("/%2e%2e/secret.mp4", 404),
                            ("/event_000000.mp4%00", 400), ("/%00", 400), ("/%ff%fe.mp4", 400), ("/", 403),

@@ -15,10 +15,10 @@ import av
 import numpy as np
 import pytest
 
-from companion import cli
-from companion.camera import Camera
-from companion.config import CameraConfig
-from companion.errors import RetryableError, UserError
+from dino_explorer.companion import cli
+from dino_explorer.companion.camera import Camera
+from dino_explorer.companion.config import CameraConfig
+from dino_explorer.companion.errors import RetryableError, UserError
 from tests.daemon_support import FakeCap, make_video
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -133,7 +133,7 @@ def test_dead_sdp_stream_is_an_error_exit_1_never_back(tmp_path: Path) -> None:
                    f"m=video {port} RTP/AVP 96\na=rtpmap:96 H264/90000\n")
     conf = _daemon_toml(tmp_path, f"[camera]\nsource = '{sdp}'\nfirst_frame_timeout_s = 2.0\n"
                                   "reconnect_min_s = 0.2\nstall_timeout_s = 0.5")
-    proc = subprocess.run([sys.executable, "-c", "from companion.cli import entry; entry()", "run", "--config",
+    proc = subprocess.run([sys.executable, "-c", "from dino_explorer.companion.cli import entry; entry()", "run", "--config",
                            str(conf)], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 1, proc.stderr
     assert "is back" not in proc.stderr and "Traceback" not in proc.stderr
@@ -182,14 +182,14 @@ def _faststart_mp4(path: Path, frames: int = 90, fps: int = 15) -> Path:
 
 
 def test_truncated_mp4_gives_what_decodes_with_a_warning(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
-    from companion.video import iter_frames, probe
+    from dino_explorer.companion.video import iter_frames, probe
 
     full = _faststart_mp4(tmp_path / "full.mp4")
     half = tmp_path / "half.mp4"
     data = full.read_bytes()
     half.write_bytes(data[: len(data) // 2])
     assert probe(half).n_frames == 90  # the container still promises all of them
-    with caplog.at_level(logging.WARNING, logger="companion.video"):
+    with caplog.at_level(logging.WARNING, logger="dino_explorer.companion.video"):
         n_full = sum(1 for _ in iter_frames(full))
         assert not caplog.records
         n_half = sum(1 for _ in iter_frames(half))
@@ -203,7 +203,7 @@ def test_truncated_mp4_replay_states_the_warning(tmp_path: Path) -> None:
     full = _faststart_mp4(tmp_path / "full.mp4")
     half = tmp_path / "half.mp4"
     half.write_bytes(full.read_bytes()[: full.stat().st_size // 2])
-    proc = subprocess.run([sys.executable, "-c", "from companion.cli import entry; entry()", "replay", str(half),
+    proc = subprocess.run([sys.executable, "-c", "from dino_explorer.companion.cli import entry; entry()", "replay", str(half),
                            "--out", str(tmp_path / "out"), "--no-progress"], cwd=ROOT, capture_output=True,
                           text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
@@ -221,7 +221,7 @@ def test_a_config_file_that_is_not_utf8_is_one_line_exit_2(tmp_path: Path, capsy
 
 def test_an_unknown_environment_override_is_an_error_like_an_unknown_key(
         tmp_path: Path, capsys: pytest.CaptureFixture, monkeypatch: pytest.MonkeyPatch) -> None:
-    from companion.config import config_from_dict
+    from dino_explorer.companion.config import config_from_dict
 
     with pytest.raises(UserError, match="DINO_EXPLORER_ANALYSIS_RATEHZ: unknown key; did you mean "
                                         "DINO_EXPLORER_ANALYSIS_RATE_HZ"):

@@ -27,7 +27,7 @@ import av
 import pytest
 from pymavlink import mavutil
 
-from companion.eventlog import EventLog
+from dino_explorer.companion.eventlog import EventLog
 from tests.daemon_support import make_video
 
 ROOT = Path(__file__).resolve().parent.parent

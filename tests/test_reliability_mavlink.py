@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from companion.mavlink.guard import RejectReport
+from dino_explorer.companion.mavlink.guard import RejectReport
 from tests.test_mavlink_link import KEY, Peer, attitude, hb, start_link, wait
 
 
@@ -50,7 +50,7 @@ def test_a_wrong_key_flood_adds_a_few_log_lines_not_two_per_frame(tmp_path: Path
             assert wait(lambda: link.drops.get("badsig") + link.drops.get("unsigned") >= 0.9 * 2 * n, 10.0)
         rejected = link.drops.get("badsig") + link.drops.get("unsigned")
         by_pymavlink = [r for r in caplog.records if r.name.startswith("pymavlink")]
-        ours = [r for r in caplog.records if r.name == "companion.mavlink.link" and "rejected" in r.getMessage()]
+        ours = [r for r in caplog.records if r.name == "dino_explorer.companion.mavlink.link" and "rejected" in r.getMessage()]
         assert by_pymavlink == [], by_pymavlink[:3]  # the probe saw 14,373 lines for 20,000 frames
         assert 1 <= len(ours) <= 2, [r.getMessage() for r in ours]  # the first at once; the next after 60 s
         total_bytes = sum(len(r.getMessage()) for r in caplog.records)

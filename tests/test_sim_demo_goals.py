@@ -1,11 +1,11 @@
-"""The demo's goal check (sim/demo_goals.py) on hand-built trigger lists."""
+"""The demo's goal check (dino_explorer/sim/demo_goals.py) on hand-built trigger lists."""
 
 from __future__ import annotations
 
 import pytest
 
-from companion.eval.annotations import parse_annotations
-from companion.eval.metrics import build_reference
+from dino_explorer.companion.eval.annotations import parse_annotations
+from dino_explorer.companion.eval.metrics import build_reference
 from dino_explorer.sim.demo_goals import evaluate, uniform_score
 
 ANN = {

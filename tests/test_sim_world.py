@@ -12,7 +12,7 @@ import cv2
 import numpy as np
 import pytest
 
-from companion.errors import UserError
+from dino_explorer.companion.errors import UserError
 from dino_explorer.sim.world import Pose, World, load_scenario
 from dino_explorer.sim.world.scenario import DEFAULT_SCENARIO, scenario_keys
 from dino_explorer.sim.world.seabed import SeabedMap
@@ -320,7 +320,7 @@ def test_write_produces_decodable_video_and_logs(tmp_path: Path) -> None:
 def test_cli_world_and_missing_subverb(tmp_path: Path, capsys: pytest.CaptureFixture[str],
                                       monkeypatch: pytest.MonkeyPatch) -> None:
     import dino_explorer.sim.cli
-    from companion.cli import main
+    from dino_explorer.companion.cli import main
 
     rc = main(["sim", "world", "--seed", "1", "--minutes", "0.02", "--out", str(tmp_path / "o"),
                "--width", "96", "--height", "64", "--no-progress"])

@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from companion.config import config_from_dict
-from companion.engine import Engine
-from companion.errors import UserError
-from companion.surprise.detectors.registry import DETECTORS, availability, configured, parse_names
+from dino_explorer.companion.config import config_from_dict
+from dino_explorer.companion.engine import Engine
+from dino_explorer.companion.errors import UserError
+from dino_explorer.companion.surprise.detectors.registry import DETECTORS, availability, configured, parse_names
 
 
 def _frames(n: int = 16, seed: int = 4) -> list[np.ndarray]:
@@ -83,8 +83,8 @@ def test_each_baseline_has_its_own_extractor() -> None:
 
 
 def test_each_detector_family_is_its_own_table_with_the_loaders_checks() -> None:
-    from companion.surprise.excess import ExcessParams
-    from companion.surprise.region import RegionParams
+    from dino_explorer.companion.surprise.excess import ExcessParams
+    from dino_explorer.companion.surprise.region import RegionParams
 
     cfg = config_from_dict({"surprise": {"excess": {"ridge": 4.0}, "region": {"rows": 2}}}, "x.toml", env={})
     assert cfg.surprise.excess == ExcessParams(ridge=4.0) and cfg.surprise.region == RegionParams(rows=2)
@@ -105,7 +105,7 @@ def test_a_key_no_detector_of_the_run_reads_is_one_warning_line(caplog: pytest.L
         "dive.toml",
         env={},
     )
-    with caplog.at_level("WARNING", logger="companion.surprise.detectors.registry"):
+    with caplog.at_level("WARNING", logger="dino_explorer.companion.surprise.detectors.registry"):
         Engine.from_config(cfg)  # the region detector: no GRU, a ratio's floor
     lines = [r.getMessage() for r in caplog.records]
     assert lines == [
@@ -113,6 +113,6 @@ def test_a_key_no_detector_of_the_run_reads_is_one_warning_line(caplog: pytest.L
         "dive.toml: [extractor] tau_min is set but no detector of this run reads it (region)",
     ]
     caplog.clear()
-    with caplog.at_level("WARNING", logger="companion.surprise.detectors.registry"):
+    with caplog.at_level("WARNING", logger="dino_explorer.companion.surprise.detectors.registry"):
         Engine.from_config(cfg, baselines=("paper",))  # the paper baseline reads both
     assert caplog.records == []

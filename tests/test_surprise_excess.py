@@ -1,4 +1,4 @@
-"""Motion-aware normalisation (companion/surprise/excess.py): affine fit, expectation model,
+"""Motion-aware normalisation (dino_explorer/companion/surprise/excess.py): affine fit, expectation model,
 batch == stream."""
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from companion.surprise.excess import (
+from dino_explorer.companion.surprise.excess import (
     CruiseTracker,
     ExcessParams,
     ExcessScorer,
@@ -18,7 +18,7 @@ from companion.surprise.excess import (
     flow_affine,
     motion_magnitudes,
 )
-from companion.surprise.extractor import ExtractorParams, extract
+from dino_explorer.companion.surprise.extractor import ExtractorParams, extract
 
 # the compensated variant's error is its own S_t column here (the region score is tested in
 # test_surprise_region.py)

@@ -1,4 +1,4 @@
-"""Region channels (companion/surprise/onset.py): the offset rule and the frozen reference on
+"""Region channels (dino_explorer/companion/surprise/onset.py): the offset rule and the frozen reference on
 constructed region-mean sequences."""
 
 from __future__ import annotations
@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from companion.surprise.onset import OnsetParams, RegionChannels, channel_series, offset_weight
+from dino_explorer.companion.surprise.onset import OnsetParams, RegionChannels, channel_series, offset_weight
 
 RATE = 10.0
 
@@ -72,7 +72,7 @@ def test_a_lasting_change_is_adopted_after_release():
 
 
 def test_without_reference_the_channels_match_the_region_score():
-    from companion.surprise.region import RegionParams, RegionSurprise
+    from dino_explorer.companion.surprise.region import RegionParams, RegionSurprise
 
     rng = np.random.default_rng(3)
     grids = rng.standard_normal((60, 6, 8, 5)).astype(np.float32)
@@ -97,10 +97,10 @@ def test_bad_inputs_are_refused():
 def test_the_engine_stage_equals_the_offline_channels_of_its_region_means():
     """[surprise.onset] on: the region detector's channels online are channel_series over the
     region means the replay stores (regions.npy), so the benchmark scores what the daemon runs."""
-    from companion.config import config_from_dict
-    from companion.surprise.detectors.base import StepInputs
-    from companion.surprise.detectors.stages import Stages
-    from companion.surprise.params import onset_params
+    from dino_explorer.companion.config import config_from_dict
+    from dino_explorer.companion.surprise.detectors.base import StepInputs
+    from dino_explorer.companion.surprise.detectors.stages import Stages
+    from dino_explorer.companion.surprise.params import onset_params
 
     cfg = config_from_dict({"surprise": {"onset": {"ref_s": 5.0, "predict": "flow"}}}, env={})
     params = onset_params(cfg)
@@ -122,7 +122,7 @@ def test_the_engine_stage_equals_the_offline_channels_of_its_region_means():
 
 
 def test_onset_off_in_the_config_means_the_region_score_unchanged():
-    from companion.config import config_from_dict
-    from companion.surprise.params import onset_params
+    from dino_explorer.companion.config import config_from_dict
+    from dino_explorer.companion.surprise.params import onset_params
 
     assert onset_params(config_from_dict({}, env={})) is None

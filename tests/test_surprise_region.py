@@ -1,4 +1,4 @@
-"""Region score (companion/surprise/region.py) against hand-computed values and the paper's
+"""Region score (dino_explorer/companion/surprise/region.py) against hand-computed values and the paper's
 hybrid score."""
 
 from __future__ import annotations
@@ -8,9 +8,9 @@ import math
 import numpy as np
 import pytest
 
-from companion.surprise.excess import ExcessParams, ExcessScorer, excess_series
-from companion.surprise.region import RegionParams, RegionSurprise, hybrid_rows, region_means, region_score
-from companion.surprise.score import surprise
+from dino_explorer.companion.surprise.excess import ExcessParams, ExcessScorer, excess_series
+from dino_explorer.companion.surprise.region import RegionParams, RegionSurprise, hybrid_rows, region_means, region_score
+from dino_explorer.companion.surprise.score import surprise
 
 
 def test_region_means_split_the_grid_evenly() -> None:
@@ -119,8 +119,8 @@ def test_region_excess_takes_the_larger_of_the_two_scales_and_matches_the_batch_
 
 
 def test_config_bounds_of_the_region_keys_are_one_line_errors() -> None:
-    from companion.config import config_from_dict
-    from companion.errors import UserError
+    from dino_explorer.companion.config import config_from_dict
+    from dino_explorer.companion.errors import UserError
 
     cfg = config_from_dict({"surprise": {"region": {"rows": 2, "cols": 2, "top": 4}}}, env={})
     assert (cfg.surprise.region.rows, cfg.surprise.region.top) == (2, 4)

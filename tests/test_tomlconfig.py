@@ -1,4 +1,4 @@
-"""The one TOML loader (companion/tomlconfig.py) on a schema of its own: every rule it promises."""
+"""The one TOML loader (dino_explorer/companion/tomlconfig.py) on a schema of its own: every rule it promises."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ from typing import Literal
 
 import pytest
 
-from companion.errors import UserError
-from companion.tomlconfig import Where, build, leaf_keys, override, rng
+from dino_explorer.companion.errors import UserError
+from dino_explorer.companion.tomlconfig import Where, build, leaf_keys, override, rng
 
 
 @dataclass(frozen=True)
@@ -118,8 +118,8 @@ def test_override_checks_the_field_and_names_the_flag() -> None:
 
 
 def test_replay_rate_flag_takes_the_config_fields_bounds() -> None:
-    from companion.config import Config
-    from companion.replay import with_rate
+    from dino_explorer.companion.config import Config
+    from dino_explorer.companion.replay import with_rate
 
     assert with_rate(Config(), 2).analysis.rate_hz == 2.0 and with_rate(Config(), None) == Config()
     for bad, message in [(61, "--rate = 61.0 is out of range [0.5, 60.0]"), (0.4, "out of range [0.5, 60.0]")]:

@@ -25,14 +25,14 @@ import av
 import numpy as np
 import pytest
 
-from companion.config import ClipsConfig, UplinkConfig
-from companion.uplink import h264
-from companion.uplink.clips import write_mp4
-from companion.uplink.h264 import EncodedFrame, H264Encoder
-from companion.uplink.policy import UplinkPolicy
-from companion.uplink.rtp import PAYLOAD_TYPE, RtpSender, write_sdp
-from companion.uplink.ring import FrameRing, seconds_held
-from companion.uplink.video_out import VideoOut
+from dino_explorer.companion.config import ClipsConfig, UplinkConfig
+from dino_explorer.companion.uplink import h264
+from dino_explorer.companion.uplink.clips import write_mp4
+from dino_explorer.companion.uplink.h264 import EncodedFrame, H264Encoder
+from dino_explorer.companion.uplink.policy import UplinkPolicy
+from dino_explorer.companion.uplink.rtp import PAYLOAD_TYPE, RtpSender, write_sdp
+from dino_explorer.companion.uplink.ring import FrameRing, seconds_held
+from dino_explorer.companion.uplink.video_out import VideoOut
 
 FFMPEG, FFPROBE, GST = shutil.which("ffmpeg"), shutil.which("ffprobe"), shutil.which("gst-launch-1.0")
 needs_ffmpeg = pytest.mark.skipif(FFMPEG is None or FFPROBE is None, reason="ffmpeg/ffprobe (Debian) not installed")
@@ -445,7 +445,7 @@ def test_a_clip_confirmed_after_the_ring_let_its_start_go_starts_later(
     out = VideoOut(UplinkConfig(enabled=False, window_s=2.0), ClipsConfig(), tmp_path / "c", tmp_path / "x.sdp",
                    10.0, (64, 48))  # fmt: skip
     out.ring.max_bytes = 10 * 64 * 48 * 3 // 2
-    with caplog.at_level("INFO", logger="companion.uplink.clips"):
+    with caplog.at_level("INFO", logger="dino_explorer.companion.uplink.clips"):
         for i in range(40):
             out.frame(i, i / 10, picture(i)[:48, :64])
             if i == 25:
@@ -459,7 +459,7 @@ def test_a_clip_confirmed_after_the_ring_let_its_start_go_starts_later(
 def test_the_ring_cap_warning_names_the_seconds_it_holds(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
     """640x360 I420 at 30 FPS is 345,600 bytes a frame: ring_mb = 8 holds 8 MiB / 345,600 B /
     30 FPS = 0.81 s of the window_s + 5 s = 8 s a clip needs before its trigger."""
-    with caplog.at_level("WARNING", logger="companion.uplink.video_out"):
+    with caplog.at_level("WARNING", logger="dino_explorer.companion.uplink.video_out"):
         VideoOut(UplinkConfig(enabled=False), ClipsConfig(ring_mb=8), tmp_path / "c", tmp_path / "x.sdp",
                  30.0, (640, 360)).close()  # fmt: skip
     assert "ring_mb = 8 holds 0.8 s of 640x360 at 30 FPS, a clip needs 8.0 s" in caplog.text

@@ -1,0 +1,1 @@
+"""DINO-Explorer: one import name per file, its path under dino_explorer/ (README, "Layout")."""

@@ -1,0 +1,145 @@
+"""Reading recorded video (PyAV) and selecting frames at the analysis rate."""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import av
+import numpy as np
+
+from dino_explorer.companion.errors import UserError
+
+log = logging.getLogger(__name__)
+
+
+class RateGate:
+    """Accept timestamps at (at most) ``rate_hz``: the first frame at or after each ``k / rate``.
+
+    Pure bookkeeping shared by replay and the daemon, so both pick the same analysis frames.
+    """
+
+    def __init__(self, rate_hz: float, t0: float = 0.0) -> None:
+        if rate_hz <= 0:
+            raise ValueError(f"analysis rate must be > 0, got {rate_hz}")
+        self.period = 1.0 / rate_hz
+        self.t0 = t0
+        self.k = 0  # index of the next due slot
+
+    def accept(self, t_s: float) -> bool:
+        due = self.t0 + self.k * self.period
+        if t_s + 1e-6 < due:
+            return False
+        # skip slots already past (a slow source must not produce a burst)
+        self.k = int(math.floor((t_s - self.t0) / self.period + 1e-6)) + 1
+        return True
+
+
+@dataclass(frozen=True)
+class VideoInfo:
+    path: Path
+    width: int
+    height: int
+    fps: float
+    n_frames: int  # 0 when the container does not say
+    duration_s: float
+
+
+def probe(path: Path | str) -> VideoInfo:
+    path = Path(path)
+    container = _open(path)
+    try:
+        stream = container.streams.video[0]
+        fps = float(stream.average_rate or stream.guessed_rate or 0.0)
+        duration = (
+            float(stream.duration * stream.time_base)
+            if stream.duration and stream.time_base
+            else (container.duration / 1e6 if container.duration else 0.0)
+        )
+        return VideoInfo(
+            path, stream.codec_context.width, stream.codec_context.height, fps, int(stream.frames or 0), duration
+        )
+    finally:
+        container.close()
+
+
+def _open(path: Path) -> av.container.InputContainer:
+    if not path.is_file():
+        raise UserError(f"video {path}: no such file")
+    try:
+        container = av.open(str(path))
+    except (av.FFmpegError, OSError) as exc:
+        raise UserError(f"video {path}: cannot be opened as a video ({exc})") from None
+    if not container.streams.video:
+        container.close()
+        raise UserError(f"video {path}: has no video stream")
+    return container
+
+
+def iter_frames(path: Path | str) -> Iterator[tuple[int, float, np.ndarray]]:
+    """Yield ``(frame_index, t_s, rgb uint8)`` for every decoded frame."""
+    for i, t, frame in _decode(Path(path)):
+        yield i, t, frame.to_ndarray(format="rgb24")
+
+
+def _decode(path: Path) -> Iterator[tuple[int, float, av.VideoFrame]]:
+    """``(frame_index, t_s from the first frame, decoded frame)``; RGB conversion is the caller's.
+
+    A truncated or damaged file gives what decodes, with a warning that compares it with what
+    the container promised (its frame count or duration); an error before any frame is a
+    :class:`UserError`."""
+    container = _open(path)
+    try:
+        stream = container.streams.video[0]
+        stream.thread_type = "AUTO"
+        fps = float(stream.average_rate or 30.0)
+        expected = int(stream.frames or 0)
+        duration = (
+            float(stream.duration * stream.time_base)
+            if stream.duration and stream.time_base
+            else (container.duration / 1e6 if container.duration else 0.0)
+        )
+        t_first: float | None = None
+        i, t_last, error = -1, 0.0, ""
+        try:
+            for i, frame in enumerate(container.decode(stream)):
+                t = float(frame.time) if frame.time is not None else i / fps
+                t_first = t if t_first is None else t_first
+                t_last = t - t_first
+                yield i, t_last, frame
+        except av.FFmpegError as exc:
+            if i < 0:
+                raise UserError(f"video {path}: no frame could be decoded ({exc})") from None
+            error = f"; decoding stopped: {exc}"
+        _warn_short(path, i + 1, t_last + 1.0 / fps, expected, duration, error)
+    finally:
+        container.close()
+
+
+def _warn_short(path: Path, decoded: int, span_s: float, expected: int, duration_s: float, error: str) -> None:
+    """Say so when fewer frames decoded than the container lists (or its duration implies)."""
+    short_count = expected > 0 and decoded < expected
+    short_time = expected == 0 and duration_s > 0 and span_s < 0.98 * duration_s
+    if short_count or short_time or error:
+        promised = f"{expected} frames" if expected else f"{duration_s:.2f} s"
+        log.warning(
+            "video %s: only %d frames (%.2f s) decoded of the %s the container lists%s -- truncated "
+            "or damaged; using what decoded",
+            path,
+            decoded,
+            span_s,
+            promised,
+            error,
+        )
+
+
+def iter_analysis_frames(path: Path | str, rate_hz: float) -> Iterator[tuple[int, float, np.ndarray]]:
+    """Frames of ``path`` selected at the analysis rate by :class:`RateGate` (only those are
+    converted to RGB: a 30 FPS file at 10 Hz skips two conversions in three)."""
+    gate = RateGate(rate_hz)
+    for i, t, frame in _decode(Path(path)):
+        if gate.accept(t):
+            yield i, t, frame.to_ndarray(format="rgb24")
