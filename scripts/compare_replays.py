@@ -66,7 +66,7 @@ def compare(ref: Path, other: Path, rtol: float) -> bool:
         ok &= not bad
         flag = "  <-- over tolerance" if bad else ""
         print(f"  {name:<16} {diff:>11.3g} {span:>10.3g} {rel:>9.2g}{flag}")
-    print(f"  => {'SAME (triggers equal, signals within rtol %g)' % rtol if ok else 'DIFFERENT'}")
+    print(f"  => {f'SAME (triggers equal, signals within rtol {rtol:g})' if ok else 'DIFFERENT'}")
     return ok
 
 

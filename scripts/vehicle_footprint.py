@@ -92,15 +92,17 @@ def daemon_rss_mb(src: Path, seconds: float, tmp: Path) -> tuple[float, bool]:
     )
     code = (
         "import runpy, sys, atexit\n"
-        "atexit.register(lambda: print('TORCH', 'torch' in sys.modules, sys.modules['companion'].__file__, file=sys.stderr))\n"
+        "atexit.register(lambda: print('TORCH', 'torch' in sys.modules,\n"
+        "                               sys.modules['dino_explorer.companion'].__file__, file=sys.stderr))\n"
         f"sys.argv = ['dino-explorer', 'run', '--config', {str(cfg)!r}]\n"
         "from dino_explorer.companion.cli import entry\n"
         "entry()\n"
     )
     env = dict(os.environ, PYTHONPATH=f"{src}{os.pathsep}{os.environ.get('PYTHONPATH', '')}")
     # cwd: not a source tree (``-c`` puts the working directory first on sys.path)
-    proc = subprocess.Popen([sys.executable, "-c", code], env=env, cwd=tmp, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", code], env=env, cwd=tmp, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
+    )
     _, status, usage = os.wait4(proc.pid, 0)
     err = proc.stderr.read() if proc.stderr else ""
     proc.returncode = os.waitstatus_to_exitcode(status)
@@ -127,7 +129,7 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as td:
         for src in a.src or [ROOT]:
             rss, torch_in = daemon_rss_mb(src.resolve(), a.seconds, Path(td))
-            print(f"{str(src):<52} {rss:>11.0f} {torch_in}")
+            print(f"{src!s:<52} {rss:>11.0f} {torch_in}")
     return 0
 
 

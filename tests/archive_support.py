@@ -56,8 +56,18 @@ def serial_replays(videos: dict[str, Path], out: Path) -> dict[str, Path]:
     cfg.write_text(f"[extractor]\nwarmup = {warmup}\n[predictor]\nhidden = {hidden}\n")
     env = os.environ | {"OMP_NUM_THREADS": "1"}
     for name, v in videos.items():
-        cmd = [sys.executable, "-c", CLI, "replay", str(v), "--out", str(out / name),
-               "--config", str(cfg), "--no-progress"]
+        cmd = [
+            sys.executable,
+            "-c",
+            CLI,
+            "replay",
+            str(v),
+            "--out",
+            str(out / name),
+            "--config",
+            str(cfg),
+            "--no-progress",
+        ]
         subprocess.run(cmd, env=env, check=True, timeout=300, capture_output=True)
     return {name: out / name for name in videos}
 

@@ -21,8 +21,14 @@ def scene(k: int, h: int, w: int, rng: np.random.Generator) -> np.ndarray:
     return (img // 2 + tint // 2).astype(np.uint8)
 
 
-def make_video(path: Path, seconds: float = 12.0, fps: int = 15, size: tuple[int, int] = (96, 64),
-               change_every_s: float = 3.0, seed: int = 0) -> Path:
+def make_video(
+    path: Path,
+    seconds: float = 12.0,
+    fps: int = 15,
+    size: tuple[int, int] = (96, 64),
+    change_every_s: float = 3.0,
+    seed: int = 0,
+) -> Path:
     """MP4 with a slowly drifting scene and an abrupt scene change every ``change_every_s``."""
     w, h = size
     rng = np.random.default_rng(seed)
@@ -67,8 +73,9 @@ class ListSource:
     """A FrameSource over a list of (t_s, rgb): delivers them (optionally paced in real time
     once ``release`` is set), then stalls forever (``finished`` stays False)."""
 
-    def __init__(self, frames: list[tuple[float, np.ndarray]], fps: float = 15.0,
-                 realtime: bool = False, clock: Any = None) -> None:
+    def __init__(
+        self, frames: list[tuple[float, np.ndarray]], fps: float = 15.0, realtime: bool = False, clock: Any = None
+    ) -> None:
         import queue
         import threading
         import time
@@ -78,7 +85,7 @@ class ListSource:
         self.realtime = realtime
         self.clock = clock  # when given, frames are stamped with clock() at delivery
         self.release = threading.Event()
-        self._q: "queue.Queue" = queue.Queue()
+        self._q: queue.Queue = queue.Queue()
         self._queue_mod = queue
         self._time = time
         self.delivered = 0
@@ -143,7 +150,7 @@ class FakeCap:
     def __init__(self, n: int) -> None:
         self.n = n
 
-    def isOpened(self) -> bool:  # noqa: N802 - OpenCV's name
+    def isOpened(self) -> bool:
         return True
 
     def get(self, prop) -> float:

@@ -57,6 +57,7 @@ def install(point: str, n: int, delay: float = 0.0) -> None:
             orig_append(self, rec)
             if hit():
                 _die()
+
         log_cls.append = append
     elif point in ("mid_line", "before_fsync"):
         orig_write = log_cls._write
@@ -68,6 +69,7 @@ def install(point: str, n: int, delay: float = 0.0) -> None:
                 self._fh.flush()
                 _die()
             orig_write(self, line)
+
         log_cls._write = _write
     elif point in ("clip_part", "clip_renamed"):
         orig_fsync = mp4.fsync_path
@@ -78,15 +80,21 @@ def install(point: str, n: int, delay: float = 0.0) -> None:
             if final and path.name.endswith(".part") == (point == "clip_part") and hit():
                 _die()
             orig_fsync(path)
+
         mp4.fsync_path = fsync_path
     elif point == "segment":
         orig_fsync = mp4.fsync_path
 
         def fsync_seg(path):
-            if path.name.endswith(".mp4.part") and path.parent.name.endswith(".seg") \
-                    and not path.name.startswith("0000") and hit():
+            if (
+                path.name.endswith(".mp4.part")
+                and path.parent.name.endswith(".seg")
+                and not path.name.startswith("0000")
+                and hit()
+            ):
                 _die()
             orig_fsync(path)
+
         mp4.fsync_path = fsync_seg
         assert segments.SEGMENT_S > 0
     elif point == "clip_note":
@@ -96,6 +104,7 @@ def install(point: str, n: int, delay: float = 0.0) -> None:
             if state == "written" and hit():
                 _die()
             orig_mark(self, seq, state, detail)
+
         log_cls.mark_clip = mark_clip
     elif point == "after_announce":
         orig_announce = announce.Announcer.announce
@@ -104,6 +113,7 @@ def install(point: str, n: int, delay: float = 0.0) -> None:
             orig_announce(self, rec)
             if hit():
                 _die()
+
         announce.Announcer.announce = announce_
     elif point == "announce_plus":
         orig_announce = announce.Announcer.announce
@@ -112,14 +122,15 @@ def install(point: str, n: int, delay: float = 0.0) -> None:
             orig_announce(self, rec)
             if hit():
                 threading.Timer(delay, _die).start()
+
         announce.Announcer.announce = announce_later
     elif point != "none":
         raise SystemExit(f"unknown kill point {point!r}")
 
 
 def serve() -> None:
-    import dino_explorer.companion.cli  # noqa: F401 - the heavy imports, once, before any fork
-    import dino_explorer.companion.daemon  # noqa: F401
+    import dino_explorer.companion.cli
+    import dino_explorer.companion.daemon
     import dino_explorer.companion.surprise.predictor_online  # noqa: F401 - the GRU's torch (loaded only when a detector reads a GRU)
 
     for line in sys.stdin:
@@ -134,7 +145,7 @@ def serve() -> None:
                 from dino_explorer.companion.cli import main
 
                 rc = main(["-v", "run", "--config", req["conf"]])
-            except BaseException:  # noqa: BLE001 - report it in the log, never return into the server
+            except BaseException:
                 import traceback
 
                 traceback.print_exc()
@@ -144,8 +155,16 @@ def serve() -> None:
             os._exit(rc)
         print(json.dumps({"pid": pid}), flush=True)
         _, status = os.waitpid(pid, 0)
-        print(json.dumps({"pid": pid, "signal": os.WTERMSIG(status) if os.WIFSIGNALED(status) else 0,
-                          "rc": os.WEXITSTATUS(status) if os.WIFEXITED(status) else None}), flush=True)
+        print(
+            json.dumps(
+                {
+                    "pid": pid,
+                    "signal": os.WTERMSIG(status) if os.WIFSIGNALED(status) else 0,
+                    "rc": os.WEXITSTATUS(status) if os.WIFEXITED(status) else None,
+                }
+            ),
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

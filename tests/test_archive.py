@@ -74,15 +74,33 @@ def test_changed_region_is_the_region_that_changed() -> None:
 
 def _outcome(name: str, triggers: list[dict[str, object]]) -> dict[str, object]:
     return {
-        "name": name, "video": f"/v/{name}.mp4", "status": "done", "warning": None, "duration_s": 12.0,
-        "variant": "comp", "encoder": "lite", "motion": "dis", "detector": "region", "config_sha256": "c" * 64,
-        "video_sha256": "v" * 64, "plot": "surprise.png", "triggers": triggers,
+        "name": name,
+        "video": f"/v/{name}.mp4",
+        "status": "done",
+        "warning": None,
+        "duration_s": 12.0,
+        "variant": "comp",
+        "encoder": "lite",
+        "motion": "dis",
+        "detector": "region",
+        "config_sha256": "c" * 64,
+        "video_sha256": "v" * 64,
+        "plot": "surprise.png",
+        "triggers": triggers,
     }
 
 
 def _trig(t: float, region: dict[str, int] | None) -> dict[str, object]:
-    return {"index": int(t * 10), "t_s": t, "score": 5.0, "raw": 6.0, "threshold": 2.5,
-            "thumbnail": f"thumbs/t{t}.jpg", "clip": f"clips/t{t}.mp4", "region": region}
+    return {
+        "index": int(t * 10),
+        "t_s": t,
+        "score": 5.0,
+        "raw": 6.0,
+        "threshold": 2.5,
+        "thumbnail": f"thumbs/t{t}.jpg",
+        "clip": f"clips/t{t}.mp4",
+        "region": region,
+    }
 
 
 def test_catalogue_rows_csv_and_parquet_agree(tmp_path: Path) -> None:
@@ -109,8 +127,12 @@ def test_catalogue_rows_csv_and_parquet_agree(tmp_path: Path) -> None:
 
 def test_page_has_one_figure_per_trigger_and_escapes_names() -> None:
     region = {"row": 0, "col": 0, "x0": 0, "y0": 0, "x1": 4, "y1": 4}
-    page = render([_outcome("<b>", [_trig(1.0, region), _trig(2.0, None)]),
-                   {"name": "bad", "video": "/v/bad.mp4", "status": "error", "error": "<script>x</script>"}])
+    page = render(
+        [
+            _outcome("<b>", [_trig(1.0, region), _trig(2.0, None)]),
+            {"name": "bad", "video": "/v/bad.mp4", "status": "error", "error": "<script>x</script>"},
+        ]
+    )
     assert page.count('<figure class="trigger"') == 2 and 'data-triggers="2"' in page
     assert "<b>" not in page and 'id="v-&lt;b&gt;"' in page
     assert "<script>x</script>" not in page and "&lt;script&gt;x&lt;/script&gt;" in page

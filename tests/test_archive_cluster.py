@@ -45,11 +45,22 @@ def _wait_port(port: int, proc: subprocess.Popen[bytes], timeout_s: float) -> No
 
 
 def _node(*args: str, log: Path) -> subprocess.Popen[bytes]:
-    common = ["--block", "--node-ip-address", "127.0.0.1", "--num-cpus", "1", "--object-store-memory", "100000000",
-              "--dashboard-agent-listen-port", str(_free_port()), "--disable-usage-stats"]
+    common = [
+        "--block",
+        "--node-ip-address",
+        "127.0.0.1",
+        "--num-cpus",
+        "1",
+        "--object-store-memory",
+        "100000000",
+        "--dashboard-agent-listen-port",
+        str(_free_port()),
+        "--disable-usage-stats",
+    ]
     with log.open("wb") as fh:
-        return subprocess.Popen([str(RAY), "start", *args, *common], stdout=fh, stderr=subprocess.STDOUT,
-                                start_new_session=True)
+        return subprocess.Popen(
+            [str(RAY), "start", *args, *common], stdout=fh, stderr=subprocess.STDOUT, start_new_session=True
+        )
 
 
 def _stop(proc: subprocess.Popen[bytes]) -> None:
@@ -81,8 +92,9 @@ def cluster(tmp_path_factory) -> Iterator[tuple[str, Path, list[subprocess.Popen
     logs = tmp_path_factory.mktemp("ray-logs")
     temp = tempfile.mkdtemp(prefix="ray-", dir="/tmp")  # Ray's socket paths must stay short
     port = _free_port()
-    head = _node("--head", "--port", str(port), "--include-dashboard", "false", "--temp-dir", temp,
-                 log=logs / "head.log")
+    head = _node(
+        "--head", "--port", str(port), "--include-dashboard", "false", "--temp-dir", temp, log=logs / "head.log"
+    )
     worker = None
     try:
         _wait_port(port, head, 120)

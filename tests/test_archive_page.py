@@ -38,13 +38,23 @@ class DevTools:
         to_chrome_r, self._to = os.pipe()
         self._from, from_chrome_w = os.pipe()
         flags = [
-            "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-            "--disable-component-update", "--disable-sync", "--no-first-run", f"--user-data-dir={profile}",
-            "--remote-debugging-pipe", "--window-size=1280,900", "about:blank",
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--disable-background-networking",
+            "--disable-component-update",
+            "--disable-sync",
+            "--no-first-run",
+            f"--user-data-dir={profile}",
+            "--remote-debugging-pipe",
+            "--window-size=1280,900",
+            "about:blank",
         ]
         self.proc = subprocess.Popen(
             ["bash", "-c", f'exec "$@" 3<&{to_chrome_r} 4>&{from_chrome_w}', "_", str(CHROMIUM), *flags],
-            pass_fds=(to_chrome_r, from_chrome_w), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+            pass_fds=(to_chrome_r, from_chrome_w),
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
         )
         os.close(to_chrome_r)
         os.close(from_chrome_w)
@@ -64,8 +74,9 @@ class DevTools:
         msg, self._buf = self._buf.split(b"\0", 1)
         return json.loads(msg)
 
-    def call(self, method: str, params: dict[str, Any] | None = None, session: str | None = None,
-             timeout: float = 60.0) -> dict[str, Any]:
+    def call(
+        self, method: str, params: dict[str, Any] | None = None, session: str | None = None, timeout: float = 60.0
+    ) -> dict[str, Any]:
         self._next += 1
         msg: dict[str, Any] = {"id": self._next, "method": method, "params": params or {}}
         if session:
@@ -140,25 +151,35 @@ def test_review_page_in_headless_chromium(archive_dir: Path, tmp_path: Path) -> 
         assert _eval(dt, session, "window.reviewForm.count") == len(expected)
         assert _eval(dt, session, "document.querySelectorAll('section.failed').length") == 1
         # every image (trace plots, thumbnails; lazy ones forced) decodes
-        broken = _eval(dt, session, """Promise.all(Array.from(document.images).map(i => {
-            i.loading = 'eager'; return i.decode().then(() => null, () => i.src); })).then(r => r.filter(Boolean))""")
+        broken = _eval(
+            dt,
+            session,
+            """Promise.all(Array.from(document.images).map(i => {
+            i.loading = 'eager'; return i.decode().then(() => null, () => i.src); })).then(r => r.filter(Boolean))""",
+        )
         assert broken == []
         assert _eval(dt, session, "document.images.length") == 2 + len(expected)
         # fill the form: agree, reject, agree, ...; one left blank
-        filled = _eval(dt, session, """(() => {
+        filled = _eval(
+            dt,
+            session,
+            """(() => {
             const sels = Array.from(document.querySelectorAll('select.verdict'));
             sels.forEach((s, k) => { s.value = k === sels.length - 1 ? '' : (k % 2 ? 'reject' : 'agree');
                                      s.dispatchEvent(new Event('change')); });
-            return document.getElementById('status').textContent; })()""")
+            return document.getElementById('status').textContent; })()""",
+        )
         assert filled == f"{len(expected) - 1} of {len(expected)} trigger(s) judged"
         all_csv = _eval(dt, session, "window.reviewForm.csv(null)")
         one_csv = _eval(dt, session, "window.reviewForm.csv('dive_one')")
         size = dt.call("Page.getLayoutMetrics", session=session)["cssContentSize"]
         clip = {"x": 0, "y": 0, "width": size["width"], "height": size["height"], "scale": 1}
-        shot = dt.call("Page.captureScreenshot", {"format": "png", "clip": clip, "captureBeyondViewport": True},
-                       session)["data"]
+        shot = dt.call(
+            "Page.captureScreenshot", {"format": "png", "clip": clip, "captureBeyondViewport": True}, session
+        )["data"]
         errors = [
-            m for m in dt.events
+            m
+            for m in dt.events
             if m.get("method") == "Runtime.exceptionThrown"
             or (m.get("method") == "Log.entryAdded" and m["params"]["entry"]["level"] == "error")
             or (m.get("method") == "Runtime.consoleAPICalled" and m["params"]["type"] == "error")

@@ -13,18 +13,18 @@ import numpy as np
 import pytest
 import torch
 
-from dino_explorer.companion.cli import main as cli_main
-from dino_explorer.companion.config import config_from_dict
-from dino_explorer.companion.surprise.predictor_stage import build_predictors
-from dino_explorer.companion.errors import UserError
-from dino_explorer.companion.surprise.predictor_online import OnlinePredictor, build_model
-from dino_explorer.companion.surprise.streaming import StreamingPredictor, make_predictor
 from dino_explorer.benchmarks.machine import parse_cpuinfo
 from dino_explorer.benchmarks.pipeline import FrameReader
 from dino_explorer.benchmarks.report import render, write_json
 from dino_explorer.benchmarks.signal_compare import agreement, corr
 from dino_explorer.benchmarks.speed import quick_config, run
 from dino_explorer.benchmarks.stats import summarize
+from dino_explorer.companion.cli import main as cli_main
+from dino_explorer.companion.config import config_from_dict
+from dino_explorer.companion.errors import UserError
+from dino_explorer.companion.surprise.predictor_online import OnlinePredictor, build_model
+from dino_explorer.companion.surprise.predictor_stage import build_predictors
+from dino_explorer.companion.surprise.streaming import StreamingPredictor, make_predictor
 from tests.torch_support import assert_tensors_close
 
 
@@ -36,8 +36,14 @@ def _video(path: Path, n: int = 24, w: int = 160, h: int = 96) -> Path:
         s.width, s.height, s.pix_fmt = w, h, "yuv420p"
         for i in range(n):
             x = xx - 2 * i
-            img = np.stack([127 + 100 * np.sin(x / 7.0), 127 + 100 * np.cos(yy / 5.0 + x / 11.0),
-                            127 + 60 * np.sin((x + yy) / 9.0)], -1).astype(np.uint8)
+            img = np.stack(
+                [
+                    127 + 100 * np.sin(x / 7.0),
+                    127 + 100 * np.cos(yy / 5.0 + x / 11.0),
+                    127 + 60 * np.sin((x + yy) / 9.0),
+                ],
+                -1,
+            ).astype(np.uint8)
             for pkt in s.encode(av.VideoFrame.from_ndarray(img, format="rgb24")):
                 out.mux(pkt)
         for pkt in s.encode(None):
@@ -67,8 +73,10 @@ def test_quick_benchmark_runs_with_finite_numbers(clip: Path, tmp_path: Path) ->
     for r in pipes:
         assert r.stages["step_total"].n == 5 and r.metrics["fps"] > 0
     assert {r.kind for r in report.rows} == {"baseline", "pipeline", "daemon", "uplink", "motion", "replay", "gru"}
-    assert {r.name for r in report.rows if r.kind == "daemon"} == {"daemon-lite+dis-fast+window@10Hz",
-                                                                   "daemon-lite+dis-fast+stream@10Hz"}
+    assert {r.name for r in report.rows if r.kind == "daemon"} == {
+        "daemon-lite+dis-fast+window@10Hz",
+        "daemon-lite+dis-fast+stream@10Hz",
+    }
     for r in report.rows:
         if r.kind == "daemon":  # 5 analysis steps at 10 Hz of a 30 FPS camera; the ratio is what it says
             m = r.metrics
@@ -160,7 +168,12 @@ def test_engine_predictor_mode_from_config() -> None:
 
 def test_summarize_by_hand() -> None:
     st = summarize([0.001, 0.002, 0.003, 0.004])
-    assert (st.n, st.mean_ms, st.median_ms, st.max_ms) == (4, pytest.approx(2.5), pytest.approx(2.5), pytest.approx(4.0))
+    assert (st.n, st.mean_ms, st.median_ms, st.max_ms) == (
+        4,
+        pytest.approx(2.5),
+        pytest.approx(2.5),
+        pytest.approx(4.0),
+    )
     assert st.p95_ms == pytest.approx(3.85)  # linear: 3 + 0.85 * (4 - 3)
     assert not summarize([]).finite
 
@@ -175,7 +188,9 @@ def test_parse_cpuinfo() -> None:
 def test_trigger_agreement_and_correlation_by_hand() -> None:
     assert agreement([1.0, 5.0], [1.2, 9.0], 0.5) == (1, 0.5, 0.5, 0.5)
     assert agreement([], [], 0.5)[0] == 0
-    assert corr(np.array([1.0, 2.0, 3.0]), np.array([2.0, 4.0, 6.5])) == pytest.approx(4.5 / math.sqrt(2 * 10.1666667), abs=1e-6)
+    assert corr(np.array([1.0, 2.0, 3.0]), np.array([2.0, 4.0, 6.5])) == pytest.approx(
+        4.5 / math.sqrt(2 * 10.1666667), abs=1e-6
+    )
     assert math.isnan(corr(np.ones(3), np.arange(3.0)))
 
 

@@ -9,8 +9,16 @@ from dino_explorer.sim.world import load_scenario
 
 
 def _row(method: str, value: float, **kw: float) -> dict:
-    base = {"method": method, "value": value, "peak_f1": 0.0, "spcr_p1": 0.0, "bsr": 0.9, "n_triggers": 0,
-            "n_false": 0, "n_false_maneuver": 0}
+    base = {
+        "method": method,
+        "value": value,
+        "peak_f1": 0.0,
+        "spcr_p1": 0.0,
+        "bsr": 0.9,
+        "n_triggers": 0,
+        "n_false": 0,
+        "n_false_maneuver": 0,
+    }
     return base | kw
 
 
@@ -20,9 +28,12 @@ def _doc(comp_man: int, naive_man: int, quiet_false: int) -> dict:
         "heavy_dive": [_row("comp", 2.5, n_false_maneuver=comp_man), _row("naive", 2.5, n_false_maneuver=naive_man)],
         "quiet": [_row("comp", 2.5, n_false=quiet_false), _row("naive", 2.5, n_false=5)],
     }
-    ops = [_row("comp", 2.5, peak_f1=0.70, spcr_p1=0.9, bsr=0.8, n_triggers=20),
-           _row("naive", 2.5, peak_f1=0.60), _row("direct", 2.5, peak_f1=0.65),
-           _row("uniform", 30.0, peak_f1=0.55)]
+    ops = [
+        _row("comp", 2.5, peak_f1=0.70, spcr_p1=0.9, bsr=0.8, n_triggers=20),
+        _row("naive", 2.5, peak_f1=0.60),
+        _row("direct", 2.5, peak_f1=0.65),
+        _row("uniform", 30.0, peak_f1=0.55),
+    ]
     videos = [{"name": n, "duration_s": 180.0} for n in per]
     return {"operating_points": ops, "per_video": per, "videos": videos}
 

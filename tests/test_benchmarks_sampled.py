@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -12,10 +14,22 @@ from dino_explorer.benchmarks.sampled_sets import BASES
 def _counts() -> dict[str, np.ndarray]:
     # two event dives and one event-free dive
     c = {
-        "matched": [4, 2, 0], "triggers": [5, 4, 1], "events": [5, 3, 0], "hit": [4, 2, 0],
-        "tx": [900, 1000, 700], "raw": [5400, 5400, 5400], "fa_man": [0, 1, 1], "fa_man_naive": [2, 3, 1],
-        "quiet_fa": [0, 0, 1], "quiet_min": [0, 0, 8 / 3], "n_matched": [3, 2, 0], "n_trig": [8, 6, 2],
-        "d_matched": [3, 1, 0], "d_trig": [6, 5, 2], "u_matched": [1.5, 1.0, 0], "u_trig": [6, 6, 6],
+        "matched": [4, 2, 0],
+        "triggers": [5, 4, 1],
+        "events": [5, 3, 0],
+        "hit": [4, 2, 0],
+        "tx": [900, 1000, 700],
+        "raw": [5400, 5400, 5400],
+        "fa_man": [0, 1, 1],
+        "fa_man_naive": [2, 3, 1],
+        "quiet_fa": [0, 0, 1],
+        "quiet_min": [0, 0, 8 / 3],
+        "n_matched": [3, 2, 0],
+        "n_trig": [8, 6, 2],
+        "d_matched": [3, 1, 0],
+        "d_trig": [6, 5, 2],
+        "u_matched": [1.5, 1.0, 0],
+        "u_trig": [6, 6, 6],
     }
     return {k: np.asarray(v, float) for k, v in c.items()}
 
@@ -43,4 +57,4 @@ def test_bootstrap_interval_brackets_the_point_and_is_deterministic():
 
 def test_seed_blocks_are_disjoint():
     starts = sorted(s for pair in BASES.values() for s in pair)
-    assert all(b - a >= 500 for a, b in zip(starts, starts[1:], strict=False))
+    assert all(b - a >= 500 for a, b in itertools.pairwise(starts))

@@ -42,15 +42,52 @@ BLUEOS = ROOT / "blueos"
 EXTENSION_TYPES = {"device-integration", "example", "theme", "other", "tool", "education"}
 AUTHOR_FIELDS, COMPANY_FIELDS = {"name", "email"}, {"name", "about", "email"}
 # core/services/helper/main.py: BLUEOS_SYSTEM_SERVICES_PORTS and SKIP_PORTS
-HELPER_PORTS = {81, 2748, 6020, 6030, 6040, 7777, 8000, 8081, 8088, 9000, 9002, 9090, 9100, 9101, 9110, 9111,
-                9120, 9134, 9150, 9152, 27353}
+HELPER_PORTS = {
+    81,
+    2748,
+    6020,
+    6030,
+    6040,
+    7777,
+    8000,
+    8081,
+    8088,
+    9000,
+    9002,
+    9090,
+    9100,
+    9101,
+    9110,
+    9111,
+    9120,
+    9134,
+    9150,
+    9152,
+    27353,
+}
 SKIP_PORTS = {22, 80, 5201, 6021, 7000, 8554, 5777, 5555, 2770}
 # Docker Engine API v1.41 ContainerCreate: the top-level and HostConfig fields used here
 CREATE_FIELDS = {"Env", "ExposedPorts", "Labels", "HostConfig", "Cmd", "Entrypoint", "User", "WorkingDir"}
-HOST_CONFIG_FIELDS = {"NetworkMode", "Binds", "CpuPeriod", "CpuQuota", "Memory", "MemorySwap", "RestartPolicy",
-                      "Devices", "Privileged", "PortBindings", "LogConfig", "NanoCpus", "CpuShares"}
-BUILD_ARGS = {"PROJECT_URL": "https://github.com/someone/dino-explorer", "MAINTAINER_NAME": "A. Pilot",
-              "MAINTAINER_EMAIL": "pilot@example.org"}
+HOST_CONFIG_FIELDS = {
+    "NetworkMode",
+    "Binds",
+    "CpuPeriod",
+    "CpuQuota",
+    "Memory",
+    "MemorySwap",
+    "RestartPolicy",
+    "Devices",
+    "Privileged",
+    "PortBindings",
+    "LogConfig",
+    "NanoCpus",
+    "CpuShares",
+}
+BUILD_ARGS = {
+    "PROJECT_URL": "https://github.com/someone/dino-explorer",
+    "MAINTAINER_NAME": "A. Pilot",
+    "MAINTAINER_EMAIL": "pilot@example.org",
+}
 
 
 def _expand(word: str, args: dict[str, str]) -> str:
@@ -107,14 +144,23 @@ def labels() -> dict[str, str]:
 
 
 def test_the_label_parser_follows_dockers_quoting():
-    assert _expand("'{\"a\": \"$X\"}'", {"X": "1"}) == '{"a": "$X"}'  # single quotes: literal
+    assert _expand('\'{"a": "$X"}\'', {"X": "1"}) == '{"a": "$X"}'  # single quotes: literal
     assert _expand('"{\\"a\\": \\"${X}\\"}"', {"X": "1"}) == '{"a": "1"}'
     assert _expand("plain", {}) == "plain"
 
 
 def test_every_label_blueos_reads_is_there_and_valid(labels):
-    assert set(labels) == {"version", "type", "requirements", "permissions", "authors", "company", "readme",
-                           "links", "tags"}
+    assert set(labels) == {
+        "version",
+        "type",
+        "requirements",
+        "permissions",
+        "authors",
+        "company",
+        "readme",
+        "links",
+        "tags",
+    }
     pyproject = tomllib.loads((ROOT / "pyproject.toml").read_text())
     assert labels["version"] == pyproject["project"]["version"]
     assert re.fullmatch(r"\d+\.\d+\.\d+", labels["version"])  # valid_semver in the repository's consolidation
@@ -218,10 +264,17 @@ class RouterPeer:
 
 def _entry_env(tmp_path: Path, **extra: str) -> dict[str, str]:
     env = {k: v for k, v in os.environ.items() if not k.startswith("DINO_EXPLORER_")}
-    env.update({"PATH": f"{Path(sys.executable).parent}:{env.get('PATH', '/usr/bin:/bin')}",
-                "DINO_BLUEOS_DATA": str(tmp_path / "data"), "DINO_BLUEOS_PROFILE": str(BLUEOS / "blueos.toml"),
-                "DINO_EXPLORER_CLIPS_HTTP_PORT": "0", "DINO_EXPLORER_CLIPS_HTTP_BIND": "127.0.0.1",
-                "DINO_EXPLORER_UPLINK_HOST": "127.0.0.1", "DINO_EXPLORER_LOGGING_STATUS_INTERVAL_S": "0"})
+    env.update(
+        {
+            "PATH": f"{Path(sys.executable).parent}:{env.get('PATH', '/usr/bin:/bin')}",
+            "DINO_BLUEOS_DATA": str(tmp_path / "data"),
+            "DINO_BLUEOS_PROFILE": str(BLUEOS / "blueos.toml"),
+            "DINO_EXPLORER_CLIPS_HTTP_PORT": "0",
+            "DINO_EXPLORER_CLIPS_HTTP_BIND": "127.0.0.1",
+            "DINO_EXPLORER_UPLINK_HOST": "127.0.0.1",
+            "DINO_EXPLORER_LOGGING_STATUS_INTERVAL_S": "0",
+        }
+    )
     env.update(extra)
     return env
 
@@ -239,12 +292,18 @@ def test_entry_point_runs_the_daemon_with_the_profile(tmp_path):
     the top id; the event log lands in the bind mount's state folder; the file camera ends it."""
     video = make_video(tmp_path / "dive.mp4", seconds=6.0, fps=10)
     router = RouterPeer(sysid=7)
-    env = _entry_env(tmp_path, MAV_SYSTEM_ID="7",
-                     DINO_EXPLORER_MAVLINK_CONNECTION=f"tcp:127.0.0.1:{router.port}",
-                     DINO_EXPLORER_CAMERA_SOURCE=str(video), DINO_EXPLORER_CAMERA_REALTIME="true",
-                     DINO_EXPLORER_MAVLINK_CAMERA_ID_PROBE_S="1.0", DINO_EXPLORER_MAVLINK_WAIT_VEHICLE_S="10")
-    proc = subprocess.Popen(["sh", str(BLUEOS / "entrypoint.sh")], env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True)
+    env = _entry_env(
+        tmp_path,
+        MAV_SYSTEM_ID="7",
+        DINO_EXPLORER_MAVLINK_CONNECTION=f"tcp:127.0.0.1:{router.port}",
+        DINO_EXPLORER_CAMERA_SOURCE=str(video),
+        DINO_EXPLORER_CAMERA_REALTIME="true",
+        DINO_EXPLORER_MAVLINK_CAMERA_ID_PROBE_S="1.0",
+        DINO_EXPLORER_MAVLINK_WAIT_VEHICLE_S="10",
+    )
+    proc = subprocess.Popen(
+        ["sh", str(BLUEOS / "entrypoint.sh")], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+    )
     try:
         assert wait_until(lambda: (7, 105) in router.sources(), 90.0), router.sources()
         out, _ = proc.communicate(timeout=120)

@@ -138,8 +138,9 @@ def test_daemon_link_beside_mcm_cameras_takes_the_top_and_moves_on_collision(tmp
     ).mavlink
     assert cfg.camera_component_id == 105  # the default: the top id
     events = EventLog(tmp_path / "events.jsonl")
-    link = VehicleLink(cfg, time.monotonic, events, VehicleState(cfg.rate_scale_rad_s), lambda: None,
-                       lambda: Storage(1.0, 0.0, 1.0))
+    link = VehicleLink(
+        cfg, time.monotonic, events, VehicleState(cfg.rate_scale_rad_s), lambda: None, lambda: Storage(1.0, 0.0, 1.0)
+    )
     peer = McmPeer(port, cameras=[100, 101, 105])  # MCM's two streams, and something else on 105
     stop = threading.Event()
 

@@ -40,11 +40,24 @@ def command(cmd: int, p1: float = 0.0, p2: float = 0.0, target: tuple[int, int] 
 def record(seq: int, clips: Path) -> EventRecord:
     clip = clips / f"event_{seq:06d}.mp4"
     clip.write_bytes(b"clip")  # on disk: the log re-announces its file_url
-    return EventRecord(seq=seq, t_s=10.0 + seq, time_boot_ms=10_000 + 1000 * seq, time_utc_us=1_700_000_000_000_000,
-                       score=3.5, raw=0.2, threshold=2.0, sample_index=100 + seq, confirmed_t_s=10.5 + seq,
-                       lat=473977420, lon=85455940, alt_mm=-5000, relative_alt_mm=-5000, q=(1.0, 0.0, 0.0, 0.0),
-                       clip=str(clip),
-                       file_url=f"http://127.0.0.1:8090/event_{seq:06d}.mp4")
+    return EventRecord(
+        seq=seq,
+        t_s=10.0 + seq,
+        time_boot_ms=10_000 + 1000 * seq,
+        time_utc_us=1_700_000_000_000_000,
+        score=3.5,
+        raw=0.2,
+        threshold=2.0,
+        sample_index=100 + seq,
+        confirmed_t_s=10.5 + seq,
+        lat=473977420,
+        lon=85455940,
+        alt_mm=-5000,
+        relative_alt_mm=-5000,
+        q=(1.0, 0.0, 0.0, 0.0),
+        clip=str(clip),
+        file_url=f"http://127.0.0.1:8090/event_{seq:06d}.mp4",
+    )
 
 
 @pytest.fixture()
@@ -126,14 +139,18 @@ def test_image_captured_by_index_and_hostile_parameters(component: CameraCompone
     res, [cap] = answer(component, command(mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_CAMERA_IMAGE_CAPTURED, 1))
     assert res == mav.MAV_RESULT_ACCEPTED and cap.image_index == 1 and cap.time_boot_ms == 11_000
     assert cap.file_url == "http://127.0.0.1:8090/event_000001.mp4" and cap.capture_result == 1
-    for p1, p2 in [(mav.MAVLINK_MSG_ID_CAMERA_IMAGE_CAPTURED, 3),  # not (yet) in the log
-                   (mav.MAVLINK_MSG_ID_CAMERA_IMAGE_CAPTURED, -1),
-                   (mav.MAVLINK_MSG_ID_CAMERA_IMAGE_CAPTURED, math.nan),
-                   (mav.MAVLINK_MSG_ID_CAMERA_IMAGE_CAPTURED, 1.5),
-                   (mav.MAVLINK_MSG_ID_CAMERA_IMAGE_CAPTURED, math.inf),
-                   (mav.MAVLINK_MSG_ID_VIDEO_STREAM_INFORMATION, 2),  # there is one stream
-                   (mav.MAVLINK_MSG_ID_STORAGE_INFORMATION, 7),
-                   (math.nan, 0), (-5, 0), (1e30, 0)]:
+    for p1, p2 in [
+        (mav.MAVLINK_MSG_ID_CAMERA_IMAGE_CAPTURED, 3),  # not (yet) in the log
+        (mav.MAVLINK_MSG_ID_CAMERA_IMAGE_CAPTURED, -1),
+        (mav.MAVLINK_MSG_ID_CAMERA_IMAGE_CAPTURED, math.nan),
+        (mav.MAVLINK_MSG_ID_CAMERA_IMAGE_CAPTURED, 1.5),
+        (mav.MAVLINK_MSG_ID_CAMERA_IMAGE_CAPTURED, math.inf),
+        (mav.MAVLINK_MSG_ID_VIDEO_STREAM_INFORMATION, 2),  # there is one stream
+        (mav.MAVLINK_MSG_ID_STORAGE_INFORMATION, 7),
+        (math.nan, 0),
+        (-5, 0),
+        (1e30, 0),
+    ]:
         res, out = answer(component, command(mav.MAV_CMD_REQUEST_MESSAGE, p1, p2))
         assert res == mav.MAV_RESULT_DENIED and out == [], (p1, p2)
     res, out = answer(component, command(mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_ATTITUDE))
@@ -215,6 +232,7 @@ def test_each_capture_goes_out_once_from_the_component_that_owns_it(tmp_path: Pa
         cam = CameraComponent(events, lambda: (SYSID, CAM), lambda: 0, lambda: STREAM, lambda: STORAGE)
         own: list = []
         camera: list = []
+
         def to_camera(rec, cam=cam, camera=camera) -> None:
             camera.extend(cam.captured(rec))
 

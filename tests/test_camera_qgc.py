@@ -46,8 +46,9 @@ class QgcPeer:
     """Receives everything in a thread; sends as QGroundControl does."""
 
     def __init__(self, url: str) -> None:
-        self.conn = mavutil.mavlink_connection(url, source_system=GCS[0], source_component=GCS[1],
-                                               dialect="common", autoreconnect=True)
+        self.conn = mavutil.mavlink_connection(
+            url, source_system=GCS[0], source_component=GCS[1], dialect="common", autoreconnect=True
+        )
         self.msgs: list[tuple[float, Any]] = []
         self.lock = threading.Lock()
         self.stop = threading.Event()
@@ -72,14 +73,25 @@ class QgcPeer:
 
     def of(self, mtype: str, comp: int | None = None, since: float = 0.0) -> list[Any]:
         with self.lock:
-            return [m for t, m in self.msgs if t >= since and m.get_type() == mtype
-                    and (comp is None or m.get_srcComponent() == comp)]
+            return [
+                m
+                for t, m in self.msgs
+                if t >= since and m.get_type() == mtype and (comp is None or m.get_srcComponent() == comp)
+            ]
 
     def wait(self, pred, timeout_s: float) -> Any:
         return wait_until(pred, timeout_s)
 
-    def ask(self, sysid: int, comp: int, cmd: int, p1: float = 0, p2: float = 0, want: str | None = None,
-            timeout_s: float = 5.0) -> tuple[Any, Any]:
+    def ask(
+        self,
+        sysid: int,
+        comp: int,
+        cmd: int,
+        p1: float = 0,
+        p2: float = 0,
+        want: str | None = None,
+        timeout_s: float = 5.0,
+    ) -> tuple[Any, Any]:
         """Send one command to ``comp``; (its COMMAND_ACK, the ``want`` message after it)."""
         t0 = time.monotonic()
         self.conn.mav.command_long_send(sysid, comp, cmd, 0, float(p1), float(p2), 0, 0, 0, 0, 0)
@@ -115,7 +127,7 @@ class RtpH264:
         assert b0 >> 6 == 2, "not RTP version 2"
         off = 12 + 4 * (b0 & 0x0F)
         if b0 & 0x10:  # header extension
-            off += 4 + 4 * struct.unpack("!H", pkt[off + 2:off + 4])[0]
+            off += 4 + 4 * struct.unpack("!H", pkt[off + 2 : off + 4])[0]
         self.payload_types.add(pkt[1] & 0x7F)
         p = pkt[off:]
         kind = p[0] & 0x1F
@@ -124,8 +136,8 @@ class RtpH264:
         if kind == 24:  # STAP-A: [size][NAL]...
             out, i = bytearray(), 1
             while i + 2 <= len(p):
-                n = struct.unpack("!H", p[i:i + 2])[0]
-                out += self.START + p[i + 2:i + 2 + n]
+                n = struct.unpack("!H", p[i : i + 2])[0]
+                out += self.START + p[i + 2 : i + 2 + n]
                 i += 2 + n
             return bytes(out)
         if kind == 28:  # FU-A: the start fragment carries the rebuilt NAL header
@@ -157,8 +169,14 @@ class RtpH264:
 
 def discover(peer: QgcPeer, sysid: int, timeout_s: float = 20.0) -> int:
     """QGCCameraManager::_handleHeartbeat: a camera component of the vehicle's system."""
-    hbs = peer.wait(lambda: [m for m in peer.of("HEARTBEAT") if m.get_srcSystem() == sysid
-                             and m.get_srcComponent() in CAMERA_IDS and m.type == mav.MAV_TYPE_CAMERA], timeout_s)
+    hbs = peer.wait(
+        lambda: [
+            m
+            for m in peer.of("HEARTBEAT")
+            if m.get_srcSystem() == sysid and m.get_srcComponent() in CAMERA_IDS and m.type == mav.MAV_TYPE_CAMERA
+        ],
+        timeout_s,
+    )
     assert hbs, "no camera HEARTBEAT reached the ground station"
     assert hbs[0].autopilot == mav.MAV_AUTOPILOT_INVALID
     return hbs[0].get_srcComponent()
@@ -214,10 +232,13 @@ def run_case(tmp_path: Path, peer_url: str, daemon_conn: str, sysid: int, ready=
 
     up_port = free_udp_ports(1, 47700, pairs=True)[0]
     video = make_video(tmp_path / "dive.mp4", seconds=10.0, fps=FPS, size=(W, H), change_every_s=2.5)
-    cfg = daemon_config(tmp_path, video,
-                        mavlink={"enabled": True, "connection": daemon_conn, "wait_vehicle_s": 20.0},
-                        uplink={"enabled": True, "host": "127.0.0.1", "port": up_port, "window_s": 1.0},
-                        analysis={"rate_hz": 5.0, "when_behind": "wait"})
+    cfg = daemon_config(
+        tmp_path,
+        video,
+        mavlink={"enabled": True, "connection": daemon_conn, "wait_vehicle_s": 20.0},
+        uplink={"enabled": True, "host": "127.0.0.1", "port": up_port, "window_s": 1.0},
+        analysis={"rate_hz": 5.0, "when_behind": "wait"},
+    )
     peer = QgcPeer(peer_url)
     ready()  # the router takes the daemon now
     daemon = Daemon(cfg, ListSource(video_frames(video), fps=FPS, realtime=True))
@@ -250,11 +271,22 @@ def run_case(tmp_path: Path, peer_url: str, daemon_conn: str, sysid: int, ready=
         # once per trigger, from the camera component, in order, as logged
         assert [(c.get_srcComponent(), c.image_index) for c in caps] == [(cam, r.seq) for r in recs]
         assert [c.time_boot_ms for c in caps] == [r.time_boot_ms for r in recs]
-        ack, st = peer.ask(sysid, cam, mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_CAMERA_CAPTURE_STATUS,
-                           want="CAMERA_CAPTURE_STATUS")
+        ack, st = peer.ask(
+            sysid,
+            cam,
+            mav.MAV_CMD_REQUEST_MESSAGE,
+            mav.MAVLINK_MSG_ID_CAMERA_CAPTURE_STATUS,
+            want="CAMERA_CAPTURE_STATUS",
+        )
         assert ack.result == mav.MAV_RESULT_ACCEPTED and st.image_count == len(recs)
-        ack, again = peer.ask(sysid, cam, mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_CAMERA_IMAGE_CAPTURED,
-                              len(recs) - 1, want="CAMERA_IMAGE_CAPTURED")
+        ack, again = peer.ask(
+            sysid,
+            cam,
+            mav.MAV_CMD_REQUEST_MESSAGE,
+            mav.MAVLINK_MSG_ID_CAMERA_IMAGE_CAPTURED,
+            len(recs) - 1,
+            want="CAMERA_IMAGE_CAPTURED",
+        )
         assert ack.result == mav.MAV_RESULT_ACCEPTED and again is not None
         # QGroundControl drops a camera it has not heard for 5 s
         t_hb = [t for t, m in peer.msgs if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == cam]
@@ -278,10 +310,21 @@ def test_qgc_camera_protocol_through_the_sim_router(tmp_path: Path) -> None:
     gcs_port, comp_port = free_udp_ports(2, 47720)
     cam_video = make_video(tmp_path / "vehicle_cam.mp4", seconds=2.0, fps=FPS, size=(W, H))  # never started
     world = World(seed=2, minutes=0.2, scenario=load_scenario(None), width=W, height=H, fps=float(FPS))
-    vehicle = Vehicle(VehicleConfig(gcs_url=f"udpout:127.0.0.1:{gcs_port}", companion_url=f"udpout:127.0.0.1:{comp_port}",
-                                    video=cam_video, width=W, height=H, fps=float(FPS),
-                                    video_port=free_udp_ports(1, 47740, pairs=True)[0], sdp_path=None,
-                                    auto_camera=False, linger_s=0.2), world)
+    vehicle = Vehicle(
+        VehicleConfig(
+            gcs_url=f"udpout:127.0.0.1:{gcs_port}",
+            companion_url=f"udpout:127.0.0.1:{comp_port}",
+            video=cam_video,
+            width=W,
+            height=H,
+            fps=float(FPS),
+            video_port=free_udp_ports(1, 47740, pairs=True)[0],
+            sdp_path=None,
+            auto_camera=False,
+            linger_s=0.2,
+        ),
+        world,
+    )
     vehicle.start()
     stop = threading.Event()
     th = threading.Thread(target=vehicle.run, args=(stop,), daemon=True)
@@ -304,5 +347,10 @@ def test_qgc_camera_protocol_through_ardusub(tmp_path: Path) -> None:
         pytest.skip(why)
     with ArduSub(binary, tmp_path / "sitl") as sitl:
         # the ground station first: SERIAL0 waits for its first client before the main loop runs
-        run_case(tmp_path, f"tcp:127.0.0.1:{sitl.gcs_port}", f"tcp:127.0.0.1:{sitl.companion_port}", 1,
-                 ready=lambda: sitl.wait_listening(sitl.companion_port))
+        run_case(
+            tmp_path,
+            f"tcp:127.0.0.1:{sitl.gcs_port}",
+            f"tcp:127.0.0.1:{sitl.companion_port}",
+            1,
+            ready=lambda: sitl.wait_listening(sitl.companion_port),
+        )

@@ -18,8 +18,7 @@ ROOT = Path(__file__).resolve().parent.parent
 def _run(module: str, *args: str) -> None:
     if importlib.util.find_spec(module) is None:
         pytest.skip(f"{module} is not installed (the dev extra installs it)")
-    proc = subprocess.run([sys.executable, "-m", module, *args], cwd=ROOT, capture_output=True, text=True,
-                          timeout=600)
+    proc = subprocess.run([sys.executable, "-m", module, *args], cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, f"{module} {' '.join(args)}:\n{proc.stdout}\n{proc.stderr}"
 
 
@@ -43,16 +42,21 @@ def test_checks_cover_every_python_folder() -> None:
     if "# lint-tree.sh pending: begin" in text:
         pytest.skip("the tree is not yet formatted as one: scripts/lint-tree.sh, run once, lifts the excludes")
     try:
-        listed = subprocess.run(["git", "ls-files", "*.py"], cwd=ROOT, capture_output=True, text=True,
-                                timeout=30, check=True).stdout.split()
+        listed = subprocess.run(
+            ["git", "ls-files", "*.py"], cwd=ROOT, capture_output=True, text=True, timeout=30, check=True
+        ).stdout.split()
     except (OSError, subprocess.CalledProcessError):
         pytest.skip("not a git checkout")
     folders = {Path(f).parts[0] for f in listed if len(Path(f).parts) > 1}
     conf = tomllib.loads(text)["tool"]
     typed = {Path(f).parts[0] for f in conf["mypy"]["files"]}
     ruff = conf["ruff"]
-    excluded = [*ruff.get("exclude", []), *ruff.get("extend-exclude", []), *ruff.get("lint", {}).get("exclude", []),
-                *ruff.get("format", {}).get("exclude", [])]
+    excluded = [
+        *ruff.get("exclude", []),
+        *ruff.get("extend-exclude", []),
+        *ruff.get("lint", {}).get("exclude", []),
+        *ruff.get("format", {}).get("exclude", []),
+    ]
     assert folders
     for d in sorted(folders):
         assert d in typed, f"{d}/ holds Python files that mypy does not check ([tool.mypy] files)"

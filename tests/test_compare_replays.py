@@ -24,8 +24,9 @@ def _replay(d: Path, s_comp: list[float], trigger_indices: list[int]) -> Path:
 
 
 def _run(*dirs: Path, rtol: str = "1e-3") -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, str(SCRIPT), "--rtol", rtol, *map(str, dirs)],
-                          capture_output=True, text=True, timeout=60)
+    return subprocess.run(
+        [sys.executable, str(SCRIPT), "--rtol", rtol, *map(str, dirs)], capture_output=True, text=True, timeout=60
+    )
 
 
 def test_same_within_tolerance_differs_beyond_it(tmp_path):

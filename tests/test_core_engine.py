@@ -21,11 +21,12 @@ def _frames(n: int = 24, seed: int = 3) -> list[np.ndarray]:
     rng = np.random.default_rng(seed)
     a = rng.integers(0, 255, (90, 400, 3), dtype=np.uint8)
     b = rng.integers(0, 255, (90, 400, 3), dtype=np.uint8)
-    return [np.ascontiguousarray((a if k < n // 2 else b)[:, 4 * k: 4 * k + 160]) for k in range(n)]
+    return [np.ascontiguousarray((a if k < n // 2 else b)[:, 4 * k : 4 * k + 160]) for k in range(n)]
 
 
-def _run(predictor: dict, naive_default: bool = True,
-         raw: list | None = None) -> tuple[list[float], list[float], Engine]:
+def _run(
+    predictor: dict, naive_default: bool = True, raw: list | None = None
+) -> tuple[list[float], list[float], Engine]:
     cfg = config_from_dict({"predictor": {"hidden": 16, **predictor}, "extractor": {"warmup": 5}}, env={})
     comp, naive = [], []
     eng = Engine.from_config(cfg, baselines=("naive", "direct") if naive_default else ("direct",))
@@ -57,14 +58,17 @@ def test_naive_off_leaves_the_compensated_signal_unchanged():
     assert all(math.isnan(v) for v in n_off)
 
 
-@pytest.mark.parametrize("value,default,expected", [
-    ("auto", True, True), ("auto", False, False), ("on", False, True), ("off", True, False)])
+@pytest.mark.parametrize(
+    "value,default,expected", [("auto", True, True), ("auto", False, False), ("on", False, True), ("off", True, False)]
+)
 def test_naive_auto_follows_the_caller(value, default, expected):
     assert naive_wanted(config_from_dict({"predictor": {"naive": value}}, env={}), default) is expected
 
 
 def test_naive_rejects_unknown_values():
-    with pytest.raises(UserError, match=r"\[predictor\]\.naive = 'maybe' is not valid; choose one of 'auto', 'on', 'off'"):
+    with pytest.raises(
+        UserError, match=r"\[predictor\]\.naive = 'maybe' is not valid; choose one of 'auto', 'on', 'off'"
+    ):
         config_from_dict({"predictor": {"naive": "maybe"}}, env={})
 
 

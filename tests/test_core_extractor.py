@@ -148,8 +148,7 @@ def test_trigger_time_comes_from_timestamps():
 
 def test_paper_defaults():
     p = ExtractorParams()
-    assert (p.sigma, p.window_sec, p.alpha, p.tau_min, p.warmup, p.refractory_sec) == (
-        2.0, 10.0, 2.5, 0.005, 200, 0.5)
+    assert (p.sigma, p.window_sec, p.alpha, p.tau_min, p.warmup, p.refractory_sec) == (2.0, 10.0, 2.5, 0.005, 200, 0.5)
 
 
 @pytest.mark.parametrize("seed", range(40))

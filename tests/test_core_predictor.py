@@ -8,7 +8,12 @@ import torch
 
 from dino_explorer.companion.errors import UserError
 from dino_explorer.companion.surprise.gru import GRUPredictor
-from dino_explorer.companion.surprise.predictor_online import OnlinePredictor, build_model, load_checkpoint, save_checkpoint
+from dino_explorer.companion.surprise.predictor_online import (
+    OnlinePredictor,
+    build_model,
+    load_checkpoint,
+    save_checkpoint,
+)
 from dino_explorer.companion.surprise.score import direct_surprise, surprise, surprise_torch
 from tests.torch_support import assert_tensors_close
 
@@ -21,6 +26,7 @@ def _one_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(before)
+
 
 def test_surprise_matches_hand_computation():
     z = np.array([1.0, 0.0])
@@ -126,9 +132,7 @@ def _windows(
     return torch.from_numpy(w), torch.from_numpy(z[idx - 1]), torch.from_numpy(z[idx])
 
 
-def _train(
-    model: GRUPredictor, z: np.ndarray, m: np.ndarray | None, L: int, steps: int, align: str = "lagged"
-) -> None:
+def _train(model: GRUPredictor, z: np.ndarray, m: np.ndarray | None, L: int, steps: int, align: str = "lagged") -> None:
     w, zp, zt = _windows(z, m, L, align)
     opt = torch.optim.Adam(model.parameters(), lr=3e-3)
     g = torch.Generator().manual_seed(0)
@@ -252,7 +256,9 @@ def test_online_sgd_step_equals_torch_optim_sgd():
     opt.step()
     for a, b in zip(model.parameters(), twin.parameters()):
         assert_tensors_close(a, b, rtol=1e-6, atol=1e-7)
-    assert any(not torch.equal(a, b) for a, b in zip(model.parameters(), build_model(5, 2, hidden=8, seed=3).parameters()))
+    assert any(
+        not torch.equal(a, b) for a, b in zip(model.parameters(), build_model(5, 2, hidden=8, seed=3).parameters())
+    )
 
 
 @pytest.mark.slow  # a fresh interpreter importing torch: 2.1 s on the 2-core box (load 2.3)
@@ -261,11 +267,13 @@ def test_online_predictor_does_not_import_dynamo():
     import subprocess
     import sys
 
-    code = ("import sys, numpy as np\n"
-            "from dino_explorer.companion.surprise.predictor_online import OnlinePredictor, build_model\n"
-            "p = OnlinePredictor(build_model(4, 0, hidden=4))\n"
-            "[p.step(np.full(4, float(k), np.float32)) for k in range(3)]\n"
-            "print('torch._dynamo' in sys.modules)\n")
+    code = (
+        "import sys, numpy as np\n"
+        "from dino_explorer.companion.surprise.predictor_online import OnlinePredictor, build_model\n"
+        "p = OnlinePredictor(build_model(4, 0, hidden=4))\n"
+        "[p.step(np.full(4, float(k), np.float32)) for k in range(3)]\n"
+        "print('torch._dynamo' in sys.modules)\n"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "False"

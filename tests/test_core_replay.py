@@ -20,8 +20,19 @@ def replayed(scene_change_video, tmp_path_factory):
     cfg_path = out / "cfg.toml"
     # hidden 16: what is checked here is the replay's plumbing, which the GRU's size does not change
     cfg_path.write_text("[extractor]\nwarmup = 30\n[predictor]\nhidden = 16\n")
-    rc = main(["replay", str(scene_change_video), "--out", str(out / "o"), "--config", str(cfg_path),
-               "--baselines", "naive,direct", "--no-progress"])
+    rc = main(
+        [
+            "replay",
+            str(scene_change_video),
+            "--out",
+            str(out / "o"),
+            "--config",
+            str(cfg_path),
+            "--baselines",
+            "naive,direct",
+            "--no-progress",
+        ]
+    )
     assert rc == 0
     return out / "o"
 
@@ -75,8 +86,23 @@ def test_extract_uses_index_over_rate_without_t_s(tmp_path, capsys):
     vals[25] = 1.0
     p.write_text("score\n" + "\n".join(str(v) for v in vals) + "\n")
     # the paper's floor: the default one is the excess mode's (a ratio, 3.0), above this signal
-    rc = main(["extract", str(p), "--column", "score", "--rate", "4", "--warmup", "5",
-               "--sigma", "0.1", "--tau-min", "0.005", "--json"])
+    rc = main(
+        [
+            "extract",
+            str(p),
+            "--column",
+            "score",
+            "--rate",
+            "4",
+            "--warmup",
+            "5",
+            "--sigma",
+            "0.1",
+            "--tau-min",
+            "0.005",
+            "--json",
+        ]
+    )
     assert rc == 0
     (t,) = json.loads(capsys.readouterr().out)["triggers"]
     assert t["index"] == 25 and t["t_s"] == 25 / 4
@@ -148,12 +174,24 @@ def test_one_replay_serves_every_surprise_mode(scene_change_video, tmp_path):
     from dino_explorer.companion.eval.inputs import load_signals, trigger_signals
 
     detector = {"paper": "paper", "excess": "region"}
-    cfgs = {m: config_from_dict({"surprise": {"detector": detector[m]}, "extractor": {"warmup": 30},
-                                 "predictor": {"hidden": 16, "naive": "on"}}, env={}) for m in ("paper", "excess")}
+    cfgs = {
+        m: config_from_dict(
+            {
+                "surprise": {"detector": detector[m]},
+                "extractor": {"warmup": 30},
+                "predictor": {"hidden": 16, "naive": "on"},
+            },
+            env={},
+        )
+        for m in ("paper", "excess")
+    }
     every = ("naive", "direct", "paper", "region")  # what bench's replay runs
-    sig = {m: load_signals(run_replay(scene_change_video, tmp_path / m, c, progress=False,
-                                      baselines=every).files["signals"])
-           for m, c in cfgs.items()}
+    sig = {
+        m: load_signals(
+            run_replay(scene_change_video, tmp_path / m, c, progress=False, baselines=every).files["signals"]
+        )
+        for m, c in cfgs.items()
+    }
     for col in ("raw_comp", "raw_naive", "raw_direct", "a_tx", "a_ty", "a_div", "a_curl"):
         np.testing.assert_array_equal(sig["paper"].column(col), sig["excess"].column(col))
     for col in ("raw_region", "raw_region_slow"):

@@ -32,8 +32,12 @@ def test_every_key_has_a_comment_above_it() -> None:
             continue
         # a key is documented by the comment block directly above it (keys may share one block)
         j = i - 1
-        while j >= 0 and lines[j].strip() and not lines[j].strip().startswith("#") \
-                and not lines[j].strip().startswith("["):
+        while (
+            j >= 0
+            and lines[j].strip()
+            and not lines[j].strip().startswith("#")
+            and not lines[j].strip().startswith("[")
+        ):
             j -= 1
         if j < 0 or not lines[j].strip().startswith("#"):
             undocumented.append(s.split("=")[0].strip())
@@ -41,6 +45,12 @@ def test_every_key_has_a_comment_above_it() -> None:
 
 
 def test_env_override_of_daemon_keys() -> None:
-    cfg = load_config(DEFAULT, env={"DINO_EXPLORER_UPLINK_PORT": "5601", "DINO_EXPLORER_MAVLINK_ENABLED": "false",
-                                    "DINO_EXPLORER_CAMERA_SOURCE": "/dev/video2"})
+    cfg = load_config(
+        DEFAULT,
+        env={
+            "DINO_EXPLORER_UPLINK_PORT": "5601",
+            "DINO_EXPLORER_MAVLINK_ENABLED": "false",
+            "DINO_EXPLORER_CAMERA_SOURCE": "/dev/video2",
+        },
+    )
     assert (cfg.uplink.port, cfg.mavlink.enabled, cfg.camera.source) == (5601, False, "/dev/video2")

@@ -36,7 +36,7 @@ class NotifySocket:
         while not self.stop.is_set():
             try:
                 data = self.sock.recv(4096)
-            except socket.timeout:
+            except TimeoutError:
                 continue
             for line in data.decode().splitlines():
                 self.got.append((time.monotonic(), line))
@@ -92,8 +92,9 @@ def test_sd_notify_ready_watchdog_stall_and_sigterm(tmp_path: Path, monkeypatch:
         t_stall = time.monotonic()
         time.sleep(2.5)
         pings = [t for t, _ in sock.lines("WATCHDOG=1")]
-        assert len(pings) >= 2 and all(t_release <= t <= t_stall + 0.3 for t in pings), \
+        assert len(pings) >= 2 and all(t_release <= t <= t_stall + 0.3 for t in pings), (
             "WATCHDOG=1 must come only while frames are processed"
+        )
         status = [s for _t, s in sock.lines("STATUS=")]
         assert any("fps=" in s and "triggers=" in s and "bsr=" in s and "link=disabled" in s for s in status)
         t_sig = time.monotonic()
@@ -126,8 +127,17 @@ def test_systemd_unit_verifies() -> None:
     problems = [ln for ln in (proc.stdout + proc.stderr).splitlines() if "dino-explorer" in ln]
     assert proc.returncode == 0 and not problems, proc.stdout + proc.stderr
     text = UNIT.read_text()
-    for key in ("Type=notify", "WatchdogSec=", "Restart=on-failure", "StateDirectory=", "NoNewPrivileges=yes",
-                "ProtectSystem=strict", "ProtectHome=yes", "PrivateTmp=yes", "SupplementaryGroups=video dialout"):
+    for key in (
+        "Type=notify",
+        "WatchdogSec=",
+        "Restart=on-failure",
+        "StateDirectory=",
+        "NoNewPrivileges=yes",
+        "ProtectSystem=strict",
+        "ProtectHome=yes",
+        "PrivateTmp=yes",
+        "SupplementaryGroups=video dialout",
+    ):
         assert key in text, key
 
 
@@ -139,15 +149,19 @@ def _cli(tmp_path: Path, capsys: pytest.CaptureFixture, toml: str) -> tuple[int,
     return rc, err
 
 
-@pytest.mark.parametrize("toml, must", [
-    ("[camera]\nsorce = '0'\n", ["sorce", "valid keys", "source"]),
-    ("[mavlink]\nbaud = 'fast'\n", ["mavlink", "baud", "'fast'", "integer"]),
-    ("[uplink]\nport = 70000\n", ["uplink", "port", "70000", "out of range"]),
-    ("[mavlink]\nconnection = 'udp:1.2.3.4'\n", ["connection", "udp:1.2.3.4", "udpin"]),
-    ("[logging]\nlevel = 'loud'\n", ["level", "'loud'", "'debug'"]),
-])
-def test_config_errors_one_line_nonzero(tmp_path: Path, capsys: pytest.CaptureFixture, toml: str,
-                                        must: list[str]) -> None:
+@pytest.mark.parametrize(
+    "toml, must",
+    [
+        ("[camera]\nsorce = '0'\n", ["sorce", "valid keys", "source"]),
+        ("[mavlink]\nbaud = 'fast'\n", ["mavlink", "baud", "'fast'", "integer"]),
+        ("[uplink]\nport = 70000\n", ["uplink", "port", "70000", "out of range"]),
+        ("[mavlink]\nconnection = 'udp:1.2.3.4'\n", ["connection", "udp:1.2.3.4", "udpin"]),
+        ("[logging]\nlevel = 'loud'\n", ["level", "'loud'", "'debug'"]),
+    ],
+)
+def test_config_errors_one_line_nonzero(
+    tmp_path: Path, capsys: pytest.CaptureFixture, toml: str, must: list[str]
+) -> None:
     state = tmp_path / "state"
     rc, err = _cli(tmp_path, capsys, toml + f"\n[state]\ndir = '{state}'\n")
     assert rc == 2 and len(err.splitlines()) == 1, err
@@ -156,16 +170,22 @@ def test_config_errors_one_line_nonzero(tmp_path: Path, capsys: pytest.CaptureFi
 
 
 def test_missing_model_file_one_line(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
-    rc, err = _cli(tmp_path, capsys,
-                   f"[models]\nencoder = 'onnx'\nencoder_path = '{tmp_path}/nope.onnx'\n"
-                   f"[state]\ndir = '{tmp_path}/state'\n[mavlink]\nenabled = false\n")
+    rc, err = _cli(
+        tmp_path,
+        capsys,
+        f"[models]\nencoder = 'onnx'\nencoder_path = '{tmp_path}/nope.onnx'\n"
+        f"[state]\ndir = '{tmp_path}/state'\n[mavlink]\nenabled = false\n",
+    )
     assert rc == 2 and len(err.splitlines()) == 1, err
     assert "encoder_path" in err and "nope.onnx" in err and "no such file" in err
 
 
 def test_missing_camera_file_one_line(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
-    rc, err = _cli(tmp_path, capsys, f"[camera]\nsource = '{tmp_path}/gone.mp4'\n"
-                   f"[state]\ndir = '{tmp_path}/state'\n[mavlink]\nenabled = false\n")
+    rc, err = _cli(
+        tmp_path,
+        capsys,
+        f"[camera]\nsource = '{tmp_path}/gone.mp4'\n[state]\ndir = '{tmp_path}/state'\n[mavlink]\nenabled = false\n",
+    )
     assert rc == 2 and len(err.splitlines()) == 1 and "gone.mp4" in err, err
 
 
@@ -186,9 +206,14 @@ def test_cli_process_sigterm_exits_0(tmp_path: Path) -> None:
     sock = NotifySocket(tmp_path / "notify.sock")
     env = {k: v for k, v in os.environ.items() if not k.startswith("DINO_EXPLORER_")}
     env["NOTIFY_SOCKET"] = str(tmp_path / "notify.sock")
-    proc = subprocess.Popen([sys.executable, "-c", "from dino_explorer.companion.cli import entry; entry()", "run",
-                             "--config", str(conf)], cwd=ROOT, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", "from dino_explorer.companion.cli import entry; entry()", "run", "--config", str(conf)],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         end = time.monotonic() + 60
         while not sock.lines("WATCHDOG=1") and time.monotonic() < end and proc.poll() is None:

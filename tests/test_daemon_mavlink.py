@@ -38,8 +38,9 @@ class Peer:
     everything the daemon sends; sends GCS commands as system 255."""
 
     def __init__(self, port: int, drop_index: int | None = None) -> None:
-        self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=VEHICLE_SYSID,
-                                               source_component=1, dialect="common")
+        self.conn = mavutil.mavlink_connection(
+            f"udpout:127.0.0.1:{port}", source_system=VEHICLE_SYSID, source_component=1, dialect="common"
+        )
         self.drop_index = drop_index
         self.msgs: list = []
         self.lock = threading.Lock()
@@ -58,8 +59,11 @@ class Peer:
             now = time.monotonic()
             if now >= next_hb:
                 next_hb = now + 0.5
-                self._send(mav.MAVLink_heartbeat_message(mav.MAV_TYPE_SUBMARINE, mav.MAV_AUTOPILOT_ARDUPILOTMEGA,
-                                                         0, 0, mav.MAV_STATE_ACTIVE, 3))
+                self._send(
+                    mav.MAVLink_heartbeat_message(
+                        mav.MAV_TYPE_SUBMARINE, mav.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, mav.MAV_STATE_ACTIVE, 3
+                    )
+                )
             if now >= next_att:
                 next_att = now + 0.05
                 self._send(mav.MAVLink_attitude_message(int(now * 1000) & 0xFFFFFFFF, ROLL, PITCH, YAW, 0.2, 0.0, -0.1))
@@ -67,9 +71,13 @@ class Peer:
             m = self.conn.recv_match(blocking=True, timeout=0.02)
             if m is None or m.get_type() == "BAD_DATA":
                 continue
-            if (m.get_type() == "CAMERA_IMAGE_CAPTURED" and m.image_index == self.drop_index
-                    and not any(x.get_type() == "CAMERA_IMAGE_CAPTURED" and x.image_index == self.drop_index
-                                for x in self.msgs)):
+            if (
+                m.get_type() == "CAMERA_IMAGE_CAPTURED"
+                and m.image_index == self.drop_index
+                and not any(
+                    x.get_type() == "CAMERA_IMAGE_CAPTURED" and x.image_index == self.drop_index for x in self.msgs
+                )
+            ):
                 self.drop_index = None  # drop the first copy only
                 with self.lock:
                     self.msgs.append(("dropped", m))
@@ -85,8 +93,13 @@ class Peer:
         return wait_until(pred, timeout)
 
     def request(self, msg_id: int, param2: float = 0.0, compid: int = 192) -> None:
-        self._send(mav.MAVLink_command_long_message(VEHICLE_SYSID, compid, mav.MAV_CMD_REQUEST_MESSAGE, 0,
-                                                    float(msg_id), param2, 0, 0, 0, 0, 0), sysid=255, compid=190)
+        self._send(
+            mav.MAVLink_command_long_message(
+                VEHICLE_SYSID, compid, mav.MAV_CMD_REQUEST_MESSAGE, 0, float(msg_id), param2, 0, 0, 0, 0, 0
+            ),
+            sysid=255,
+            compid=190,
+        )
 
 
 def quaternion(roll: float, pitch: float, yaw: float) -> list[float]:
@@ -100,12 +113,15 @@ def quaternion(roll: float, pitch: float, yaw: float) -> list[float]:
 def test_daemon_over_loopback_udp(tmp_path: Path) -> None:
     port = free_udp_port()
     video = make_video(tmp_path / "dive.mp4", seconds=8.0, fps=10, change_every_s=2.0)
-    cfg = daemon_config(tmp_path, video, mavlink={"enabled": True, "connection": f"udpin:127.0.0.1:{port}",
-                                                  "wait_vehicle_s": 5.0, "heartbeat_hz": 4.0},
-                         camera={"stall_timeout_s": 0.5},
-                         # the paper's extractor with daemon_config's short refractory: this test needs
-                         # several triggers in 8 s (the excess default waits 5 s between triggers)
-                         surprise={"detector": "paper"})
+    cfg = daemon_config(
+        tmp_path,
+        video,
+        mavlink={"enabled": True, "connection": f"udpin:127.0.0.1:{port}", "wait_vehicle_s": 5.0, "heartbeat_hz": 4.0},
+        camera={"stall_timeout_s": 0.5},
+        # the paper's extractor with daemon_config's short refractory: this test needs
+        # several triggers in 8 s (the excess default waits 5 s between triggers)
+        surprise={"detector": "paper"},
+    )
     frames = video_frames(video)
     peer = Peer(port, drop_index=1)
     peer.thread.start()
@@ -133,19 +149,27 @@ def test_daemon_over_loopback_udp(tmp_path: Path) -> None:
         assert hbs[-1].get_srcSystem() == VEHICLE_SYSID
 
         intervals = {int(m.param1) for m in peer.of("COMMAND_LONG") if m.command == mav.MAV_CMD_SET_MESSAGE_INTERVAL}
-        assert {mav.MAVLINK_MSG_ID_ATTITUDE, mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
-                mav.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW} <= intervals
+        assert {
+            mav.MAVLINK_MSG_ID_ATTITUDE,
+            mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+            mav.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW,
+        } <= intervals
         names = {m.name for m in peer.of("NAMED_VALUE_FLOAT")}
         assert {"SURPRISE", "SURP_THR", "BSR"} <= names, names
         warnings = [m.text for m in peer.of("STATUSTEXT") if m.severity == mav.MAV_SEVERITY_WARNING]
         assert "DINO camera: test camera unplugged" in warnings
-        assert peer.wait(lambda: "DINO camera stalled" in [m.text for m in peer.of("STATUSTEXT")
-                                                            if m.severity == mav.MAV_SEVERITY_WARNING])
+        assert peer.wait(
+            lambda: (
+                "DINO camera stalled"
+                in [m.text for m in peer.of("STATUSTEXT") if m.severity == mav.MAV_SEVERITY_WARNING]
+            )
+        )
 
         texts = [m.text for m in peer.of("STATUSTEXT") if m.text.startswith("DINO trigger #")]
         assert [int(t.split("#")[1].split()[0]) for t in texts] == list(range(n))
-        assert all(m.severity == mav.MAV_SEVERITY_NOTICE for m in peer.of("STATUSTEXT")
-                   if m.text.startswith("DINO trigger"))
+        assert all(
+            m.severity == mav.MAV_SEVERITY_NOTICE for m in peer.of("STATUSTEXT") if m.text.startswith("DINO trigger")
+        )
         caps = peer.of("CAMERA_IMAGE_CAPTURED")
         assert [c.image_index for c in caps] == [i for i in range(n) if i != 1]  # #1 was dropped
         c0 = caps[0]

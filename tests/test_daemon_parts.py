@@ -10,7 +10,9 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from pymavlink.dialects.v20 import common as mav  # MAVLINK20: set by dino_explorer.companion.mavlink (tests/conftest.py)
+from pymavlink.dialects.v20 import (
+    common as mav,  # MAVLINK20: set by dino_explorer.companion.mavlink (tests/conftest.py)
+)
 
 from dino_explorer.companion.announce import Announcer
 from dino_explorer.companion.camera import Camera, classify
@@ -24,8 +26,17 @@ from tests.daemon_support import FakeCap, make_video
 
 
 def rec(seq: int, **kw) -> EventRecord:
-    base = dict(seq=seq, t_s=10.0 + seq, time_boot_ms=10_000 + 1000 * seq, time_utc_us=1_700_000_000_000_000,
-                score=0.5, raw=0.6, threshold=0.25, sample_index=100 + seq, confirmed_t_s=10.1 + seq)
+    base = dict(
+        seq=seq,
+        t_s=10.0 + seq,
+        time_boot_ms=10_000 + 1000 * seq,
+        time_utc_us=1_700_000_000_000_000,
+        score=0.5,
+        raw=0.6,
+        threshold=0.25,
+        sample_index=100 + seq,
+        confirmed_t_s=10.1 + seq,
+    )
     base.update(kw)
     return EventRecord(**base)
 
@@ -110,7 +121,13 @@ def test_the_trigger_path_opens_the_event_then_logs_then_announces(tmp_path) -> 
     ann = Announcer(log, send, open_event=open_event, pose_at=lambda t: (None, pos), wall0=1000.0)
     rec = ann.trigger(Trigger(index=41, t_s=4.25, score=3.0, raw=2.5, threshold=2.0), confirmed_t=4.4)
     assert order == ["open:0@4.25:0", "STATUSTEXT", "CAMERA_IMAGE_CAPTURED"]
-    assert (rec.seq, rec.clip, rec.file_url, rec.sample_index, rec.lat) == (0, "/clips/0.mp4", "http://h/0.mp4", 41, 471000000)
+    assert (rec.seq, rec.clip, rec.file_url, rec.sample_index, rec.lat) == (
+        0,
+        "/clips/0.mp4",
+        "http://h/0.mp4",
+        41,
+        471000000,
+    )
     assert rec.time_utc_us == 1_004_250_000 and rec.time_boot_ms == 4250 and rec.confirmed_t_s == 4.4
     assert json.loads(path.read_text().splitlines()[0])["clip"] == "/clips/0.mp4"
     log.close()
@@ -129,8 +146,15 @@ def test_trigger_statustext_and_camera_image_captured() -> None:
     st = roundtrip(messages.trigger_statustext(rec(12)))
     assert st.severity == mav.MAV_SEVERITY_NOTICE and st.text == "DINO trigger #12 S=0.5 thr=0.25"
     assert roundtrip(messages.warning("DINO camera stalled")).severity == mav.MAV_SEVERITY_WARNING
-    r = rec(5, lat=473977420, lon=85455940, alt_mm=-3000, relative_alt_mm=-3500, q=(0.5, 0.5, 0.5, 0.5),
-            file_url="http://host:8090/event_000005.mp4")
+    r = rec(
+        5,
+        lat=473977420,
+        lon=85455940,
+        alt_mm=-3000,
+        relative_alt_mm=-3500,
+        q=(0.5, 0.5, 0.5, 0.5),
+        file_url="http://host:8090/event_000005.mp4",
+    )
     c = roundtrip(messages.camera_image_captured(r))
     assert (c.image_index, c.capture_result, c.time_boot_ms, c.time_utc) == (5, 1, 15_000, 1_700_000_000_000_000)
     assert (c.lat, c.lon, c.alt, c.relative_alt) == (473977420, 85455940, -3000, -3500)
@@ -151,7 +175,12 @@ def test_request_message_answers(tmp_path: Path) -> None:
         log.append(rec(i))
     h = CommandHandler(log, lambda: (1, 192), lambda: 777)
     ack, status = h.handle(cmd(mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_CAMERA_CAPTURE_STATUS))
-    assert (ack.command, ack.result, ack.target_system, ack.target_component) == (512, mav.MAV_RESULT_ACCEPTED, 255, 190)
+    assert (ack.command, ack.result, ack.target_system, ack.target_component) == (
+        512,
+        mav.MAV_RESULT_ACCEPTED,
+        255,
+        190,
+    )
     assert status.get_type() == "CAMERA_CAPTURE_STATUS" and status.image_count == 3
     ack, again = h.handle(cmd(mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_CAMERA_IMAGE_CAPTURED, 1))
     assert ack.result == mav.MAV_RESULT_ACCEPTED and again.image_index == 1 and again.time_boot_ms == 11_000
@@ -215,8 +244,7 @@ def test_file_camera_delivers_all_frames_rgb(tmp_path: Path) -> None:
 
 
 def test_live_camera_drop_backoff_and_back(monkeypatch: pytest.MonkeyPatch) -> None:
-    cam = Camera(CameraConfig(source="rtsp://127.0.0.1:1/x", queue_size=16, reconnect_min_s=0.01,
-                              reconnect_max_s=0.04))
+    cam = Camera(CameraConfig(source="rtsp://127.0.0.1:1/x", queue_size=16, reconnect_min_s=0.01, reconnect_max_s=0.04))
     opens = [FakeCap(3), None, None, None, FakeCap(2)]
     waits: list[float] = []
     real_wait = cam._stop.wait
@@ -252,7 +280,13 @@ class SlowEngine:
     """Engine double: ``delay`` s per step; the encoder (used when overlapping) can fail too."""
 
     def __init__(self, delay: float, fail_at: int | None = None, encoder_fails_at: int | None = None) -> None:
-        self.delay, self.fail_at, self.encoder_fails_at, self.seen, self.encoded = delay, fail_at, encoder_fails_at, [], []
+        self.delay, self.fail_at, self.encoder_fails_at, self.seen, self.encoded = (
+            delay,
+            fail_at,
+            encoder_fails_at,
+            [],
+            [],
+        )
 
     def encode(self, rgb):
         if self.encoder_fails_at is not None and len(self.encoded) == self.encoder_fails_at:
@@ -324,7 +358,7 @@ def test_analysis_worker_overlap_gives_the_sequential_numbers() -> None:
 
     rng = np.random.default_rng(5)
     scene = rng.integers(0, 255, (90, 300, 3), dtype=np.uint8)
-    frames = [np.ascontiguousarray(scene[:, 5 * k: 5 * k + 160]) for k in range(25)]
+    frames = [np.ascontiguousarray(scene[:, 5 * k : 5 * k + 160]) for k in range(25)]
     out = {}
     for overlap in (False, True):
         cfg = config_from_dict({"predictor": {"hidden": 16}, "extractor": {"warmup": 5}}, env={})

@@ -31,8 +31,9 @@ def test_daemon_triggers_equal_the_replay_on_the_same_frames(tmp_path: Path, mod
     loop) and the daemon (camera loop, worker, streaming extractor, announcer, event log)."""
     video = make_video(tmp_path / "v.mp4", seconds=12.0, fps=10, change_every_s=3.0)
     detector = "paper" if mode == "paper" else "region"
-    cfg = daemon_config(tmp_path, video, predictor={"naive": "off"},
-                        surprise={"detector": detector, "excess": {"refractory_sec": 1.0}})
+    cfg = daemon_config(
+        tmp_path, video, predictor={"naive": "off"}, surprise={"detector": detector, "excess": {"refractory_sec": 1.0}}
+    )
     expected = run_replay(video, tmp_path / "replay", cfg, progress=False).triggers["comp"]
     assert expected, "the video should trigger (scene changes at 3, 6, 9 s)"
 

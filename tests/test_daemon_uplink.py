@@ -18,9 +18,9 @@ import pytest
 
 from dino_explorer.companion.daemon import Daemon
 from dino_explorer.companion.uplink.clips import ClipWriter, enforce_retention
+from dino_explorer.companion.uplink.h264 import H264Encoder
 from dino_explorer.companion.uplink.http import ClipServer
 from dino_explorer.companion.uplink.policy import UplinkPolicy
-from dino_explorer.companion.uplink.h264 import H264Encoder
 from dino_explorer.companion.uplink.ring import FrameRing
 from dino_explorer.companion.uplink.rtp import RtpH264Sender
 from tests.daemon_support import ListSource, daemon_config, make_video, video_frames, wait_analysis
@@ -121,10 +121,30 @@ def test_clip_server_serves_clip_dir_only(tmp_path: Path) -> None:
 
 def _ffmpeg_receiver(sdp: Path) -> subprocess.Popen:
     return subprocess.Popen(
-        [FFMPEG, "-hide_banner", "-loglevel", "error", "-threads", "1", "-reorder_queue_size", "0",
-         "-analyzeduration", "100000", "-probesize", "32",
-         "-protocol_whitelist", "file,rtp,udp", "-i", str(sdp), "-f", "framecrc", "-"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL,
+        [
+            FFMPEG,
+            "-hide_banner",
+            "-loglevel",
+            "error",
+            "-threads",
+            "1",
+            "-reorder_queue_size",
+            "0",
+            "-analyzeduration",
+            "100000",
+            "-probesize",
+            "32",
+            "-protocol_whitelist",
+            "file,rtp,udp",
+            "-i",
+            str(sdp),
+            "-f",
+            "framecrc",
+            "-",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        stdin=subprocess.DEVNULL,
     )
 
 

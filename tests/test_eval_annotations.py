@@ -45,8 +45,10 @@ def test_consensus_five_reviewers_needs_three() -> None:
 
 def test_consensus_overlapping_categories_are_separate() -> None:
     ph1 = [
-        iv("r1", 0, 10, "spatial"), iv("r2", 5, 15, "spatial"),
-        iv("r1", 6, 9, "environmental"), iv("r3", 7, 12, "environmental"),
+        iv("r1", 0, 10, "spatial"),
+        iv("r2", 5, 15, "spatial"),
+        iv("r1", 6, 9, "environmental"),
+        iv("r3", 7, 12, "environmental"),
         iv("r3", 8, 9, "spatial"),  # r3 marks spatial too, inside [8,9): spatial count 3 there, span unchanged
         iv("r2", 0, 20, "behavior"),  # one reviewer only
     ]
@@ -61,9 +63,13 @@ def test_consensus_same_reviewer_counts_once_and_touching_is_not_overlap() -> No
 
 def test_declared_reviewer_pool_raises_the_bar(tmp_path) -> None:
     p = tmp_path / "a.json"
-    doc = {"reviewers": ["a", "b", "c", "d"], "phase1": [
-        {"reviewer": "a", "start_s": 0, "end_s": 4, "category": "spatial"},
-        {"reviewer": "b", "start_s": 1, "end_s": 5, "category": "spatial"}]}
+    doc = {
+        "reviewers": ["a", "b", "c", "d"],
+        "phase1": [
+            {"reviewer": "a", "start_s": 0, "end_s": 4, "category": "spatial"},
+            {"reviewer": "b", "start_s": 1, "end_s": 5, "category": "spatial"},
+        ],
+    }
     p.write_text(json.dumps(doc))
     ann = load_annotations(p)
     assert ann.reviewers == ("a", "b", "c", "d")
@@ -74,9 +80,14 @@ def test_declared_reviewer_pool_raises_the_bar(tmp_path) -> None:
 
 
 def test_phase2_majority_of_voters() -> None:
-    ph2 = [Verdict("a", 10.0, "agree"), Verdict("b", 10.0, "reject"), Verdict("c", 10.0, "agree"),
-           Verdict("a", 20.0, "agree"), Verdict("b", 20.0, "reject"),  # tie -> not confirmed
-           Verdict("a", 30.0004, "agree")]  # 30.0004 rounds to 30.0 ms key, lone agree -> confirmed
+    ph2 = [
+        Verdict("a", 10.0, "agree"),
+        Verdict("b", 10.0, "reject"),
+        Verdict("c", 10.0, "agree"),
+        Verdict("a", 20.0, "agree"),
+        Verdict("b", 20.0, "reject"),  # tie -> not confirmed
+        Verdict("a", 30.0004, "agree"),
+    ]  # 30.0004 rounds to 30.0 ms key, lone agree -> confirmed
     assert confirmed_triggers(ph2) == [10.0, 30.0004]
 
 
@@ -84,12 +95,18 @@ def test_phase2_majority_of_voters() -> None:
     "entry, fragment",
     [
         ({"reviewer": "r1", "start_s": 5, "end_s": 3, "category": "spatial"}, "phase1[1]: end_s 3.0 < start_s 5.0"),
-        ({"reviewer": "r1", "start_s": 1, "end_s": 3, "category": "fish"}, "phase1[1]: unknown category 'fish' "
-         "(valid: spatial, environmental, behavior)"),
-        ({"reviewer": "r1", "start_s": 1, "end_s": 61, "category": "spatial"}, "phase1[1]: end_s 61.0 is past "
-         "the video duration 60.0 s"),
-        ({"reviewer": "r1", "start_s": "x", "end_s": 3, "category": "spatial"},
-         "phase1[1]: start_s must be a finite number"),
+        (
+            {"reviewer": "r1", "start_s": 1, "end_s": 3, "category": "fish"},
+            "phase1[1]: unknown category 'fish' (valid: spatial, environmental, behavior)",
+        ),
+        (
+            {"reviewer": "r1", "start_s": 1, "end_s": 61, "category": "spatial"},
+            "phase1[1]: end_s 61.0 is past the video duration 60.0 s",
+        ),
+        (
+            {"reviewer": "r1", "start_s": "x", "end_s": 3, "category": "spatial"},
+            "phase1[1]: start_s must be a finite number",
+        ),
         ({"reviewer": "r1", "end_s": 3, "category": "spatial"}, "phase1[1]: missing key(s) ['start_s']"),
     ],
 )

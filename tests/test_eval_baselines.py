@@ -72,8 +72,11 @@ def test_pareto_front() -> None:
     pts = [(10, 5), (20, 4), (15, 6), (30, 1), (20, 2), (5, 6)]
     # (5,6) dominated by (15,6); (20,2) by (20,4); (10,5) by (15,6)
     assert pareto_front(pts) == [(15, 6), (20, 4), (30, 1)]
-    rows = [{"method": "a", "bsr": 0.5, "peak_f1": 0.2}, {"method": "a", "bsr": 0.6, "peak_f1": None},
-            {"method": "b", "bsr": 0.4, "peak_f1": 0.9}]
+    rows = [
+        {"method": "a", "bsr": 0.5, "peak_f1": 0.2},
+        {"method": "a", "bsr": 0.6, "peak_f1": None},
+        {"method": "b", "bsr": 0.4, "peak_f1": 0.9},
+    ]
     assert fronts(rows, "peak_f1") == {"a": [(0.5, 0.2)], "b": [(0.4, 0.9)]}
 
 
@@ -122,8 +125,9 @@ def test_bench_rows_average_a_timer_over_its_phases() -> None:
     from dino_explorer.companion.eval.metrics import build_reference, score
     from dino_explorer.companion.eval.report import rows
 
-    ann = parse_annotations({"phase1": [{"reviewer": "r", "start_s": 1.5, "end_s": 2.5, "category": "spatial"}]},
-                            "ann", 10.0)
+    ann = parse_annotations(
+        {"phase1": [{"reviewer": "r", "start_s": 1.5, "end_s": 2.5, "category": "spatial"}]}, "ann", 10.0
+    )
     ref = build_reference(ann, 0.0)
     pol = uniform_policies(10.0, [4.0], n_phases=2)
     (r,) = rows({p: score(t, ref, 10.0, tol=0.0) for p, t in pol.items()})

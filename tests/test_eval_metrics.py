@@ -47,10 +47,19 @@ def test_phase2_variants_and_dr() -> None:
     # P1 events: [10,20] and [40,41]; reviewers confirm triggers at 21.5 (inside P1 tol -> not new),
     # 60 and 80 (new); 100 is rejected.
     ann = Annotations(
-        phase1=(Interval("a", 10, 20, "spatial"), Interval("b", 10, 20, "spatial"),
-                Interval("a", 40, 41, "behavior"), Interval("b", 40, 41, "behavior")),
-        phase2=(Verdict("a", 21.5, "agree"), Verdict("a", 60, "agree"), Verdict("b", 60, "agree"),
-                Verdict("a", 80, "agree"), Verdict("a", 100, "reject")),
+        phase1=(
+            Interval("a", 10, 20, "spatial"),
+            Interval("b", 10, 20, "spatial"),
+            Interval("a", 40, 41, "behavior"),
+            Interval("b", 40, 41, "behavior"),
+        ),
+        phase2=(
+            Verdict("a", 21.5, "agree"),
+            Verdict("a", 60, "agree"),
+            Verdict("b", 60, "agree"),
+            Verdict("a", 80, "agree"),
+            Verdict("a", 100, "reject"),
+        ),
     )
     ref = build_reference(ann, tol=2.0)
     assert ref.p1_events == (E(10, 20, "spatial"), E(40, 41, "behavior"))

@@ -40,16 +40,33 @@ def test_metrics_cli_plain_triggers(tmp_path, capsys) -> None:
 
 
 def test_metrics_cli_replay_file_variant_and_latents(tmp_path, capsys) -> None:
-    doc = {"rate_hz": 10.0, "params": {}, "variants": {
-        "comp": {"triggers": [{"index": 120, "t_s": 12.0, "score": 1, "raw": 1, "threshold": 0.5}]},
-        "naive": {"triggers": [{"t_s": 20.0}, {"t_s": 41.0}]}}}
+    doc = {
+        "rate_hz": 10.0,
+        "params": {},
+        "variants": {
+            "comp": {"triggers": [{"index": 120, "t_s": 12.0, "score": 1, "raw": 1, "threshold": 0.5}]},
+            "naive": {"triggers": [{"t_s": 20.0}, {"t_s": 41.0}]},
+        },
+    }
     ann, trig = _files(tmp_path, P1, doc)
     z = np.ones((600, 4))
     z[300:, 0] = -1.0  # one latent jump at 30 s
     lat = tmp_path / "latents.npy"
     np.save(lat, z)
-    args = ["metrics", "--annotations", str(ann), "--triggers", str(trig), "--duration-s", "60",
-            "--latents", str(lat), "--rate", "10", "--json"]
+    args = [
+        "metrics",
+        "--annotations",
+        str(ann),
+        "--triggers",
+        str(trig),
+        "--duration-s",
+        "60",
+        "--latents",
+        str(lat),
+        "--rate",
+        "10",
+        "--json",
+    ]
     assert main(args) == 0
     comp = json.loads(capsys.readouterr().out)
     assert comp["spcr_p1"] == 0.5 and comp["tcr_p1"] == 1.0
@@ -80,8 +97,9 @@ def test_metrics_cli_bad_annotations_one_line(tmp_path, capsys, bad, fragment) -
 
 def test_metrics_cli_bad_triggers(tmp_path, capsys) -> None:
     ann, trig = _files(tmp_path, P1, {"variants": {"comp": {"triggers": []}}})
-    rc = main(["metrics", "--annotations", str(ann), "--triggers", str(trig), "--duration-s", "60",
-               "--variant", "fancy"])
+    rc = main(
+        ["metrics", "--annotations", str(ann), "--triggers", str(trig), "--duration-s", "60", "--variant", "fancy"]
+    )
     assert rc == 2 and "no variant 'fancy' (valid: comp)" in capsys.readouterr().err
     trig.write_text(json.dumps({"triggers": [{"t": 3}]}))
     rc = main(["metrics", "--annotations", str(ann), "--triggers", str(trig), "--duration-s", "60"])

@@ -26,7 +26,11 @@ def test_plan_review_per_reviewer() -> None:
     ann = Annotations(phase1=(Interval("a", 0.5, 1.0, "spatial"), Interval("b", 3.0, 3.5, "behavior")))
     items = plan_review([3.2, 0.8, 2.0, 1.0], ann)
     assert [(it.trigger_s, it.reviewers) for it in items] == [
-        (0.8, ("b",)), (1.0, ("b",)), (2.0, ("a", "b")), (3.2, ("a",))]
+        (0.8, ("b",)),
+        (1.0, ("b",)),
+        (2.0, ("a", "b")),
+        (3.2, ("a",)),
+    ]
     assert [it.reviewers for it in plan_review([2.0], ann, tol=0.9)] == [("a", "b")]
     assert plan_review([2.0], ann, tol=1.0) == []  # on the edge of both widened (closed) intervals
 
@@ -44,13 +48,31 @@ def test_review_export_and_import_cli(tmp_path, capsys) -> None:
     trig = tmp_path / "trig.json"
     trig.write_text(json.dumps({"triggers": [{"t_s": 0.8}, {"t_s": 2.0}, {"t_s": 3.2}]}))
     out = tmp_path / "review"
-    rc = main(["review", "export", "--video", str(clip), "--annotations", str(ann), "--triggers", str(trig),
-               "--out", str(out), "--window", "0.5"])
+    rc = main(
+        [
+            "review",
+            "export",
+            "--video",
+            str(clip),
+            "--annotations",
+            str(ann),
+            "--triggers",
+            str(trig),
+            "--out",
+            str(out),
+            "--window",
+            "0.5",
+        ]
+    )
     assert rc == 0
     with (out / "review_form.csv").open() as fh:
         rows = list(csv.DictReader(fh))
     assert [(r["reviewer"], r["trigger_s"], r["verdict"]) for r in rows] == [
-        ("b", "0.800", ""), ("a", "2.000", ""), ("b", "2.000", ""), ("a", "3.200", "")]
+        ("b", "0.800", ""),
+        ("a", "2.000", ""),
+        ("b", "2.000", ""),
+        ("a", "3.200", ""),
+    ]
     # the clip of the trigger at 2.0 holds frames 1.5 .. 2.5 s = frames 45 .. 75
     with av.open(str(out / rows[1]["clip"])) as c:
         assert sum(1 for _ in c.decode(video=0)) == 31
@@ -83,8 +105,20 @@ def test_review_export_and_import_cli(tmp_path, capsys) -> None:
 def test_review_export_bad_video(tmp_path, capsys) -> None:
     ann = tmp_path / "ann.json"
     ann.write_text(json.dumps(ANN))
-    rc = main(["review", "export", "--video", str(tmp_path / "none.mp4"), "--annotations", str(ann),
-               "--triggers", str(ann), "--out", str(tmp_path / "o")])
+    rc = main(
+        [
+            "review",
+            "export",
+            "--video",
+            str(tmp_path / "none.mp4"),
+            "--annotations",
+            str(ann),
+            "--triggers",
+            str(ann),
+            "--out",
+            str(tmp_path / "o"),
+        ]
+    )
     assert rc == 2 and "none.mp4: no such file" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["review"])

@@ -12,8 +12,8 @@ import pytest
 
 from dino_explorer.companion.config import Config
 from dino_explorer.companion.errors import UserError
-from dino_explorer.companion.eval.score_videos import BenchConfig, config_hash, find_videos, run
 from dino_explorer.companion.eval.report import markdown_table, operating_points, pct
+from dino_explorer.companion.eval.score_videos import BenchConfig, config_hash, find_videos, run
 from dino_explorer.companion.replay import SIGNAL_COLUMNS, write_signals
 
 RATE = 10.0
@@ -39,8 +39,9 @@ class FakeReplay:
         self.spikes = spikes
         self.calls: list[str] = []
 
-    def __call__(self, video: Path, out_dir: Path, config: Config, progress: bool = True,
-                 baselines: tuple[str, ...] = ()) -> None:
+    def __call__(
+        self, video: Path, out_dir: Path, config: Config, progress: bool = True, baselines: tuple[str, ...] = ()
+    ) -> None:
         self.calls.append(video.stem)
         n = int(round(60 * RATE))
         t = np.arange(n) / RATE
@@ -64,12 +65,18 @@ def _dataset(tmp_path: Path) -> Path:
     data = tmp_path / "data"
     (data / "dive2").mkdir(parents=True)
     _video(data / "one.mp4", 60)
-    (data / "one.annotations.json").write_text(json.dumps({
-        "phase1": [{"reviewer": r, "start_s": 29, "end_s": 31, "category": "spatial"} for r in "ab"],
-        "maneuvers": [{"start_s": 40, "end_s": 45, "kind": "yaw"}]}))
+    (data / "one.annotations.json").write_text(
+        json.dumps(
+            {
+                "phase1": [{"reviewer": r, "start_s": 29, "end_s": 31, "category": "spatial"} for r in "ab"],
+                "maneuvers": [{"start_s": 40, "end_s": 45, "kind": "yaw"}],
+            }
+        )
+    )
     _video(data / "dive2" / "dive.mp4", 60)  # the simulator's layout
-    (data / "dive2" / "annotations.json").write_text(json.dumps({
-        "phase1": [{"reviewer": "a", "start_s": 49, "end_s": 52, "category": "behavior"}]}))
+    (data / "dive2" / "annotations.json").write_text(
+        json.dumps({"phase1": [{"reviewer": "a", "start_s": 49, "end_s": 52, "category": "behavior"}]})
+    )
     _video(data / "orphan.mp4", 1)  # no annotations: skipped
     return data
 
@@ -84,13 +91,16 @@ SPIKES = {
 def test_bench_pooled_per_video_and_cache(tmp_path) -> None:
     data = _dataset(tmp_path)
     assert [(i.name, i.annotations.name) for i in find_videos(data)] == [
-        ("one", "one.annotations.json"), ("dive2_dive", "annotations.json")]
+        ("one", "one.annotations.json"),
+        ("dive2_dive", "annotations.json"),
+    ]
     fake = FakeReplay(SPIKES)
     cfg = Config()
     # the fake replay writes the pooled errors only (its raw_region columns are zeros)
     cfg = replace(cfg, extractor=replace(cfg.extractor, warmup=20), surprise=replace(cfg.surprise, detector="pooled"))
-    bench = BenchConfig(data, tmp_path / "out", cfg, alphas=(2.5,), periods=(10.0, 30.0),
-                        scenedetect=False, progress=False, replay=fake)
+    bench = BenchConfig(
+        data, tmp_path / "out", cfg, alphas=(2.5,), periods=(10.0, 30.0), scenedetect=False, progress=False, replay=fake
+    )
     doc = run(bench)
     assert sorted(fake.calls) == ["dive", "one"]
     pooled = {(r["method"], r["value"]): r for r in doc["pooled"]}
@@ -107,7 +117,12 @@ def test_bench_pooled_per_video_and_cache(tmp_path) -> None:
     assert comp["n_raw"] == 3600 and comp["bsr"] == pytest.approx(1 - (234 + 234) / 3600)
     # uniform Δt=30 in 60 s -> one trigger at 30: same BSR as comp, chosen as its budget match
     ops = operating_points(doc["pooled"], 2.5)
-    assert [(r["method"], r["value"]) for r in ops] == [("comp", 2.5), ("naive", 2.5), ("direct", 2.5), ("uniform", 30.0)]
+    assert [(r["method"], r["value"]) for r in ops] == [
+        ("comp", 2.5),
+        ("naive", 2.5),
+        ("direct", 2.5),
+        ("uniform", 30.0),
+    ]
     cons = doc["consensus"]
     assert cons["fpsr"] == 1.0 and cons["fpsr_maneuver"] == 1.0 and cons["n_false_naive"] == 1
     out = tmp_path / "out"
@@ -134,7 +149,19 @@ def test_bench_errors(tmp_path) -> None:
 
 
 def test_table_formatting() -> None:
-    rows = [{"method": "comp", "label": "S_comp", "setting": "α=2.5", "value": 2.5, "bsr": 0.4823,
-             "peak_f1": 0.6224, "spcr_p1": None, "tcr_p1": 0.118, "ler": 0.7081, "n_triggers": 7}]
+    rows = [
+        {
+            "method": "comp",
+            "label": "S_comp",
+            "setting": "α=2.5",
+            "value": 2.5,
+            "bsr": 0.4823,
+            "peak_f1": 0.6224,
+            "spcr_p1": None,
+            "tcr_p1": 0.118,
+            "ler": 0.7081,
+            "n_triggers": 7,
+        }
+    ]
     assert markdown_table(rows).splitlines()[2] == "| S_comp | α=2.5 | 48.2 | 62.2 | n/a | 11.8 | 70.8 | 7 |"
     assert pct(1.0) == "100.0" and pct(None) == "n/a"

@@ -47,8 +47,7 @@ class FakeCompanion:
 
     def captured(self, i: int):
         url = f"{self.base_url}event_{i:06d}.mp4".encode()
-        return self.conn.mav.camera_image_captured_encode(
-            1000 * (i + 1), 0, 0, 0, 0, 0, 0, [1, 0, 0, 0], i, 1, url)
+        return self.conn.mav.camera_image_captured_encode(1000 * (i + 1), 0, 0, 0, 0, 0, 0, [1, 0, 0, 0], i, 1, url)
 
     def run(self) -> None:
         m = self.conn.mav
@@ -69,7 +68,8 @@ class FakeCompanion:
                     continue
                 assert (msg.target_system, msg.target_component) == (1, 192)
                 ack = lambda r, msg=msg: m.command_ack_send(  # noqa: E731
-                    msg.command, r, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
+                    msg.command, r, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+                )
                 if int(msg.param1) == mavlink.MAVLINK_MSG_ID_CAMERA_CAPTURE_STATUS:
                     ack(mavlink.MAV_RESULT_ACCEPTED)
                     m.camera_capture_status_send(0, 0, 0, 0.0, 0, float("nan"), 5)
@@ -106,8 +106,14 @@ def test_ground_recovers_gaps_and_downloads_clips(tmp_path: Path, clip_server) -
         if i != 1:
             write_clip(served / f"event_{i:06d}.mp4", 6 + i)
     port = BASE
-    cfg = GroundConfig(mavlink_url=f"udpin:127.0.0.1:{port}", jsonl_path=tmp_path / "g.jsonl",
-                       clips_dir=tmp_path / "clips", retry_s=0.3, max_tries=5, view=False)
+    cfg = GroundConfig(
+        mavlink_url=f"udpin:127.0.0.1:{port}",
+        jsonl_path=tmp_path / "g.jsonl",
+        clips_dir=tmp_path / "clips",
+        retry_s=0.3,
+        max_tries=5,
+        view=False,
+    )
     g = GroundStation(cfg)
     g.start()
     fake = FakeCompanion(port, url)

@@ -12,8 +12,8 @@ import pytest
 import torch
 
 from dino_explorer.companion.surprise.gru_numpy import GRUWeights, backward, forward, init_weights, surprise_and_grad
-from dino_explorer.companion.surprise.predictor_online import OnlinePredictor, build_model
 from dino_explorer.companion.surprise.predictor_numpy import NumpyOnlinePredictor, NumpyStreamingPredictor, make_online
+from dino_explorer.companion.surprise.predictor_online import OnlinePredictor, build_model
 from dino_explorer.companion.surprise.score import surprise_torch
 from dino_explorer.companion.surprise.streaming import StreamingPredictor
 
@@ -194,7 +194,8 @@ def test_daemon_path_imports_no_torch(tmp_path):
     video = make_video(tmp_path / "v.mp4", seconds=3.0, fps=10)
     out = _run_without_torch(f"""
         import numpy as np
-        import dino_explorer.companion.daemon, dino_explorer.companion.daemon_cli, dino_explorer.companion.replay, dino_explorer.companion.surprise.predictor_onnx
+        import dino_explorer.companion.daemon, dino_explorer.companion.daemon_cli
+        import dino_explorer.companion.replay, dino_explorer.companion.surprise.predictor_onnx
         from dino_explorer.companion.config import config_from_dict
         from dino_explorer.companion.engine import Engine
         from dino_explorer.companion.errors import UserError
@@ -203,7 +204,8 @@ def test_daemon_path_imports_no_torch(tmp_path):
         for k in range(4):
             eng.step(rng.integers(0, 255, (64, 96, 3), dtype=np.uint8), k / 10)
         assert eng.n == 4, eng.n
-        res = dino_explorer.companion.replay.run_replay("{video}", "{tmp_path}/replay", config_from_dict({{}}, env={{}}), False)
+        cfg = config_from_dict({{}}, env={{}})
+        res = dino_explorer.companion.replay.run_replay("{video}", "{tmp_path}/replay", cfg, False)
         print("REPLAY", res.n_samples, sorted(res.files))
         try:
             Engine.from_config(config_from_dict({{"models": {{"predictor_checkpoint": "{tmp_path}/x.pt"}}}}, env={{}}))

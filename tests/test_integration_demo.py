@@ -19,8 +19,8 @@ import pytest
 from dino_explorer.companion.eval.metrics import bandwidth
 from dino_explorer.companion.replay import run_replay
 from dino_explorer.companion.video import iter_frames
-from dino_explorer.sim.demo import summarise, table
 from dino_explorer.ground.station import analysis_span
+from dino_explorer.sim.demo import summarise, table
 from dino_explorer.sim.loopback import LoopbackConfig, run_loopback
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(300)]
@@ -56,9 +56,19 @@ DAEMON = {
 def test_vehicle_daemon_ground_end_to_end(tmp_path: Path) -> None:
     scn = tmp_path / "scenario.toml"
     scn.write_text(SCENARIO)
-    cfg = LoopbackConfig(out_dir=tmp_path / "demo", seed=SEED, minutes=50 / 60, scenario=scn, width=160,
-                         height=96, daemon=DAEMON, drop_image_indices=(0,), port_base=47700, record_capture=True,
-                         progress=False)
+    cfg = LoopbackConfig(
+        out_dir=tmp_path / "demo",
+        seed=SEED,
+        minutes=50 / 60,
+        scenario=scn,
+        width=160,
+        height=96,
+        daemon=DAEMON,
+        drop_image_indices=(0,),
+        port_base=47700,
+        record_capture=True,
+        progress=False,
+    )
     res = run_loopback(cfg)
     g = res.ground
     print(table(summarise(res)))
@@ -88,9 +98,11 @@ def test_vehicle_daemon_ground_end_to_end(tmp_path: Path) -> None:
     live_trig = sorted(t.t_s for t in g.triggers)
     dive_bsr = bandwidth(res.duration_s, [t - res.dive_offset_s for t in replay_trig]).bsr
     print(f"live triggers {[round(t, 2) for t in live_trig]}; replay {[round(t, 2) for t in replay_trig]}")
-    print(f"BSR measured {fc.bsr:.4f} ({fc.received} of {fc.produced}); replay {replay_bsr:.4f} over the "
-          f"captured {captured_s:.2f} s; over the dive's {res.duration_s:.0f} s {dive_bsr:.4f}; "
-          f"daemon ledger {res.daemon_ledger}")
+    print(
+        f"BSR measured {fc.bsr:.4f} ({fc.received} of {fc.produced}); replay {replay_bsr:.4f} over the "
+        f"captured {captured_s:.2f} s; over the dive's {res.duration_s:.0f} s {dive_bsr:.4f}; "
+        f"daemon ledger {res.daemon_ledger}"
+    )
     # the live run is the run the replay repeats: same triggers (time_boot_ms has ms resolution)
     assert live_trig == pytest.approx(replay_trig, abs=2e-3)
     assert fc.produced == pytest.approx(round(captured_s * 30), abs=3)

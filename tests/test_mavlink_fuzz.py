@@ -21,22 +21,51 @@ from tests.daemon_support import ListSource, daemon_config, make_video, video_fr
 
 VEHICLE = (7, 1)
 CAMERA_COMPID = 105  # [mavlink] camera_component_id default (taken at once: daemon_config has no probe)
-CAMERA_COMMANDS = (mav.MAV_CMD_REQUEST_MESSAGE, mav.MAV_CMD_REQUEST_CAMERA_INFORMATION,
-                   mav.MAV_CMD_REQUEST_CAMERA_SETTINGS, mav.MAV_CMD_REQUEST_CAMERA_CAPTURE_STATUS,
-                   mav.MAV_CMD_REQUEST_STORAGE_INFORMATION, mav.MAV_CMD_REQUEST_VIDEO_STREAM_INFORMATION,
-                   mav.MAV_CMD_REQUEST_VIDEO_STREAM_STATUS, mav.MAV_CMD_IMAGE_START_CAPTURE,
-                   mav.MAV_CMD_DO_DIGICAM_CONTROL)
+CAMERA_COMMANDS = (
+    mav.MAV_CMD_REQUEST_MESSAGE,
+    mav.MAV_CMD_REQUEST_CAMERA_INFORMATION,
+    mav.MAV_CMD_REQUEST_CAMERA_SETTINGS,
+    mav.MAV_CMD_REQUEST_CAMERA_CAPTURE_STATUS,
+    mav.MAV_CMD_REQUEST_STORAGE_INFORMATION,
+    mav.MAV_CMD_REQUEST_VIDEO_STREAM_INFORMATION,
+    mav.MAV_CMD_REQUEST_VIDEO_STREAM_STATUS,
+    mav.MAV_CMD_IMAGE_START_CAPTURE,
+    mav.MAV_CMD_DO_DIGICAM_CONTROL,
+)
 GCS = (255, 190)
 N_MESSAGES = 14_000
 BURST, BURST_GAP_S = 100, 0.08  # ~1,200 frames/s
-TYPES = (mav.MAVLink_heartbeat_message, mav.MAVLink_attitude_message, mav.MAVLink_global_position_int_message,
-         mav.MAVLink_servo_output_raw_message, mav.MAVLink_command_long_message)
-INT_RANGES = {"uint8_t": (0, 2**8 - 1), "uint16_t": (0, 2**16 - 1), "uint32_t": (0, 2**32 - 1),
-              "int16_t": (-(2**15), 2**15 - 1), "int32_t": (-(2**31), 2**31 - 1)}
+TYPES = (
+    mav.MAVLink_heartbeat_message,
+    mav.MAVLink_attitude_message,
+    mav.MAVLink_global_position_int_message,
+    mav.MAVLink_servo_output_raw_message,
+    mav.MAVLink_command_long_message,
+)
+INT_RANGES = {
+    "uint8_t": (0, 2**8 - 1),
+    "uint16_t": (0, 2**16 - 1),
+    "uint32_t": (0, 2**32 - 1),
+    "int16_t": (-(2**15), 2**15 - 1),
+    "int32_t": (-(2**31), 2**31 - 1),
+}
 HOSTILE_FLOATS = (math.nan, math.inf, -math.inf, 3.4e38, -3.4e38, 1e-45, -0.0, 1e9, -1e9)
 # MAV_CMD_REQUEST_MESSAGE parameters that can never be valid (message id / image index)
-HOSTILE_REQUESTS = ((math.nan, 0), (math.inf, 0), (-262, 0), (0, 0), (262.5, 0), (3.4e38, 0), (2.0**24, 0),
-                    (263, math.nan), (263, math.inf), (263, -1), (263, 0.5), (263, 3.4e38), (263, -3.4e38))
+HOSTILE_REQUESTS = (
+    (math.nan, 0),
+    (math.inf, 0),
+    (-262, 0),
+    (0, 0),
+    (262.5, 0),
+    (3.4e38, 0),
+    (2.0**24, 0),
+    (263, math.nan),
+    (263, math.inf),
+    (263, -1),
+    (263, 0.5),
+    (263, 3.4e38),
+    (263, -3.4e38),
+)
 
 
 def free_udp_port() -> int:
@@ -101,8 +130,9 @@ class Fuzzer:
 
     def frames(self, n: int) -> tuple[list[bytes], dict[str, int]]:
         out: list[bytes] = []
-        kinds = dict.fromkeys(("random", "nan_attitude", "bad_request", "mutated", "bad_crc", "truncated",
-                               "junk_plain", "junk_random"), 0)
+        kinds = dict.fromkeys(
+            ("random", "nan_attitude", "bad_request", "mutated", "bad_crc", "truncated", "junk_plain", "junk_random"), 0
+        )
         t_ms = 10_000_000
         while len(out) < n:
             k = self.rng.random()
@@ -116,8 +146,9 @@ class Fuzzer:
                 kind, data = "nan_attitude", self.pack(mav.MAVLink_attitude_message(t_ms, 0, 0, 0, *rates), VEHICLE)
             elif k < 0.52:
                 p1, p2 = HOSTILE_REQUESTS[self.rng.integers(len(HOSTILE_REQUESTS))]
-                cmd = mav.MAVLink_command_long_message(VEHICLE[0], 192, mav.MAV_CMD_REQUEST_MESSAGE, 0,
-                                                       p1, p2, 0, 0, 0, 0, 0)
+                cmd = mav.MAVLink_command_long_message(
+                    VEHICLE[0], 192, mav.MAV_CMD_REQUEST_MESSAGE, 0, p1, p2, 0, 0, 0, 0, 0
+                )
                 kind, data = "bad_request", self.pack(cmd, GCS)
             elif k < 0.67:
                 kind, data = "mutated", self.mutate(self.pack(self.random_message(), self.source()))
@@ -168,14 +199,17 @@ class Vehicle(threading.Thread):
             now = time.monotonic()
             if now >= next_hb:
                 next_hb = now + 0.5
-                self.send(mav.MAVLink_heartbeat_message(mav.MAV_TYPE_SUBMARINE, mav.MAV_AUTOPILOT_ARDUPILOTMEGA,
-                                                        0, 0, mav.MAV_STATE_ACTIVE, 3))
+                self.send(
+                    mav.MAVLink_heartbeat_message(
+                        mav.MAV_TYPE_SUBMARINE, mav.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, mav.MAV_STATE_ACTIVE, 3
+                    )
+                )
             if now >= next_att:
                 next_att = now + 0.1
                 self.send(mav.MAVLink_attitude_message(int((now - t0) * 1000), 0.1, 0.0, 0.2, 0.3, 0.0, -0.1))
             try:
                 data = self.sock.recv(65536)
-            except (TimeoutError, socket.timeout):
+            except TimeoutError:
                 continue
             for m in self.dec.parse_buffer(data) or []:
                 if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 192:
@@ -199,9 +233,12 @@ def test_fuzzed_mavlink_never_stops_the_daemon(tmp_path: Path) -> None:
     port = free_udp_port()
     frames_out, kinds = Fuzzer(seed=13).frames(N_MESSAGES)
     video = make_video(tmp_path / "dive.mp4", seconds=40.0, fps=10, change_every_s=4.0)
-    cfg = daemon_config(tmp_path, video, mavlink={"enabled": True, "connection": f"udpin:127.0.0.1:{port}",
-                                                  "wait_vehicle_s": 5.0, "heartbeat_hz": 4.0},
-                        camera={"stall_timeout_s": 5.0})
+    cfg = daemon_config(
+        tmp_path,
+        video,
+        mavlink={"enabled": True, "connection": f"udpin:127.0.0.1:{port}", "wait_vehicle_s": 5.0, "heartbeat_hz": 4.0},
+        camera={"stall_timeout_s": 5.0},
+    )
     src = ListSource(video_frames(video), fps=10, realtime=True)
     daemon = Daemon(cfg, src)
     src.clock = daemon.clock
@@ -219,7 +256,7 @@ def test_fuzzed_mavlink_never_stops_the_daemon(tmp_path: Path) -> None:
         t_start = time.monotonic()
         steps, marks = [daemon.steps], [t_start]
         for i in range(0, len(frames_out), BURST):
-            for f in frames_out[i:i + BURST]:
+            for f in frames_out[i : i + BURST]:
                 fuzz.sendto(f, ("127.0.0.1", port))
             time.sleep(BURST_GAP_S)
             if time.monotonic() - marks[-1] >= 2.5:
@@ -228,10 +265,13 @@ def test_fuzzed_mavlink_never_stops_the_daemon(tmp_path: Path) -> None:
         t_end = time.monotonic()
         if t_end - marks[-1] >= 1.0:
             steps.append(daemon.steps)
-        vehicle.send(mav.MAVLink_command_long_message(VEHICLE[0], 192, mav.MAV_CMD_REQUEST_MESSAGE, 0,
-                                                      262, 0, 0, 0, 0, 0, 0), src=GCS)
-        assert wait(lambda: any(m.get_type() == "CAMERA_CAPTURE_STATUS" for m in vehicle.answers), 5.0), \
+        vehicle.send(
+            mav.MAVLink_command_long_message(VEHICLE[0], 192, mav.MAV_CMD_REQUEST_MESSAGE, 0, 262, 0, 0, 0, 0, 0, 0),
+            src=GCS,
+        )
+        assert wait(lambda: any(m.get_type() == "CAMERA_CAPTURE_STATUS" for m in vehicle.answers), 5.0), (
             "a valid request after the fuzz was not answered"
+        )
         assert th.is_alive(), "the daemon ended"
         link = daemon.services.vehicle.link
         link.check()
@@ -245,18 +285,28 @@ def test_fuzzed_mavlink_never_stops_the_daemon(tmp_path: Path) -> None:
         assert all(b > a for a, b in itertools.pairwise(steps)), steps
 
         d = link.drops.as_dict()
-        print(f"\nfuzz: {len(frames_out)} frames in {t_end - t_start:.1f} s {kinds}\ndrops: {d}\n"
-              f"steps during the fuzz: {steps}\ndaemon heartbeats: {len(during)}, largest gap {gaps.max():.2f} s"
-              f"\nstatus: {daemon.status_text()}")
+        print(
+            f"\nfuzz: {len(frames_out)} frames in {t_end - t_start:.1f} s {kinds}\ndrops: {d}\n"
+            f"steps during the fuzz: {steps}\ndaemon heartbeats: {len(during)}, largest gap {gaps.max():.2f} s"
+            f"\nstatus: {daemon.status_text()}"
+        )
         # frames that can only ever be dropped are counted (UDP on loopback may lose a few under load)
         frame_level = d.get("junk", 0) + d.get("crc", 0) + d.get("truncated", 0)
-        assert frame_level >= 0.95 * (kinds["junk_plain"] + kinds["junk_random"] + kinds["bad_crc"]
-                                      + kinds["truncated"])
+        assert frame_level >= 0.95 * (
+            kinds["junk_plain"] + kinds["junk_random"] + kinds["bad_crc"] + kinds["truncated"]
+        )
         assert d.get("junk", 0) >= 0.95 * kinds["junk_plain"]
         assert d.get("bad.ATTITUDE", 0) >= 0.95 * kinds["nan_attitude"]
         assert d.get("bad.COMMAND_LONG", 0) >= 0.95 * kinds["bad_request"]
-        for key in ("crc", "truncated", "bad.HEARTBEAT", "bad.GLOBAL_POSITION_INT", "foreign.ATTITUDE",
-                    "foreign.COMMAND_LONG", "foreign.HEARTBEAT"):
+        for key in (
+            "crc",
+            "truncated",
+            "bad.HEARTBEAT",
+            "bad.GLOBAL_POSITION_INT",
+            "foreign.ATTITUDE",
+            "foreign.COMMAND_LONG",
+            "foreign.HEARTBEAT",
+        ):
             assert d.get(key, 0) > 0, key
         assert sum(d.values()) <= len(frames_out) + 600 * kinds["junk_random"]
         assert f"mav_drop={link.drop_summary()}" in daemon.status_text()

@@ -31,15 +31,23 @@ def att(roll=0.1, pitch=0.0, yaw=0.0, rates=(0.1, 0.0, -0.1), t=1000):
 
 
 def req(p1, p2=0.0, tc=192, ts=1):
-    return wire(mav.MAVLink_command_long_message(ts, tc, mav.MAV_CMD_REQUEST_MESSAGE, 0, p1, p2, 0, 0, 0, 0, 0),
-                (255, 190))
+    return wire(
+        mav.MAVLink_command_long_message(ts, tc, mav.MAV_CMD_REQUEST_MESSAGE, 0, p1, p2, 0, 0, 0, 0, 0), (255, 190)
+    )
 
 
 def test_attitude_fields() -> None:
     assert validate.check(att(), OURS) is None
     assert validate.check(att(yaw=6.0), OURS) is None  # 0..2 pi yaw of some stacks
-    for bad in (att(roll=NAN), att(pitch=INF), att(yaw=7.0), att(rates=(NAN, 0, 0)),
-                att(rates=(0, -INF, 0)), att(rates=(0, 0, 41.0)), att(rates=(1e30, 0, 0))):
+    for bad in (
+        att(roll=NAN),
+        att(pitch=INF),
+        att(yaw=7.0),
+        att(rates=(NAN, 0, 0)),
+        att(rates=(0, -INF, 0)),
+        att(rates=(0, 0, 41.0)),
+        att(rates=(1e30, 0, 0)),
+    ):
         assert validate.check(bad, OURS) is not None
     # +-2000 deg/s (the largest MEMS gyro range) is still a rate
     assert validate.check(att(rates=(math.radians(2000), 0, 0)), OURS) is None
@@ -51,8 +59,13 @@ def test_position_fields() -> None:
 
     assert validate.check(pos(), OURS) is None
     assert validate.check(pos(lat=-900_000_000, lon=1_800_000_000), OURS) is None
-    for bad in (pos(lat=900_000_001), pos(lon=-1_800_000_001), pos(lat=2**31 - 1),
-                pos(alt=-(2**31)), pos(rel=100_000_001)):
+    for bad in (
+        pos(lat=900_000_001),
+        pos(lon=-1_800_000_001),
+        pos(lat=2**31 - 1),
+        pos(alt=-(2**31)),
+        pos(rel=100_000_001),
+    ):
         assert validate.check(bad, OURS) is not None
 
 
@@ -70,8 +83,22 @@ def test_request_message_params() -> None:
     assert validate.request_message_args(req(262)) == (262, 0)
     assert validate.request_message_args(req(263, 5)) == (263, 5)
     assert validate.request_message_args(req(22, NAN)) == (22, 0)  # param2 unused: not read
-    for p1, p2 in ((NAN, 0), (INF, 0), (-INF, 0), (-262, 0), (0, 0), (2**24, 0), (262.5, 0), (1e30, 0),
-                   (263, NAN), (263, INF), (263, -1), (263, 2.5), (263, 2**31), (263, -1e30)):
+    for p1, p2 in (
+        (NAN, 0),
+        (INF, 0),
+        (-INF, 0),
+        (-262, 0),
+        (0, 0),
+        (2**24, 0),
+        (262.5, 0),
+        (1e30, 0),
+        (263, NAN),
+        (263, INF),
+        (263, -1),
+        (263, 2.5),
+        (263, 2**31),
+        (263, -1e30),
+    ):
         got = validate.request_message_args(req(p1, p2))
         assert isinstance(got, str), (p1, p2, got)
         assert validate.check(req(p1, p2), OURS) is not None
@@ -194,8 +221,11 @@ def test_signing_key_file(tmp_path) -> None:
     assert key == hashlib.sha256(b"deep-sea-secret").digest()
     mavproxy = pytest.importorskip("MAVProxy.modules.mavproxy_signing")
     assert key == mavproxy.SigningModule.passphrase_to_key(None, "deep-sea-secret")  # MAVProxy's own
-    for name, data, word in (("empty", b"\n", "empty"), ("two", b"two words\n", "one word"),
-                             ("bin", b"\xff\xfe" * 20, "ASCII")):
+    for name, data, word in (
+        ("empty", b"\n", "empty"),
+        ("two", b"two words\n", "one word"),
+        ("bin", b"\xff\xfe" * 20, "ASCII"),
+    ):
         (tmp_path / name).write_bytes(data)
         with pytest.raises(UserError, match=word):
             signing.load_key(tmp_path / name)
@@ -223,8 +253,10 @@ def test_daemon_rejects_an_unusable_signing_key_before_loading_models(tmp_path, 
     from dino_explorer.companion.daemon import Daemon
     from tests.daemon_support import daemon_config
 
-    cfg = daemon_config(tmp_path, tmp_path / "no-video.mp4",
-                        mavlink={"enabled": True, "signing_key_file": str(tmp_path / "absent.key")})
+    cfg = daemon_config(
+        tmp_path, tmp_path / "no-video.mp4", mavlink={"enabled": True, "signing_key_file": str(tmp_path / "absent.key")}
+    )
+
     def no_models(*_args, **_kw):
         raise AssertionError("the models were loaded before the signing key was checked")
 

@@ -70,7 +70,7 @@ class Peer:
         while time.monotonic() < end:
             try:
                 data = self.sock.recv(65536)
-            except (TimeoutError, socket.timeout):
+            except TimeoutError:
                 continue
             out += dec.parse_buffer(data) or []
         return out
@@ -131,6 +131,7 @@ class Recorder:
         def cb(msg, _t):
             with self.lock:
                 self.got[t].append(msg)
+
         return cb
 
     def n(self, t: str) -> int:
@@ -153,6 +154,7 @@ def test_hostile_input_is_dropped_counted_and_never_ends_the_link(caplog) -> Non
 
     def explode(msg, t):
         raise ZeroDivisionError("a bug in a callback")
+
     link.on("GLOBAL_POSITION_INT", explode)
     v, spoof = Peer(port), Peer(port)
     try:
@@ -187,10 +189,19 @@ def test_hostile_input_is_dropped_counted_and_never_ends_the_link(caplog) -> Non
         assert [m.time_boot_ms for m in rec.got["ATTITUDE"]] == [1000, 6000]
         assert wait(lambda: rec.n("COMMAND_LONG") == 1)
         d = link.drops.as_dict()
-        assert d == {"foreign.ATTITUDE": 2, "foreign.GLOBAL_POSITION_INT": 1, "foreign.HEARTBEAT": 2,
-                     "bad.ATTITUDE": 3, "stale.ATTITUDE": 1, "foreign.COMMAND_LONG": 1,
-                     "bad.COMMAND_LONG": 6, "error.GLOBAL_POSITION_INT": 5, "junk": 1, "crc": 1,
-                     "truncated": 1}, d
+        assert d == {
+            "foreign.ATTITUDE": 2,
+            "foreign.GLOBAL_POSITION_INT": 1,
+            "foreign.HEARTBEAT": 2,
+            "bad.ATTITUDE": 3,
+            "stale.ATTITUDE": 1,
+            "foreign.COMMAND_LONG": 1,
+            "bad.COMMAND_LONG": 6,
+            "error.GLOBAL_POSITION_INT": 5,
+            "junk": 1,
+            "crc": 1,
+            "truncated": 1,
+        }, d
         assert link.vehicle_sysid == 7 and link.vehicle_compid == 1
         failures = [r for r in caplog.records if "GLOBAL_POSITION_INT failed" in r.getMessage()]
         assert len(failures) == 1 and failures[0].exc_info is not None  # logged once, with traceback
@@ -293,6 +304,7 @@ def test_signing_accepts_only_the_key(tmp_path: Path) -> None:
 
 def test_stream_timestamp_guard_against_forged_frames() -> None:
     """Without the guard pymavlink's own check_signature lets one forged frame block the stream."""
+
     def parser(guard: bool) -> mav.MAVLink:
         p = mav.MAVLink(None)
         p.robust_parsing = True

@@ -37,15 +37,26 @@ LINE_RE = re.compile(
 
 
 def capture(index: int, t_ms: int = 1000, url: str = "http://h/e.mp4", utc: int = 1_765_000_000_000_000):
-    return SimpleNamespace(image_index=index, time_boot_ms=t_ms, time_utc=utc, file_url=url.encode(),
-                           get_srcSystem=lambda: 1, get_srcComponent=lambda: 105)
+    return SimpleNamespace(
+        image_index=index,
+        time_boot_ms=t_ms,
+        time_utc=utc,
+        file_url=url.encode(),
+        get_srcSystem=lambda: 1,
+        get_srcComponent=lambda: 105,
+    )
 
 
 def test_trigger_text_parsing_and_lines() -> None:
     t = parse_trigger_text("DINO trigger #12 S=3.512 thr=2.25")
     assert t is not None and (t.index, t.score, t.threshold) == (12, "3.512", "2.25")
-    for bad in ["DINO trigger #x S=1 thr=2", "DINO trigger #99999999999 S=1 thr=2", "DINO trigger #1 S=1",
-                "DINO camera stalled", ""]:
+    for bad in [
+        "DINO trigger #x S=1 thr=2",
+        "DINO trigger #99999999999 S=1 thr=2",
+        "DINO trigger #1 S=1",
+        "DINO camera stalled",
+        "",
+    ]:
         assert parse_trigger_text(bad) is None, bad
     assert utc_text(1_765_000_000_123_000) == "2025-12-06T05:46:40.123Z"
     assert utc_text(0) == "-" and utc_text(10**30) == "-"
@@ -81,6 +92,7 @@ def test_gaps_are_requested_after_the_grace_and_bounded() -> None:
 
 # ---------------------------------------------------------------------------- integration
 
+
 def mavproxy_script() -> Path | None:
     pytest.importorskip("MAVProxy", reason="MAVProxy is not installed (pip install -e '.[ground]')")
     found = Path(sys.executable).with_name("mavproxy.py")
@@ -91,10 +103,20 @@ class Console:
     """``mavproxy.py`` as a subprocess: stdin a pipe for commands, stdout read by a thread."""
 
     def __init__(self, args: list[str], cwd: Path) -> None:
-        env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(Path(__file__).resolve().parents[1]),
-                                                          os.environ.get("PYTHONPATH", "")]))
-        self.proc = subprocess.Popen(args, cwd=cwd, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                     stderr=subprocess.STDOUT, text=True, bufsize=1)
+        env = dict(
+            os.environ,
+            PYTHONPATH=os.pathsep.join([str(Path(__file__).resolve().parents[1]), os.environ.get("PYTHONPATH", "")]),
+        )
+        self.proc = subprocess.Popen(
+            args,
+            cwd=cwd,
+            env=env,
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            bufsize=1,
+        )
         self.lines: list[str] = []
         self._q: queue.Queue[str] = queue.Queue()
         self._reader = threading.Thread(target=self._read, daemon=True)
@@ -185,26 +207,60 @@ def test_real_mavproxy_session_prints_the_event_log(tmp_path: Path) -> None:
     # the vehicle's camera is never started (the daemon reads the MP4 itself); giving it the MP4
     # spares rendering the world's frames ahead
     world = World(seed=1, minutes=0.25, scenario=load_scenario(None), width=96, height=64, fps=10.0)
-    vehicle = Vehicle(VehicleConfig(gcs_url=f"udpout:127.0.0.1:{gcs_port}", companion_url=f"udpout:127.0.0.1:{comp_port}",
-                                    video=video, width=96, height=64, fps=10.0, video_port=video_port, sdp_path=None,
-                                    auto_camera=False, drop_image_indices=(0, 1), linger_s=0.2), world)
+    vehicle = Vehicle(
+        VehicleConfig(
+            gcs_url=f"udpout:127.0.0.1:{gcs_port}",
+            companion_url=f"udpout:127.0.0.1:{comp_port}",
+            video=video,
+            width=96,
+            height=64,
+            fps=10.0,
+            video_port=video_port,
+            sdp_path=None,
+            auto_camera=False,
+            drop_image_indices=(0, 1),
+            linger_s=0.2,
+        ),
+        world,
+    )
     # frames as fast as the analysis takes them, stamped with the video's own times, and no
     # telemetry cue: the same triggers on a loaded machine as on an idle one (#0 at 2.0 s, #1 at
     # 10.2 s with the 3 s threshold window)
-    cfg = daemon_config(tmp_path, video, mavlink={"enabled": True, "connection": f"udpin:127.0.0.1:{comp_port}",
-                                                  "wait_vehicle_s": 5.0, "telemetry": False},
-                        uplink={"window_s": 1.0}, analysis={"rate_hz": 5.0, "when_behind": "wait"},
-                        extractor={"window_sec": 3.0})
+    cfg = daemon_config(
+        tmp_path,
+        video,
+        mavlink={
+            "enabled": True,
+            "connection": f"udpin:127.0.0.1:{comp_port}",
+            "wait_vehicle_s": 5.0,
+            "telemetry": False,
+        },
+        uplink={"window_s": 1.0},
+        analysis={"rate_hz": 5.0, "when_behind": "wait"},
+        extractor={"window_sec": 3.0},
+    )
     daemon = Daemon(cfg, ListSource(video_frames(video), fps=10, realtime=False))
     stops = {"vehicle": threading.Event(), "daemon": threading.Event()}
     vehicle.start()
-    threads = [threading.Thread(target=vehicle.run, args=(stops["vehicle"],), daemon=True),
-               threading.Thread(target=daemon.run, args=(stops["daemon"],), daemon=True)]
-    console = Console([sys.executable, str(script), f"--master=udpin:127.0.0.1:{gcs_port}", "--no-state",
-                       "--default-modules=", "--cmd=module load dino_explorer.ground.mavproxy_dino; dino set autorequest 0"],
-                      tmp_path)
+    threads = [
+        threading.Thread(target=vehicle.run, args=(stops["vehicle"],), daemon=True),
+        threading.Thread(target=daemon.run, args=(stops["daemon"],), daemon=True),
+    ]
+    console = Console(
+        [
+            sys.executable,
+            str(script),
+            f"--master=udpin:127.0.0.1:{gcs_port}",
+            "--no-state",
+            "--default-modules=",
+            "--cmd=module load dino_explorer.ground.mavproxy_dino; dino set autorequest 0",
+        ],
+        tmp_path,
+    )
     try:
-        assert console.wait_for(lambda ln: "Loaded module dino_explorer.ground.mavproxy_dino" in ln, 30.0), console.lines
+        assert console.wait_for(lambda ln: "Loaded module dino_explorer.ground.mavproxy_dino" in ln, 30.0), (
+            console.lines
+        )
         for t in threads:
             t.start()
         end = time.monotonic() + 20.0
@@ -289,18 +345,35 @@ def test_real_mavproxy_through_ardusub(tmp_path: Path) -> None:
     video = make_video(tmp_path / "dive.mp4", seconds=15.0, fps=10, change_every_s=2.0)
     with ArduSub(binary, tmp_path / "sitl") as sitl:
         # MAVProxy first: SERIAL0 waits for its first client before the autopilot's loop runs
-        console = Console([sys.executable, str(script), f"--master=tcp:127.0.0.1:{sitl.gcs_port}", "--no-state",
-                           "--default-modules=", "--cmd=module load dino_explorer.ground.mavproxy_dino"], tmp_path)
+        console = Console(
+            [
+                sys.executable,
+                str(script),
+                f"--master=tcp:127.0.0.1:{sitl.gcs_port}",
+                "--no-state",
+                "--default-modules=",
+                "--cmd=module load dino_explorer.ground.mavproxy_dino",
+            ],
+            tmp_path,
+        )
         stop = threading.Event()
         th = None
         try:
             assert console.wait_for(lambda ln: "Loaded module dino_explorer.ground.mavproxy_dino" in ln, 30.0)
             sitl.wait_listening(sitl.companion_port)
-            cfg = daemon_config(tmp_path, video,
-                                mavlink={"enabled": True, "connection": f"tcp:127.0.0.1:{sitl.companion_port}",
-                                         "wait_vehicle_s": 20.0, "telemetry": False},
-                                uplink={"window_s": 1.0}, analysis={"rate_hz": 5.0, "when_behind": "wait"},
-                                extractor={"window_sec": 3.0})  # as above: the same two triggers every run
+            cfg = daemon_config(
+                tmp_path,
+                video,
+                mavlink={
+                    "enabled": True,
+                    "connection": f"tcp:127.0.0.1:{sitl.companion_port}",
+                    "wait_vehicle_s": 20.0,
+                    "telemetry": False,
+                },
+                uplink={"window_s": 1.0},
+                analysis={"rate_hz": 5.0, "when_behind": "wait"},
+                extractor={"window_sec": 3.0},
+            )  # as above: the same two triggers every run
             daemon = Daemon(cfg, ListSource(video_frames(video), fps=10, realtime=False))
             th = threading.Thread(target=daemon.run, args=(stop,), daemon=True)
             th.start()

@@ -27,9 +27,17 @@ STD = np.array([0.229, 0.224, 0.225])
 
 def tiny_model(gated: bool, seed: int = 0) -> torch.nn.Module:
     cfg = transformers.DINOv3ViTConfig(
-        hidden_size=D, intermediate_size=96, num_hidden_layers=2, num_attention_heads=4, patch_size=16,
-        image_size=H, num_register_tokens=REG, use_gated_mlp=gated, hidden_act="silu" if gated else "gelu",
-        attn_implementation="eager")
+        hidden_size=D,
+        intermediate_size=96,
+        num_hidden_layers=2,
+        num_attention_heads=4,
+        patch_size=16,
+        image_size=H,
+        num_register_tokens=REG,
+        use_gated_mlp=gated,
+        hidden_act="silu" if gated else "gelu",
+        attn_implementation="eager",
+    )
     torch.manual_seed(seed)
     model = transformers.DINOv3ViTModel(cfg).eval()
     with torch.no_grad():  # make every tensor non-trivial (default init leaves norms at 1/0, scales at 1)
@@ -42,11 +50,16 @@ def to_official(model: torch.nn.Module) -> dict[str, torch.Tensor]:
     """Independent inverse of the documented mapping: HF tensors -> facebookresearch names."""
     sd = model.state_dict()
     d = model.config.hidden_size
-    out = {"cls_token": sd["embeddings.cls_token"], "storage_tokens": sd["embeddings.register_tokens"],
-           "mask_token": sd["embeddings.mask_token"][0],
-           "patch_embed.proj.weight": sd["embeddings.patch_embeddings.weight"],
-           "patch_embed.proj.bias": sd["embeddings.patch_embeddings.bias"], "norm.weight": sd["norm.weight"],
-           "norm.bias": sd["norm.bias"], "rope_embed.periods": torch.ones(d // 16)}
+    out = {
+        "cls_token": sd["embeddings.cls_token"],
+        "storage_tokens": sd["embeddings.register_tokens"],
+        "mask_token": sd["embeddings.mask_token"][0],
+        "patch_embed.proj.weight": sd["embeddings.patch_embeddings.weight"],
+        "patch_embed.proj.bias": sd["embeddings.patch_embeddings.bias"],
+        "norm.weight": sd["norm.weight"],
+        "norm.bias": sd["norm.bias"],
+        "rope_embed.periods": torch.ones(d // 16),
+    }
     gated = model.config.use_gated_mlp
     for i in range(model.config.num_hidden_layers):
         p, a = f"model.layer.{i}.", f"model.layer.{i}.attention."
@@ -59,8 +72,9 @@ def to_official(model: torch.nn.Module) -> dict[str, torch.Tensor]:
         for n in (1, 2):
             out[b + f"norm{n}.weight"], out[b + f"norm{n}.bias"] = sd[p + f"norm{n}.weight"], sd[p + f"norm{n}.bias"]
             out[b + f"ls{n}.gamma"] = sd[p + f"layer_scale{n}.lambda1"]
-        names = ({"w1": "gate_proj", "w2": "up_proj", "w3": "down_proj"} if gated
-                 else {"fc1": "up_proj", "fc2": "down_proj"})
+        names = (
+            {"w1": "gate_proj", "w2": "up_proj", "w3": "down_proj"} if gated else {"fc1": "up_proj", "fc2": "down_proj"}
+        )
         for off, hf in names.items():
             for kind in ("weight", "bias"):
                 out[b + f"mlp.{off}.{kind}"] = sd[p + f"mlp.{hf}.{kind}"]
@@ -72,7 +86,7 @@ def reference(model: torch.nn.Module, x: np.ndarray) -> tuple[np.ndarray, np.nda
     with torch.no_grad():
         hs = model(pixel_values=torch.from_numpy(x).float()).last_hidden_state.numpy()
     assert hs.shape[1] == 1 + REG + (H // 16) * (W // 16)
-    patches = hs[:, 1 + REG:]
+    patches = hs[:, 1 + REG :]
     return patches.mean(axis=1), patches.reshape(len(x), H // 16, W // 16, D)
 
 
@@ -179,16 +193,19 @@ def test_official_pth_through_the_cli(tmp_path: Path, capsys: pytest.CaptureFixt
     assert cli_main(["export", "dinov3", "--checkpoint", str(pth), "--out", str(out)]) == 2
     assert "--arch" in capsys.readouterr().err
     with pytest.raises(UserError, match=r"unexpected keys.*head\.weight"):
-        build_from_official(to_official(tiny_model(False)) | {"head.weight": torch.zeros(1)},
-                            ArchSpec(D, 2, 4, False, "gelu"), "tiny")
+        build_from_official(
+            to_official(tiny_model(False)) | {"head.weight": torch.zeros(1)}, ArchSpec(D, 2, 4, False, "gelu"), "tiny"
+        )
 
 
 @pytest.mark.slow  # export CLI + INT8 quantization (offline tooling): 1.1 s wall of the quick loop (20:05, load 9)
 def test_cli_exports_folder_with_int8(hf_export, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     _model, folder, _out = hf_export
     out = tmp_path / "cli.onnx"
-    assert cli_main(["export", "dinov3", "--checkpoint", str(folder), "--out", str(out), "--size", f"{H}x{W}",
-                     "--int8"]) == 0
+    assert (
+        cli_main(["export", "dinov3", "--checkpoint", str(folder), "--out", str(out), "--size", f"{H}x{W}", "--int8"])
+        == 0
+    )
     text = capsys.readouterr().out
     assert f"D={D}" in text and "pooled cosine vs fp32" in text and "speed-up" in text
     int8 = tmp_path / "cli.int8.onnx"
@@ -205,8 +222,16 @@ def test_release_sized_vits16plus_pth_via_cli(tmp_path: Path) -> None:
     """A randomly initialised model with the shapes of the released ViT-S+/16 (SwiGLU), saved in
     the official layout and exported by the CLI with ``--arch vits16plus`` at 224."""
     cfg = transformers.DINOv3ViTConfig(
-        hidden_size=384, intermediate_size=1536, num_hidden_layers=12, num_attention_heads=6, patch_size=16,
-        num_register_tokens=4, use_gated_mlp=True, hidden_act="silu", attn_implementation="eager")
+        hidden_size=384,
+        intermediate_size=1536,
+        num_hidden_layers=12,
+        num_attention_heads=6,
+        patch_size=16,
+        num_register_tokens=4,
+        use_gated_mlp=True,
+        hidden_act="silu",
+        attn_implementation="eager",
+    )
     torch.manual_seed(7)
     model = transformers.DINOv3ViTModel(cfg).eval()
     pth, out = tmp_path / "dinov3_vits16plus.pth", tmp_path / "vits16plus.onnx"

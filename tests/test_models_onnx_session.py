@@ -22,13 +22,22 @@ from dino_explorer.companion.model_files.onnx_session import (
 from dino_explorer.companion.perception.encoders.onnx_dinov3 import OnnxDinoEncoder, preprocess
 from dino_explorer.companion.perception.motion.raft_onnx import RaftOnnxMotion, to_raft_input
 
-ENC_META = EncoderMeta(arch="tiny", patch_size=16, input_size=(32, 48), mean=(0.5, 0.25, 0.125),
-                       std=(0.5, 0.5, 0.25), dim=3, num_register_tokens=4, checkpoint_sha256="ab" * 32,
-                       exporter={"torch": "x"})
+ENC_META = EncoderMeta(
+    arch="tiny",
+    patch_size=16,
+    input_size=(32, 48),
+    mean=(0.5, 0.25, 0.125),
+    std=(0.5, 0.5, 0.25),
+    dim=3,
+    num_register_tokens=4,
+    checkpoint_sha256="ab" * 32,
+    exporter={"torch": "x"},
+)
 
 
-def _encoder_graph(path: Path, meta: EncoderMeta | None, in_name: str = "pixel_values", h: int = 32,
-                   w: int = 48) -> Path:
+def _encoder_graph(
+    path: Path, meta: EncoderMeta | None, in_name: str = "pixel_values", h: int = 32, w: int = 48
+) -> Path:
     """A hand-made 'encoder': patches = 16x16 average pool of the input (channels as D=3),
     pooled = mean of the patches. Enough to exercise the runtime wrapper exactly."""
     x = helper.make_tensor_value_info(in_name, TensorProto.FLOAT, ["batch", 3, h, w])
@@ -49,14 +58,19 @@ def _encoder_graph(path: Path, meta: EncoderMeta | None, in_name: str = "pixel_v
 
 
 def test_metadata_round_trip_all_kinds() -> None:
-    metas = [ENC_META,
-             MotionMeta("raft_small", (128, 160), 6, "cd" * 32, {"torch": "2"}),
-             PredictorMeta("comp", 384, 2, 50, "lagged", 256, 2, "ef" * 32, {"onnx": "1"})]
+    metas = [
+        ENC_META,
+        MotionMeta("raft_small", (128, 160), 6, "cd" * 32, {"torch": "2"}),
+        PredictorMeta("comp", 384, 2, 50, "lagged", 256, 2, "ef" * 32, {"onnx": "1"}),
+    ]
     for meta in metas:
         props = encode_meta(meta)
         assert props["dino_explorer.kind"] in ("encoder", "motion", "predictor")
         assert props["dino_explorer.arch" if hasattr(meta, "arch") else "dino_explorer.variant"] in (
-            "tiny", "raft_small", "comp")
+            "tiny",
+            "raft_small",
+            "comp",
+        )
         assert parse_meta(props, type(meta), "f.onnx") == meta
     assert encode_meta(ENC_META)["dino_explorer.input_size"] == "[32, 48]"
 
@@ -68,7 +82,7 @@ def test_wrong_kind_and_missing_key(tmp_path: Path) -> None:
     del props["dino_explorer.dim"]
     with pytest.raises(UserError, match=r"e\.onnx: metadata key 'dino_explorer\.dim' is missing"):
         parse_meta(props, EncoderMeta, "e.onnx")
-    props = encode_meta(ENC_META) | {"dino_explorer.dim": "\"big\""}
+    props = encode_meta(ENC_META) | {"dino_explorer.dim": '"big"'}
     with pytest.raises(UserError, match=r"dino_explorer\.dim' is invalid"):
         parse_meta(props, EncoderMeta, "e.onnx")
     path = _encoder_graph(tmp_path / "nometa.onnx", None)
@@ -96,8 +110,11 @@ def test_wrong_input_name_and_shape(tmp_path: Path) -> None:
         OnnxDinoEncoder(path)
     # metadata says 32x48 but the graph takes 64x48
     path = _encoder_graph(tmp_path / "shape.onnx", ENC_META, h=64)
-    with pytest.raises(UserError, match=r"shape\.onnx: input 'pixel_values' has shape \(\?, 3, 64, 48\), "
-                                        r"expected \(\?, 3, 32, 48\)"):
+    with pytest.raises(
+        UserError,
+        match=r"shape\.onnx: input 'pixel_values' has shape \(\?, 3, 64, 48\), "
+        r"expected \(\?, 3, 32, 48\)",
+    ):
         OnnxDinoEncoder(path)
     # an encoder file where a motion model is expected
     with pytest.raises(UserError, match="expected an exported motion model"):
@@ -118,16 +135,20 @@ def test_encoder_wrapper_preprocessing_is_exact(tmp_path: Path) -> None:
     np.testing.assert_allclose(out.pooled, norm.mean(axis=(0, 1)), rtol=1e-5, atol=1e-5)
     # a larger frame is resized to the file's size first
     assert enc.encode(np.zeros((240, 320, 3), np.uint8)).patches.shape == (2, 3, 3)
-    np.testing.assert_allclose(preprocess(np.full((32, 48, 3), 255, np.uint8), (32, 48), (0.5,) * 3, (0.5,) * 3),
-                               np.ones((1, 3, 32, 48)))
+    np.testing.assert_allclose(
+        preprocess(np.full((32, 48, 3), 255, np.uint8), (32, 48), (0.5,) * 3, (0.5,) * 3), np.ones((1, 3, 32, 48))
+    )
     np.testing.assert_allclose(to_raft_input(np.zeros((8, 8, 3), np.uint8), (8, 8)), -np.ones((1, 3, 8, 8)))
 
 
 def test_read_meta_and_load_model(tmp_path: Path) -> None:
     path = _encoder_graph(tmp_path / "enc.onnx", ENC_META)
     assert read_meta(path, EncoderMeta) == ENC_META
-    model = load_model(path, EncoderMeta, lambda m: ({"pixel_values": (None, 3, 32, 48)},
-                                                     {"pooled": (None, 3), "patches": (None, 2, 3, 3)}))
+    model = load_model(
+        path,
+        EncoderMeta,
+        lambda m: ({"pixel_values": (None, 3, 32, 48)}, {"pooled": (None, 3), "patches": (None, 2, 3, 3)}),
+    )
     out = model.run({"pixel_values": np.zeros((2, 3, 32, 48), np.float32)})
     assert set(out) == {"pooled", "patches"} and out["pooled"].shape == (2, 3)
     with pytest.raises(UserError, match=r"outputs are \['pooled', 'patches'\], expected \['pooled'\]"):

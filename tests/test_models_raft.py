@@ -16,7 +16,7 @@ from dino_explorer.companion.perception.motion.raft_onnx import RaftOnnxMotion
 
 pytest.importorskip("torchvision")
 
-from dino_explorer.export.raft import build_raft  # noqa: E402
+from dino_explorer.export.raft import build_raft
 
 H = W = 128
 ITERS = 3
@@ -28,7 +28,7 @@ def frames(seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
 
     rng = np.random.default_rng(seed)
     tex = cv2.GaussianBlur((rng.random((H + 16, W + 16, 3)) * 255).astype(np.uint8), (0, 0), 2.0)
-    return np.ascontiguousarray(tex[8:8 + H, 8:8 + W]), np.ascontiguousarray(tex[6:6 + H, 5:5 + W])
+    return np.ascontiguousarray(tex[8 : 8 + H, 8 : 8 + W]), np.ascontiguousarray(tex[6 : 6 + H, 5 : 5 + W])
 
 
 def as_input(rgb: np.ndarray) -> torch.Tensor:
@@ -43,8 +43,26 @@ def exported(tmp_path_factory: pytest.TempPathFactory) -> tuple[torch.nn.Module,
     ckpt = root / "raft_small_random.pth"
     torch.save(model.state_dict(), ckpt)
     out = root / "raft.onnx"
-    assert cli_main(["export", "raft", "--checkpoint", str(ckpt), "--out", str(out), "--height", str(H),
-                     "--width", str(W), "--small", "--iters", str(ITERS)]) == 0
+    assert (
+        cli_main(
+            [
+                "export",
+                "raft",
+                "--checkpoint",
+                str(ckpt),
+                "--out",
+                str(out),
+                "--height",
+                str(H),
+                "--width",
+                str(W),
+                "--small",
+                "--iters",
+                str(ITERS),
+            ]
+        )
+        == 0
+    )
     return model, ckpt, out
 
 
@@ -91,12 +109,30 @@ def test_runtime_motion_is_global_mean_flow(exported) -> None:
 def test_export_errors(exported, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     _model, ckpt, _out = exported
     out = tmp_path / "x.onnx"
-    assert cli_main(["export", "raft", "--checkpoint", str(ckpt), "--out", str(out), "--height", "120",
-                     "--width", "128", "--small"]) == 2
+    assert (
+        cli_main(
+            [
+                "export",
+                "raft",
+                "--checkpoint",
+                str(ckpt),
+                "--out",
+                str(out),
+                "--height",
+                "120",
+                "--width",
+                "128",
+                "--small",
+            ]
+        )
+        == 2
+    )
     assert "multiples of 8 and >= 128" in capsys.readouterr().err
     # raft_small weights into raft_large: the error names the variant to use
-    assert cli_main(["export", "raft", "--checkpoint", str(ckpt), "--out", str(out), "--height", "128",
-                     "--width", "128"]) == 2
+    assert (
+        cli_main(["export", "raft", "--checkpoint", str(ckpt), "--out", str(out), "--height", "128", "--width", "128"])
+        == 2
+    )
     err = capsys.readouterr().err
     assert str(ckpt) in err and "raft_small (add --small)" in err
     assert not out.exists()

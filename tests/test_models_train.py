@@ -34,7 +34,7 @@ def make_clip(path: Path, n: int = 150, fps: int = 10, w: int = 160, h: int = 96
         s.width, s.height, s.pix_fmt = w, h, "yuv420p"
         for i in range(n):
             x, y = int(w // 3 + 30 * np.sin(i * 0.15)), int(h // 4 + 15 * np.sin(i * 0.07))
-            frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(tex[y:y + h, x:x + w]), format="rgb24")
+            frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(tex[y : y + h, x : x + w]), format="rgb24")
             for p in s.encode(frame):
                 c.mux(p)
         for p in s.encode():
@@ -81,14 +81,17 @@ def test_checkpoint_round_trip_recomputes_val_loss(trained) -> None:
     for name, cols in (("naive", z), ("comp", np.concatenate([z, m], axis=1))):
         model = models[name].eval()
         with torch.no_grad():
-            scores = [surprise(z[t], z[t - 1] + model(torch.from_numpy(cols[t - L:t][None]).float())[0].numpy(), 0.5)
-                      for t in targets]
+            scores = [
+                surprise(z[t], z[t - 1] + model(torch.from_numpy(cols[t - L : t][None]).float())[0].numpy(), 0.5)
+                for t in targets
+            ]
         assert np.mean(scores) == pytest.approx(result.history[-1][f"val_{name}"], rel=1e-4)
 
 
 @pytest.mark.slow  # three trainings: 1.6 s CPU of the quick loop (20:02, load 7 on the 2-core box)
-def test_resume_equals_uninterrupted_and_uses_cache(clip: Path, tmp_path: Path,
-                                                    monkeypatch: pytest.MonkeyPatch) -> None:
+def test_resume_equals_uninterrupted_and_uses_cache(
+    clip: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     a, b = tmp_path / "a.pt", tmp_path / "b.pt"
     train(TrainConfig(videos=(clip,), encoder="lite", out=a, epochs=2, **SMALL))
     shutil.copytree(cache_dir(a), cache_dir(b))  # same features; saves a second extraction
@@ -108,15 +111,15 @@ def test_resume_equals_uninterrupted_and_uses_cache(clip: Path, tmp_path: Path,
             assert_tensors_close(va, vb, rtol=1e-5, atol=1e-6)
     assert resumed.history[-1]["val_comp"] == pytest.approx(meta_b["history"][-1]["val_comp"], rel=1e-5)
     with pytest.raises(UserError, match=r"--resume: .*a\.pt\.state was made with other settings \(window"):
-        train(TrainConfig(videos=(clip,), encoder="lite", out=a, epochs=5, resume=True,
-                          **(SMALL | {"window": 8})))
+        train(TrainConfig(videos=(clip,), encoder="lite", out=a, epochs=5, resume=True, **(SMALL | {"window": 8})))
     with pytest.raises(UserError, match="no training state"):
         train(TrainConfig(videos=(clip,), encoder="lite", out=tmp_path / "c.pt", epochs=1, resume=True, **SMALL))
 
 
 @pytest.mark.slow  # trains a predictor (module fixture): 1.4-4.1 s of the quick loop on the 2-core box
-def test_exported_predictor_matches_online_predictor(trained, tmp_path: Path,
-                                                     capsys: pytest.CaptureFixture[str]) -> None:
+def test_exported_predictor_matches_online_predictor(
+    trained, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     out, _result = trained
     models, _meta = load_checkpoint(out)
     onnx_path = tmp_path / "comp.onnx"
@@ -136,18 +139,26 @@ def test_exported_predictor_matches_online_predictor(trained, tmp_path: Path,
         np.testing.assert_allclose(s_got, s_ref, rtol=1e-4, atol=1e-7)
     with pytest.raises(UserError, match=r"comp\.onnx expects D=24 latents, but the encoder gives D=384"):
         OnnxPredictor(onnx_path, d_latent=384)
-    assert cli_main(["export", "predictor", "--checkpoint", str(tmp_path / "none.pt"), "--out",
-                     str(tmp_path / "x.onnx")]) == 2
+    assert (
+        cli_main(["export", "predictor", "--checkpoint", str(tmp_path / "none.pt"), "--out", str(tmp_path / "x.onnx")])
+        == 2
+    )
     assert "none.pt: no such file" in capsys.readouterr().err
 
 
 def test_train_cli_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    assert cli_main(["train", "--videos", str(tmp_path / "missing.mp4"), "--encoder", "lite",
-                     "--out", str(tmp_path / "p.pt")]) == 2
+    assert (
+        cli_main(
+            ["train", "--videos", str(tmp_path / "missing.mp4"), "--encoder", "lite", "--out", str(tmp_path / "p.pt")]
+        )
+        == 2
+    )
     assert "missing.mp4: no such file" in capsys.readouterr().err
     (tmp_path / "empty").mkdir()
-    assert cli_main(["train", "--videos", str(tmp_path / "empty"), "--encoder", "lite",
-                     "--out", str(tmp_path / "p.pt")]) == 2
+    assert (
+        cli_main(["train", "--videos", str(tmp_path / "empty"), "--encoder", "lite", "--out", str(tmp_path / "p.pt")])
+        == 2
+    )
     assert "holds no videos" in capsys.readouterr().err
 
 

@@ -26,8 +26,15 @@ from tests.test_daemon_mavlink import Peer, free_udp_port
 pytestmark = [pytest.mark.slow, pytest.mark.integration]
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
-FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-         "--disable-component-update", "--disable-sync", "--no-first-run"]
+FLAGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+]
 TOKEN = "pilot-browser_0123456789"
 ARTEFACTS = Path(os.environ.get("DINO_TEST_ARTEFACTS", Path(__file__).resolve().parents[1] / "out" / "test-artefacts"))
 
@@ -39,8 +46,9 @@ def browser():
     sync_api = pytest.importorskip("playwright.sync_api", reason="playwright (the dev extra) is not installed")
     profile = tempfile.mkdtemp(prefix="dino-chromium-")
     with sync_api.sync_playwright() as pw:
-        ctx = pw.chromium.launch_persistent_context(profile, executable_path=CHROMIUM, headless=True,
-                                                    args=FLAGS, viewport={"width": 1200, "height": 800})
+        ctx = pw.chromium.launch_persistent_context(
+            profile, executable_path=CHROMIUM, headless=True, args=FLAGS, viewport={"width": 1200, "height": 800}
+        )
         try:
             yield ctx
         finally:
@@ -64,7 +72,8 @@ COCKPIT_JS = """new Promise((resolve) => {
     if (quoted) value = value.slice(1, -1);
     const id = 'external/' + machinize(name);
     if (!(id in types)) types[id] = quoted ? 'string' : guessed(value);
-    values[id] = types[id] === 'number' ? Number(value) : types[id] === 'boolean' ? value.toLowerCase() === 'true' : value;
+    values[id] = types[id] === 'number' ? Number(value)
+      : types[id] === 'boolean' ? value.toLowerCase() === 'true' : value;
     if (Object.keys(types).length >= 4) { ws.close(); resolve({types, values, invalid}); }
   };
   ws.onerror = () => resolve({error: 'websocket error', types, values, invalid});
@@ -80,8 +89,9 @@ def until(page, expr: str, timeout_s: float) -> None:
 
 def watch(page) -> list[str]:
     problems: list[str] = []
-    page.on("console", lambda m: problems.append(f"console.{m.type}: {m.text}") if m.type in ("error", "warning")
-            else None)
+    page.on(
+        "console", lambda m: problems.append(f"console.{m.type}: {m.text}") if m.type in ("error", "warning") else None
+    )
     page.on("pageerror", lambda e: problems.append(f"page error: {e}"))
     page.on("requestfailed", lambda r: problems.append(f"request failed: {r.url}"))
     return problems
@@ -90,12 +100,15 @@ def watch(page) -> list[str]:
 def test_live_page_follows_the_daemon(tmp_path: Path, browser) -> None:
     port = free_udp_port()
     video = make_video(tmp_path / "dive.mp4", seconds=12.0, fps=10, change_every_s=3.0)
-    cfg = daemon_config(tmp_path, video, mavlink={"enabled": True, "connection": f"udpin:127.0.0.1:{port}",
-                                                  "wait_vehicle_s": 5.0, "heartbeat_hz": 4.0},
-                        clips={"http_token": TOKEN},
-                        # the default detector (excess, region score: the triggers say where), with
-                        # daemon_config's short refractory: several triggers in 12 s
-                        surprise={"excess": {"refractory_sec": 1.0}})
+    cfg = daemon_config(
+        tmp_path,
+        video,
+        mavlink={"enabled": True, "connection": f"udpin:127.0.0.1:{port}", "wait_vehicle_s": 5.0, "heartbeat_hz": 4.0},
+        clips={"http_token": TOKEN},
+        # the default detector (excess, region score: the triggers say where), with
+        # daemon_config's short refractory: several triggers in 12 s
+        surprise={"excess": {"refractory_sec": 1.0}},
+    )
     frames = video_frames(video)
     peer = Peer(port)
     arrived: dict[int, float] = {}  # id(message) -> wall-clock time the peer took it
@@ -131,23 +144,33 @@ def test_live_page_follows_the_daemon(tmp_path: Path, browser) -> None:
         # (src/libs/generic-websocket.ts parseAndInjectMessage, src/libs/utils.ts machinizeString,
         # src/libs/utils-data-lake.ts guessedTypeFromString), from this page (its CSP allows 'self')
         lake = page.evaluate(COCKPIT_JS % (f"ws://127.0.0.1:{daemon.services.server.port}/ws?token={TOKEN}",))
-        assert lake["types"] == {"external/dino-surprise": "number", "external/dino-threshold": "number",
-                                 "external/dino-triggers": "number", "external/dino-link": "string"}, lake
+        assert lake["types"] == {
+            "external/dino-surprise": "number",
+            "external/dino-threshold": "number",
+            "external/dino-triggers": "number",
+            "external/dino-link": "string",
+        }, lake
         assert lake["values"]["external/dino-link"] == "up" and lake["values"]["external/dino-surprise"] >= 0
 
         # each of the first two triggers is on the page within 1 s of its STATUSTEXT at the GCS: the
         # page stamps when it first showed a trigger (Date.now()), the peer when the message came
         latencies = []
         for seq in (0, 1):
-            got = peer.wait(lambda s=seq: [m for m in peer.of("STATUSTEXT") if m.text.startswith(f"DINO trigger #{s} ")],
-                            timeout=30.0)
+            got = peer.wait(
+                lambda s=seq: [m for m in peer.of("STATUSTEXT") if m.text.startswith(f"DINO trigger #{s} ")],
+                timeout=30.0,
+            )
             assert got, f"no STATUSTEXT for trigger #{seq}"
             li = page.wait_for_selector(f'#triggers li[data-seq="{seq}"]', state="attached", timeout=10_000)
             latencies.append(int(li.get_attribute("data-shown-ms")) / 1000 - arrived[id(got[0])])
         assert max(latencies) < 1.0, f"page - STATUSTEXT: {latencies} s (load {os.getloadavg()[0]:.1f})"
         li = page.locator('#triggers li[data-seq="0"]')
-        until(page, "(() => { const i = document.querySelector('#triggers li[data-seq=\"0\"] img');"
-                    " return !!i && i.complete && i.naturalWidth > 0; })()", 5.0)
+        until(
+            page,
+            "(() => { const i = document.querySelector('#triggers li[data-seq=\"0\"] img');"
+            " return !!i && i.complete && i.naturalWidth > 0; })()",
+            5.0,
+        )
         assert "row " in li.inner_text() and "col " in li.inner_text()  # where in the image
         link = page.wait_for_selector('#triggers li[data-seq="0"] a', timeout=20_000)  # once the clip is written
         href = link.get_attribute("href")
@@ -167,8 +190,10 @@ def test_live_page_follows_the_daemon(tmp_path: Path, browser) -> None:
         ARTEFACTS.mkdir(parents=True, exist_ok=True)
         page.screenshot(path=str(ARTEFACTS / "operator_page_live.png"), full_page=True)
         assert not problems, problems
-        print(f"load {os.getloadavg()[0]:.1f}: trigger latency page - STATUSTEXT: {[round(x, 3) for x in latencies]} s; "
-              f"screenshot {ARTEFACTS / 'operator_page_live.png'}")
+        print(
+            f"load {os.getloadavg()[0]:.1f}: trigger latency page - STATUSTEXT: {[round(x, 3) for x in latencies]} s; "
+            f"screenshot {ARTEFACTS / 'operator_page_live.png'}"
+        )
     finally:
         stop.set()
         th.join(30)

@@ -46,13 +46,14 @@ def test_daemon_feeds_trace_triggers_where_and_thumbnails(tmp_path: Path) -> Non
         img = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
         # the thumbnail is the trigger's own frame (frame k*10 of the 10 fps video at t = k / 10 s)
         k = round(rec.t_s * 10)
-        want = cv2.cvtColor(cv2.resize(frames[k][1], (img.shape[1], img.shape[0]), interpolation=cv2.INTER_AREA),
-                            cv2.COLOR_RGB2BGR)
+        want = cv2.cvtColor(
+            cv2.resize(frames[k][1], (img.shape[1], img.shape[0]), interpolation=cv2.INTER_AREA), cv2.COLOR_RGB2BGR
+        )
         # compare away from the drawn boxes (and their labels): the pixels outside all of them
         h, w = img.shape[:2]
         outside = np.ones((h, w), bool)
         for bx0, by0, bx1, by1 in rec.where.boxes:
-            outside[max(0, int(by0 * h) - 4):int(by1 * h) + 5, max(0, int(bx0 * w) - 4):int(bx1 * w) + 5] = False
+            outside[max(0, int(by0 * h) - 4) : int(by1 * h) + 5, max(0, int(bx0 * w) - 4) : int(bx1 * w) + 5] = False
         assert outside.sum() > 0.2 * h * w
         diff = np.abs(img[outside].astype(int) - want[outside].astype(int)).mean()
         other = np.abs(img[outside].astype(int) - cv2.resize(frames[k - 10][1], (w, h))[..., ::-1][outside]).mean()

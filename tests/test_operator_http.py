@@ -27,8 +27,17 @@ WHERE = Where(3, 4, "fast", (6, 1), (9.0, 2.0), ((0.5, 1 / 3, 0.75, 2 / 3), (0.2
 
 
 def rec(seq: int, **kw) -> EventRecord:
-    base = dict(seq=seq, t_s=1.0 + seq, time_boot_ms=1000 * (1 + seq), time_utc_us=1_700_000_000_000_000,
-                score=0.5, raw=0.6, threshold=0.25, sample_index=5 + seq, confirmed_t_s=1.2 + seq)
+    base = dict(
+        seq=seq,
+        t_s=1.0 + seq,
+        time_boot_ms=1000 * (1 + seq),
+        time_utc_us=1_700_000_000_000_000,
+        score=0.5,
+        raw=0.6,
+        threshold=0.25,
+        sample_index=5 + seq,
+        confirmed_t_s=1.2 + seq,
+    )
     base.update(kw)
     return EventRecord(**base)
 
@@ -53,8 +62,9 @@ def served(tmp_path: Path):
         log.append(rec(1, clip=str(clips / "event_000001.mp4"), where=WHERE))
     events = EventLog(tmp_path / "events.jsonl")
     feed = OperatorFeed(events, clips, {"encoder": "lite", "motion": "dis", "score": "region"})
-    srv = ClipServer(clips, "127.0.0.1", 0, token=TOKEN, timeout_s=1.0, max_connections=4,
-                     routes=OperatorRoutes(feed, 4).routes())
+    srv = ClipServer(
+        clips, "127.0.0.1", 0, token=TOKEN, timeout_s=1.0, max_connections=4, routes=OperatorRoutes(feed, 4).routes()
+    )
     srv.start()
     yield srv, feed, events
     feed.close()
@@ -119,8 +129,14 @@ def test_page_and_assets_are_served_whole_and_self_contained(served) -> None:
 
 def test_token_guards_page_feed_thumb_socket_and_action(served) -> None:
     srv, _, _ = served
-    for path, method in (("/", "GET"), ("/api/feed", "GET"), ("/api/thumb?seq=1", "GET"), ("/ws", "GET"),
-                         ("/api/resend_captures", "POST"), ("/event_000001.mp4", "GET")):
+    for path, method in (
+        ("/", "GET"),
+        ("/api/feed", "GET"),
+        ("/api/thumb?seq=1", "GET"),
+        ("/ws", "GET"),
+        ("/api/resend_captures", "POST"),
+        ("/event_000001.mp4", "GET"),
+    ):
         assert get(srv, path, method)[0] == 401, path
         assert get(srv, path + ("&" if "?" in path else "?") + "token=wrong-token-0000000", method)[0] == 401
     assert get(srv, "/api/feed", headers={"Authorization": f"Bearer {TOKEN}"})[0] == 200
@@ -180,20 +196,23 @@ def test_resend_action_is_post_only_bounded_and_queued_once(served) -> None:
     assert json.loads(body)["queued"] == list(range(20, 40))  # at most RESEND_MAX
 
 
-@pytest.mark.parametrize("path, want", [
-    ("/api/feed?since=abc", 400),
-    ("/api/feed?since=1&since=2", 400),
-    ("/api/feed?since=99999999999999999999", 400),
-    ("/api/feed?since=%ff", 400),
-    ("/api/feed?a=1&b=2&c=3&d=4&e=5&since=1", 400),
-    ("/api/thumb", 400),
-    ("/api/thumb?seq=-3", 404),
-    ("/api/thumb?seq=1e3", 400),
-    ("/api/feed/../../etc/passwd", 404),
-    ("/static/../routes.py", 404),
-    ("/static/index.html", 404),  # the page is / (behind the token), not a public asset
-    ("/static/app.js%00", 400),
-])
+@pytest.mark.parametrize(
+    "path, want",
+    [
+        ("/api/feed?since=abc", 400),
+        ("/api/feed?since=1&since=2", 400),
+        ("/api/feed?since=99999999999999999999", 400),
+        ("/api/feed?since=%ff", 400),
+        ("/api/feed?a=1&b=2&c=3&d=4&e=5&since=1", 400),
+        ("/api/thumb", 400),
+        ("/api/thumb?seq=-3", 404),
+        ("/api/thumb?seq=1e3", 400),
+        ("/api/feed/../../etc/passwd", 404),
+        ("/static/../routes.py", 404),
+        ("/static/index.html", 404),  # the page is / (behind the token), not a public asset
+        ("/static/app.js%00", 400),
+    ],
+)
 def test_hostile_queries_and_paths_are_refused(served, path: str, want: int) -> None:
     srv, _, _ = served
     sep = "&" if "?" in path else "?"

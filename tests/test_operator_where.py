@@ -88,8 +88,17 @@ def test_where_round_trips_and_hostile_dicts_are_refused() -> None:
 
 
 def _rec(seq: int, **kw) -> EventRecord:
-    base = dict(seq=seq, t_s=1.0, time_boot_ms=1000, time_utc_us=1, score=0.5, raw=0.6, threshold=0.25,
-                sample_index=5, confirmed_t_s=1.2)
+    base = dict(
+        seq=seq,
+        t_s=1.0,
+        time_boot_ms=1000,
+        time_utc_us=1,
+        score=0.5,
+        raw=0.6,
+        threshold=0.25,
+        sample_index=5,
+        confirmed_t_s=1.2,
+    )
     base.update(kw)
     return EventRecord(**base)
 
@@ -101,7 +110,13 @@ def test_event_log_keeps_where_and_reads_old_and_damaged_lines(tmp_path: Path) -
         log.append(_rec(1))
     lines = (tmp_path / "e.jsonl").read_text().splitlines()
     on_disk = json.loads(lines[0])["where"]
-    assert on_disk == {"grid": [2, 2], "scale": "slow", "regions": [3], "ratios": [4.0], "boxes": [[0.5, 0.5, 1.0, 1.0]]}
+    assert on_disk == {
+        "grid": [2, 2],
+        "scale": "slow",
+        "regions": [3],
+        "ratios": [4.0],
+        "boxes": [[0.5, 0.5, 1.0, 1.0]],
+    }
     with EventLog(tmp_path / "e.jsonl") as log:
         got = list(log.iter_records())
     assert got[0].where == w and got[1].where is None

@@ -70,8 +70,15 @@ class CockpitLake:
 def served(tmp_path: Path):
     events = EventLog(tmp_path / "events.jsonl")
     feed = OperatorFeed(events, tmp_path / "clips", {})
-    srv = ClipServer(tmp_path / "clips", "127.0.0.1", 0, token=TOKEN, timeout_s=2.0, max_connections=4,
-                     routes=OperatorRoutes(feed, 4).routes())
+    srv = ClipServer(
+        tmp_path / "clips",
+        "127.0.0.1",
+        0,
+        token=TOKEN,
+        timeout_s=2.0,
+        max_connections=4,
+        routes=OperatorRoutes(feed, 4).routes(),
+    )
     srv.start()
     yield srv, feed
     feed.close()
@@ -95,18 +102,30 @@ def test_cockpit_reads_surprise_threshold_and_count(served) -> None:
         while lake.values.get("external/dino-threshold") != 0.5 and time.monotonic() < end:
             lake.inject(ws.recv(timeout=5))
     assert not lake.invalid
-    assert lake.types == {"external/dino-surprise": "number", "external/dino-threshold": "number",
-                          "external/dino-triggers": "number", "external/dino-link": "string"}
-    assert lake.values == {"external/dino-surprise": 1.25, "external/dino-threshold": 0.5,
-                           "external/dino-triggers": 0.0, "external/dino-link": "connected"}
+    assert lake.types == {
+        "external/dino-surprise": "number",
+        "external/dino-threshold": "number",
+        "external/dino-triggers": "number",
+        "external/dino-link": "string",
+    }
+    assert lake.values == {
+        "external/dino-surprise": 1.25,
+        "external/dino-threshold": 0.5,
+        "external/dino-triggers": 0.0,
+        "external/dino-link": "connected",
+    }
 
 
 def test_socket_needs_the_token_and_a_handshake(served) -> None:
     srv, _ = served
     for query in ("", "?token=wrong-token-000000000"):  # (the refusal is HTTP/1.0, as all of http.server's)
         with socket.create_connection(("127.0.0.1", srv.port), timeout=5) as s:
-            s.sendall((f"GET /ws{query} HTTP/1.1\r\nHost: x\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
-                       f"Sec-WebSocket-Key: {KEY}\r\nSec-WebSocket-Version: 13\r\n\r\n").encode())
+            s.sendall(
+                (
+                    f"GET /ws{query} HTTP/1.1\r\nHost: x\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+                    f"Sec-WebSocket-Key: {KEY}\r\nSec-WebSocket-Version: 13\r\n\r\n"
+                ).encode()
+            )
             assert re.match(rb"HTTP/1\.[01] 401 ", s.recv(4096))
     with socket.create_connection(("127.0.0.1", srv.port), timeout=5) as s:
         s.sendall(f"GET /ws?token={TOKEN} HTTP/1.1\r\nHost: x\r\n\r\n".encode())  # no upgrade
@@ -115,8 +134,12 @@ def test_socket_needs_the_token_and_a_handshake(served) -> None:
 
 def open_raw(srv: ClipServer) -> socket.socket:
     s = socket.create_connection(("127.0.0.1", srv.port), timeout=5)
-    s.sendall((f"GET /ws?token={TOKEN} HTTP/1.1\r\nHost: 127.0.0.1\r\nUpgrade: websocket\r\n"
-               f"Connection: Upgrade\r\nSec-WebSocket-Key: {KEY}\r\nSec-WebSocket-Version: 13\r\n\r\n").encode())
+    s.sendall(
+        (
+            f"GET /ws?token={TOKEN} HTTP/1.1\r\nHost: 127.0.0.1\r\nUpgrade: websocket\r\n"
+            f"Connection: Upgrade\r\nSec-WebSocket-Key: {KEY}\r\nSec-WebSocket-Version: 13\r\n\r\n"
+        ).encode()
+    )
     head = b""
     while b"\r\n\r\n" not in head:
         head += s.recv(1)
@@ -146,18 +169,22 @@ def close_code(s: socket.socket) -> int | None:
             buf += chunk
         op, n = buf[0] & 0x0F, buf[1] & 0x7F
         assert not buf[1] & 0x80 and n < 126  # the server does not mask; its frames are small
-        payload, buf = buf[2:2 + n], buf[2 + n:]
+        payload, buf = buf[2 : 2 + n], buf[2 + n :]
         if op == 0x8:
             return struct.unpack("!H", payload[:2])[0]
 
 
-@pytest.mark.parametrize("bad, code", [
-    (frame(0x1, b"dino=1", mask=False), 1002),   # a client frame must be masked
-    (frame(0x1, b"x" * 5000), 1009),             # larger than the socket takes
-    (frame(0x1, b"\xff\xfe\xfd"), 1007),         # text that is not UTF-8
-    (frame(0x3, b"?"), 1002),                    # a reserved opcode
-    (b"\x0f" * 40, 1002),                        # junk
-], ids=["unmasked", "oversized", "not-utf8", "reserved-opcode", "junk"])
+@pytest.mark.parametrize(
+    "bad, code",
+    [
+        (frame(0x1, b"dino=1", mask=False), 1002),  # a client frame must be masked
+        (frame(0x1, b"x" * 5000), 1009),  # larger than the socket takes
+        (frame(0x1, b"\xff\xfe\xfd"), 1007),  # text that is not UTF-8
+        (frame(0x3, b"?"), 1002),  # a reserved opcode
+        (b"\x0f" * 40, 1002),  # junk
+    ],
+    ids=["unmasked", "oversized", "not-utf8", "reserved-opcode", "junk"],
+)
 def test_bad_frames_close_with_the_rfc_code(served, bad: bytes, code: int) -> None:
     srv, _ = served
     with open_raw(srv) as s:

@@ -25,8 +25,13 @@ from dino_explorer.companion.cli import VERBS
 ROOT = Path(__file__).resolve().parent.parent
 # generic names another distribution may own (and this project's former top-level names)
 FOREIGN = {"companion", "sim", "models", "benchmarks", "ground", "export"}
-MAPPED = {"companion": "dino_explorer.companion", "ground": "dino_explorer.ground", "sim": "dino_explorer.sim",
-          "export": "dino_explorer.export", "benchmarks": "dino_explorer.benchmarks"}
+MAPPED = {
+    "companion": "dino_explorer.companion",
+    "ground": "dino_explorer.ground",
+    "sim": "dino_explorer.sim",
+    "export": "dino_explorer.export",
+    "benchmarks": "dino_explorer.benchmarks",
+}
 SOURCE_DIRS = ("dino_explorer", "tests", "scripts")
 
 
@@ -59,9 +64,7 @@ def _installed() -> importlib.metadata.Distribution:
 def test_installed_distribution_has_only_project_top_level_names() -> None:
     dist = _installed()
     top = _installed_top_level(dist)
-    assert top == {"dino_explorer"}, (
-        f"installed top-level names {sorted(top)}; reinstall (pip install -e .)"
-    )
+    assert top == {"dino_explorer"}, f"installed top-level names {sorted(top)}; reinstall (pip install -e .)"
     for name in FOREIGN:
         spec = importlib.util.find_spec(name)
         assert spec is None or not str(spec.origin or "").startswith(str(ROOT)), f"{name!r} imports {spec.origin}"
@@ -150,8 +153,10 @@ def test_built_wheel_has_no_foreign_top_level_names(tmp_path: Path) -> None:
 
 
 # a line that can hold such an import (the AST decides); parsing only those files keeps this test cheap
-_MAYBE_OLD = re.compile(r"\bimport\b.*\b(companion|sim|models|benchmarks|ground|export)\b"
-                        r"|\bfrom\s+(companion|sim|models|benchmarks|ground|export)\b")
+_MAYBE_OLD = re.compile(
+    r"\bimport\b.*\b(companion|sim|models|benchmarks|ground|export)\b"
+    r"|\bfrom\s+(companion|sim|models|benchmarks|ground|export)\b"
+)
 
 
 def _old_name_imports(path: Path) -> list[str]:

@@ -72,10 +72,14 @@ def test_a_ramp_puts_its_energy_in_its_orientation_bin(direction: str, bin_: int
     """A brightness ramp has one gradient direction; unsigned bins fold left onto right (angle π
     is bin 0) and up onto down."""
     ramp = np.linspace(40, 215, 128)
-    img = {"right": np.tile(ramp, (64, 1)), "left": np.tile(ramp[::-1], (64, 1)),
-           "down": np.tile(ramp[:64, None], (1, 128)), "up": np.tile(ramp[:64][::-1, None], (1, 128))}[direction]
+    img = {
+        "right": np.tile(ramp, (64, 1)),
+        "left": np.tile(ramp[::-1], (64, 1)),
+        "down": np.tile(ramp[:64, None], (1, 128)),
+        "up": np.tile(ramp[:64][::-1, None], (1, 128)),
+    }[direction]
     frame = np.repeat(img[..., None], 3, axis=2).astype(np.uint8)
-    fine = LiteEncoder(width=128, height=64, cell=CELL).encode(frame).patches[1:3, 2:6, 6:6 + N_BINS]
+    fine = LiteEncoder(width=128, height=64, cell=CELL).encode(frame).patches[1:3, 2:6, 6 : 6 + N_BINS]
     # inner cells (away from the image border's reflected gradients)
     assert (fine[..., bin_] > 0.1).all()
     others = np.delete(fine, bin_, axis=-1)
@@ -94,7 +98,7 @@ def test_the_same_frame_encodes_to_the_same_bits() -> None:
     in memory (cv2.magnitude's did, by its SIMD body vs its scalar tail)."""
     rng = np.random.default_rng(3)
     scene = rng.integers(0, 255, (90, 400, 3), dtype=np.uint8)
-    frames = [np.ascontiguousarray(scene[:, 4 * k: 4 * k + 160]) for k in range(12)]
+    frames = [np.ascontiguousarray(scene[:, 4 * k : 4 * k + 160]) for k in range(12)]
     enc = LiteEncoder()
     first = [enc.encode(f).patches.copy() for f in frames]
     held = []

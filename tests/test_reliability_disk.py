@@ -73,8 +73,19 @@ class Vehicle:
             self.index, self.t = self.index + 1, self.t + 1 / FPS
         seq = self.events.next_seq
         path = self.clips.schedule(seq, self.t - 1.2, self.ring, self.index - 1)
-        rec = EventRecord(seq, self.t - 1.2, 0, 0, 1.0, 1.0, 0.5, seq, self.t, clip=str(path or ""),
-                          file_url=f"http://x/{path.name}" if path else "")
+        rec = EventRecord(
+            seq,
+            self.t - 1.2,
+            0,
+            0,
+            1.0,
+            1.0,
+            0.5,
+            seq,
+            self.t,
+            clip=str(path or ""),
+            file_url=f"http://x/{path.name}" if path else "",
+        )
         self.events.append(rec)  # the announcement carries what rec carries
         self.clips.work(100)
         self.clips.poll(self.t + 5, _enc().extradata, final=True)
@@ -125,7 +136,7 @@ def test_a_full_disk_evicts_clips_keeps_the_log_and_recovers(small_fs: Path) -> 
     # every record is in the log, in order, none damaged; notes tell each clip's fate
     with EventLog(root / "events.jsonl") as log:
         logged = [r.seq for r in log.iter_records()]
-        assert logged == [r.seq for r in recs + [rec] + lost + [back]] and log.damaged == 0
+        assert logged == [r.seq for r in [*recs, rec, *lost, back]] and log.damaged == 0
         fates = {n.seq: n.state for n in log.iter_notes() if n.kind == "clip"}
     assert all(fates[s] == "deleted" for s in gone) and fates[back.seq] == "written"
     assert not any(r.seq in fates for r in lost)  # never announced with a clip: no clip fate

@@ -3,9 +3,9 @@ durable clips. The kill -9 test with real daemon processes is tests/test_reliabi
 
 from __future__ import annotations
 
+import gc
 import json
 import logging
-import gc
 import os
 import sys
 import types
@@ -22,8 +22,17 @@ from dino_explorer.companion.uplink.ring import FrameRing
 
 
 def rec(seq: int, **kw) -> EventRecord:
-    base = dict(seq=seq, t_s=10.0 + seq, time_boot_ms=10_000 + 1000 * seq, time_utc_us=1_700_000_000_000_000,
-                score=0.5, raw=0.6, threshold=0.25, sample_index=100 + seq, confirmed_t_s=10.1 + seq)
+    base = dict(
+        seq=seq,
+        t_s=10.0 + seq,
+        time_boot_ms=10_000 + 1000 * seq,
+        time_utc_us=1_700_000_000_000_000,
+        score=0.5,
+        raw=0.6,
+        threshold=0.25,
+        sample_index=100 + seq,
+        confirmed_t_s=10.1 + seq,
+    )
     base.update(kw)
     return EventRecord(**base)
 
@@ -32,21 +41,26 @@ def lines(path: Path) -> list[dict]:
     return [json.loads(x) for x in path.read_text().splitlines()]
 
 
-@pytest.mark.parametrize("tail", [
-    rec(2).to_json()[:40].encode(),            # killed mid-write: no newline
-    rec(2).to_json().encode(),                 # the whole line but not its newline: never fsynced
-    b"\x00" * 300,                             # power cut: the size grew, the data did not land
-    b'{"seq": 2, "t_s": 1\n',                  # an invalid last line with its newline
-])
-def test_torn_tail_is_cut_logged_and_its_number_retired(tmp_path: Path, caplog: pytest.LogCaptureFixture,
-                                                        tail: bytes) -> None:
+@pytest.mark.parametrize(
+    "tail",
+    [
+        rec(2).to_json()[:40].encode(),  # killed mid-write: no newline
+        rec(2).to_json().encode(),  # the whole line but not its newline: never fsynced
+        b"\x00" * 300,  # power cut: the size grew, the data did not land
+        b'{"seq": 2, "t_s": 1\n',  # an invalid last line with its newline
+    ],
+)
+def test_torn_tail_is_cut_logged_and_its_number_retired(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture, tail: bytes
+) -> None:
     path = tmp_path / "events.jsonl"
     good = (rec(0).to_json() + "\n" + rec(1).to_json() + "\n").encode()
     path.write_bytes(good + tail)
     with caplog.at_level(logging.WARNING, logger="dino_explorer.companion.eventlog"):
         log = EventLog(path)
-    assert any("cut a torn last line" in r.getMessage() and f"{len(tail)} bytes" in r.getMessage()
-               for r in caplog.records)
+    assert any(
+        "cut a torn last line" in r.getMessage() and f"{len(tail)} bytes" in r.getMessage() for r in caplog.records
+    )
     assert log.next_seq == 3  # 2 may have been on its way out: retired, not reused
     log.append(rec(3))
     log.close()
@@ -64,8 +78,7 @@ def test_torn_tail_is_cut_logged_and_its_number_retired(tmp_path: Path, caplog: 
 def test_the_old_joined_line_is_skipped_and_numbers_not_reused(tmp_path: Path) -> None:
     """Before the cut: a torn #1 with #1 appended onto it. That line is damage now, not fatal."""
     path = tmp_path / "events.jsonl"
-    path.write_text(rec(0).to_json() + "\n" + rec(1).to_json()[:30] + rec(1).to_json() + "\n"
-                    + rec(2).to_json() + "\n")
+    path.write_text(rec(0).to_json() + "\n" + rec(1).to_json()[:30] + rec(1).to_json() + "\n" + rec(2).to_json() + "\n")
     log = EventLog(path)
     assert (log.damaged, log.next_seq, log.get(2), log.get(1)) == (1, 3, rec(2), None)
     log.close()
@@ -181,8 +194,10 @@ def _encoded(n: int, fps: float = 10.0) -> tuple[list[EncodedFrame], bytes]:
 def test_clips_are_fsynced_file_then_directory(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     synced: list[str] = []
     real = os.fsync
-    monkeypatch.setattr("dino_explorer.companion.uplink.mp4.os.fsync",
-                        lambda fd: (synced.append(os.readlink(f"/proc/self/fd/{fd}")), real(fd)))
+    monkeypatch.setattr(
+        "dino_explorer.companion.uplink.mp4.os.fsync",
+        lambda fd: (synced.append(os.readlink(f"/proc/self/fd/{fd}")), real(fd)),
+    )
     frames, extra = _encoded(12)
     out = tmp_path / "event_000000.mp4"
     write_mp4(out, frames[:11], extra, 64, 48, 10.0)
@@ -191,9 +206,17 @@ def test_clips_are_fsynced_file_then_directory(tmp_path: Path, monkeypatch: pyte
 
 def test_clip_writer_reports_every_clip_state(tmp_path: Path) -> None:
     states: list[tuple[int, str]] = []
-    w = ClipWriter(tmp_path / "clips", 64, 48, 10.0, 0.3, max_count=2, max_bytes=10**9,
-                   make_encoder=lambda: H264Encoder(64, 48, 10.0, 300_000),
-                   on_state=lambda seq, state, detail: states.append((seq, state)))
+    w = ClipWriter(
+        tmp_path / "clips",
+        64,
+        48,
+        10.0,
+        0.3,
+        max_count=2,
+        max_bytes=10**9,
+        make_encoder=lambda: H264Encoder(64, 48, 10.0, 300_000),
+        on_state=lambda seq, state, detail: states.append((seq, state)),
+    )
     ring = FrameRing(capacity_s=60.0, max_bytes=10**9)
     rng = np.random.default_rng(1)
     for i in range(40):

@@ -34,8 +34,12 @@ BIG = 10_000
 
 
 def fuzz(n: int):
-    return settings(max_examples=n, deadline=None, database=None,
-                    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+    return settings(
+        max_examples=n,
+        deadline=None,
+        database=None,
+        suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+    )
 
 
 # ---------------------------------------------------------------- the clip server's requests
@@ -47,11 +51,42 @@ _dir = Path(tempfile.mkdtemp(prefix="fuzz-clips-"))
 _server = ClipServer(_dir, "127.0.0.1", 0, token="", timeout_s=1.0)  # not started: handlers run here
 _server_tok = ClipServer(_dir, "127.0.0.1", 0, token=_TOKEN, timeout_s=1.0)
 
-tokens = st.sampled_from([b"GET", b"HEAD", b"POST", b"get", b"GET ", b" ", b"/", b"/event_000000.mp4", b"/sub.mp4",
-                          b"%00", b"%2e%2e/", b"?token=" + _TOKEN.encode(), b" HTTP/1.1", b" HTTP/1.0", b" HTTP/9.9",
-                          b"\r\n", b"\n", b"Range: ", b"bytes=", b"-", b"0", b"99999999999999999999", b",",
-                          b"If-Range: ", b"Authorization: Bearer ", _TOKEN.encode(), b"Host: x", b":", b"\x00",
-                          b"\xff", b"\t", b"Content-Length: 5"])
+tokens = st.sampled_from(
+    [
+        b"GET",
+        b"HEAD",
+        b"POST",
+        b"get",
+        b"GET ",
+        b" ",
+        b"/",
+        b"/event_000000.mp4",
+        b"/sub.mp4",
+        b"%00",
+        b"%2e%2e/",
+        b"?token=" + _TOKEN.encode(),
+        b" HTTP/1.1",
+        b" HTTP/1.0",
+        b" HTTP/9.9",
+        b"\r\n",
+        b"\n",
+        b"Range: ",
+        b"bytes=",
+        b"-",
+        b"0",
+        b"99999999999999999999",
+        b",",
+        b"If-Range: ",
+        b"Authorization: Bearer ",
+        _TOKEN.encode(),
+        b"Host: x",
+        b":",
+        b"\x00",
+        b"\xff",
+        b"\t",
+        b"Content-Length: 5",
+    ]
+)
 requests = st.one_of(st.binary(max_size=600), st.lists(tokens, max_size=40).map(b"".join))
 
 
@@ -101,9 +136,15 @@ def test_fuzz_http_requests_10k(data: bytes, tok: bool) -> None:
     prop_request(data, tok)
 
 
-range_headers = st.one_of(st.text(max_size=60), st.builds(
-    lambda a, b, sp: f"bytes={a}-{b}" + sp, st.one_of(st.just(""), st.integers(0, 10**30).map(str)),
-    st.one_of(st.just(""), st.integers(0, 10**30).map(str)), st.sampled_from(["", " ", ",0-1", "x"])))
+range_headers = st.one_of(
+    st.text(max_size=60),
+    st.builds(
+        lambda a, b, sp: f"bytes={a}-{b}" + sp,
+        st.one_of(st.just(""), st.integers(0, 10**30).map(str)),
+        st.one_of(st.just(""), st.integers(0, 10**30).map(str)),
+        st.sampled_from(["", " ", ",0-1", "x"]),
+    ),
+)
 
 
 def prop_range(header: str, size: int) -> None:
@@ -127,17 +168,46 @@ def test_fuzz_range_10k(header: str, size: int) -> None:
 
 # ---------------------------------------------------------------- the config loader
 SECTIONS = ["analysis", "models", "camera", "mavlink", "uplink", "clips", "state", "logging", "extractor", "bogus"]
-KEYS = ["rate_hz", "enabled", "port", "source", "window_s", "max_bytes", "providers", "http_token", "level",
-        "allowed_sysids", "event_log", "dir", "x"]
+KEYS = [
+    "rate_hz",
+    "enabled",
+    "port",
+    "source",
+    "window_s",
+    "max_bytes",
+    "providers",
+    "http_token",
+    "level",
+    "allowed_sysids",
+    "event_log",
+    "dir",
+    "x",
+]
 toml_values = st.recursive(
     st.one_of(st.booleans(), st.integers(-(2**70), 2**70), st.floats(allow_nan=True), st.text(max_size=20)),
-    lambda v: st.lists(v, max_size=4) | st.dictionaries(st.text(max_size=5), v, max_size=3), max_leaves=8)
-tables = st.dictionaries(st.sampled_from(SECTIONS), st.one_of(
-    st.dictionaries(st.sampled_from(KEYS), toml_values, max_size=4), toml_values), max_size=4)
-envs = st.dictionaries(st.sampled_from(["DINO_EXPLORER_ANALYSIS_RATE_HZ", "DINO_EXPLORER_CLIPS_PORT",
-                                        "DINO_EXPLORER_MAVLINK_ALLOWED_SYSIDS", "DINO_EXPLORER_UPLINK_ENABLED",
-                                        "DINO_EXPLORER_MODELS_PROVIDERS", "DINO_EXPLORER_X", "HOME"]),
-                       st.text(max_size=12), max_size=3)
+    lambda v: st.lists(v, max_size=4) | st.dictionaries(st.text(max_size=5), v, max_size=3),
+    max_leaves=8,
+)
+tables = st.dictionaries(
+    st.sampled_from(SECTIONS),
+    st.one_of(st.dictionaries(st.sampled_from(KEYS), toml_values, max_size=4), toml_values),
+    max_size=4,
+)
+envs = st.dictionaries(
+    st.sampled_from(
+        [
+            "DINO_EXPLORER_ANALYSIS_RATE_HZ",
+            "DINO_EXPLORER_CLIPS_PORT",
+            "DINO_EXPLORER_MAVLINK_ALLOWED_SYSIDS",
+            "DINO_EXPLORER_UPLINK_ENABLED",
+            "DINO_EXPLORER_MODELS_PROVIDERS",
+            "DINO_EXPLORER_X",
+            "HOME",
+        ]
+    ),
+    st.text(max_size=12),
+    max_size=3,
+)
 config_bytes = st.one_of(st.binary(max_size=300), tables.map(lambda d: _as_toml(d).encode("utf-8", "replace")))
 
 
@@ -205,12 +275,20 @@ def _event(seq: int) -> bytes:
 
 
 pieces = st.one_of(
-    st.integers(0, 40).map(_event), st.integers(0, 40).map(lambda s: Note("gap", s).to_json().encode()),
+    st.integers(0, 40).map(_event),
+    st.integers(0, 40).map(lambda s: Note("gap", s).to_json().encode()),
     st.integers(0, 40).map(lambda s: Note("clip", s, "written", "x").to_json().encode()),
-    st.binary(max_size=80), st.just(b""), st.just(b'{"seq": 1e400}'), st.just(b'{"seq": true}'),
-    st.just(b'{"kind": "clip", "seq": 3, "state": "bogus"}'), st.just(b"[]"), st.just(b"\xff\xfe"))
+    st.binary(max_size=80),
+    st.just(b""),
+    st.just(b'{"seq": 1e400}'),
+    st.just(b'{"seq": true}'),
+    st.just(b'{"kind": "clip", "seq": 3, "state": "bogus"}'),
+    st.just(b"[]"),
+    st.just(b"\xff\xfe"),
+)
 event_logs = st.lists(st.tuples(pieces, st.sampled_from([b"\n", b"\n", b"", b"\r\n"])), max_size=12).map(
-    lambda parts: b"".join(a + b for a, b in parts))
+    lambda parts: b"".join(a + b for a, b in parts)
+)
 _log_dir = Path(tempfile.mkdtemp(prefix="fuzz-log-"))
 
 
@@ -225,8 +303,8 @@ def prop_event_log(data: bytes) -> None:
         assert seqs == sorted(set(seqs)) and all(s < nxt for s in seqs)
         log.append(EventRecord(nxt, 0.0, 0, 0, 1.0, 1.0, 0.5, 0, 0.0))  # appends still work
     with EventLog(p, exclusive=True) as again:  # the repair is final: nothing more to cut
-        assert [r.seq for r in again.iter_records()] == seqs + [nxt] and again.next_seq == nxt + 1
-        assert again.get(nxt) is not None and again.damaged == 0 or again.damaged > 0
+        assert [r.seq for r in again.iter_records()] == [*seqs, nxt] and again.next_seq == nxt + 1
+        assert (again.get(nxt) is not None and again.damaged == 0) or again.damaged > 0
 
 
 _seg_root = Path(tempfile.mkdtemp(prefix="fuzz-seg-"))
@@ -257,8 +335,11 @@ def _mangle(data: bytes, cut: int, flip: int) -> bytes:
     return bytes(out) if data == b"real" else data
 
 
-segments = st.lists(st.tuples(st.one_of(st.just(b"real"), st.binary(max_size=200)), st.integers(0, 400),
-                              st.integers(0, 5000)), min_size=0, max_size=3)
+segments = st.lists(
+    st.tuples(st.one_of(st.just(b"real"), st.binary(max_size=200)), st.integers(0, 400), st.integers(0, 5000)),
+    min_size=0,
+    max_size=3,
+)
 
 
 def prop_segments(parts: list[tuple[bytes, int, int]]) -> None:
@@ -341,4 +422,6 @@ def test_fuzz_key_and_token_files_10k(data: bytes) -> None:
 def test_the_fuzzed_toml_is_toml() -> None:
     """The structured config cases are real TOML (else they would only test the error path)."""
     assert tomllib.loads(_as_toml({"analysis": {"rate_hz": 5.0}, "clips": {"providers": ["a", 1]}})) == {
-        "analysis": {"rate_hz": 5.0}, "clips": {"providers": ["a", 1]}}
+        "analysis": {"rate_hz": 5.0},
+        "clips": {"providers": ["a", 1]},
+    }

@@ -23,27 +23,30 @@ from dino_explorer.companion.uplink.http import ClipServer, parse_range, read_to
 TOKEN = "s3cret-token_0123456789"
 
 
-@pytest.mark.parametrize("header, size, want", [
-    ("bytes=0-99", 1000, (0, 99)),
-    ("bytes=100-", 1000, (100, 999)),
-    ("bytes=-100", 1000, (900, 999)),
-    ("bytes=-5000", 1000, (0, 999)),       # a suffix longer than the file: all of it
-    ("bytes=990-5000", 1000, (990, 999)),  # the end clamps to the last byte
-    ("bytes=999-999", 1000, (999, 999)),
-    ("bytes=1000-", 1000, "unsatisfiable"),
-    ("bytes=-0", 1000, "unsatisfiable"),
-    ("bytes=0-", 0, "unsatisfiable"),
-    ("bytes=5-1", 1000, None),              # invalid: ignored, the whole file
-    ("bytes=0-1,5-9", 1000, None),          # several ranges: the whole file
-    ("items=0-1", 1000, None),
-    ("bytes=-", 1000, "unsatisfiable"),      # a bytes= value that does not parse: 416
-    ("bytes=abc-", 1000, "unsatisfiable"),
-    ("bytes=" + "9" * 5000 + "-", 1000, "unsatisfiable"),   # the probe's 5,000 digits: past any end
-    ("bytes=0-" + "9" * 5000, 1000, (0, 999)),              # a last byte that large: to the end
-    ("bytes=-" + "9" * 5000, 1000, (0, 999)),               # a suffix that large: all of it
-    ("bytes=" + "0" * 40 + "7-" + "0" * 30 + "9", 1000, (7, 9)),  # leading zeros are not size
-    (None, 1000, None),
-])
+@pytest.mark.parametrize(
+    "header, size, want",
+    [
+        ("bytes=0-99", 1000, (0, 99)),
+        ("bytes=100-", 1000, (100, 999)),
+        ("bytes=-100", 1000, (900, 999)),
+        ("bytes=-5000", 1000, (0, 999)),  # a suffix longer than the file: all of it
+        ("bytes=990-5000", 1000, (990, 999)),  # the end clamps to the last byte
+        ("bytes=999-999", 1000, (999, 999)),
+        ("bytes=1000-", 1000, "unsatisfiable"),
+        ("bytes=-0", 1000, "unsatisfiable"),
+        ("bytes=0-", 0, "unsatisfiable"),
+        ("bytes=5-1", 1000, None),  # invalid: ignored, the whole file
+        ("bytes=0-1,5-9", 1000, None),  # several ranges: the whole file
+        ("items=0-1", 1000, None),
+        ("bytes=-", 1000, "unsatisfiable"),  # a bytes= value that does not parse: 416
+        ("bytes=abc-", 1000, "unsatisfiable"),
+        ("bytes=" + "9" * 5000 + "-", 1000, "unsatisfiable"),  # the probe's 5,000 digits: past any end
+        ("bytes=0-" + "9" * 5000, 1000, (0, 999)),  # a last byte that large: to the end
+        ("bytes=-" + "9" * 5000, 1000, (0, 999)),  # a suffix that large: all of it
+        ("bytes=" + "0" * 40 + "7-" + "0" * 30 + "9", 1000, (7, 9)),  # leading zeros are not size
+        (None, 1000, None),
+    ],
+)
 def test_parse_range_hand_computed(header, size, want) -> None:
     assert parse_range(header, size) == want
 
@@ -118,22 +121,36 @@ def test_curl_resumes_a_partial_download(served, tmp_path: Path) -> None:
     srv, data = served
     out = tmp_path / "dl.mp4"
     out.write_bytes(data[:123_456])  # what a cut download left
-    proc = subprocess.run(["curl", "-sS", "-f", "-C", "-", "-o", str(out), "-D", "-",
-                           srv.url_for("event_000000.mp4")], capture_output=True, text=True, timeout=30)
+    proc = subprocess.run(
+        ["curl", "-sS", "-f", "-C", "-", "-o", str(out), "-D", "-", srv.url_for("event_000000.mp4")],
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
     assert proc.returncode == 0, proc.stderr
     assert "206" in proc.stdout.splitlines()[0] and "Content-Range: bytes 123456-299999/300000" in proc.stdout
     assert out.read_bytes() == data
 
 
-def test_no_escape_and_malformed_paths(served, capfd: pytest.CaptureFixture,
-                                       caplog: pytest.LogCaptureFixture) -> None:
+def test_no_escape_and_malformed_paths(served, capfd: pytest.CaptureFixture, caplog: pytest.LogCaptureFixture) -> None:
     srv, _data = served
     capfd.readouterr()
     with caplog.at_level(logging.WARNING, logger="dino_explorer.companion.uplink.http"):
-        for path, code in [("/event_000002.mp4", 403), ("/passwd.mp4", 403), ("/event_000003.mp4", 403),
-                           ("/event_000001.mp4.part", 404), ("/..%2fsecret.mp4", 404), ("/%2e%2e/secret.mp4", 404),
-                           ("/event_000000.mp4%00", 400), ("/%00", 400), ("/%ff%fe.mp4", 400), ("/", 403),
-                           ("/.hidden.mp4", 404), ("/nothere.mp4", 404), ("/etc/passwd", 404)]:
+        for path, code in [
+            ("/event_000002.mp4", 403),
+            ("/passwd.mp4", 403),
+            ("/event_000003.mp4", 403),
+            ("/event_000001.mp4.part", 404),
+            ("/..%2fsecret.mp4", 404),
+            ("/%2e%2e/secret.mp4", 404),
+            ("/event_000000.mp4%00", 400),
+            ("/%00", 400),
+            ("/%ff%fe.mp4", 400),
+            ("/", 403),
+            ("/.hidden.mp4", 404),
+            ("/nothere.mp4", 404),
+            ("/etc/passwd", 404),
+        ]:
             assert get(srv, path)[0] == code, path
         assert raw(srv, b"GET http://evil/event_000000.mp4 HTTP/1.0\r\n\r\n").startswith(b"HTTP/1.0 400")
         assert b"Error code: 400" in raw(srv, b"\x16\x03\x01garbage\r\n\r\n")  # a TLS hello (HTTP/0.9 form)
@@ -199,8 +216,12 @@ def test_token(tmp_path: Path) -> None:
     f = tmp_path / "token"
     f.write_text(TOKEN + "\n")
     assert read_token("", str(f)) == TOKEN and read_token("", "") == ""
-    for args, msg in [(("x" * 20, str(f)), "both set"), (("short", ""), "16-128"),
-                      (("has space in it 0123", ""), "16-128"), (("", str(tmp_path / "none")), "cannot be read")]:
+    for args, msg in [
+        (("x" * 20, str(f)), "both set"),
+        (("short", ""), "16-128"),
+        (("has space in it 0123", ""), "16-128"),
+        (("", str(tmp_path / "none")), "cannot be read"),
+    ]:
         with pytest.raises(UserError, match=msg):
             read_token(*args)
 

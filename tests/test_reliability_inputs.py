@@ -42,8 +42,13 @@ def _run_camera(monkeypatch, cfg: CameraConfig, opens: list, until) -> tuple[Cam
 
 
 def test_a_stream_that_opens_but_sends_nothing_is_not_back(monkeypatch: pytest.MonkeyPatch) -> None:
-    cfg = CameraConfig(source="rtsp://127.0.0.1:1/x", queue_size=16, reconnect_min_s=0.01,
-                       reconnect_max_s=0.08, first_frame_timeout_s=0)
+    cfg = CameraConfig(
+        source="rtsp://127.0.0.1:1/x",
+        queue_size=16,
+        reconnect_min_s=0.01,
+        reconnect_max_s=0.08,
+        first_frame_timeout_s=0,
+    )
     opens = [FakeCap(2)] + [FakeCap(0)] * 6 + [FakeCap(10**9)]  # frames, a dead stream that still "opens", frames
     cam, waits, frames = _run_camera(monkeypatch, cfg, opens, lambda c, w, f: len(f) == 5)
     assert len(frames) == 5 and frames == sorted(frames)  # live: a full queue drops the oldest
@@ -54,8 +59,7 @@ def test_a_stream_that_opens_but_sends_nothing_is_not_back(monkeypatch: pytest.M
 
 
 def test_live_source_without_a_first_frame_is_a_retryable_error(monkeypatch: pytest.MonkeyPatch) -> None:
-    cfg = CameraConfig(source="/dev/video9", reconnect_min_s=0.01, reconnect_max_s=0.02,
-                       first_frame_timeout_s=0.05)
+    cfg = CameraConfig(source="/dev/video9", reconnect_min_s=0.01, reconnect_max_s=0.02, first_frame_timeout_s=0.05)
     cam, _w, frames = _run_camera(monkeypatch, cfg, [], lambda c, w, f: c._finished.is_set())
     assert frames == [] and not cam.finished  # an error, not an end of the source
     with pytest.raises(RetryableError, match="no frame within 0.05 s"):
@@ -89,17 +93,26 @@ def _daemon_toml(tmp_path: Path, extra: str) -> Path:
     return p
 
 
-@pytest.mark.parametrize("toml, must", [
-    ("[extractor]\ntau_min = inf", ["tau_min", "inf", "finite"]),
-    ("[extractor]\nalpha = nan", ["alpha", "nan", "finite"]),
-    ("[state]\ndir = '{state}'\nevent_log = '.'", ["event_log", "'.'", "file"]),
-    ("[state]\ndir = '{state}'\nevent_log = 'logs/'", ["event_log", "file"]),
-    ("[camera]\nreconnect_min_s = 20.0\nreconnect_max_s = 5.0", ["reconnect_min_s", "reconnect_max_s", "larger"]),
-    (("[clips]\nhttp_enabled = true\nhttp_bind = '127.0.0.1'\nhttp_port = 0\nhttp_token = 'short'\n"
-      "[camera]\nsource = '{video}'"), ["http_token", "16-128"]),
-])
-def test_bad_config_is_one_line_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture, toml: str,
-                                       must: list[str]) -> None:
+@pytest.mark.parametrize(
+    "toml, must",
+    [
+        ("[extractor]\ntau_min = inf", ["tau_min", "inf", "finite"]),
+        ("[extractor]\nalpha = nan", ["alpha", "nan", "finite"]),
+        ("[state]\ndir = '{state}'\nevent_log = '.'", ["event_log", "'.'", "file"]),
+        ("[state]\ndir = '{state}'\nevent_log = 'logs/'", ["event_log", "file"]),
+        ("[camera]\nreconnect_min_s = 20.0\nreconnect_max_s = 5.0", ["reconnect_min_s", "reconnect_max_s", "larger"]),
+        (
+            (
+                "[clips]\nhttp_enabled = true\nhttp_bind = '127.0.0.1'\nhttp_port = 0\nhttp_token = 'short'\n"
+                "[camera]\nsource = '{video}'"
+            ),
+            ["http_token", "16-128"],
+        ),
+    ],
+)
+def test_bad_config_is_one_line_exit_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture, toml: str, must: list[str]
+) -> None:
     video = make_video(tmp_path / "v.mp4", seconds=1.0, fps=10)
     conf = _daemon_toml(tmp_path, toml.replace("{video}", str(video)))
     rc, err = _cli(["run", "--config", str(conf)], capsys)
@@ -109,8 +122,9 @@ def test_bad_config_is_one_line_exit_2(tmp_path: Path, capsys: pytest.CaptureFix
 
 
 @pytest.mark.parametrize("content", [b"hello\n", b"\x00\x01" * 5000, b""])
-def test_camera_file_that_is_not_a_video_is_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture,
-                                                    content: bytes) -> None:
+def test_camera_file_that_is_not_a_video_is_exit_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture, content: bytes
+) -> None:
     bad = tmp_path / "cam.mp4"
     bad.write_bytes(content)
     rc, err = _cli(["run", "--config", str(_daemon_toml(tmp_path, f"[camera]\nsource = '{bad}'"))], capsys)
@@ -129,12 +143,21 @@ def test_dead_sdp_stream_is_an_error_exit_1_never_back(tmp_path: Path) -> None:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     sdp = tmp_path / "dead.sdp"
-    sdp.write_text(f"v=0\no=- 0 0 IN IP4 127.0.0.1\ns=x\nc=IN IP4 127.0.0.1\nt=0 0\n"
-                   f"m=video {port} RTP/AVP 96\na=rtpmap:96 H264/90000\n")
-    conf = _daemon_toml(tmp_path, f"[camera]\nsource = '{sdp}'\nfirst_frame_timeout_s = 2.0\n"
-                                  "reconnect_min_s = 0.2\nstall_timeout_s = 0.5")
-    proc = subprocess.run([sys.executable, "-c", "from dino_explorer.companion.cli import entry; entry()", "run", "--config",
-                           str(conf)], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    sdp.write_text(
+        f"v=0\no=- 0 0 IN IP4 127.0.0.1\ns=x\nc=IN IP4 127.0.0.1\nt=0 0\n"
+        f"m=video {port} RTP/AVP 96\na=rtpmap:96 H264/90000\n"
+    )
+    conf = _daemon_toml(
+        tmp_path,
+        f"[camera]\nsource = '{sdp}'\nfirst_frame_timeout_s = 2.0\nreconnect_min_s = 0.2\nstall_timeout_s = 0.5",
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", "from dino_explorer.companion.cli import entry; entry()", "run", "--config", str(conf)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert proc.returncode == 1, proc.stderr
     assert "is back" not in proc.stderr and "Traceback" not in proc.stderr
     assert proc.stderr.strip().splitlines()[-1].startswith("dino-explorer: error: [camera].source")
@@ -173,8 +196,7 @@ def _faststart_mp4(path: Path, frames: int = 90, fps: int = 15) -> Path:
         st.width, st.height, st.pix_fmt = 96, 64, "yuv420p"
         st.options = {"preset": "ultrafast"}
         for _ in range(frames):  # noise: every frame is big, so half the bytes ~ half the frames
-            for p in st.encode(av.VideoFrame.from_ndarray(rng.integers(0, 255, (64, 96, 3), np.uint8),
-                                                          format="rgb24")):
+            for p in st.encode(av.VideoFrame.from_ndarray(rng.integers(0, 255, (64, 96, 3), np.uint8), format="rgb24")):
                 out.mux(p)
         for p in st.encode(None):
             out.mux(p)
@@ -203,9 +225,22 @@ def test_truncated_mp4_replay_states_the_warning(tmp_path: Path) -> None:
     full = _faststart_mp4(tmp_path / "full.mp4")
     half = tmp_path / "half.mp4"
     half.write_bytes(full.read_bytes()[: full.stat().st_size // 2])
-    proc = subprocess.run([sys.executable, "-c", "from dino_explorer.companion.cli import entry; entry()", "replay", str(half),
-                           "--out", str(tmp_path / "out"), "--no-progress"], cwd=ROOT, capture_output=True,
-                          text=True, timeout=120)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            "from dino_explorer.companion.cli import entry; entry()",
+            "replay",
+            str(half),
+            "--out",
+            str(tmp_path / "out"),
+            "--no-progress",
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 0, proc.stderr
     assert "decoded of the 90 frames the container lists" in proc.stderr and "Traceback" not in proc.stderr
     assert (tmp_path / "out" / "signals.csv").exists()
@@ -220,16 +255,25 @@ def test_a_config_file_that_is_not_utf8_is_one_line_exit_2(tmp_path: Path, capsy
 
 
 def test_an_unknown_environment_override_is_an_error_like_an_unknown_key(
-        tmp_path: Path, capsys: pytest.CaptureFixture, monkeypatch: pytest.MonkeyPatch) -> None:
+    tmp_path: Path, capsys: pytest.CaptureFixture, monkeypatch: pytest.MonkeyPatch
+) -> None:
     from dino_explorer.companion.config import config_from_dict
 
-    with pytest.raises(UserError, match="DINO_EXPLORER_ANALYSIS_RATEHZ: unknown key; did you mean "
-                                        "DINO_EXPLORER_ANALYSIS_RATE_HZ"):
+    with pytest.raises(
+        UserError, match="DINO_EXPLORER_ANALYSIS_RATEHZ: unknown key; did you mean DINO_EXPLORER_ANALYSIS_RATE_HZ"
+    ):
         config_from_dict({}, env={"DINO_EXPLORER_ANALYSIS_RATEHZ": "5"})
     with pytest.raises(UserError, match="DINO_EXPLORER_SOURCE: unknown key"):
         config_from_dict({}, env={"DINO_EXPLORER_SOURCE": "x"})  # Config.source is not a key
-    cfg = config_from_dict({}, env={"DINO_EXPLORER_ANALYSIS_RATE_HZ": "5", "DINO_EXPLORER_ARDUSUB": "/x",
-                                    "DINO_EXPLORER_SURPRISE_REGION_ROWS": "2", "OTHER_RATEHZ": "1"})
+    cfg = config_from_dict(
+        {},
+        env={
+            "DINO_EXPLORER_ANALYSIS_RATE_HZ": "5",
+            "DINO_EXPLORER_ARDUSUB": "/x",
+            "DINO_EXPLORER_SURPRISE_REGION_ROWS": "2",
+            "OTHER_RATEHZ": "1",
+        },
+    )
     assert cfg.analysis.rate_hz == 5.0 and cfg.surprise.region.rows == 2
     monkeypatch.setenv("DINO_EXPLORER_ANALYSIS_RATEHZ", "5")  # and the daemon's exit: 2, one line
     conf = _daemon_toml(tmp_path, "")

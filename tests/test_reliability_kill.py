@@ -31,9 +31,18 @@ from dino_explorer.companion.eventlog import EventLog
 from tests.daemon_support import make_video
 
 ROOT = Path(__file__).resolve().parent.parent
-POINTS = (["after_log"] * 2 + ["mid_line"] * 2 + ["before_fsync"] * 2 + ["clip_part"] * 2
-          + ["clip_renamed"] * 2 + ["clip_note"] * 2 + ["after_announce"] * 2 + ["announce_plus"] * 8
-          + ["segment"] * 2 + ["none"] * 2)
+POINTS = (
+    ["after_log"] * 2
+    + ["mid_line"] * 2
+    + ["before_fsync"] * 2
+    + ["clip_part"] * 2
+    + ["clip_renamed"] * 2
+    + ["clip_note"] * 2
+    + ["after_announce"] * 2
+    + ["announce_plus"] * 8
+    + ["segment"] * 2
+    + ["none"] * 2
+)
 HOOK_TIMEOUT_S = 20.0  # a hook that has not fired by then: killed from outside instead
 
 
@@ -41,8 +50,7 @@ class Ground:
     """The GCS: every CAMERA_IMAGE_CAPTURED / trigger STATUSTEXT the daemons sent, across runs."""
 
     def __init__(self, port: int) -> None:
-        self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255,
-                                               source_component=190)
+        self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255, source_component=190)
         self.captured: list[tuple[int, int, str]] = []  # (image_index, time_utc, file_url)
         self.texts: list[int] = []
         self.stop = threading.Event()
@@ -99,7 +107,7 @@ http_bind = "127.0.0.1"
 http_port = 0
 max_count = 8
 [state]
-dir = "{tmp / 'state'}"
+dir = "{tmp / "state"}"
 shutdown_timeout_s = 5.0
 [logging]
 status_interval_s = 0.0
@@ -118,8 +126,14 @@ def test_kill_9_at_random_points_loses_nothing_announced(tmp_path: Path) -> None
         port = s.getsockname()[1]
     ground = Ground(port)
     conf = _config(tmp_path, video, port)
-    server = subprocess.Popen([sys.executable, str(ROOT / "tests" / "kill_harness.py")], cwd=ROOT,
-                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1)
+    server = subprocess.Popen(
+        [sys.executable, str(ROOT / "tests" / "kill_harness.py")],
+        cwd=ROOT,
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+        bufsize=1,
+    )
     points = POINTS[:]
     rng.shuffle(points)
     delays = [0.5 * j / 7 for j in range(8)] + [0.0] * len(points)  # announce_plus: 0, 0.07, ..., 0.5 s
@@ -129,8 +143,12 @@ def test_kill_9_at_random_points_loses_nothing_announced(tmp_path: Path) -> None
     try:
         for k, point in enumerate(points):
             log = tmp_path / f"run{k:02d}.log"
-            server.stdin.write(json.dumps({"conf": str(conf), "log": str(log), "point": point,
-                                           "n": rng.randint(1, 3), "delay": delays.pop()}) + "\n")
+            server.stdin.write(
+                json.dumps(
+                    {"conf": str(conf), "log": str(log), "point": point, "n": rng.randint(1, 3), "delay": delays.pop()}
+                )
+                + "\n"
+            )
             pid = json.loads(server.stdout.readline())["pid"]
             limit = rng.uniform(0.5, 2.5) if point == "none" else HOOK_TIMEOUT_S
             done = _wait_exit(server, pid, limit)
@@ -160,7 +178,7 @@ def test_kill_9_at_random_points_loses_nothing_announced(tmp_path: Path) -> None
         lost = [s for s, st in states.items() if st[0] == "unavailable"]
         kept = [s for s, st in states.items() if st == ["written"] and Path(records[s].clip).is_file()]
         deleted = [s for s, st in states.items() if st[-1] == "deleted"]
-        asks = (deleted[:2] + kept[-2:])
+        asks = deleted[:2] + kept[-2:]
         mark = len(ground.snapshot()[0])
         for seq in asks:
             ground.conn.mav.command_long_send(0, 0, 512, 0, 263, seq, 0, 0, 0, 0, 0)
@@ -223,9 +241,11 @@ def test_kill_9_at_random_points_loses_nothing_announced(tmp_path: Path) -> None
     for seq in asks:
         assert (answers[seq] != "") == (seq in kept), (seq, answers[seq])
     assert not lost and kept, (lost, kept)
-    print(f"{len(points)} kills ({len(fired)} at hooks: {sorted(set(fired))}) in {kill_s:.1f} s; "
-          f"{len(announced)} triggers announced, {len(records)} logged, {len(gaps)} torn lines cut, "
-          f"{finished} clips finished from segments on restart, 0 unavailable")
+    print(
+        f"{len(points)} kills ({len(fired)} at hooks: {sorted(set(fired))}) in {kill_s:.1f} s; "
+        f"{len(announced)} triggers announced, {len(records)} logged, {len(gaps)} torn lines cut, "
+        f"{finished} clips finished from segments on restart, 0 unavailable"
+    )
 
 
 def _wait_exit(server: subprocess.Popen, pid: int, limit: float) -> dict | None:

@@ -26,8 +26,9 @@ def test_reject_report_is_one_line_per_period_hand_computed() -> None:
 
 
 @pytest.mark.integration  # real sockets on 127.0.0.1, a few thousand frames
-def test_a_wrong_key_flood_adds_a_few_log_lines_not_two_per_frame(tmp_path: Path,
-                                                                     caplog: pytest.LogCaptureFixture) -> None:
+def test_a_wrong_key_flood_adds_a_few_log_lines_not_two_per_frame(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
     key_file = tmp_path / "signing.key"
     key_file.write_bytes(KEY)
     key_file.chmod(0o600)
@@ -50,7 +51,11 @@ def test_a_wrong_key_flood_adds_a_few_log_lines_not_two_per_frame(tmp_path: Path
             assert wait(lambda: link.drops.get("badsig") + link.drops.get("unsigned") >= 0.9 * 2 * n, 10.0)
         rejected = link.drops.get("badsig") + link.drops.get("unsigned")
         by_pymavlink = [r for r in caplog.records if r.name.startswith("pymavlink")]
-        ours = [r for r in caplog.records if r.name == "dino_explorer.companion.mavlink.link" and "rejected" in r.getMessage()]
+        ours = [
+            r
+            for r in caplog.records
+            if r.name == "dino_explorer.companion.mavlink.link" and "rejected" in r.getMessage()
+        ]
         assert by_pymavlink == [], by_pymavlink[:3]  # the probe saw 14,373 lines for 20,000 frames
         assert 1 <= len(ours) <= 2, [r.getMessage() for r in ours]  # the first at once; the next after 60 s
         total_bytes = sum(len(r.getMessage()) for r in caplog.records)

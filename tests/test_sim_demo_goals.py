@@ -9,8 +9,10 @@ from dino_explorer.companion.eval.metrics import build_reference
 from dino_explorer.sim.demo_goals import evaluate, uniform_score
 
 ANN = {
-    "phase1": [{"reviewer": "sim", "start_s": 40.0, "end_s": 46.0, "category": "spatial"},
-               {"reviewer": "sim", "start_s": 70.0, "end_s": 76.0, "category": "environmental"}],
+    "phase1": [
+        {"reviewer": "sim", "start_s": 40.0, "end_s": 46.0, "category": "spatial"},
+        {"reviewer": "sim", "start_s": 70.0, "end_s": 76.0, "category": "environmental"},
+    ],
     "maneuvers": [{"start_s": 52.0, "end_s": 57.0, "kind": "yaw_turn"}],
 }
 
@@ -60,8 +62,12 @@ def test_goal_line_says_when_the_timer_alone_hits_every_event() -> None:
 
     # two events covering the dive: every 45 s, each phase but 0 ticks once in each (F1 1); phase
     # 0 ticks at 45 s only (F1 2/3)
-    ann = {"phase1": [{"reviewer": "sim", "start_s": 1.0, "end_s": 44.0, "category": "spatial"},
-                      {"reviewer": "sim", "start_s": 46.0, "end_s": 89.0, "category": "spatial"}]}
+    ann = {
+        "phase1": [
+            {"reviewer": "sim", "start_s": 1.0, "end_s": 44.0, "category": "spatial"},
+            {"reviewer": "sim", "start_s": 46.0, "end_s": 89.0, "category": "spatial"},
+        ]
+    }
     ref = build_reference(parse_annotations(ann, "ann", 90.0))
     g = evaluate([10.0, 60.0], [], [], ref, 90.0, 20.0)
     assert g.uniform_period_s == 45.0 and g.comp.peak_f1 == 1.0

@@ -56,8 +56,13 @@ class Running:
 
 @pytest.mark.integration  # real-time rates over loopback UDP: 2.9 s
 def test_heartbeat_rates_and_attitude_match_pose_log(world: World) -> None:
-    cfg = VehicleConfig(gcs_url=f"udpout:127.0.0.1:{BASE}", companion_url=f"udpout:127.0.0.1:{BASE + 1}",
-                        video_port=BASE + 10, sdp_path=None, linger_s=0.2)
+    cfg = VehicleConfig(
+        gcs_url=f"udpout:127.0.0.1:{BASE}",
+        companion_url=f"udpout:127.0.0.1:{BASE + 1}",
+        video_port=BASE + 10,
+        sdp_path=None,
+        linger_s=0.2,
+    )
     gcs = connect(f"udpin:127.0.0.1:{BASE}", 255, 190)
     try:
         with Running(cfg, world) as v:
@@ -70,16 +75,24 @@ def test_heartbeat_rates_and_attitude_match_pose_log(world: World) -> None:
             assert (h.get_srcSystem(), h.get_srcComponent()) == (1, 1)
             assert h.get_msgbuf()[0] == 0xFD  # MAVLink 2 frame
             # ask: ATTITUDE 25 Hz, GLOBAL_POSITION_INT 2 Hz, SYSTEM_TIME off, an unknown id
-            asks = [(mavlink.MAVLINK_MSG_ID_ATTITUDE, 40_000), (mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 500_000),
-                    (mavlink.MAVLINK_MSG_ID_SYSTEM_TIME, -1), (9999, 100_000)]
+            asks = [
+                (mavlink.MAVLINK_MSG_ID_ATTITUDE, 40_000),
+                (mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 500_000),
+                (mavlink.MAVLINK_MSG_ID_SYSTEM_TIME, -1),
+                (9999, 100_000),
+            ]
             for mid, us in asks:
                 gcs.mav.command_long_send(1, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, mid, us, 0, 0, 0, 0, 0)
-            gcs.mav.command_long_send(1, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
-                                      mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0)
+            gcs.mav.command_long_send(
+                1, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0
+            )
             acks: list = []
             collect(gcs, 3.0, acks, until=lambda m: m.get_type() == "AUTOPILOT_VERSION")
-            results = [m.result for _, m in acks if m.get_type() == "COMMAND_ACK"
-                       and m.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL]
+            results = [
+                m.result
+                for _, m in acks
+                if m.get_type() == "COMMAND_ACK" and m.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
+            ]
             assert results == [mavlink.MAV_RESULT_ACCEPTED] * 3 + [mavlink.MAV_RESULT_DENIED]
             assert any(m.get_type() == "AUTOPILOT_VERSION" for _, m in acks)
             time.sleep(0.3)
@@ -108,7 +121,8 @@ def test_heartbeat_rates_and_attitude_match_pose_log(world: World) -> None:
         assert math.cos(a.yaw - p.yaw) == pytest.approx(1.0, abs=1e-9)
         assert -math.pi <= a.yaw < math.pi
         assert (a.rollspeed, a.pitchspeed, a.yawspeed) == pytest.approx(
-            (p.rollspeed, p.pitchspeed, p.yawspeed), abs=1e-6)
+            (p.rollspeed, p.pitchspeed, p.yawspeed), abs=1e-6
+        )
         checked += 1
     assert checked >= 20
     # the autopilot clock runs in real time
@@ -123,9 +137,15 @@ def test_heartbeat_rates_and_attitude_match_pose_log(world: World) -> None:
 @pytest.mark.integration  # loopback UDP router, real time: 2.1 s
 def test_router_forwards_both_ways_and_drops_injected_index(world: World) -> None:
     b = BASE + 20
-    cfg = VehicleConfig(gcs_url=f"udpout:127.0.0.1:{b}", companion_url=f"udpout:127.0.0.1:{b + 1}",
-                        extra_gcs=(("127.0.0.1", b + 2),), video_port=b + 10, sdp_path=None,
-                        drop_image_indices=(0,), linger_s=0.2)
+    cfg = VehicleConfig(
+        gcs_url=f"udpout:127.0.0.1:{b}",
+        companion_url=f"udpout:127.0.0.1:{b + 1}",
+        extra_gcs=(("127.0.0.1", b + 2),),
+        video_port=b + 10,
+        sdp_path=None,
+        drop_image_indices=(0,),
+        linger_s=0.2,
+    )
     gcs = connect(f"udpin:127.0.0.1:{b}", 255, 190)
     comp = connect(f"udpin:127.0.0.1:{b + 1}", 1, 192)
     extra = connect(f"udpin:127.0.0.1:{b + 2}", 255, 191)
@@ -183,20 +203,27 @@ def test_thruster_mixing_matches_ardusub_vectored_6dof() -> None:
 def test_camera_serves_the_world_in_real_time(world: World, tmp_path: Path) -> None:
     b = BASE + 40
     sdp = tmp_path / "cam.sdp"
-    cfg = VehicleConfig(gcs_url=f"udpout:127.0.0.1:{b}", companion_url=f"udpout:127.0.0.1:{b + 1}",
-                        video_port=b + 10, sdp_path=sdp, auto_camera=False, linger_s=0.2)
+    cfg = VehicleConfig(
+        gcs_url=f"udpout:127.0.0.1:{b}",
+        companion_url=f"udpout:127.0.0.1:{b + 1}",
+        video_port=b + 10,
+        sdp_path=sdp,
+        auto_camera=False,
+        linger_s=0.2,
+    )
     frames: list[tuple[float, int, np.ndarray]] = []
     errors: list[BaseException] = []
 
     def receive() -> None:
         try:
-            with av.open(str(sdp), format="sdp", options={"protocol_whitelist": "file,rtp,udp"},
-                         timeout=(15.0, 3.0)) as c:
+            with av.open(
+                str(sdp), format="sdp", options={"protocol_whitelist": "file,rtp,udp"}, timeout=(15.0, 3.0)
+            ) as c:
                 for f in c.decode(video=0):
                     frames.append((time.monotonic(), f.pts, f.to_ndarray(format="rgb24")))
                     if len(frames) >= 45:
                         return
-        except BaseException as exc:  # noqa: BLE001 - surfaced below
+        except BaseException as exc:
             errors.append(exc)
 
     run = Running(cfg, world)

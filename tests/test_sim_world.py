@@ -72,6 +72,7 @@ speed_mps = [0.4, 0.4]
 
 # --- determinism ------------------------------------------------------------------------------
 
+
 def test_same_seed_same_frames_and_random_access_matches_sequential() -> None:
     a = World(seed=3, minutes=0.1, **SMALL)
     b = World(seed=3, minutes=0.1, **SMALL)
@@ -85,14 +86,15 @@ def test_same_seed_same_frames_and_random_access_matches_sequential() -> None:
 
 
 def test_seabed_chunks_are_seamless() -> None:
-    sb = SeabedMap(seed=1, ppm=40.0, first_habitat=0, boundaries=[], objects=[], y_range=(-3.0, 3.0),
-                   core_m=6.0, margin_m=3.0)
+    sb = SeabedMap(
+        seed=1, ppm=40.0, first_habitat=0, boundaries=[], objects=[], y_range=(-3.0, 3.0), core_m=6.0, margin_m=3.0
+    )
     c0, c1 = sb.chunk(0), sb.chunk(1)
     r0, _ = sb.chunk_origin(0)
     r1, _ = sb.chunk_origin(1)
     overlap = c0.shape[0] - (r1 - r0)
     assert overlap > 0
-    assert np.array_equal(c0[r1 - r0:], c1[:overlap])
+    assert np.array_equal(c0[r1 - r0 :], c1[:overlap])
 
 
 @pytest.mark.slow  # many seeds: 2.1 s on the 2-core box (load 2.3)
@@ -122,6 +124,7 @@ def test_schedule_invariants_over_seeds() -> None:
 
 
 # --- ground truth lines up with what is rendered ----------------------------------------------
+
 
 def _stats(frames: list[np.ndarray]) -> tuple[np.ndarray, float]:
     f = np.stack(frames).astype(np.float64)
@@ -237,6 +240,7 @@ def test_pose_rates_are_derivatives_of_the_pose() -> None:
 
 # --- scenario validation --------------------------------------------------------------------
 
+
 def test_default_scenario_documents_every_key() -> None:
     text = DEFAULT_SCENARIO.read_text()
     for key in scenario_keys():
@@ -253,7 +257,7 @@ def test_default_scenario_documents_every_key() -> None:
         ("[camera2]\nx = 1\n", ["camera2", "dive", "optics"]),
         ("[events.plume]\ndensity = [0.9, 0.2]\n", ["events.plume.density", "min is larger"]),
         ("[dive]\naltitude_m = 50.0\n", ["dive.altitude_m", "out of range"]),
-        ("[dive]\nstart_habitat = \"mud\"\n", ["dive.start_habitat", "sand", "reef"]),
+        ('[dive]\nstart_habitat = "mud"\n', ["dive.start_habitat", "sand", "reef"]),
         ("[optics]\nmarine_snow = 1.5\n", ["optics.marine_snow", "integer"]),
         ("[maneuvers.yaw_turn]\nangle_deg = 40\n", ["maneuvers.yaw_turn.angle_deg", "[min, max]"]),
         ("[dive\n", ["not valid TOML"]),
@@ -287,6 +291,7 @@ def test_bad_world_arguments() -> None:
 
 # --- files ------------------------------------------------------------------------------------
 
+
 def test_write_produces_decodable_video_and_logs(tmp_path: Path) -> None:
     w = World(seed=7, minutes=0.05, **SMALL)
     paths = w.write(tmp_path / "dive", progress=False)
@@ -306,24 +311,55 @@ def test_write_produces_decodable_video_and_logs(tmp_path: Path) -> None:
     assert ann["video"] == {"duration_s": 3.0, "fps": 30.0, "width": 160, "height": 90, "seed": 7}
     with paths["vehicle_state"].open() as fh:
         rows = list(csv.reader(fh))
-    assert rows[0] == ["frame_index", "t_s", "x", "y", "depth", "roll", "pitch", "yaw", "vx", "vy", "vz",
-                       "rollspeed", "pitchspeed", "yawspeed"]
+    assert rows[0] == [
+        "frame_index",
+        "t_s",
+        "x",
+        "y",
+        "depth",
+        "roll",
+        "pitch",
+        "yaw",
+        "vx",
+        "vy",
+        "vz",
+        "rollspeed",
+        "pitchspeed",
+        "yawspeed",
+    ]
     assert len(rows) == 1 + w.n_frames
     p = w.pose(42)
     assert int(rows[43][0]) == 42
     assert [float(v) for v in rows[43][1:]] == pytest.approx(
-        [p.t_s, p.x, p.y, p.depth, p.roll, p.pitch, p.yaw, p.vx, p.vy, p.vz, p.rollspeed, p.pitchspeed,
-         p.yawspeed], abs=1e-5)
+        [p.t_s, p.x, p.y, p.depth, p.roll, p.pitch, p.yaw, p.vx, p.vy, p.vz, p.rollspeed, p.pitchspeed, p.yawspeed],
+        abs=1e-5,
+    )
     assert "events" in json.loads(paths["events"].read_text())
 
 
-def test_cli_world_and_missing_subverb(tmp_path: Path, capsys: pytest.CaptureFixture[str],
-                                      monkeypatch: pytest.MonkeyPatch) -> None:
+def test_cli_world_and_missing_subverb(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
     import dino_explorer.sim.cli
     from dino_explorer.companion.cli import main
 
-    rc = main(["sim", "world", "--seed", "1", "--minutes", "0.02", "--out", str(tmp_path / "o"),
-               "--width", "96", "--height", "64", "--no-progress"])
+    rc = main(
+        [
+            "sim",
+            "world",
+            "--seed",
+            "1",
+            "--minutes",
+            "0.02",
+            "--out",
+            str(tmp_path / "o"),
+            "--width",
+            "96",
+            "--height",
+            "64",
+            "--no-progress",
+        ]
+    )
     assert rc == 0 and (tmp_path / "o" / "dive.mp4").stat().st_size > 0
     bad = tmp_path / "bad.toml"
     bad.write_text("[dive]\nspeed = 1\n")
@@ -333,13 +369,29 @@ def test_cli_world_and_missing_subverb(tmp_path: Path, capsys: pytest.CaptureFix
     rc = main(["sim", "vehicle", "--port", "1"])
     err = capsys.readouterr().err
     assert rc == 2 and "'sim vehicle' is not available" in err and "dino_explorer.sim.no_such_vehicle_module" in err
-    rc = main(["sim", "world", "--minutes", "0.02", "--out", str(tmp_path / "q"), "--width", "96",
-               "--height", "64", "--no-progress"])
+    rc = main(
+        [
+            "sim",
+            "world",
+            "--minutes",
+            "0.02",
+            "--out",
+            str(tmp_path / "q"),
+            "--width",
+            "96",
+            "--height",
+            "64",
+            "--no-progress",
+        ]
+    )
     assert rc == 0
 
 
-ONLY_SWIMMERS = ONLY_PLUME.replace("animal = 0.0", "animal = 1.0").replace("fish_turn = 0.0", "fish_turn = 1.0") \
+ONLY_SWIMMERS = (
+    ONLY_PLUME.replace("animal = 0.0", "animal = 1.0")
+    .replace("fish_turn = 0.0", "fish_turn = 1.0")
     .replace("plume = 1.0", "plume = 0.0")
+)
 
 
 def _animal_mask(w: World, i: int) -> np.ndarray:
@@ -374,8 +426,11 @@ def test_swimmer_intervals_match_visibility_and_fish_reverses(tmp_path: Path) ->
             assert before * after < 0 and min(abs(before), abs(after)) > 1.0  # trajectory reversed
 
 
-ONLY_SEABED = ONLY_PLUME.replace("habitat = 0.0", "habitat = 1.0").replace("object = 0.0", "object = 1.0") \
+ONLY_SEABED = (
+    ONLY_PLUME.replace("habitat = 0.0", "habitat = 1.0")
+    .replace("object = 0.0", "object = 1.0")
     .replace("plume = 1.0", "plume = 0.0")
+)
 
 
 @pytest.mark.slow  # renders the dive twice: 1.2 s CPU, 1.8 s wall (20:02, load 7 on the 2-core box)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -19,7 +20,7 @@ def _frames(n: int = 16, seed: int = 4) -> list[np.ndarray]:
     return [np.ascontiguousarray(scene[:, 6 * k : 6 * k + 160]) for k in range(n)]
 
 
-def _cfg(**surprise: object):  # noqa: ANN202
+def _cfg(**surprise: object):
     return config_from_dict({"predictor": {"hidden": 8}, "extractor": {"warmup": 3}, "surprise": surprise}, env={})
 
 
@@ -31,9 +32,7 @@ def test_registry_names_every_detector_and_rejects_unknown_names() -> None:
     with pytest.raises(UserError) as err:
         parse_names("naive,sharp")
     assert str(err.value) == "--baselines: unknown detector 'sharp'; valid: region, pooled, paper, naive, direct"
-    assert [
-        configured(_cfg(detector=d)) for d in ("region", "pooled", "paper")
-    ] == [
+    assert [configured(_cfg(detector=d)) for d in ("region", "pooled", "paper")] == [
         "region",
         "pooled",
         "paper",
@@ -67,7 +66,7 @@ def test_direct_baseline_in_paper_mode_is_the_hybrid_score_of_consecutive_latent
     eng = Engine.from_config(_cfg(detector="paper"), baselines=("direct",))
     rs = [eng.step(f, k / 10.0) for k, f in enumerate(_frames(6))]
     lam = eng.stages.cfg.predictor.lam if eng.stages else 0.5
-    for prev, cur in zip(rs, rs[1:], strict=False):
+    for prev, cur in itertools.pairwise(rs):
         z, zp = cur.z.astype(np.float64), prev.z.astype(np.float64)
         expected = float(np.sum((z - zp) ** 2)) + lam * (1 - float(z @ zp) / (np.linalg.norm(z) * np.linalg.norm(zp)))
         assert cur.s_direct == pytest.approx(expected, rel=1e-9) and cur.raw.direct == cur.s_direct

@@ -182,8 +182,8 @@ def test_telemetry_rates_teach_the_compensated_model_without_flow():
         out_c[i] = sc.push(cruise, tel, s, math.nan, s)[0]
         out_n[i] = naive.push(cruise, np.zeros(0), s, math.nan, s)[0]
     for start in range(300, n, 200):
-        peaks_c.append(out_c[start:start + 30].max())
-        peaks_n.append(out_n[start:start + 30].max())
+        peaks_c.append(out_c[start : start + 30].max())
+        peaks_n.append(out_n[start : start + 30].max())
     assert min(peaks_n) > 5.0  # without the rates every burst is a large excess
     assert max(peaks_c[2:]) < 2.5 < peaks_c[0]  # the first is a surprise, later ones are expected
     assert sc.comp.w[-1] > 0 and np.allclose(sc.comp.w[1:5], 0.0)  # learned on the yaw rate only

@@ -14,9 +14,13 @@ RATE = 10.0
 def test_offset_weight_hand_computed():
     ref = np.zeros((3, 2))
     past = np.array([[1.0, 0.0], [1.0, 0.0], [1.0, 0.0]])
-    cur = np.array([[2.0, 0.0],  # straight away from the reference: 1
-                    [0.0, 0.0],  # straight back to it: 0
-                    [0.0, 1.0]])  # sideways (both 1 from the reference): 1/2
+    cur = np.array(
+        [
+            [2.0, 0.0],  # straight away from the reference: 1
+            [0.0, 0.0],  # straight back to it: 0
+            [0.0, 1.0],
+        ]
+    )  # sideways (both 1 from the reference): 1/2
     assert offset_weight(cur, past, ref) == pytest.approx([1.0, 0.0, 0.5])
     # no change at all carries no weight question: the fraction is taken as 0 -> 1/2
     assert offset_weight(past, past, ref) == pytest.approx([0.5, 0.5, 0.5])
@@ -41,7 +45,7 @@ def _channels(seq: np.ndarray, params: OnsetParams) -> np.ndarray:
 
 
 def test_reference_channel_rises_through_a_slow_onset_and_not_on_the_return():
-    t, seq, (a, b), (c, d) = _event_sequence()
+    t, seq, (a, b), (_c, d) = _event_sequence()
     ch = _channels(seq, OnsetParams(ref_s=20.0))
     ref = ch[:, 2]
     quiet = ref[(t > 20) & (t < a)]
@@ -111,9 +115,16 @@ def test_the_engine_stage_equals_the_offline_channels_of_its_region_means():
     online, stored = [], []
     for i in range(80):
         flow = None if i == 0 else rng.normal(0, 3, (36, 64, 2)).astype(np.float32)
-        x = StepInputs(index=i, t_s=i / RATE, z=np.zeros(5, np.float32),
-                       patches=rng.standard_normal((6, 8, 5)).astype(np.float32), cue=np.zeros(2, np.float32),
-                       telemetry=np.zeros(0, np.float32), affine=np.zeros(6), flow=flow)
+        x = StepInputs(
+            index=i,
+            t_s=i / RATE,
+            z=np.zeros(5, np.float32),
+            patches=rng.standard_normal((6, 8, 5)).astype(np.float32),
+            cue=np.zeros(2, np.float32),
+            telemetry=np.zeros(0, np.float32),
+            affine=np.zeros(6),
+            flow=flow,
+        )
         online.append(stage(x))
         stored.append(stages.region_means())
     offline = channel_series(np.stack(stored), RATE, params)

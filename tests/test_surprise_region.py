@@ -9,7 +9,13 @@ import numpy as np
 import pytest
 
 from dino_explorer.companion.surprise.excess import ExcessParams, ExcessScorer, excess_series
-from dino_explorer.companion.surprise.region import RegionParams, RegionSurprise, hybrid_rows, region_means, region_score
+from dino_explorer.companion.surprise.region import (
+    RegionParams,
+    RegionSurprise,
+    hybrid_rows,
+    region_means,
+    region_score,
+)
 from dino_explorer.companion.surprise.score import surprise
 
 
@@ -87,8 +93,9 @@ def test_non_finite_grid_is_refused() -> None:
         rs.push(g)
 
 
-@pytest.mark.parametrize("kw", [dict(rows=0), dict(top=13), dict(scale_s=0.0), dict(slow_s=-1.0),
-                                dict(slow_s=math.inf)])
+@pytest.mark.parametrize(
+    "kw", [dict(rows=0), dict(top=13), dict(scale_s=0.0), dict(slow_s=-1.0), dict(slow_s=math.inf)]
+)
 def test_bad_params_are_refused(kw: dict[str, float]) -> None:
     with pytest.raises(ValueError):
         RegionParams(**kw)  # type: ignore[arg-type]
@@ -111,8 +118,9 @@ def test_region_excess_takes_the_larger_of_the_two_scales_and_matches_the_batch_
     assert batch["comp"][300] > 10 and batch["comp"][350] > 10
     assert np.median(batch["comp"][100:290]) < 2.0
     # the compensated variant's own S_t column does not matter in region mode
-    other = excess_series({"comp": comp_raw * 7, "direct": comp_raw, "region": fast, "region_slow": slow},
-                          affine, 10.0, p)
+    other = excess_series(
+        {"comp": comp_raw * 7, "direct": comp_raw, "region": fast, "region_slow": slow}, affine, 10.0, p
+    )
     assert other["comp"] == pytest.approx(batch["comp"])
     with pytest.raises(ValueError, match="region score columns"):
         excess_series({"comp": comp_raw, "direct": comp_raw}, affine, 10.0, p)

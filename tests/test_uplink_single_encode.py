@@ -30,8 +30,8 @@ from dino_explorer.companion.uplink import h264
 from dino_explorer.companion.uplink.clips import write_mp4
 from dino_explorer.companion.uplink.h264 import EncodedFrame, H264Encoder
 from dino_explorer.companion.uplink.policy import UplinkPolicy
-from dino_explorer.companion.uplink.rtp import PAYLOAD_TYPE, RtpSender, write_sdp
 from dino_explorer.companion.uplink.ring import FrameRing, seconds_held
+from dino_explorer.companion.uplink.rtp import PAYLOAD_TYPE, RtpSender, write_sdp
 from dino_explorer.companion.uplink.video_out import VideoOut
 
 FFMPEG, FFPROBE, GST = shutil.which("ffmpeg"), shutil.which("ffprobe"), shutil.which("gst-launch-1.0")

@@ -102,8 +102,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         ex = RayExecutor(num_cpus=workers)
         start_s = time.perf_counter() - t0
         try:
-            runs.append(one_run(f"ray, {workers} worker(s)", ex, dives, args.out / f"ray{workers}", cfg) | {
-                "ray_start_s": start_s})
+            runs.append(
+                one_run(f"ray, {workers} worker(s)", ex, dives, args.out / f"ray{workers}", cfg)
+                | {"ray_start_s": start_s}
+            )
             if workers == 1:
                 overhead = task_overhead(ex)
         finally:
@@ -111,20 +113,34 @@ def main(argv: Sequence[str] | None = None) -> int:
     ray1, ray2 = (next(r for r in runs if r["label"] == f"ray, {w} worker(s)") for w in (1, 2))
     ratio = ray2["h_per_h"] / ray1["h_per_h"]
     load = os.getloadavg()
-    print(f"{args.dives} dives x {args.seconds:g} s at {width}x{height}, {os.cpu_count()} CPU(s); "
-          f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
+    print(
+        f"{args.dives} dives x {args.seconds:g} s at {width}x{height}, {os.cpu_count()} CPU(s); "
+        f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}"
+    )
     print("| run | workers | wall s | video h | h video / h | tasks' own s | overhead s / video | worker peak RSS MB |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- |")
     for r in runs:
         ov = "" if r["overhead_s_per_video"] is None else f"{r['overhead_s_per_video']:.2f}"
-        print(f"| {r['label']} | {r['workers']} | {r['wall_s']:.1f} | {r['video_h']:.4f} | {r['h_per_h']:.2f} | "
-              f"{r['task_s']:.1f} | {ov} | {r['worker_peak_rss_mb']:.0f} |")
-    print(f"2 workers / 1 worker: {ratio:.2f}x; Ray start {ray1['ray_start_s']:.1f} s (1), "
-          f"{ray2['ray_start_s']:.1f} s (2); "
-          f"empty task round trip {overhead['roundtrip_ms']:.2f} ms, {overhead['in_flight_ms_per_task']:.2f} ms/task "
-          "with 200 in flight")
-    doc = {"runs": runs, "ratio_2_over_1": ratio, "task_overhead": overhead, "loadavg": load,
-           "dives": args.dives, "seconds": args.seconds, "size": [width, height], "cpus": os.cpu_count()}
+        print(
+            f"| {r['label']} | {r['workers']} | {r['wall_s']:.1f} | {r['video_h']:.4f} | {r['h_per_h']:.2f} | "
+            f"{r['task_s']:.1f} | {ov} | {r['worker_peak_rss_mb']:.0f} |"
+        )
+    print(
+        f"2 workers / 1 worker: {ratio:.2f}x; Ray start {ray1['ray_start_s']:.1f} s (1), "
+        f"{ray2['ray_start_s']:.1f} s (2); "
+        f"empty task round trip {overhead['roundtrip_ms']:.2f} ms, {overhead['in_flight_ms_per_task']:.2f} ms/task "
+        "with 200 in flight"
+    )
+    doc = {
+        "runs": runs,
+        "ratio_2_over_1": ratio,
+        "task_overhead": overhead,
+        "loadavg": load,
+        "dives": args.dives,
+        "seconds": args.seconds,
+        "size": [width, height],
+        "cpus": os.cpu_count(),
+    }
     (args.out / "archive_throughput.json").write_text(json.dumps(doc, indent=2))
     return 0
 

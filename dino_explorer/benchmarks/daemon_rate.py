@@ -28,10 +28,10 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from dino_explorer.companion.config import ClipsConfig, UplinkConfig
 from dino_explorer.benchmarks.models import ENCODERS, MOTIONS, ModelStore
 from dino_explorer.benchmarks.rows import RowContext, RowResult, _config, chain_frames, needed_frames
 from dino_explorer.benchmarks.stats import peak_rss_mb, summarize
+from dino_explorer.companion.config import ClipsConfig, UplinkConfig
 
 CAMERA_FPS = 30.0
 NON_ENCODER = ("video_out", "analysis", "mavlink_encode", "announce")  # the work besides the encoder

@@ -40,15 +40,21 @@ class UplinkEncodeStage:
         import tempfile
         from pathlib import Path
 
+        from dino_explorer.benchmarks.daemon_rate import UdpSink
         from dino_explorer.companion.config import ClipsConfig, UplinkConfig
         from dino_explorer.companion.uplink.video_out import VideoOut
-        from dino_explorer.benchmarks.daemon_rate import UdpSink
 
         self._tmp = tempfile.TemporaryDirectory(prefix="bench-uplink-")
         self._sink = UdpSink()
         tmp = Path(self._tmp.name)
-        self._out = VideoOut(UplinkConfig(host="127.0.0.1", port=self._sink.port), ClipsConfig(), tmp / "clips",
-                             tmp / "uplink.sdp", fps, (width, height))
+        self._out = VideoOut(
+            UplinkConfig(host="127.0.0.1", port=self._sink.port),
+            ClipsConfig(),
+            tmp / "clips",
+            tmp / "uplink.sdp",
+            fps,
+            (width, height),
+        )
         self._k = 0
 
     def __call__(self, frame_rgb: np.ndarray, t_s: float) -> bool:

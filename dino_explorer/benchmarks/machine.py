@@ -10,9 +10,27 @@ from pathlib import Path
 
 #: Instruction-set flags that change inference speed (x86 ``flags`` / ARM ``Features``).
 SIMD_FLAGS = (
-    "sse4_2", "avx", "avx2", "fma", "f16c", "avx512f", "avx512bw", "avx512vl", "avx512_vnni",
-    "avx_vnni", "avx512_bf16", "amx_tile", "amx_int8", "amx_bf16",
-    "neon", "asimd", "asimddp", "asimdhp", "sve", "i8mm", "bf16",
+    "sse4_2",
+    "avx",
+    "avx2",
+    "fma",
+    "f16c",
+    "avx512f",
+    "avx512bw",
+    "avx512vl",
+    "avx512_vnni",
+    "avx_vnni",
+    "avx512_bf16",
+    "amx_tile",
+    "amx_int8",
+    "amx_bf16",
+    "neon",
+    "asimd",
+    "asimddp",
+    "asimdhp",
+    "sve",
+    "i8mm",
+    "bf16",
 )
 _DISTS = ("numpy", "onnxruntime", "torch", "opencv-python-headless", "av", "pymavlink", "transformers")
 

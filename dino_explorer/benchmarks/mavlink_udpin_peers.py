@@ -81,8 +81,10 @@ def received_by_strangers(kind: str, n: int) -> int:
 def main() -> None:
     n = int(sys.argv[1]) if len(sys.argv) > 1 else 300
     for kind in ("pymavlink", "daemon link"):
-        print(f"{kind}: {n} junk senders received {received_by_strangers(kind, n)} packets in {SECONDS:.0f} s "
-              f"(HEARTBEAT at {HZ:.0f} Hz)")
+        print(
+            f"{kind}: {n} junk senders received {received_by_strangers(kind, n)} packets in {SECONDS:.0f} s "
+            f"(HEARTBEAT at {HZ:.0f} Hz)"
+        )
 
 
 if __name__ == "__main__":

@@ -19,7 +19,6 @@ from typing import Any
 
 import numpy as np
 
-from dino_explorer.companion.queues import put_while
 from dino_explorer.benchmarks.models import ENCODERS, MOTIONS, ModelStore
 from dino_explorer.benchmarks.rows import (
     Frame,
@@ -31,6 +30,7 @@ from dino_explorer.benchmarks.rows import (
     needed_frames,
 )
 from dino_explorer.benchmarks.stats import LatencyStats, peak_rss_mb, summarize
+from dino_explorer.companion.queues import put_while
 
 _END = object()
 
@@ -113,8 +113,16 @@ def _forward_only(engine, zs: list[np.ndarray], cues: list[np.ndarray]) -> list[
     from dino_explorer.companion.surprise.predictor_numpy import NumpyStreamingPredictor, make_online
 
     p = engine.stages.comp_predictor
-    twin = make_online(p.weights.copy(), "stream" if isinstance(p, NumpyStreamingPredictor) else "window",
-                       p.window, 0.0, p.lam, False, 1, p.cue_align)
+    twin = make_online(
+        p.weights.copy(),
+        "stream" if isinstance(p, NumpyStreamingPredictor) else "window",
+        p.window,
+        0.0,
+        p.lam,
+        False,
+        1,
+        p.cue_align,
+    )
     times = []
     for z, c in zip(zs, cues, strict=True):  # appended together, one pair a step
         t0 = time.perf_counter()
@@ -127,8 +135,8 @@ def run_pipeline(spec: PipelineSpec, ctx: RowContext) -> RowResult:
     """End-to-end analysis steps at the camera rate: decode -> Engine.step -> MAVLink -> uplink."""
     import torch
 
-    from dino_explorer.companion.engine import Engine
     from dino_explorer.benchmarks.io_stages import MavlinkEncodeStage, UplinkEncodeStage
+    from dino_explorer.companion.engine import Engine
 
     enc, mot = ENCODERS[spec.encoder], MOTIONS[spec.motion]
     store = ModelStore(ctx.model_dir)
@@ -137,8 +145,9 @@ def run_pipeline(spec: PipelineSpec, ctx: RowContext) -> RowResult:
     ctx = replace(ctx, warmup=min(ctx.warmup, enc.max_warmup))
     fps_cam = 30.0
     # what is measured is the GRU pipeline: the paper's compensated GRU runs beside the default
-    engine = Engine.from_config(_config(ctx, enc, mot, spec.mode, threads, store, fps_cam,
-                                        "on" if spec.naive else "off"), baselines=("paper",))
+    engine = Engine.from_config(
+        _config(ctx, enc, mot, spec.mode, threads, store, fps_cam, "on" if spec.naive else "off"), baselines=("paper",)
+    )
     alone = _encoder_alone(engine.encoder, chain_frames(ctx.videos, n + ctx.warmup), ctx.warmup)
     prep = _preprocess_stats(engine.encoder, chain_frames(ctx.videos, n))
     first = chain_frames(ctx.videos, 1)
@@ -162,22 +171,46 @@ def run_pipeline(spec: PipelineSpec, ctx: RowContext) -> RowResult:
     n_done = len(rec["latency"])
     fps = n_done / wall if wall > 0 else float("nan")
     enc_fps = 1e3 / alone.mean_ms if alone.mean_ms > 0 else float("nan")
-    metrics = {"fps": fps, "encoder_alone_fps": enc_fps, "overhead": enc_fps / fps - 1.0,
-               "frames": float(n_done), "peak_rss_mb": peak_rss_mb(), "ort_threads": float(threads),
-               "torch_threads": float(torch.get_num_threads())}
-    label = (f"{enc.label} + {spec.motion} + GRU {spec.mode}" + (" + naive GRU" if spec.naive else "")
-             + (" overlapped" if spec.overlap else ""))
-    notes = (("the daemon's AnalysisWorker with [analysis] overlap = true (encoder one frame ahead on its "
-              "own thread) fed by a capture thread; the main thread submits, runs the video output of every frame and "
-              "MAVLink-encodes each result as the daemon's frame loop does; latency = from the engine taking "
-              "the frame (encoder start) to the frame loop taking its result; input wait = how long the "
-              "frame waited for the engine before that (a file queues frames; a live camera drops them); "
-              "decode = wait for the capture thread",) if spec.overlap else ())
+    metrics = {
+        "fps": fps,
+        "encoder_alone_fps": enc_fps,
+        "overhead": enc_fps / fps - 1.0,
+        "frames": float(n_done),
+        "peak_rss_mb": peak_rss_mb(),
+        "ort_threads": float(threads),
+        "torch_threads": float(torch.get_num_threads()),
+    }
+    label = (
+        f"{enc.label} + {spec.motion} + GRU {spec.mode}"
+        + (" + naive GRU" if spec.naive else "")
+        + (" overlapped" if spec.overlap else "")
+    )
+    notes = (
+        (
+            "the daemon's AnalysisWorker with [analysis] overlap = true (encoder one frame ahead on its "
+            "own thread) fed by a capture thread; the main thread submits, runs the video output of every frame and "
+            "MAVLink-encodes each result as the daemon's frame loop does; latency = from the engine taking "
+            "the frame (encoder start) to the frame loop taking its result; input wait = how long the "
+            "frame waited for the engine before that (a file queues frames; a live camera drops them); "
+            "decode = wait for the capture thread",
+        )
+        if spec.overlap
+        else ()
+    )
     return RowResult("pipeline", spec.name, label, st, metrics, notes=notes)
 
 
-_STAGES = ("decode", "encoder", "motion", "predictor_comp", "extractor", "mavlink_encode", "uplink_encode",
-           "step_total", "latency")
+_STAGES = (
+    "decode",
+    "encoder",
+    "motion",
+    "predictor_comp",
+    "extractor",
+    "mavlink_encode",
+    "uplink_encode",
+    "step_total",
+    "latency",
+)
 
 
 @dataclass

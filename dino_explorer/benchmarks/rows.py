@@ -16,10 +16,10 @@ from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
-from dino_explorer.companion.config import AnalysisConfig, Config, ModelsConfig, PredictorConfig
-from dino_explorer.companion.perception.base import global_motion
 from dino_explorer.benchmarks.models import ENCODERS, MOTIONS, EncoderSpec, ModelStore, MotionSpec
 from dino_explorer.benchmarks.stats import LatencyStats, peak_rss_mb, summarize
+from dino_explorer.companion.config import AnalysisConfig, Config, ModelsConfig, PredictorConfig
+from dino_explorer.companion.perception.base import global_motion
 
 if TYPE_CHECKING:  # streaming imports torch, which the "imports only" row must not pay for
     from dino_explorer.companion.surprise.streaming import PredictorMode
@@ -90,16 +90,28 @@ def needed_frames(ctx: RowContext, spec: EncoderSpec) -> int:
     return min(ctx.frames, spec.max_frames)
 
 
-def _config(ctx: RowContext, enc: EncoderSpec, mot: MotionSpec, mode: PredictorMode, threads: int,
-            store: ModelStore, rate_hz: float, naive: Literal["auto", "on", "off"] = "auto") -> Config:
+def _config(
+    ctx: RowContext,
+    enc: EncoderSpec,
+    mot: MotionSpec,
+    mode: PredictorMode,
+    threads: int,
+    store: ModelStore,
+    rate_hz: float,
+    naive: Literal["auto", "on", "off"] = "auto",
+) -> Config:
     models = ModelsConfig(
         encoder="lite" if enc.kind == "lite" else "onnx",
         encoder_path="" if enc.kind == "lite" else str(store.encoder(enc)),
-        motion=mot.kind, dis_preset=mot.preset if mot.kind == "dis" else "fast", flow_width=mot.width,
-        motion_path=str(store.motion(mot)) if mot.kind == "raft" else "", threads=threads,
+        motion=mot.kind,
+        dis_preset=mot.preset if mot.kind == "dis" else "fast",
+        flow_width=mot.width,
+        motion_path=str(store.motion(mot)) if mot.kind == "raft" else "",
+        threads=threads,
     )
-    predictor = PredictorConfig(mode=mode, naive=naive,
-                                torch_threads=ctx.torch_threads or PredictorConfig.torch_threads)
+    predictor = PredictorConfig(
+        mode=mode, naive=naive, torch_threads=ctx.torch_threads or PredictorConfig.torch_threads
+    )
     return Config(analysis=AnalysisConfig(rate_hz=rate_hz), models=models, predictor=predictor)
 
 
@@ -161,8 +173,13 @@ def run_ort_options(encoder: str, threads: int, graph_opt: str, arena: bool, ctx
             times.append(time.perf_counter() - t0)
     name = f"{encoder} threads={threads or 'default'} opt={graph_opt} arena={'on' if arena else 'off'}"
     st = summarize(times)
-    return RowResult("ort", name, name, {"encoder_run": st},
-                     {"fps": 1e3 / st.mean_ms, "peak_rss_mb": peak_rss_mb(), "threads": float(threads)})
+    return RowResult(
+        "ort",
+        name,
+        name,
+        {"encoder_run": st},
+        {"fps": 1e3 / st.mean_ms, "peak_rss_mb": peak_rss_mb(), "threads": float(threads)},
+    )
 
 
 def run_int8_quality(encoder: str, ctx: RowContext, every: int = 4) -> RowResult:
@@ -182,10 +199,18 @@ def run_int8_quality(encoder: str, ctx: RowContext, every: int = 4) -> RowResult
             a = fp32.encode(rgb).pooled.astype(np.float64)
             b = int8.encode(rgb).pooled.astype(np.float64)
             cos.append(float(a @ b) / max(float(np.linalg.norm(a) * np.linalg.norm(b)), 1e-12))
-    return RowResult("int8", f"{encoder}-cosine", f"{spec.label} vs fp32, pooled cosine",
-                     metrics={"cosine_mean": float(np.mean(cos)), "cosine_min": float(np.min(cos)),
-                              "frames": float(len(cos)), "peak_rss_mb": peak_rss_mb()},
-                     notes=(f"every {every}th frame of {', '.join(p.name for p in ctx.videos)}",))
+    return RowResult(
+        "int8",
+        f"{encoder}-cosine",
+        f"{spec.label} vs fp32, pooled cosine",
+        metrics={
+            "cosine_mean": float(np.mean(cos)),
+            "cosine_min": float(np.min(cos)),
+            "frames": float(len(cos)),
+            "peak_rss_mb": peak_rss_mb(),
+        },
+        notes=(f"every {every}th frame of {', '.join(p.name for p in ctx.videos)}",),
+    )
 
 
 def long_dive(videos: tuple[Path, ...], seconds: float, out: Path, fps: float = 30.0) -> Path:
@@ -202,8 +227,9 @@ def long_dive(videos: tuple[Path, ...], seconds: float, out: Path, fps: float = 
     order = list(range(len(frames))) + list(range(len(frames) - 2, 0, -1))
     h, w = frames[0].shape[:2]
     with av.open(str(out), "w") as container:
-        stream = container.add_stream("libx264", rate=Fraction(fps).limit_denominator(1001),
-                                      options={"preset": "ultrafast"})
+        stream = container.add_stream(
+            "libx264", rate=Fraction(fps).limit_denominator(1001), options={"preset": "ultrafast"}
+        )
         stream.width, stream.height, stream.pix_fmt = w, h, "yuv420p"
         for k in range(n):
             f = frames[order[k % len(order)]]
@@ -233,23 +259,35 @@ def run_replay_speed(encoder: str, mode: PredictorMode, ctx: RowContext, rate_hz
         res = run_replay(video, Path(tmp) / "out", cfg, progress=False)
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     duration = info.duration_s or res.n_samples / rate_hz
-    return RowResult("replay", f"replay-{encoder}-{mode}",
-                     f"replay {duration:.0f} s dive @ {rate_hz:g} Hz, {enc.label}, detector {configured(cfg)} "
-                     f"(GRU {mode} where a detector reads one)",
-                     metrics={"realtime_factor": duration / wall, "wall_s": wall, "duration_s": duration,
-                              # CPU seconds of every thread: what the machine's load does not inflate
-                              "cpu_s": cpu, "realtime_factor_cpu": duration / cpu,
-                              "samples": float(res.n_samples), "peak_rss_mb": peak_rss_mb()},
-                     notes=("dive = the clips played forwards and backwards; wall time includes start-up and "
-                            "writing signals.csv, latents.npy, triggers.json and the plot; the default "
-                            "configuration's detector alone, no --baselines (no GRU at all)",))
+    return RowResult(
+        "replay",
+        f"replay-{encoder}-{mode}",
+        f"replay {duration:.0f} s dive @ {rate_hz:g} Hz, {enc.label}, detector {configured(cfg)} "
+        f"(GRU {mode} where a detector reads one)",
+        metrics={
+            "realtime_factor": duration / wall,
+            "wall_s": wall,
+            "duration_s": duration,
+            # CPU seconds of every thread: what the machine's load does not inflate
+            "cpu_s": cpu,
+            "realtime_factor_cpu": duration / cpu,
+            "samples": float(res.n_samples),
+            "peak_rss_mb": peak_rss_mb(),
+        },
+        notes=(
+            "dive = the clips played forwards and backwards; wall time includes start-up and "
+            "writing signals.csv, latents.npy, triggers.json and the plot; the default "
+            "configuration's detector alone, no --baselines (no GRU at all)",
+        ),
+    )
 
 
-def run_signal_compare(encoder: str, ctx: RowContext, n_samples: int,
-                       variants: tuple[tuple[str, int], ...]):  # -> SignalComparison
+def run_signal_compare(
+    encoder: str, ctx: RowContext, n_samples: int, variants: tuple[tuple[str, int], ...]
+):  # -> SignalComparison
     """Streaming / every-k variants against the windowed GRU on the videos' cue sequence."""
-    from dino_explorer.companion.perception.registry import build_encoder, build_motion
     from dino_explorer.benchmarks.signal_compare import compare, cue_sequence
+    from dino_explorer.companion.perception.registry import build_encoder, build_motion
 
     store = ModelStore(ctx.model_dir)
     cfg = _config(ctx, ENCODERS[encoder], MOTIONS["dis-fast"], "window", ctx.threads, store, 30.0)
@@ -266,8 +304,8 @@ def run_gru_step(d_latent: int, backward: str, ctx: RowContext, steps: int = 60)
     from threadpoolctl import threadpool_limits
 
     from dino_explorer.companion.surprise.gru_numpy import init_weights
-    from dino_explorer.companion.surprise.predictor_online import OnlinePredictor, build_model
     from dino_explorer.companion.surprise.predictor_numpy import NumpyOnlinePredictor
+    from dino_explorer.companion.surprise.predictor_online import OnlinePredictor, build_model
 
     threads = ctx.torch_threads or PredictorConfig.torch_threads
     torch.set_num_threads(threads)
@@ -291,8 +329,13 @@ def run_gru_step(d_latent: int, backward: str, ctx: RowContext, steps: int = 60)
         p.step(z, m)
         times.append(time.perf_counter() - t0)
     st = summarize(times)
-    return RowResult("gru", f"gru-D{d_latent}-{backward}", f"window L=50, D={d_latent}: {how}",
-                     {"step": st}, {"fps": 1e3 / st.mean_ms, "peak_rss_mb": peak_rss_mb()})
+    return RowResult(
+        "gru",
+        f"gru-D{d_latent}-{backward}",
+        f"window L=50, D={d_latent}: {how}",
+        {"step": st},
+        {"fps": 1e3 / st.mean_ms, "peak_rss_mb": peak_rss_mb()},
+    )
 
 
 def run_baseline_rss(ctx: RowContext) -> RowResult:

@@ -24,10 +24,10 @@ from typing import Any
 
 import numpy as np
 
+from dino_explorer.benchmarks.sampled_sets import BASES, BSR_CAMERA_FPS, SampledDive, render_set, sampled_set, world_of
 from dino_explorer.companion.config import Config
 from dino_explorer.companion.eval.score_videos import REPLAY_BASELINES, BenchConfig, run
 from dino_explorer.companion.surprise.onset import OnsetParams
-from dino_explorer.benchmarks.sampled_sets import BASES, BSR_CAMERA_FPS, SampledDive, world_of, render_set, sampled_set
 
 WARMUP_S = 20.0
 CHEAP_BASELINES = ("direct",)  # the configured region detector and Direct Δz: no GRU runs
@@ -81,13 +81,35 @@ def per_dive_counts(doc: dict[str, Any], dives: Sequence[SampledDive], alpha: fl
     uni_period = next(r for r in doc["operating_points"] if r["method"] == "uniform")["value"]
     dur = {v["name"]: v["duration_s"] for v in doc["videos"]}
     key = {n.removesuffix("_dive"): n for n in doc["per_video"]}
-    cols: dict[str, list[float]] = {k: [] for k in (
-        "matched", "triggers", "events", "hit", "tx", "raw", "fa_man", "fa_man_naive", "quiet_fa", "quiet_min",
-        "n_matched", "n_trig", "d_matched", "d_trig", "u_matched", "u_trig")}
+    cols: dict[str, list[float]] = {
+        k: []
+        for k in (
+            "matched",
+            "triggers",
+            "events",
+            "hit",
+            "tx",
+            "raw",
+            "fa_man",
+            "fa_man_naive",
+            "quiet_fa",
+            "quiet_min",
+            "n_matched",
+            "n_trig",
+            "d_matched",
+            "d_trig",
+            "u_matched",
+            "u_trig",
+        )
+    }
     for d in dives:
         rows = doc["per_video"][key[d.name]]
-        c, n, di, u = _at(rows, "comp", alpha), _at(rows, "naive", alpha), _at(rows, "direct", alpha), \
-            _at(rows, "uniform", uni_period)
+        c, n, di, u = (
+            _at(rows, "comp", alpha),
+            _at(rows, "naive", alpha),
+            _at(rows, "direct", alpha),
+            _at(rows, "uniform", uni_period),
+        )
         cols["matched"].append(c["peak_matched"])
         cols["triggers"].append(c["n_triggers"])
         cols["events"].append(c["peak_events"])
@@ -139,7 +161,9 @@ def summarize(c: dict[str, np.ndarray], seed: int = 0) -> dict[str, Any]:
         "goal_f1": point["f1"] >= GOALS["f1"] and point["f1"] >= point["uniform_f1"] + GOALS["over_uniform"],
         "goal_spcr": point["spcr"] >= GOALS["spcr"],
         "goal_bsr": point["bsr"] >= GOALS["bsr"],
-        "goal_maneuver": bool(tot["fa_man_naive"] > 0 and tot["fa_man"] <= GOALS["maneuver_ratio"] * tot["fa_man_naive"]),
+        "goal_maneuver": bool(
+            tot["fa_man_naive"] > 0 and tot["fa_man"] <= GOALS["maneuver_ratio"] * tot["fa_man_naive"]
+        ),
         "goal_quiet": tot["quiet_min"] > 0 and tot["quiet_fa"] / tot["quiet_min"] <= GOALS["quiet_per_min"],
     }
     return {"point": point, "ci90": ci, "totals": tot, "goals": g}
@@ -178,16 +202,21 @@ def table(results: dict[str, dict[str, Any]]) -> str:
         lo, hi = r["ci90"][k]
         return f"{_pct(r['point'][k])} [{_pct(lo)}, {_pct(hi)}]"
 
-    out = ["| variant | peak F1 comp | uniform (same BSR, phase mean) | naive | Δz | SPCR | BSR | triggers | "
-           "maneuver FA comp/naive | quiet FA/min | goals F1, SPCR, BSR, man., quiet |", "|" + "---|" * 11]
+    out = [
+        "| variant | peak F1 comp | uniform (same BSR, phase mean) | naive | Δz | SPCR | BSR | triggers | "
+        "maneuver FA comp/naive | quiet FA/min | goals F1, SPCR, BSR, man., quiet |",
+        "|" + "---|" * 11,
+    ]
     for name, r in results.items():
         t, g = r["totals"], r["goals"]
         pf = "".join("✓" if g[k] else "✗" for k in ("goal_f1", "goal_spcr", "goal_bsr", "goal_maneuver", "goal_quiet"))
-        out.append(f"| {name} | {cell(r, 'f1')} | {cell(r, 'uniform_f1')} | {_pct(r['point']['naive_f1'])} | "
-                   f"{_pct(r['point']['direct_f1'])} | {cell(r, 'spcr')} | {_pct(r['point']['bsr'])} | "
-                   f"{t['triggers']:.0f} | {t['fa_man']:.0f}/{t['fa_man_naive']:.0f} | "
-                   f"{r['point']['quiet_per_min']:.2f} [{r['ci90']['quiet_per_min'][0]:.2f}, "
-                   f"{r['ci90']['quiet_per_min'][1]:.2f}] | {pf} |")
+        out.append(
+            f"| {name} | {cell(r, 'f1')} | {cell(r, 'uniform_f1')} | {_pct(r['point']['naive_f1'])} | "
+            f"{_pct(r['point']['direct_f1'])} | {cell(r, 'spcr')} | {_pct(r['point']['bsr'])} | "
+            f"{t['triggers']:.0f} | {t['fa_man']:.0f}/{t['fa_man_naive']:.0f} | "
+            f"{r['point']['quiet_per_min']:.2f} [{r['ci90']['quiet_per_min'][0]:.2f}, "
+            f"{r['ci90']['quiet_per_min'][1]:.2f}] | {pf} |"
+        )
     return "\n".join(out)
 
 
@@ -200,13 +229,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--encoder-path", default="")
     p.add_argument("--jobs", type=int, default=1, help="render processes")
     p.add_argument("--only", default="", help="comma-separated dive names of the set (a partial run)")
-    p.add_argument("--tier", choices=("full", "cheap"), default="full",
-                   help="cheap: replays without the GRUs (no naive, paper or pooled rows), ~3x faster")
+    p.add_argument(
+        "--tier",
+        choices=("full", "cheap"),
+        default="full",
+        help="cheap: replays without the GRUs (no naive, paper or pooled rows), ~3x faster",
+    )
     args = p.parse_args(argv)
     base = Config()
     if args.encoder:
-        base = dataclasses.replace(base, models=dataclasses.replace(
-            base.models, encoder=args.encoder, encoder_path=args.encoder_path))
+        base = dataclasses.replace(
+            base, models=dataclasses.replace(base.models, encoder=args.encoder, encoder_path=args.encoder_path)
+        )
     base = dataclasses.replace(base, predictor=dataclasses.replace(base.predictor, naive="on"))
     table_of = variants(base)
     names = [v for v in args.variants.split(",") if v]
@@ -232,16 +266,28 @@ def main(argv: Sequence[str] | None = None) -> int:
         names = [n for n in names if n not in NEEDS_GRU]
     for name in names:
         cfg, onset = table_of[name]
-        doc = run(BenchConfig(data, bench_out, config=cfg, scenedetect=False, progress=False,
-                              camera_fps=BSR_CAMERA_FPS, onset=onset, baselines=baselines))
+        doc = run(
+            BenchConfig(
+                data,
+                bench_out,
+                config=cfg,
+                scenedetect=False,
+                progress=False,
+                camera_fps=BSR_CAMERA_FPS,
+                onset=onset,
+                baselines=baselines,
+            )
+        )
         results[name] = summarize(per_dive_counts(doc, dives, cfg.extractor.alpha))
         if recall is None:
             recall = recall_by_kind(doc, dives, 2.0)
     n_ev = int(next(iter(results.values()))["totals"]["events"])
     print(f"\n## {args.set} ({args.encoder or 'lite'}): {len(dives)} dives, {n_ev} events; 90 % bootstrap intervals")
     print(table(results))
-    print(f"\nrecall per event kind / onset ({names[0]}): "
-          + ", ".join(f"{k} {h}/{t}" for k, (h, t) in (recall or {}).items()))
+    print(
+        f"\nrecall per event kind / onset ({names[0]}): "
+        + ", ".join(f"{k} {h}/{t}" for k, (h, t) in (recall or {}).items())
+    )
     args.out.mkdir(parents=True, exist_ok=True)
     tag = args.set + (f"-{args.encoder}" if args.encoder else "")
     tag += "" if args.tier == "full" else "-cheap"

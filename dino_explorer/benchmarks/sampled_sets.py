@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 
 MIN_EVENTS = 40
@@ -45,11 +45,12 @@ def world_of(seed: int, events: bool):  # type: ignore[no-untyped-def]
     from dino_explorer.sim.world import World
     from dino_explorer.sim.world.sampler import sample_scenario
 
-    return World(seed=seed, minutes=MINUTES, scenario=sample_scenario(seed, events), width=WIDTH, height=HEIGHT,
-                 fps=FPS)
+    return World(
+        seed=seed, minutes=MINUTES, scenario=sample_scenario(seed, events), width=WIDTH, height=HEIGHT, fps=FPS
+    )
 
 
-@lru_cache(maxsize=None)
+@cache
 def sampled_set(name: str, min_events: int = MIN_EVENTS, quiet: int = QUIET_DIVES) -> tuple[SampledDive, ...]:
     base, quiet_base = BASES[name]
     dives, n_events, seed = [], 0, base

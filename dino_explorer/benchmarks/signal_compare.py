@@ -25,7 +25,12 @@ from dino_explorer.companion.surprise.streaming import PredictorMode, make_predi
 
 REFERENCE = ("window", 1)
 DEFAULT_VARIANTS: tuple[tuple[str, int], ...] = (
-    ("window", 1), ("stream", 1), ("window", 2), ("window", 5), ("window", 10), ("stream", 5),
+    ("window", 1),
+    ("stream", 1),
+    ("window", 2),
+    ("window", 5),
+    ("window", 10),
+    ("stream", 5),
 )
 
 
@@ -61,8 +66,7 @@ class SignalComparison:
     exact_max_abs_diff: float  # stream vs window, no adaptation, window >= sequence length
 
 
-def cue_sequence(videos: tuple[Path, ...], encoder: Encoder, motion, n_samples: int
-                 ) -> tuple[np.ndarray, np.ndarray]:
+def cue_sequence(videos: tuple[Path, ...], encoder: Encoder, motion, n_samples: int) -> tuple[np.ndarray, np.ndarray]:
     """``(z (N, D), m (N, 2))`` over every frame of ``videos``, played forwards then backwards
     (ping-pong) until ``n_samples``; each distinct frame is encoded once."""
     from dino_explorer.companion.video import iter_frames
@@ -85,12 +89,18 @@ def cue_sequence(videos: tuple[Path, ...], encoder: Encoder, motion, n_samples: 
     return np.stack(zs), np.stack(ms).astype(np.float32)
 
 
-def run_signal(z: np.ndarray, m: np.ndarray, mode: str, update_every: int, seed: int = 0,
-               window: int = 50, adapt: bool = True) -> tuple[np.ndarray, float]:
+def run_signal(
+    z: np.ndarray, m: np.ndarray, mode: str, update_every: int, seed: int = 0, window: int = 50, adapt: bool = True
+) -> tuple[np.ndarray, float]:
     """Compensated surprise over the sequence and the mean step time in ms."""
     # a variant's mode is a plain string; make_predictor rejects any but its PredictorMode values
-    p = make_predictor(build_model(z.shape[1], m.shape[1], seed=seed), cast(PredictorMode, mode), window,
-                       adapt=adapt, update_every=update_every)
+    p = make_predictor(
+        build_model(z.shape[1], m.shape[1], seed=seed),
+        cast(PredictorMode, mode),
+        window,
+        adapt=adapt,
+        update_every=update_every,
+    )
     out = np.empty(len(z))
     t0 = time.perf_counter()
     for k in range(len(z)):
@@ -114,10 +124,17 @@ def agreement(trig: list[float], ref: list[float], tol_s: float) -> tuple[int, f
     return pf.n_matched, pf.precision, pf.recall, pf.f1
 
 
-def compare(z: np.ndarray, m: np.ndarray, rate_hz: float, source: str, encoder: str,
-            variants: tuple[tuple[str, int], ...] = DEFAULT_VARIANTS, tol_s: float = 0.5,
-            params: ExtractorParams = ExtractorParams(), alphas: tuple[float, ...] = (2.5, 1.0, 0.0)
-            ) -> SignalComparison:
+def compare(
+    z: np.ndarray,
+    m: np.ndarray,
+    rate_hz: float,
+    source: str,
+    encoder: str,
+    variants: tuple[tuple[str, int], ...] = DEFAULT_VARIANTS,
+    tol_s: float = 0.5,
+    params: ExtractorParams = ExtractorParams(),
+    alphas: tuple[float, ...] = (2.5, 1.0, 0.0),
+) -> SignalComparison:
     """Every variant against :data:`REFERENCE`; trigger agreement at each extractor ``alpha``
     (the default 2.5, and lower ones that give more triggers on short footage)."""
     times = np.arange(len(z)) / rate_hz
@@ -132,8 +149,16 @@ def compare(z: np.ndarray, m: np.ndarray, rate_hz: float, source: str, encoder: 
             trig = [t.t_s for t in extract(sig, rate_hz, replace(params, alpha=a), times)]
             n_m, p, r, f1 = agreement(trig, ref_trig[a], tol_s)
             agree.append(TriggerAgreement(a, len(trig), len(ref_trig[a]), n_m, p, r, f1))
-        out.append(SignalVariant(mode, k, ms, corr(sig[1:], ref_sig[1:]),
-                                 corr(smooth(sig, params.sigma)[1:], ref_smooth[1:]), tuple(agree)))
+        out.append(
+            SignalVariant(
+                mode,
+                k,
+                ms,
+                corr(sig[1:], ref_sig[1:]),
+                corr(smooth(sig, params.sigma)[1:], ref_smooth[1:]),
+                tuple(agree),
+            )
+        )
     n_exact = min(len(z), 60)
     exact_window, _ = run_signal(z[:n_exact], m[:n_exact], "window", 1, window=n_exact, adapt=False)
     exact_stream, _ = run_signal(z[:n_exact], m[:n_exact], "stream", 1, window=n_exact, adapt=False)

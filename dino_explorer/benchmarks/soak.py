@@ -89,8 +89,15 @@ def free_port(kind: int) -> int:
         return s.getsockname()[1]
 
 
-def config_text(video: Path | str, state: Path, mav_port: int, rtp_port: int, http_port: int, fast: bool,
-                max_bytes: int = 2_000_000_000) -> str:
+def config_text(
+    video: Path | str,
+    state: Path,
+    mav_port: int,
+    rtp_port: int,
+    http_port: int,
+    fast: bool,
+    max_bytes: int = 2_000_000_000,
+) -> str:
     return f"""
 [analysis]
 rate_hz = 5.0
@@ -162,8 +169,7 @@ class Vehicle:
                 next_hb = now + 1.0
             if now >= next_att:
                 t = now % 60
-                mav.attitude_send(int(now * 1000) & 0xFFFFFFFF, 0.05 * np.sin(t), 0.02, 0.1 * t % 6.28,
-                                  0.01, 0.0, 0.02)
+                mav.attitude_send(int(now * 1000) & 0xFFFFFFFF, 0.05 * np.sin(t), 0.02, 0.1 * t % 6.28, 0.01, 0.0, 0.02)
                 next_att = now + 0.1
             msg = self.conn.recv_match(blocking=True, timeout=0.05)
             if msg is None:
@@ -208,9 +214,12 @@ def proc_stats(pid: int) -> dict[str, float]:
     status = Path(f"/proc/{pid}/status").read_text()
     fields = dict(line.split(":", 1) for line in status.splitlines() if ":" in line)
     ticks = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[11:13]  # utime, stime
-    return {"rss_mib": int(fields["VmRSS"].split()[0]) / 1024, "threads": int(fields["Threads"]),
-            "fds": len(os.listdir(f"/proc/{pid}/fd")),
-            "cpu_s": round(sum(int(t) for t in ticks) / os.sysconf("SC_CLK_TCK"), 1)}
+    return {
+        "rss_mib": int(fields["VmRSS"].split()[0]) / 1024,
+        "threads": int(fields["Threads"]),
+        "fds": len(os.listdir(f"/proc/{pid}/fd")),
+        "cpu_s": round(sum(int(t) for t in ticks) / os.sysconf("SC_CLK_TCK"), 1),
+    }
 
 
 def disk_mib(path: Path) -> float:
@@ -246,9 +255,14 @@ def account(state: Path, seen: dict[int, str]) -> dict[str, Any]:
                 fate.setdefault(n.seq, n.state)  # the first: written or unavailable
     missing = sorted(set(seen) - logged)
     unavailable = sorted(s for s, url in seen.items() if url and fate.get(s) == "unavailable")
-    return {"announced": len(seen), "logged": len(logged), "recoverable": len(set(seen) & logged),
-            "lost": len(missing) + len(unavailable), "lost_seqs": missing + unavailable,
-            "clips_written": sum(1 for v in fate.values() if v == "written")}
+    return {
+        "announced": len(seen),
+        "logged": len(logged),
+        "recoverable": len(set(seen) & logged),
+        "lost": len(missing) + len(unavailable),
+        "lost_seqs": missing + unavailable,
+        "clips_written": sum(1 for v in fate.values() if v == "written"),
+    }
 
 
 def run(args: argparse.Namespace) -> dict:
@@ -276,12 +290,17 @@ def run(args: argparse.Namespace) -> dict:
             faults.discard("disk")
             notes.append("disk: no tmpfs (needs root): fault off")
     video = make_dive(work / "dive.mp4", args.loop_seconds, 15, (160, 120), args.change_every)
-    mav_port, rtp_port, http_port, cam_port = free_port(socket.SOCK_DGRAM), free_port(socket.SOCK_DGRAM), \
-        free_port(socket.SOCK_STREAM), free_port(socket.SOCK_DGRAM)
+    mav_port, rtp_port, http_port, cam_port = (
+        free_port(socket.SOCK_DGRAM),
+        free_port(socket.SOCK_DGRAM),
+        free_port(socket.SOCK_STREAM),
+        free_port(socket.SOCK_DGRAM),
+    )
     cycle = args.fault_cycle
     t_start = time.monotonic()
-    sched = {f: Schedule(cycle, cycle * 0.2, offset_s=cycle * (0.2 + 0.15 * k), t0=t_start)
-             for k, f in enumerate(FAULTS)}
+    sched = {
+        f: Schedule(cycle, cycle * 0.2, offset_s=cycle * (0.2 + 0.15 * k), t0=t_start) for k, f in enumerate(FAULTS)
+    }
     feed = None
     source: Path | str = video
     if "camera" in faults:
@@ -304,7 +323,15 @@ def run(args: argparse.Namespace) -> dict:
     vehicle.thread.start()
     env = {k: v for k, v in os.environ.items() if not k.startswith("DINO_EXPLORER_")}
     log_path = work / "daemon.log"
-    cmd = [sys.executable, "-c", "from dino_explorer.companion.cli import entry; entry()", "-v", "run", "--config", str(conf)]
+    cmd = [
+        sys.executable,
+        "-c",
+        "from dino_explorer.companion.cli import entry; entry()",
+        "-v",
+        "run",
+        "--config",
+        str(conf),
+    ]
     with open(log_path, "w") as logf:
         proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=logf, stderr=subprocess.STDOUT)
     rng = random.Random(0)
@@ -327,12 +354,18 @@ def run(args: argparse.Namespace) -> dict:
     t0 = time.monotonic()
     end = t0 + args.minutes * 60
     ranges_ok = ranges_gone = 0
-    print(f"soak: daemon pid {proc.pid}, {args.minutes:g} min, faults {','.join(sorted(faults)) or 'none'} "
-          f"(each on {0.2 * cycle:.0f} s of every {cycle:.0f} s), state {state}, log {log_path}", flush=True)
+    print(
+        f"soak: daemon pid {proc.pid}, {args.minutes:g} min, faults {','.join(sorted(faults)) or 'none'} "
+        f"(each on {0.2 * cycle:.0f} s of every {cycle:.0f} s), state {state}, log {log_path}",
+        flush=True,
+    )
     for n in notes:
         print(f"soak: {n}", flush=True)
-    print(f"{'t_min':>6} {'rss_MiB':>8} {'fds':>4} {'thr':>4} {'disk_MiB':>8} {'announced':>9} {'logged':>6} "
-          f"{'recoverable':>11} {'lost':>4} {'hb_gap_s':>8} {'cpu_s':>7}  faults_on", flush=True)
+    print(
+        f"{'t_min':>6} {'rss_MiB':>8} {'fds':>4} {'thr':>4} {'disk_MiB':>8} {'announced':>9} {'logged':>6} "
+        f"{'recoverable':>11} {'lost':>4} {'hb_gap_s':>8} {'cpu_s':>7}  faults_on",
+        flush=True,
+    )
     try:
         while time.monotonic() < end and proc.poll() is None:
             time.sleep(min(args.every, max(0.0, end - time.monotonic())))
@@ -349,16 +382,25 @@ def run(args: argparse.Namespace) -> dict:
                     ranges_gone += n != 100
             acc = account(state, seen) if (state / "events.jsonl").exists() else account_empty()
             on = ",".join(f for f in sorted(faults) if sched[f].on)
-            row = {"t_s": round(time.monotonic() - t0, 1), **st, "disk_mib": round(disk_mib(state), 2),
-                   **{k: v for k, v in acc.items() if k != "lost_seqs"}, "hb_gap_s": round(vehicle.take_gap(), 2),
-                   "faults_on": on}
+            row = {
+                "t_s": round(time.monotonic() - t0, 1),
+                **st,
+                "disk_mib": round(disk_mib(state), 2),
+                **{k: v for k, v in acc.items() if k != "lost_seqs"},
+                "hb_gap_s": round(vehicle.take_gap(), 2),
+                "faults_on": on,
+            }
             samples.append(row)
-            print(f"{row['t_s'] / 60:6.1f} {row['rss_mib']:8.1f} {row['fds']:4d} {row['threads']:4d} "
-                  f"{row['disk_mib']:8.2f} {row['announced']:9d} {row['logged']:6d} {row['recoverable']:11d} "
-                  f"{row['lost']:4d} {row['hb_gap_s']:8.2f} {row['cpu_s']:7.1f}  {on or '-'}", flush=True)
+            print(
+                f"{row['t_s'] / 60:6.1f} {row['rss_mib']:8.1f} {row['fds']:4d} {row['threads']:4d} "
+                f"{row['disk_mib']:8.2f} {row['announced']:9d} {row['logged']:6d} {row['recoverable']:11d} "
+                f"{row['lost']:4d} {row['hb_gap_s']:8.2f} {row['cpu_s']:7.1f}  {on or '-'}",
+                flush=True,
+            )
             if args.out:
-                Path(args.out).write_text(json.dumps(_result(args, samples, vehicle, None, ranges_ok,
-                                                             ranges_gone, cmd), indent=1))
+                Path(args.out).write_text(
+                    json.dumps(_result(args, samples, vehicle, None, ranges_ok, ranges_gone, cmd), indent=1)
+                )
     finally:
         for inj in injectors:
             inj.stop.set()
@@ -381,14 +423,25 @@ def run(args: argparse.Namespace) -> dict:
         vehicle.thread.join(2)
     result = _result(args, samples, vehicle, rc, ranges_ok, ranges_gone, cmd)
     acc = account(state, vehicle.snapshot())
-    counts = {type(i).__name__: {k: v for k, v in vars(i).items() if isinstance(v, int) and not k.startswith("_")}
-              for i in injectors}
+    counts = {
+        type(i).__name__: {k: v for k, v in vars(i).items() if isinstance(v, int) and not k.startswith("_")}
+        for i in injectors
+    }
     if feed is not None:
         counts["CameraFeed"] = {"drops": feed.drops}
-    result["summary"].update(logged=acc["logged"], announced=acc["announced"], recoverable=acc["recoverable"],
-                             lost=acc["lost"], announced_missing_from_log=acc["lost_seqs"],
-                             clips_written=acc["clips_written"], daemon_rc=rc, faults=sorted(faults), notes=notes,
-                             hb_gap_max_s=max((r["hb_gap_s"] for r in samples), default=None), injected=counts)
+    result["summary"].update(
+        logged=acc["logged"],
+        announced=acc["announced"],
+        recoverable=acc["recoverable"],
+        lost=acc["lost"],
+        announced_missing_from_log=acc["lost_seqs"],
+        clips_written=acc["clips_written"],
+        daemon_rc=rc,
+        faults=sorted(faults),
+        notes=notes,
+        hb_gap_max_s=max((r["hb_gap_s"] for r in samples), default=None),
+        injected=counts,
+    )
     if args.out:
         Path(args.out).write_text(json.dumps(result, indent=1))
     return result
@@ -410,25 +463,34 @@ def _drain(sock: socket.socket) -> None:
 
 
 def _result(args, samples, vehicle, rc, ranges_ok, ranges_gone, cmd) -> dict:
-    tail = samples[len(samples) // 5:]
+    tail = samples[len(samples) // 5 :]
     t_h = [s["t_s"] / 3600 for s in tail]
     first, last = (tail[0], tail[-1]) if tail else ({}, {})
     summary = {
-        "minutes": args.minutes, "samples": len(samples),
-        "rss_first_mib": first.get("rss_mib"), "rss_last_mib": last.get("rss_mib"),
+        "minutes": args.minutes,
+        "samples": len(samples),
+        "rss_first_mib": first.get("rss_mib"),
+        "rss_last_mib": last.get("rss_mib"),
         "rss_max_mib": max((s["rss_mib"] for s in samples), default=None),
         "rss_slope_mib_per_h": fit(t_h, [s["rss_mib"] for s in tail]),
         "rss_per_1000_triggers_mib": 1000 * fit([s["logged"] for s in tail], [s["rss_mib"] for s in tail]),
         "fds_min_max": [min((s["fds"] for s in tail), default=0), max((s["fds"] for s in tail), default=0)],
-        "threads_min_max": [min((s["threads"] for s in tail), default=0),
-                            max((s["threads"] for s in tail), default=0)],
-        "disk_last_mib": last.get("disk_mib"), "triggers": last.get("logged"),
-        "captured_received": len(vehicle.snapshot()), "recovery_answers": vehicle.recovered,
-        "denied": vehicle.denied, "range_fetches_206": ranges_ok, "range_fetches_failed": ranges_gone,
+        "threads_min_max": [min((s["threads"] for s in tail), default=0), max((s["threads"] for s in tail), default=0)],
+        "disk_last_mib": last.get("disk_mib"),
+        "triggers": last.get("logged"),
+        "captured_received": len(vehicle.snapshot()),
+        "recovery_answers": vehicle.recovered,
+        "denied": vehicle.denied,
+        "range_fetches_206": ranges_ok,
+        "range_fetches_failed": ranges_gone,
         "daemon_rc": rc,
     }
-    return {"command": " ".join(["python -m dino_explorer.benchmarks.soak", *sys.argv[1:]]), "daemon": cmd,
-            "summary": summary, "samples": samples}
+    return {
+        "command": " ".join(["python -m dino_explorer.benchmarks.soak", *sys.argv[1:]]),
+        "daemon": cmd,
+        "summary": summary,
+        "samples": samples,
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -439,20 +501,34 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--loop-seconds", type=float, default=60.0, help="length of the looped dive, s (default 60)")
     p.add_argument("--work", type=Path, default=None, help="working directory (default: a new temp dir)")
     p.add_argument("--out", type=Path, default=None, help="write the samples and summary as JSON")
-    p.add_argument("--faults", default="all",
-                   help=f"all, none or a comma list of {','.join(FAULTS)} (default all)")
-    p.add_argument("--fault-cycle", type=float, default=60.0,
-                   help="seconds of one fault cycle: each fault is on for a fifth of it, staggered (default 60)")
+    p.add_argument("--faults", default="all", help=f"all, none or a comma list of {','.join(FAULTS)} (default all)")
+    p.add_argument(
+        "--fault-cycle",
+        type=float,
+        default=60.0,
+        help="seconds of one fault cycle: each fault is on for a fifth of it, staggered (default 60)",
+    )
     p.add_argument("--flood-rate", type=float, default=2000.0, help="flood packets per second (default 2000)")
     p.add_argument("--disk-mb", type=int, default=48, help="size of the state directory's tmpfs (default 48)")
-    p.add_argument("--fast", action="store_true",
-                   help="play the dive as fast as the daemon can (camera.realtime = false): many more "
-                        "triggers per minute, to see whether memory follows their number")
+    p.add_argument(
+        "--fast",
+        action="store_true",
+        help="play the dive as fast as the daemon can (camera.realtime = false): many more "
+        "triggers per minute, to see whether memory follows their number",
+    )
     args = p.parse_args(argv)
-    if not (args.minutes > 0 and args.every > 0 and args.change_every > 0 and args.loop_seconds > 0
-            and args.fault_cycle > 0 and args.flood_rate > 0 and args.disk_mb > 0):
-        p.error("--minutes, --every, --change-every, --loop-seconds, --fault-cycle, --flood-rate and --disk-mb "
-                "must be > 0")
+    if not (
+        args.minutes > 0
+        and args.every > 0
+        and args.change_every > 0
+        and args.loop_seconds > 0
+        and args.fault_cycle > 0
+        and args.flood_rate > 0
+        and args.disk_mb > 0
+    ):
+        p.error(
+            "--minutes, --every, --change-every, --loop-seconds, --fault-cycle, --flood-rate and --disk-mb must be > 0"
+        )
     bad = set(args.faults.split(",")) - set(FAULTS) if args.faults not in ("all", "none") else set()
     if bad:
         p.error(f"--faults: unknown {', '.join(sorted(bad))}; choose from {', '.join(FAULTS)}")

@@ -22,13 +22,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from dino_explorer.companion.errors import UserError
 from dino_explorer.benchmarks import daemon_rate, pipeline, rows
 from dino_explorer.benchmarks.machine import MachineInfo, machine_info
 from dino_explorer.benchmarks.models import ENCODERS, MOTIONS
 from dino_explorer.benchmarks.rows import PipelineSpec, RowContext, RowResult
 from dino_explorer.benchmarks.signal_compare import DEFAULT_VARIANTS, SignalComparison
 from dino_explorer.benchmarks.targets import TargetCheck, check_targets
+from dino_explorer.companion.errors import UserError
 
 if TYPE_CHECKING:
     from dino_explorer.companion.surprise.streaming import PredictorMode
@@ -78,8 +78,17 @@ class SpeedConfig:
 
 def quick_config(**overrides: Any) -> SpeedConfig:
     """A short run: lite encoder and DIS only, a few frames, a short signal comparison."""
-    base: dict[str, Any] = dict(frames=12, warmup=2, encoders=("lite",), motions=("dis-fast",),
-                                signal_samples=60, ort_options=False, replay=True, replay_seconds=6.0, quick=True)
+    base: dict[str, Any] = dict(
+        frames=12,
+        warmup=2,
+        encoders=("lite",),
+        motions=("dis-fast",),
+        signal_samples=60,
+        ort_options=False,
+        replay=True,
+        replay_seconds=6.0,
+        quick=True,
+    )
     base.update(overrides)
     return SpeedConfig(**base)
 
@@ -124,32 +133,50 @@ def plan(cfg: SpeedConfig) -> list[Task]:
         tasks.append(Task("pipeline", pipeline.run_pipeline, (spec,)))
     for e in cfg.encoders:
         if e in OVERLAP_ENCODERS:
-            tasks.append(Task("pipeline", pipeline.run_pipeline,
-                              (PipelineSpec(e, "dis-fast", "stream", overlap=True),)))
+            tasks.append(
+                Task("pipeline", pipeline.run_pipeline, (PipelineSpec(e, "dis-fast", "stream", overlap=True),))
+            )
     if "vits16-224" in cfg.encoders:  # encoder on one core, everything else on the other
-        tasks.append(Task("pipeline", pipeline.run_pipeline, (PipelineSpec(
-            "vits16-224", "dis-fast", "stream", overlap=True, ort_threads=1),)))
+        tasks.append(
+            Task(
+                "pipeline",
+                pipeline.run_pipeline,
+                (PipelineSpec("vits16-224", "dis-fast", "stream", overlap=True, ort_threads=1),),
+            )
+        )
     for e in cfg.encoders:  # the daemon's frame loop: camera 30 FPS, analysis 10 Hz, every stage's CPU
         if e in DAEMON_ENCODERS:
             for mode in ("window", "stream"):
                 tasks.append(Task("daemon", daemon_rate.run_daemon_rate, (daemon_rate.DaemonRateSpec(e, mode),)))
     for regime in ("base", "full"):
         tasks.append(Task("uplink", daemon_rate.run_video_out, (regime,)))
-    for d in ((24,) if cfg.quick else (24, 384)):  # lite / ViT-S latents
+    for d in (24,) if cfg.quick else (24, 384):  # lite / ViT-S latents
         for backward in ("autograd", "bptt", "numpy"):
             tasks.append(Task("gru", rows.run_gru_step, (d, backward)))
     for mname in cfg.motions:
         tasks.append(Task("motion", rows.run_motion, (mname,)))
     if cfg.ort_options and "vits16-224" in cfg.encoders:
-        for threads, opt, arena in ((1, "all", True), (usable, "all", True), (usable, "basic", True),
-                                    (usable, "disable", True), (usable, "all", False)):
+        for threads, opt, arena in (
+            (1, "all", True),
+            (usable, "all", True),
+            (usable, "basic", True),
+            (usable, "disable", True),
+            (usable, "all", False),
+        ):
             tasks.append(Task("ort", rows.run_ort_options, ("vits16-224", threads, opt, arena)))
     for e in cfg.encoders:
         if ENCODERS[e].int8:
             tasks.append(Task("int8", rows.run_int8_quality, (e,)))
     if cfg.replay:
-        for e, mode in (("lite", "window"), ("lite", "stream"), ("vits16-224", "window"), ("vits16-224", "stream"),
-                        ("vits16-224-int8", "stream"), ("effl0-224", "stream"), ("dinov2s-l7", "stream")):
+        for e, mode in (
+            ("lite", "window"),
+            ("lite", "stream"),
+            ("vits16-224", "window"),
+            ("vits16-224", "stream"),
+            ("vits16-224-int8", "stream"),
+            ("effl0-224", "stream"),
+            ("dinov2s-l7", "stream"),
+        ):
             if e in cfg.encoders:
                 tasks.append(Task("replay", rows.run_replay_speed, (e, mode)))
     if cfg.signal_samples > 0:
@@ -187,16 +214,27 @@ def _skipped(task: Task, reason: str) -> RowResult:
     return RowResult(task.kind, task.title, task.title, skipped=reason)
 
 
-def run(cfg: SpeedConfig, progress: Callable[[str], None] | None = None, command: str = "",
-        on_partial: Callable[[SpeedReport], None] | None = None) -> SpeedReport:
+def run(
+    cfg: SpeedConfig,
+    progress: Callable[[str], None] | None = None,
+    command: str = "",
+    on_partial: Callable[[SpeedReport], None] | None = None,
+) -> SpeedReport:
     """Run every task of :func:`plan`; ``on_partial`` gets the report so far after each task."""
     started = time.strftime("%Y-%m-%d %H:%M:%S %Z")
     t0 = time.perf_counter()
     machine = machine_info()
     tmp = None if cfg.model_dir is not None else tempfile.mkdtemp(prefix="bench-models-")
     model_dir = Path(cfg.model_dir) if cfg.model_dir is not None else Path(tmp)  # type: ignore[arg-type]
-    ctx = RowContext(tuple(Path(v) for v in cfg.videos), cfg.frames, cfg.warmup, model_dir, cfg.threads,
-                     cfg.torch_threads, cfg.replay_seconds)
+    ctx = RowContext(
+        tuple(Path(v) for v in cfg.videos),
+        cfg.frames,
+        cfg.warmup,
+        model_dir,
+        cfg.threads,
+        cfg.torch_threads,
+        cfg.replay_seconds,
+    )
     results: list[RowResult] = []
     signals: list[SignalComparison] = []
     try:
@@ -222,14 +260,34 @@ def run(cfg: SpeedConfig, progress: Callable[[str], None] | None = None, command
     return _report(cfg, machine, results, signals, t0, started, command)
 
 
-def _report(cfg: SpeedConfig, machine: MachineInfo, results: list[RowResult], signals: list[SignalComparison],
-            t0: float, started: str, command: str) -> SpeedReport:
-    cfg_dict = {k: (str(v) if isinstance(v, Path) else [str(x) for x in v] if k == "videos" else v)
-                for k, v in dataclasses.asdict(cfg).items()}
-    notes = ("pipeline rows run every decoded frame as an analysis frame (analysis rate = camera rate), "
-             "so e2e FPS is the highest analysis rate the machine sustains; each step runs the paper detector's "
-             "compensated GRU with its online SGD step beside the default detector (replay --baselines paper; "
-             "the daemon's default steps no GRU); +naive rows add the naive baseline GRU",
-             f"load average (1 min) at the end: {os.getloadavg()[0]:.2f}")
-    return SpeedReport(machine, cfg_dict, tuple(results), tuple(signals), tuple(check_targets(results)),
-                       time.perf_counter() - t0, started, command, notes)
+def _report(
+    cfg: SpeedConfig,
+    machine: MachineInfo,
+    results: list[RowResult],
+    signals: list[SignalComparison],
+    t0: float,
+    started: str,
+    command: str,
+) -> SpeedReport:
+    cfg_dict = {
+        k: (str(v) if isinstance(v, Path) else [str(x) for x in v] if k == "videos" else v)
+        for k, v in dataclasses.asdict(cfg).items()
+    }
+    notes = (
+        "pipeline rows run every decoded frame as an analysis frame (analysis rate = camera rate), "
+        "so e2e FPS is the highest analysis rate the machine sustains; each step runs the paper detector's "
+        "compensated GRU with its online SGD step beside the default detector (replay --baselines paper; "
+        "the daemon's default steps no GRU); +naive rows add the naive baseline GRU",
+        f"load average (1 min) at the end: {os.getloadavg()[0]:.2f}",
+    )
+    return SpeedReport(
+        machine,
+        cfg_dict,
+        tuple(results),
+        tuple(signals),
+        tuple(check_targets(results)),
+        time.perf_counter() - t0,
+        started,
+        command,
+        notes,
+    )

@@ -17,32 +17,63 @@ def _names(text: str) -> tuple[str, ...]:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from dino_explorer.benchmarks.models import ENCODERS, MOTIONS
 
-    parser.add_argument("--quick", action="store_true",
-                        help="short run: lite encoder + DIS only, a few frames, short signal comparison")
+    parser.add_argument(
+        "--quick", action="store_true", help="short run: lite encoder + DIS only, a few frames, short signal comparison"
+    )
     parser.add_argument("--out", type=Path, metavar="FILE.json", help="write the full results as JSON")
-    parser.add_argument("--video", type=Path, action="append", metavar="FILE",
-                        help="footage (repeatable); default: the NOAA ROV clips in ../shared/data/noaa-rov-clips/")
+    parser.add_argument(
+        "--video",
+        type=Path,
+        action="append",
+        metavar="FILE",
+        help="footage (repeatable); default: the NOAA ROV clips in ../shared/data/noaa-rov-clips/",
+    )
     parser.add_argument("--frames", type=int, metavar="N", help="timed frames per row (default 90, quick 12)")
     parser.add_argument("--warmup", type=int, metavar="N", help="untimed frames first (default 3, quick 2)")
-    parser.add_argument("--encoders", type=_names, metavar="A,B",
-                        help=f"encoder rows (default all): {', '.join(ENCODERS)}")
-    parser.add_argument("--motions", type=_names, metavar="A,B",
-                        help=f"flow rows (default all): {', '.join(MOTIONS)}")
-    parser.add_argument("--threads", type=int, default=0, metavar="N",
-                        help="onnxruntime intra-op threads for the model rows (0 = onnxruntime's default)")
-    parser.add_argument("--torch-threads", type=int, default=0, metavar="N",
-                        help="torch intra-op threads for the GRU predictors (0 = [predictor] torch_threads, 1)")
-    parser.add_argument("--model-dir", type=Path, metavar="DIR",
-                        help="keep / reuse the exported random-weight models here (default: a temp dir)")
-    parser.add_argument("--signal-samples", type=int, metavar="N",
-                        help="samples of the streaming-vs-window comparison (0 = skip; default 900, quick 60)")
+    parser.add_argument(
+        "--encoders", type=_names, metavar="A,B", help=f"encoder rows (default all): {', '.join(ENCODERS)}"
+    )
+    parser.add_argument("--motions", type=_names, metavar="A,B", help=f"flow rows (default all): {', '.join(MOTIONS)}")
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=0,
+        metavar="N",
+        help="onnxruntime intra-op threads for the model rows (0 = onnxruntime's default)",
+    )
+    parser.add_argument(
+        "--torch-threads",
+        type=int,
+        default=0,
+        metavar="N",
+        help="torch intra-op threads for the GRU predictors (0 = [predictor] torch_threads, 1)",
+    )
+    parser.add_argument(
+        "--model-dir",
+        type=Path,
+        metavar="DIR",
+        help="keep / reuse the exported random-weight models here (default: a temp dir)",
+    )
+    parser.add_argument(
+        "--signal-samples",
+        type=int,
+        metavar="N",
+        help="samples of the streaming-vs-window comparison (0 = skip; default 900, quick 60)",
+    )
     parser.add_argument("--no-ort-options", action="store_true", help="skip the onnxruntime session-option rows")
     parser.add_argument("--no-replay", action="store_true", help="skip the replay-speed rows")
-    parser.add_argument("--rows", type=_names, metavar="A,B",
-                        help="only these row kinds (default all): baseline, pipeline, daemon, uplink, gru, motion, "
-                             "ort, int8, replay, signal")
-    parser.add_argument("--no-isolate", action="store_true",
-                        help="run every row in this process (faster start; peak RSS is then cumulative)")
+    parser.add_argument(
+        "--rows",
+        type=_names,
+        metavar="A,B",
+        help="only these row kinds (default all): baseline, pipeline, daemon, uplink, gru, motion, "
+        "ort, int8, replay, signal",
+    )
+    parser.add_argument(
+        "--no-isolate",
+        action="store_true",
+        help="run every row in this process (faster start; peak RSS is then cumulative)",
+    )
 
 
 def main(args: argparse.Namespace) -> int:
@@ -57,8 +88,9 @@ def main(args: argparse.Namespace) -> int:
         over["videos"] = tuple(args.video)
     if args.threads < 0 or args.torch_threads < 0:
         raise UserError(f"--threads {args.threads} / --torch-threads {args.torch_threads}: must be >= 0")
-    over.update(threads=args.threads, torch_threads=args.torch_threads, model_dir=args.model_dir,
-                isolate=not args.no_isolate)
+    over.update(
+        threads=args.threads, torch_threads=args.torch_threads, model_dir=args.model_dir, isolate=not args.no_isolate
+    )
     if args.no_ort_options:
         over["ort_options"] = False
     if args.no_replay:

@@ -32,8 +32,7 @@ def summarize(seconds: Sequence[float]) -> LatencyStats:
     if x.size == 0:
         nan = float("nan")
         return LatencyStats(0, nan, nan, nan, nan)
-    return LatencyStats(int(x.size), float(x.mean()), float(np.median(x)), float(np.percentile(x, 95)),
-                        float(x.max()))
+    return LatencyStats(int(x.size), float(x.mean()), float(np.median(x)), float(np.percentile(x, 95)), float(x.max()))
 
 
 def peak_rss_mb() -> float:

@@ -47,8 +47,14 @@ def _pipeline_checks(r: RowResult | None, which: str, name: str) -> list[TargetC
     return [
         _check(f"e2e analysis FPS ({which})", name, m.get("fps"), 20.0, ">=", "FPS"),
         _check(f"p95 frame latency ({which})", name, st.p95_ms if st else None, 80.0, "<=", "ms"),
-        _check(f"overhead over encoder alone ({which})", name,
-               100.0 * m["overhead"] if "overhead" in m else None, 15.0, "<=", "%"),
+        _check(
+            f"overhead over encoder alone ({which})",
+            name,
+            100.0 * m["overhead"] if "overhead" in m else None,
+            15.0,
+            "<=",
+            "%",
+        ),
         _check(f"peak RSS ({which})", name, m.get("peak_rss_mb"), 600.0, "<=", "MB"),
     ]
 
@@ -67,22 +73,63 @@ def check_targets(results: Sequence[RowResult]) -> list[TargetCheck]:
 
     fp32, int8 = alone_median("vits16-224"), alone_median("vits16-224-int8")
     speed = fp32 / int8 if fp32 and int8 else None
-    out.append(_check("INT8 encoder speed-up over fp32 (median, encoder alone)",
-                      "vits16-224(-int8)+dis-fast+stream-seq", speed, 2.0, ">=", "x"))
+    out.append(
+        _check(
+            "INT8 encoder speed-up over fp32 (median, encoder alone)",
+            "vits16-224(-int8)+dis-fast+stream-seq",
+            speed,
+            2.0,
+            ">=",
+            "x",
+        )
+    )
     q = next((r for r in ok if r.kind == "int8"), None)
-    out.append(_check("INT8 pooled cosine vs fp32 on real frames (mean)", q.name if q else "-",
-                      q.metrics.get("cosine_mean") if q else None, 0.99, ">=", ""))
-    out.append(_check("INT8 pooled cosine vs fp32 on real frames (min)", q.name if q else "-",
-                      q.metrics.get("cosine_min") if q else None, 0.99, ">=", ""))
+    out.append(
+        _check(
+            "INT8 pooled cosine vs fp32 on real frames (mean)",
+            q.name if q else "-",
+            q.metrics.get("cosine_mean") if q else None,
+            0.99,
+            ">=",
+            "",
+        )
+    )
+    out.append(
+        _check(
+            "INT8 pooled cosine vs fp32 on real frames (min)",
+            q.name if q else "-",
+            q.metrics.get("cosine_min") if q else None,
+            0.99,
+            ">=",
+            "",
+        )
+    )
     # issue 15: the daemon's loop with ViT-S/16 INT8 at 10 Hz (compensated GRU, the default windowed form)
     d = next((r for r in ok if r.kind == "daemon" and r.name == DAEMON_ROW), None)
     dm = d.metrics if d is not None else {}
-    out.append(_check("non-encoder work / encoder (CPU, daemon loop, ViT-S/16 INT8 at 10 Hz)", DAEMON_ROW,
-                      100.0 * dm["ratio_cpu"] if "ratio_cpu" in dm else None, 15.0, "<=", "%"))
-    out.append(_check("peak RSS (daemon loop, ViT-S/16 INT8 at 10 Hz)", DAEMON_ROW, dm.get("peak_rss_mb"),
-                      600.0, "<=", "MB"))
+    out.append(
+        _check(
+            "non-encoder work / encoder (CPU, daemon loop, ViT-S/16 INT8 at 10 Hz)",
+            DAEMON_ROW,
+            100.0 * dm["ratio_cpu"] if "ratio_cpu" in dm else None,
+            15.0,
+            "<=",
+            "%",
+        )
+    )
+    out.append(
+        _check("peak RSS (daemon loop, ViT-S/16 INT8 at 10 Hz)", DAEMON_ROW, dm.get("peak_rss_mb"), 600.0, "<=", "MB")
+    )
     replays = [r for r in ok if r.kind == "replay"]
     for r in sorted(replays, key=lambda r: r.name):
-        out.append(_check(f"replay real-time factor ({r.name.removeprefix('replay-')})", r.name,
-                          r.metrics.get("realtime_factor"), 3.0, ">=", "x"))
+        out.append(
+            _check(
+                f"replay real-time factor ({r.name.removeprefix('replay-')})",
+                r.name,
+                r.metrics.get("realtime_factor"),
+                3.0,
+                ">=",
+                "x",
+            )
+        )
     return out

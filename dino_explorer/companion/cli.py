@@ -31,7 +31,10 @@ VERBS: dict[str, tuple[str, str]] = {
     ),
     "train": ("dino_explorer.export.train_cli", "pre-train the naive and compensated predictors"),
     "metrics": ("dino_explorer.companion.eval.metrics_cli", "score one trigger list against annotations"),
-    "archive": ("dino_explorer.companion.archive.cli", "a whole video archive through replay on Ray: catalogue and review page"),
+    "archive": (
+        "dino_explorer.companion.archive.cli",
+        "a whole video archive through replay on Ray: catalogue and review page",
+    ),
     "bench": ("dino_explorer.companion.eval.score_videos_cli", "replay benchmark over a folder of annotated videos"),
     "review": ("dino_explorer.companion.eval.review_cli", "two-phase review kit (export clips / import verdicts)"),
     "bench-speed": ("dino_explorer.benchmarks.speed_cli", "stage-by-stage latency benchmark"),

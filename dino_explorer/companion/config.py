@@ -224,7 +224,9 @@ class Config:
     analysis: AnalysisConfig = AnalysisConfig()
     models: ModelsConfig = ModelsConfig()
     predictor: PredictorConfig = PredictorConfig()
-    extractor: ExtractorParams = ExtractorParams()  # the extractor's own parameters (dino_explorer/companion/surprise/extractor.py)
+    extractor: ExtractorParams = (
+        ExtractorParams()
+    )  # the extractor's own parameters (dino_explorer/companion/surprise/extractor.py)
     surprise: SurpriseConfig = SurpriseConfig()
     camera: CameraConfig = CameraConfig()
     mavlink: MavlinkConfig = MavlinkConfig()

@@ -84,12 +84,12 @@ def export_onnx(
         )
 
 
-def stamp_metadata(path: Path, meta: EncoderMeta | MotionMeta | PredictorMeta,
-                   extra: Mapping[str, str] | None = None) -> None:
+def stamp_metadata(
+    path: Path, meta: EncoderMeta | MotionMeta | PredictorMeta, extra: Mapping[str, str] | None = None
+) -> None:
     """Replace the file's ``dino_explorer.*`` metadata_props with ``meta`` (+ ``extra``)."""
     model = onnx.load(str(path), load_external_data=False)
-    props: dict[str, Any] = {p.key: p.value for p in model.metadata_props
-                             if not p.key.startswith("dino_explorer.")}
+    props: dict[str, Any] = {p.key: p.value for p in model.metadata_props if not p.key.startswith("dino_explorer.")}
     props.update(encode_meta(meta))
     props.update(extra or {})
     del model.metadata_props[:]

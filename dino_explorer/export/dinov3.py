@@ -48,7 +48,7 @@ class PooledDino(nn.Module):
         self.dim = int(cfg.hidden_size)
 
     def forward(self, pixel_values: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        tokens = self.model(pixel_values=pixel_values).last_hidden_state[:, self.prefix:, :]
+        tokens = self.model(pixel_values=pixel_values).last_hidden_state[:, self.prefix :, :]
         patches = tokens.reshape(tokens.shape[0], self.grid[0], self.grid[1], self.dim)
         return tokens.mean(dim=1), patches
 
@@ -65,7 +65,11 @@ class LoadedDino:
 def _arch_name(cfg: Any) -> str:
     for name, spec in ARCHS.items():
         if (spec.hidden, spec.layers, spec.heads, spec.gated_mlp) == (
-                cfg.hidden_size, cfg.num_hidden_layers, cfg.num_attention_heads, cfg.use_gated_mlp):
+            cfg.hidden_size,
+            cfg.num_hidden_layers,
+            cfg.num_attention_heads,
+            cfg.use_gated_mlp,
+        ):
             return name
     return f"custom-d{cfg.hidden_size}-l{cfg.num_hidden_layers}"
 
@@ -84,19 +88,24 @@ def load_hf_folder(folder: Path) -> LoadedDino:
 
     weights = sorted(folder.glob("*.safetensors"))
     if not (folder / "config.json").is_file() or not weights:
-        raise UserError(f"checkpoint folder {folder}: expected config.json and *.safetensors (a Hugging Face "
-                        "DINOv3 folder); for an official .pth pass the file and --arch")
+        raise UserError(
+            f"checkpoint folder {folder}: expected config.json and *.safetensors (a Hugging Face "
+            "DINOv3 folder); for an official .pth pass the file and --arch"
+        )
     try:
         model = DINOv3ViTModel.from_pretrained(str(folder), local_files_only=True, attn_implementation="eager")
     except Exception as exc:
-        raise UserError(f"checkpoint folder {folder}: transformers cannot load it as DINOv3ViTModel "
-                        f"({exc.__class__.__name__}: {str(exc).splitlines()[0][:200]})") from exc
+        raise UserError(
+            f"checkpoint folder {folder}: transformers cannot load it as DINOv3ViTModel "
+            f"({exc.__class__.__name__}: {str(exc).splitlines()[0][:200]})"
+        ) from exc
     mean, std = _folder_norm(folder)
     return LoadedDino(model.eval(), _arch_name(model.config), sha256_files(weights), mean, std)
 
 
-def build_from_official(sd: dict[str, torch.Tensor], spec: ArchSpec, arch: str, source: str = "checkpoint",
-                        image_size: int = 224) -> nn.Module:
+def build_from_official(
+    sd: dict[str, torch.Tensor], spec: ArchSpec, arch: str, source: str = "checkpoint", image_size: int = 224
+) -> nn.Module:
     """Official-layout tensors + arch preset -> DINOv3ViTModel with those weights (strict)."""
     from transformers import DINOv3ViTConfig, DINOv3ViTModel
 
@@ -120,8 +129,7 @@ def load_dinov3(checkpoint: Path, arch: str | None) -> LoadedDino:
             raise UserError(f"checkpoint folder {checkpoint} holds {loaded.arch}, not --arch {arch}")
         return loaded
     if arch is None:
-        raise UserError(f"checkpoint {checkpoint} is a file: name its variant with --arch "
-                        f"({', '.join(ARCHS)})")
+        raise UserError(f"checkpoint {checkpoint} is a file: name its variant with --arch ({', '.join(ARCHS)})")
     if arch not in ARCHS:
         raise UserError(f"--arch {arch!r} unknown; valid choices: {', '.join(ARCHS)}")
     model = build_from_official(load_official(checkpoint), ARCHS[arch], arch, str(checkpoint))
@@ -138,12 +146,24 @@ def export_dinov3(loaded: LoadedDino, out: Path, size: tuple[int, int]) -> Encod
     prepare_out(out)
     wrapper = PooledDino(loaded.model, h, w).eval()
     dummy = torch.zeros(2, 3, h, w)
-    export_onnx(wrapper, (dummy,), out, ["pixel_values"], ["pooled", "patches"],
-                {"pixel_values": {0: "batch"}, "pooled": {0: "batch"}, "patches": {0: "batch"}})
+    export_onnx(
+        wrapper,
+        (dummy,),
+        out,
+        ["pixel_values"],
+        ["pooled", "patches"],
+        {"pixel_values": {0: "batch"}, "pooled": {0: "batch"}, "patches": {0: "batch"}},
+    )
     meta = EncoderMeta(
-        arch=loaded.arch, patch_size=patch, input_size=(h, w), mean=loaded.mean, std=loaded.std,
-        dim=int(cfg.hidden_size), num_register_tokens=int(cfg.num_register_tokens),
-        checkpoint_sha256=loaded.checkpoint_sha256, exporter=exporter_versions(),
+        arch=loaded.arch,
+        patch_size=patch,
+        input_size=(h, w),
+        mean=loaded.mean,
+        std=loaded.std,
+        dim=int(cfg.hidden_size),
+        num_register_tokens=int(cfg.num_register_tokens),
+        checkpoint_sha256=loaded.checkpoint_sha256,
+        exporter=exporter_versions(),
     )
     stamp_metadata(out, meta)
     return meta

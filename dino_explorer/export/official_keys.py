@@ -77,15 +77,24 @@ ARCHS: dict[str, ArchSpec] = {
 _DROPPED = (re.compile(r"^rope_embed\."), re.compile(r"\.bias_mask$"), re.compile(r"^local_cls_norm\."))
 _BLOCK = re.compile(r"^blocks\.(\d+)\.(.+)$")
 _BLOCK_RENAMES = {
-    "norm1": "norm1", "norm2": "norm2", "attn.proj": "attention.o_proj",
-    "ls1.gamma": "layer_scale1.lambda1", "ls2.gamma": "layer_scale2.lambda1",
-    "mlp.fc1": "mlp.up_proj", "mlp.fc2": "mlp.down_proj",
-    "mlp.w1": "mlp.gate_proj", "mlp.w2": "mlp.up_proj", "mlp.w3": "mlp.down_proj",
+    "norm1": "norm1",
+    "norm2": "norm2",
+    "attn.proj": "attention.o_proj",
+    "ls1.gamma": "layer_scale1.lambda1",
+    "ls2.gamma": "layer_scale2.lambda1",
+    "mlp.fc1": "mlp.up_proj",
+    "mlp.fc2": "mlp.down_proj",
+    "mlp.w1": "mlp.gate_proj",
+    "mlp.w2": "mlp.up_proj",
+    "mlp.w3": "mlp.down_proj",
 }
 _TOP_RENAMES = {
-    "cls_token": "embeddings.cls_token", "storage_tokens": "embeddings.register_tokens",
-    "mask_token": "embeddings.mask_token", "patch_embed.proj.weight": "embeddings.patch_embeddings.weight",
-    "patch_embed.proj.bias": "embeddings.patch_embeddings.bias", "norm.weight": "norm.weight",
+    "cls_token": "embeddings.cls_token",
+    "storage_tokens": "embeddings.register_tokens",
+    "mask_token": "embeddings.mask_token",
+    "patch_embed.proj.weight": "embeddings.patch_embeddings.weight",
+    "patch_embed.proj.bias": "embeddings.patch_embeddings.bias",
+    "norm.weight": "norm.weight",
     "norm.bias": "norm.bias",
 }
 
@@ -108,8 +117,14 @@ def load_official(path: Path) -> dict[str, torch.Tensor]:
     return {k.removeprefix("backbone."): v for k, v in obj.items()}
 
 
-def _map_block(i: str, rest: str, value: torch.Tensor, sd: Mapping[str, torch.Tensor],
-               out: dict[str, torch.Tensor], k_biases: dict[str, torch.Tensor]) -> bool:
+def _map_block(
+    i: str,
+    rest: str,
+    value: torch.Tensor,
+    sd: Mapping[str, torch.Tensor],
+    out: dict[str, torch.Tensor],
+    k_biases: dict[str, torch.Tensor],
+) -> bool:
     prefix = f"model.layer.{i}."
     if rest in ("attn.qkv.weight", "attn.qkv.bias"):
         if rest.endswith("bias"):
@@ -126,7 +141,7 @@ def _map_block(i: str, rest: str, value: torch.Tensor, sd: Mapping[str, torch.Te
         return True
     for old, new in _BLOCK_RENAMES.items():
         if rest.startswith(old + ".") or rest == old:
-            out[prefix + new + rest[len(old):]] = value
+            out[prefix + new + rest[len(old) :]] = value
             return True
     return False
 
@@ -148,13 +163,16 @@ def official_to_hf(sd: Mapping[str, torch.Tensor], source: str = "checkpoint") -
     if any(bool(b.abs().max() > 0) for b in k_biases.values()):
         out.update(k_biases)  # an unmasked k bias: kept (config key_bias=True)
     if unknown:
-        raise UserError(f"{source}: unexpected keys for a DINOv3 ViT backbone: {', '.join(unknown[:5])}"
-                        + (f" (+{len(unknown) - 5} more)" if len(unknown) > 5 else ""))
+        raise UserError(
+            f"{source}: unexpected keys for a DINOv3 ViT backbone: {', '.join(unknown[:5])}"
+            + (f" (+{len(unknown) - 5} more)" if len(unknown) > 5 else "")
+        )
     return out
 
 
-def hf_config_kwargs(hf_sd: Mapping[str, torch.Tensor], spec: ArchSpec, arch: str,
-                     source: str = "checkpoint") -> dict[str, Any]:
+def hf_config_kwargs(
+    hf_sd: Mapping[str, torch.Tensor], spec: ArchSpec, arch: str, source: str = "checkpoint"
+) -> dict[str, Any]:
     """``DINOv3ViTConfig`` keyword arguments for converted tensors, checked against ``spec``."""
     try:
         hidden = hf_sd["embeddings.cls_token"].shape[-1]
@@ -168,14 +186,25 @@ def hf_config_kwargs(hf_sd: Mapping[str, torch.Tensor], spec: ArchSpec, arch: st
     got = (hidden, layers, patch, gated)
     want = (spec.hidden, spec.layers, spec.patch_size, spec.gated_mlp)
     if got != want:
-        raise UserError(f"{source} does not match --arch {arch}: (hidden, layers, patch, SwiGLU) is {got}, "
-                        f"{arch} has {want}; valid --arch values: {', '.join(ARCHS)}")
+        raise UserError(
+            f"{source} does not match --arch {arch}: (hidden, layers, patch, SwiGLU) is {got}, "
+            f"{arch} has {want}; valid --arch values: {', '.join(ARCHS)}"
+        )
     a0 = "model.layer.0.attention."
     return dict(
-        hidden_size=hidden, intermediate_size=inter, num_hidden_layers=layers,
-        num_attention_heads=spec.heads, patch_size=patch, num_register_tokens=regs,
-        use_gated_mlp=gated, hidden_act=spec.act, layer_norm_eps=spec.layer_norm_eps,
-        rope_theta=spec.rope_theta, query_bias=a0 + "q_proj.bias" in hf_sd,
-        key_bias=a0 + "k_proj.bias" in hf_sd, value_bias=a0 + "v_proj.bias" in hf_sd,
-        proj_bias=a0 + "o_proj.bias" in hf_sd, mlp_bias="model.layer.0.mlp.up_proj.bias" in hf_sd,
+        hidden_size=hidden,
+        intermediate_size=inter,
+        num_hidden_layers=layers,
+        num_attention_heads=spec.heads,
+        patch_size=patch,
+        num_register_tokens=regs,
+        use_gated_mlp=gated,
+        hidden_act=spec.act,
+        layer_norm_eps=spec.layer_norm_eps,
+        rope_theta=spec.rope_theta,
+        query_bias=a0 + "q_proj.bias" in hf_sd,
+        key_bias=a0 + "k_proj.bias" in hf_sd,
+        value_bias=a0 + "v_proj.bias" in hf_sd,
+        proj_bias=a0 + "o_proj.bias" in hf_sd,
+        mlp_bias="model.layer.0.mlp.up_proj.bias" in hf_sd,
     )

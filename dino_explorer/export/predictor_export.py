@@ -19,8 +19,9 @@ from dino_explorer.export.common import export_onnx, exporter_versions, prepare_
 VARIANTS = ("comp", "naive")
 
 
-def export_gru(model: GRUPredictor, out: Path, variant: str, window: int, checkpoint_sha256: str,
-               cue_align: str = "lagged") -> PredictorMeta:
+def export_gru(
+    model: GRUPredictor, out: Path, variant: str, window: int, checkpoint_sha256: str, cue_align: str = "lagged"
+) -> PredictorMeta:
     if window < 1:
         raise UserError(f"--window {window}: must be >= 1")
     if cue_align not in ("lagged", "current"):
@@ -28,20 +29,30 @@ def export_gru(model: GRUPredictor, out: Path, variant: str, window: int, checkp
     prepare_out(out)
     dummy = torch.zeros(1, min(window, 4), model.d_latent + model.d_cue)
     export_onnx(model, (dummy,), out, ["window"], ["delta"], {"window": {1: "length"}})
-    meta = PredictorMeta(variant=variant, d_latent=model.d_latent, d_cue=model.d_cue, window=window,
-                         cue_align=cue_align, hidden=model.hidden, layers=model.layers,
-                         checkpoint_sha256=checkpoint_sha256,
-                         exporter=exporter_versions())
+    meta = PredictorMeta(
+        variant=variant,
+        d_latent=model.d_latent,
+        d_cue=model.d_cue,
+        window=window,
+        cue_align=cue_align,
+        hidden=model.hidden,
+        layers=model.layers,
+        checkpoint_sha256=checkpoint_sha256,
+        exporter=exporter_versions(),
+    )
     stamp_metadata(out, meta)
     return meta
 
 
-def export_predictor_checkpoint(checkpoint: Path, out: Path, variant: str = "comp",
-                                window: int | None = None) -> PredictorMeta:
+def export_predictor_checkpoint(
+    checkpoint: Path, out: Path, variant: str = "comp", window: int | None = None
+) -> PredictorMeta:
     models, meta = load_checkpoint(checkpoint)
     if variant not in models:
-        raise UserError(f"predictor checkpoint {checkpoint}: has no variant {variant!r}; "
-                        f"it holds {', '.join(sorted(models))}")
+        raise UserError(
+            f"predictor checkpoint {checkpoint}: has no variant {variant!r}; it holds {', '.join(sorted(models))}"
+        )
     win = int(window if window is not None else meta.get("window", 50))
-    return export_gru(models[variant].eval(), out, variant, win, sha256_files([checkpoint]),
-                      str(meta.get("cue_align", "lagged")))
+    return export_gru(
+        models[variant].eval(), out, variant, win, sha256_files([checkpoint]), str(meta.get("cue_align", "lagged"))
+    )

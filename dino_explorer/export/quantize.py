@@ -57,8 +57,7 @@ class QuantReport:
             f"wrote {self.out} ({self.mode} INT8, {how})",
             f"pooled cosine vs fp32 on {self.n_eval} {self.eval_source}: mean {self.cosine_mean:.5f}, "
             f"min {self.cosine_min:.5f}",
-            f"latency per frame: fp32 {self.fp32_ms:.2f} ms, int8 {self.int8_ms:.2f} ms, "
-            f"speed-up x{self.speedup:.2f}",
+            f"latency per frame: fp32 {self.fp32_ms:.2f} ms, int8 {self.int8_ms:.2f} ms, speed-up x{self.speedup:.2f}",
         ]
 
 
@@ -124,8 +123,15 @@ def _median_ms(model: OnnxModel, x: np.ndarray, runs: int) -> float:
     return 1e3 * float(np.median(times))
 
 
-def quantize_encoder(src: Path, out: Path, mode: Mode = "dynamic", calib: Path | None = None,
-                     max_frames: int = 64, threads: int = 0, runs: int = 20) -> QuantReport:
+def quantize_encoder(
+    src: Path,
+    out: Path,
+    mode: Mode = "dynamic",
+    calib: Path | None = None,
+    max_frames: int = 64,
+    threads: int = 0,
+    runs: int = 20,
+) -> QuantReport:
     from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_dynamic, quantize_static
     from onnxruntime.quantization.shape_inference import quant_pre_process
 
@@ -144,18 +150,27 @@ def quantize_encoder(src: Path, out: Path, mode: Mode = "dynamic", calib: Path |
         raise UserError(f"INT8 mode {mode!r} unknown; choose dynamic or static")
     if mode == "dynamic" and not _has_ops(src, {"MatMul", "Gemm"}):
         # a CNN (EfficientNet-Lite0): the file would come out unchanged and "INT8" would be a lie
-        raise UserError(f"{src}: has no MatMul/Gemm for dynamic INT8 to quantize (a convolutional encoder); "
-                        "keep it fp32 or try --mode static --calib VIDEO (check the printed cosine)")
+        raise UserError(
+            f"{src}: has no MatMul/Gemm for dynamic INT8 to quantize (a convolutional encoder); "
+            "keep it fp32 or try --mode static --calib VIDEO (check the printed cosine)"
+        )
     with tempfile.TemporaryDirectory() as tmp:
         pre = Path(tmp) / "pre.onnx"
         quant_pre_process(str(src), str(pre), skip_symbolic_shape=True)
         if mode == "dynamic":
             quantize_dynamic(str(pre), str(out), weight_type=QuantType.QInt8, op_types_to_quantize=["MatMul", "Gemm"])
         else:
-            quantize_static(str(pre), str(out), _Reader(prep), quant_format=QuantFormat.QDQ, per_channel=True,
-                            weight_type=QuantType.QInt8, activation_type=QuantType.QUInt8,
-                            op_types_to_quantize=["MatMul", "Gemm", "Conv"],
-                            calibrate_method=CalibrationMethod.MinMax)
+            quantize_static(
+                str(pre),
+                str(out),
+                _Reader(prep),
+                quant_format=QuantFormat.QDQ,
+                per_channel=True,
+                weight_type=QuantType.QInt8,
+                activation_type=QuantType.QUInt8,
+                op_types_to_quantize=["MatMul", "Gemm", "Conv"],
+                calibrate_method=CalibrationMethod.MinMax,
+            )
     stamp_metadata(out, meta, {"dino_explorer.quantization": mode})
     int8 = load_model(out, EncoderMeta, expected_io, threads=threads)
     source = "held-back frames" if held else "synthetic frames"
@@ -168,8 +183,17 @@ def quantize_encoder(src: Path, out: Path, mode: Mode = "dynamic", calib: Path |
         cos.append(float(a @ b / max(np.linalg.norm(a) * np.linalg.norm(b), 1e-12)))
     x = preprocess(evals[0], meta.input_size, meta.mean, meta.std)
     n_calib = len(used) if mode == "static" else 0
-    return QuantReport(mode, out, n_calib, len(evals), source, float(np.mean(cos)), float(np.min(cos)),
-                       _median_ms(fp32, x, runs), _median_ms(int8, x, runs))
+    return QuantReport(
+        mode,
+        out,
+        n_calib,
+        len(evals),
+        source,
+        float(np.mean(cos)),
+        float(np.min(cos)),
+        _median_ms(fp32, x, runs),
+        _median_ms(int8, x, runs),
+    )
 
 
 def _has_ops(path: Path, ops: set[str]) -> bool:

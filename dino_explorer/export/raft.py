@@ -52,8 +52,9 @@ def load_raft(checkpoint: Path, small: bool) -> nn.Module:
     try:
         sd = torch.load(checkpoint, map_location="cpu", weights_only=True)
     except Exception as exc:
-        raise UserError(f"checkpoint {checkpoint}: cannot be read as a torch state dict "
-                        f"({exc.__class__.__name__})") from exc
+        raise UserError(
+            f"checkpoint {checkpoint}: cannot be read as a torch state dict ({exc.__class__.__name__})"
+        ) from exc
     if isinstance(sd, dict) and isinstance(sd.get("state_dict"), dict):
         sd = sd["state_dict"]
     model = build_raft(small)
@@ -62,13 +63,16 @@ def load_raft(checkpoint: Path, small: bool) -> nn.Module:
     except (RuntimeError, TypeError, AttributeError) as exc:
         other = "raft_large (drop --small)" if small else "raft_small (add --small)"
         arch = "raft_small" if small else "raft_large"
-        raise UserError(f"checkpoint {checkpoint} does not fit torchvision {arch}; is it {other}? "
-                        f"({str(exc).splitlines()[0][:160]})") from exc
+        raise UserError(
+            f"checkpoint {checkpoint} does not fit torchvision {arch}; is it {other}? "
+            f"({str(exc).splitlines()[0][:160]})"
+        ) from exc
     return model.eval()
 
 
-def export_raft(model: nn.Module, out: Path, height: int, width: int, iters: int, arch: str,
-                checkpoint_sha256: str) -> MotionMeta:
+def export_raft(
+    model: nn.Module, out: Path, height: int, width: int, iters: int, arch: str, checkpoint_sha256: str
+) -> MotionMeta:
     if height % 8 or width % 8 or height < MIN_SIDE or width < MIN_SIDE:
         raise UserError(f"--height {height} --width {width}: both must be multiples of 8 and >= {MIN_SIDE}")
     if not 1 <= iters <= 64:
@@ -76,14 +80,19 @@ def export_raft(model: nn.Module, out: Path, height: int, width: int, iters: int
     prepare_out(out)
     dummy = torch.zeros(1, 3, height, width)
     export_onnx(FinalFlow(model, iters), (dummy, dummy), out, ["image1", "image2"], ["flow"])
-    meta = MotionMeta(arch=arch, input_size=(height, width), iters=iters,
-                      checkpoint_sha256=checkpoint_sha256, exporter=exporter_versions())
+    meta = MotionMeta(
+        arch=arch,
+        input_size=(height, width),
+        iters=iters,
+        checkpoint_sha256=checkpoint_sha256,
+        exporter=exporter_versions(),
+    )
     stamp_metadata(out, meta)
     return meta
 
 
-def export_raft_checkpoint(checkpoint: Path, out: Path, height: int, width: int, iters: int,
-                           small: bool) -> MotionMeta:
+def export_raft_checkpoint(checkpoint: Path, out: Path, height: int, width: int, iters: int, small: bool) -> MotionMeta:
     model = load_raft(checkpoint, small)
-    return export_raft(model, out, height, width, iters, "raft_small" if small else "raft_large",
-                       sha256_files([checkpoint]))
+    return export_raft(
+        model, out, height, width, iters, "raft_small" if small else "raft_large", sha256_files([checkpoint])
+    )

@@ -64,10 +64,17 @@ class TrainConfig:
     progress: bool = True
 
     def __post_init__(self) -> None:
-        checks = [("epochs", self.epochs, 1, 100000), ("rate", self.rate_hz, 0.5, 60.0),
-                  ("window", self.window, 1, 2000), ("hidden", self.hidden, 1, 4096),
-                  ("layers", self.layers, 1, 8), ("lr", self.lr, 1e-8, 1.0), ("batch", self.batch, 1, 65536),
-                  ("val-frac", self.val_frac, 0.01, 0.9), ("threads", self.threads, 0, 256)]
+        checks = [
+            ("epochs", self.epochs, 1, 100000),
+            ("rate", self.rate_hz, 0.5, 60.0),
+            ("window", self.window, 1, 2000),
+            ("hidden", self.hidden, 1, 4096),
+            ("layers", self.layers, 1, 8),
+            ("lr", self.lr, 1e-8, 1.0),
+            ("batch", self.batch, 1, 65536),
+            ("val-frac", self.val_frac, 0.01, 0.9),
+            ("threads", self.threads, 0, 256),
+        ]
         for name, value, lo, hi in checks:
             if not lo <= value <= hi:
                 raise UserError(f"--{name} {value} is out of range [{lo}, {hi}]")
@@ -103,14 +110,20 @@ def expand_videos(items: list[Path]) -> tuple[Path, ...]:
 def _stages(cfg: TrainConfig) -> tuple[Encoder, MotionEstimator, str, str]:
     enc_is_file = cfg.encoder != "lite"
     mot_is_file = cfg.motion != "dis"
-    models_cfg = ModelsConfig(encoder="onnx" if enc_is_file else "lite",
-                              encoder_path=cfg.encoder if enc_is_file else "",
-                              motion="raft" if mot_is_file else "dis", motion_path=cfg.motion if mot_is_file else "",
-                              threads=cfg.threads)
+    models_cfg = ModelsConfig(
+        encoder="onnx" if enc_is_file else "lite",
+        encoder_path=cfg.encoder if enc_is_file else "",
+        motion="raft" if mot_is_file else "dis",
+        motion_path=cfg.motion if mot_is_file else "",
+        threads=cfg.threads,
+    )
     encoder, motion = build_encoder(models_cfg), build_motion(models_cfg)
     enc_id = f"onnx{sha256_files([Path(cfg.encoder)])[:12]}" if enc_is_file else f"lite{encoder.dim}"
-    mot_id = (f"raft{sha256_files([Path(cfg.motion)])[:12]}" if mot_is_file
-              else f"dis-{models_cfg.dis_preset}-{models_cfg.flow_width}")
+    mot_id = (
+        f"raft{sha256_files([Path(cfg.motion)])[:12]}"
+        if mot_is_file
+        else f"dis-{models_cfg.dis_preset}-{models_cfg.flow_width}"
+    )
     return encoder, motion, enc_id, mot_id
 
 
@@ -118,8 +131,9 @@ def cache_dir(out: Path) -> Path:
     return out.parent / f"{out.stem}.features"
 
 
-def video_features(video: Path, encoder: Encoder, motion: MotionEstimator, rate_hz: float, cache: Path,
-                   enc_id: str, mot_id: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def video_features(
+    video: Path, encoder: Encoder, motion: MotionEstimator, rate_hz: float, cache: Path, enc_id: str, mot_id: str
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(t_s, z, m)`` of one video, from the cache when present."""
     from dino_explorer.companion.replay import extract_features
 
@@ -163,14 +177,23 @@ def make_samples(feats: list[tuple[np.ndarray, np.ndarray]], window: int, val_fr
     tr, va = np.concatenate(train), np.concatenate(val)
     if len(tr) == 0 or len(va) == 0:
         lengths = ", ".join(str(len(z)) for z, _ in feats)
-        raise UserError(f"not enough samples for window L={window} and val-frac {val_frac}: the videos give "
-                        f"{lengths} samples; use longer footage, a higher --rate or a smaller --window")
-    return Samples(torch.from_numpy(np.concatenate(rows)), torch.from_numpy(tr), torch.from_numpy(va),
-                   feats[0][0].shape[1])
+        raise UserError(
+            f"not enough samples for window L={window} and val-frac {val_frac}: the videos give "
+            f"{lengths} samples; use longer footage, a higher --rate or a smaller --window"
+        )
+    return Samples(
+        torch.from_numpy(np.concatenate(rows)), torch.from_numpy(tr), torch.from_numpy(va), feats[0][0].shape[1]
+    )
 
 
-def batch_loss(model: GRUPredictor, samples: Samples, windows: torch.Tensor, idx: torch.Tensor,
-               lam: float, cue_align: str = "lagged") -> torch.Tensor:
+def batch_loss(
+    model: GRUPredictor,
+    samples: Samples,
+    windows: torch.Tensor,
+    idx: torch.Tensor,
+    lam: float,
+    cue_align: str = "lagged",
+) -> torch.Tensor:
     """Mean hybrid loss of the targets ``idx`` (``windows`` = seq.unfold view).
 
     Window ``k = t - L`` covers rows ``t-L .. t-1``; with ``cue_align = "current"`` the cue
@@ -180,14 +203,15 @@ def batch_loss(model: GRUPredictor, samples: Samples, windows: torch.Tensor, idx
     k = idx - windows.shape[1]
     win = windows[k][:, :, : d + model.d_cue]
     if cue_align == "current" and model.d_cue:
-        win = torch.cat([win[:, :, :d], windows[k + 1][:, :, d: d + model.d_cue]], dim=2)
+        win = torch.cat([win[:, :, :d], windows[k + 1][:, :, d : d + model.d_cue]], dim=2)
     z_t = samples.seq[idx, :d]
     z_prev = samples.seq[idx - 1, :d]
     return surprise_torch(z_t, z_prev + model(win), lam).mean()
 
 
-def _evaluate(models: dict[str, GRUPredictor], samples: Samples, windows: torch.Tensor, idx: torch.Tensor,
-              cfg: TrainConfig) -> dict[str, float]:
+def _evaluate(
+    models: dict[str, GRUPredictor], samples: Samples, windows: torch.Tensor, idx: torch.Tensor, cfg: TrainConfig
+) -> dict[str, float]:
     out = {}
     with torch.no_grad():
         for name, model in models.items():
@@ -204,9 +228,17 @@ def _state_path(out: Path) -> Path:
 
 
 def _identity(cfg: TrainConfig, d_latent: int, enc_id: str, mot_id: str) -> dict[str, object]:
-    return {"d_latent": d_latent, "window": cfg.window, "hidden": cfg.hidden, "layers": cfg.layers,
-            "rate_hz": cfg.rate_hz, "encoder": enc_id, "motion": mot_id, "lam": cfg.lam,
-            "cue_align": cfg.cue_align}
+    return {
+        "d_latent": d_latent,
+        "window": cfg.window,
+        "hidden": cfg.hidden,
+        "layers": cfg.layers,
+        "rate_hz": cfg.rate_hz,
+        "encoder": enc_id,
+        "motion": mot_id,
+        "lam": cfg.lam,
+        "cue_align": cfg.cue_align,
+    }
 
 
 def train(cfg: TrainConfig) -> TrainResult:
@@ -223,8 +255,10 @@ def train(cfg: TrainConfig) -> TrainResult:
         feats.append((z, m))
     samples = make_samples(feats, cfg.window, cfg.val_frac)
     windows = samples.seq.unfold(0, cfg.window, 1).transpose(1, 2)  # (N-L+1, L, D+2), a view
-    models = {"naive": build_model(samples.d_latent, 0, cfg.hidden, cfg.layers, cfg.seed),
-              "comp": build_model(samples.d_latent, D_CUE, cfg.hidden, cfg.layers, cfg.seed + 1)}
+    models = {
+        "naive": build_model(samples.d_latent, 0, cfg.hidden, cfg.layers, cfg.seed),
+        "comp": build_model(samples.d_latent, D_CUE, cfg.hidden, cfg.layers, cfg.seed + 1),
+    }
     optims = {k: torch.optim.Adam(m.parameters(), lr=cfg.lr) for k, m in models.items()}
     history: list[dict[str, float]] = []
     start = 1
@@ -244,8 +278,13 @@ def train(cfg: TrainConfig) -> TrainResult:
         order = samples.train_idx[torch.randperm(len(samples.train_idx), generator=gen)]
         sums = {k: 0.0 for k in models}
         last: dict[str, str] = {}
-        bar = tqdm(torch.split(order, cfg.batch), desc=f"epoch {epoch}/{cfg.epochs}", unit="batch",
-                   disable=not cfg.progress, leave=False)
+        bar = tqdm(
+            torch.split(order, cfg.batch),
+            desc=f"epoch {epoch}/{cfg.epochs}",
+            unit="batch",
+            disable=not cfg.progress,
+            leave=False,
+        )
         for chunk in bar:
             for name, model in models.items():
                 model.train()
@@ -257,25 +296,42 @@ def train(cfg: TrainConfig) -> TrainResult:
                 last[name] = f"{float(loss.detach()):.4g}"
             bar.set_postfix(last)
         val = _evaluate(models, samples, windows, samples.val_idx, cfg)
-        row = {"epoch": epoch, "train_naive": sums["naive"] / len(order), "train_comp": sums["comp"] / len(order),
-               "val_naive": val["naive"], "val_comp": val["comp"]}
+        row = {
+            "epoch": epoch,
+            "train_naive": sums["naive"] / len(order),
+            "train_comp": sums["comp"] / len(order),
+            "val_naive": val["naive"],
+            "val_comp": val["comp"],
+        }
         history.append(row)
-        tqdm.write(f"epoch {epoch}/{cfg.epochs}: train naive {row['train_naive']:.6g} comp {row['train_comp']:.6g}"
-                   f" | val naive {row['val_naive']:.6g} comp {row['val_comp']:.6g}")
+        tqdm.write(
+            f"epoch {epoch}/{cfg.epochs}: train naive {row['train_naive']:.6g} comp {row['train_comp']:.6g}"
+            f" | val naive {row['val_naive']:.6g} comp {row['val_comp']:.6g}"
+        )
         _save(cfg, ident, models, optims, epoch, history, state_file)
     if start > cfg.epochs:
         tqdm.write(f"{cfg.out}: already trained for {start - 1} epochs (>= --epochs {cfg.epochs})")
     return TrainResult(cfg.out, max(start - 1, cfg.epochs), history)
 
 
-def _save(cfg: TrainConfig, ident: dict[str, object], models: dict[str, GRUPredictor],
-          optims: Mapping[str, torch.optim.Optimizer], epoch: int, history: list[dict[str, float]],
-          state_file: Path) -> None:
+def _save(
+    cfg: TrainConfig,
+    ident: dict[str, object],
+    models: dict[str, GRUPredictor],
+    optims: Mapping[str, torch.optim.Optimizer],
+    epoch: int,
+    history: list[dict[str, float]],
+    state_file: Path,
+) -> None:
     meta = dict(ident, epoch=epoch, history=history, d_cue_comp=D_CUE, videos=[v.name for v in cfg.videos])
     save_checkpoint(cfg.out, models, meta)
-    state = {"identity": ident, "epoch": epoch, "history": history,
-             "models": {k: m.state_dict() for k, m in models.items()},
-             "optims": {k: o.state_dict() for k, o in optims.items()}}
+    state = {
+        "identity": ident,
+        "epoch": epoch,
+        "history": history,
+        "models": {k: m.state_dict() for k, m in models.items()},
+        "optims": {k: o.state_dict() for k, o in optims.items()},
+    }
     tmp = state_file.with_name(state_file.name + ".tmp")
     torch.save(state, tmp)
     tmp.replace(state_file)

@@ -9,8 +9,9 @@ from dino_explorer.export.train import TrainConfig, expand_videos, train
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--videos", type=Path, nargs="+", required=True, metavar="DIR|FILE",
-                        help="video files and/or folders of videos")
+    parser.add_argument(
+        "--videos", type=Path, nargs="+", required=True, metavar="DIR|FILE", help="video files and/or folders of videos"
+    )
     parser.add_argument("--encoder", required=True, help="'lite' or an exported encoder FILE.onnx")
     parser.add_argument("--motion", default="dis", help="'dis' (default) or an exported RAFT FILE.onnx")
     parser.add_argument("--out", type=Path, required=True, help="predictor checkpoint to write (.pt)")
@@ -21,8 +22,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--layers", type=int, default=2, help="GRU layers (default 2)")
     parser.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate (default 1e-3)")
     parser.add_argument("--lam", type=float, default=0.5, help="λ of the hybrid loss (default 0.5)")
-    parser.add_argument("--cue-align", choices=["lagged", "current"], default="lagged",
-                        help="motion cue alignment in the window (as [predictor].cue_align; default lagged)")
+    parser.add_argument(
+        "--cue-align",
+        choices=["lagged", "current"],
+        default="lagged",
+        help="motion cue alignment in the window (as [predictor].cue_align; default lagged)",
+    )
     parser.add_argument("--batch", type=int, default=64, help="batch size (default 64)")
     parser.add_argument("--val-frac", type=float, default=0.2, help="final fraction of each video for validation")
     parser.add_argument("--seed", type=int, default=0, help="initialisation / shuffling seed")
@@ -33,11 +38,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     cfg = TrainConfig(
-        videos=expand_videos(args.videos), encoder=args.encoder, out=args.out, motion=args.motion,
-        epochs=args.epochs, rate_hz=args.rate, window=args.window, hidden=args.hidden, layers=args.layers,
-        lr=args.lr, lam=args.lam, cue_align=args.cue_align, batch=args.batch, val_frac=args.val_frac,
+        videos=expand_videos(args.videos),
+        encoder=args.encoder,
+        out=args.out,
+        motion=args.motion,
+        epochs=args.epochs,
+        rate_hz=args.rate,
+        window=args.window,
+        hidden=args.hidden,
+        layers=args.layers,
+        lr=args.lr,
+        lam=args.lam,
+        cue_align=args.cue_align,
+        batch=args.batch,
+        val_frac=args.val_frac,
         resume=args.resume,
-        seed=args.seed, threads=args.threads, progress=not args.no_progress,
+        seed=args.seed,
+        threads=args.threads,
+        progress=not args.no_progress,
     )
     result = train(cfg)
     last = result.history[-1]

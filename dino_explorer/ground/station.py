@@ -165,8 +165,9 @@ class GroundStation:
             self.poll(now)
             if now >= next_hb:
                 next_hb = now + 1.0
-                self.conn.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
-                                             mavlink.MAV_STATE_ACTIVE)
+                self.conn.mav.heartbeat_send(
+                    mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE
+                )
             if self.state.companion is not None and now >= next_status:
                 next_status = now + STATUS_REQUEST_S
                 self.request(mavlink.MAVLINK_MSG_ID_CAMERA_CAPTURE_STATUS, 0)
@@ -204,8 +205,9 @@ class GroundStation:
 
     def request(self, msg_id: int, param2: float) -> None:
         tsys, tcomp = self.state.companion or (1, 0)
-        self.conn.mav.command_long_send(tsys, tcomp, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
-                                        float(msg_id), float(param2), 0, 0, 0, 0, 0)
+        self.conn.mav.command_long_send(
+            tsys, tcomp, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, float(msg_id), float(param2), 0, 0, 0, 0, 0
+        )
 
     def recover(self, now: float) -> None:
         for idx in self.tracker.due(now):
@@ -253,8 +255,7 @@ class GroundStation:
                 url = raw.rstrip("\x00")
                 via = idx in self.tracker.recovered
                 st.triggers[idx] = Trigger(idx, msg.time_boot_ms / 1000.0, url, via, now)
-                log.info("trigger #%d at t=%.2f s%s", idx, msg.time_boot_ms / 1000.0,
-                         " (recovered)" if via else "")
+                log.info("trigger #%d at t=%.2f s%s", idx, msg.time_boot_ms / 1000.0, " (recovered)" if via else "")
                 if url and self.clips is not None:
                     self.clips.submit(idx, url)
         elif name == "CAMERA_CAPTURE_STATUS":
@@ -303,19 +304,28 @@ class GroundStation:
         windows = None
         if self.cfg.window_s is not None:
             w = self.cfg.window_s
-            windows = [(int(round((t.t_s - w) * CLOCK_HZ)), int(round((t.t_s + w) * CLOCK_HZ)))
-                       for t in st.triggers.values()]
-        return count_frames(live, clips, self.cfg.camera_fps, span, self.video.untimed, windows=windows,
-                            span_only=span is not None)
+            windows = [
+                (int(round((t.t_s - w) * CLOCK_HZ)), int(round((t.t_s + w) * CLOCK_HZ))) for t in st.triggers.values()
+            ]
+        return count_frames(
+            live, clips, self.cfg.camera_fps, span, self.video.untimed, windows=windows, span_only=span is not None
+        )
 
     def result(self) -> GroundResult:
         clips = tuple(r.path for r in (self.clips.results if self.clips else []) if r.path)
         return GroundResult(
             tuple(sorted(self.state.triggers.values(), key=lambda t: t.index)),
-            tuple(self.tracker.missing()), tuple(sorted(self.tracker.lost)),
-            tuple(sorted(self.tracker.recovered)), self.tracker.requests_sent, self.frame_count(),
-            self.state.daemon_bsr, clips, self.state.messages, tuple(self.state.surprise_series),
-            self.state.threshold, tuple(self.state.threshold_series),
+            tuple(self.tracker.missing()),
+            tuple(sorted(self.tracker.lost)),
+            tuple(sorted(self.tracker.recovered)),
+            self.tracker.requests_sent,
+            self.frame_count(),
+            self.state.daemon_bsr,
+            clips,
+            self.state.messages,
+            tuple(self.state.surprise_series),
+            self.state.threshold,
+            tuple(self.state.threshold_series),
         )
 
 

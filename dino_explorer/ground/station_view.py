@@ -35,8 +35,10 @@ def render(g: GroundStation, now: float | None = None, max_triggers: int = 10) -
             f"   (companion says {fmt(None if st.daemon_bsr is None else 100 * st.daemon_bsr, '.1f')} %)"
         )
     else:
-        lines.append(f"video frames  : (no --sdp)   companion BSR "
-                     f"{fmt(None if st.daemon_bsr is None else 100 * st.daemon_bsr, '.1f')} %")
+        lines.append(
+            f"video frames  : (no --sdp)   companion BSR "
+            f"{fmt(None if st.daemon_bsr is None else 100 * st.daemon_bsr, '.1f')} %"
+        )
     if g.clips is not None:
         ok = sum(1 for r in g.clips.results if r.path)
         lines.append(f"clips         : {ok} downloaded to {g.clips.dir}")

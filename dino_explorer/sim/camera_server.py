@@ -80,8 +80,13 @@ class CameraStats:
 
 class CameraServer:
     def __init__(
-        self, source: FrameSource, host: str, port: int, sdp_path: Path | None,
-        bitrate: int = 4_000_000, prefill: int = 15,
+        self,
+        source: FrameSource,
+        host: str,
+        port: int,
+        sdp_path: Path | None,
+        bitrate: int = 4_000_000,
+        prefill: int = 15,
     ) -> None:
         self.source = source
         self.host, self.port, self.sdp_path = host, port, sdp_path
@@ -94,8 +99,9 @@ class CameraServer:
         self._stop = threading.Event()
         self._go = threading.Event()
         self._errors: list[BaseException] = []
-        self._sender = RtpH264Sender(host, port, source.width, source.height, source.fps,
-                                     bitrate=bitrate, sdp_path=sdp_path)
+        self._sender = RtpH264Sender(
+            host, port, source.width, source.height, source.fps, bitrate=bitrate, sdp_path=sdp_path
+        )
         self._threads = [
             threading.Thread(target=self._guard, args=(self._produce,), name="sim-camera-render", daemon=True),
             threading.Thread(target=self._guard, args=(self._send,), name="sim-camera-send", daemon=True),
@@ -195,5 +201,10 @@ class CameraServer:
             i += 1
         self.stats.finished = True
         if self.stats.frames_late:
-            log.warning("camera: %d of %d frames were late (worst %.3f s): the renderer is slower "
-                        "than real time on this machine", self.stats.frames_late, i, self.stats.max_late_s)
+            log.warning(
+                "camera: %d of %d frames were late (worst %.3f s): the renderer is slower "
+                "than real time on this machine",
+                self.stats.frames_late,
+                i,
+                self.stats.max_late_s,
+            )

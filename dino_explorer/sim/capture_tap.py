@@ -26,8 +26,9 @@ TIME_BASE = Fraction(1, 1_000_000)
 
 
 class CaptureTap:
-    def __init__(self, inner: FrameSource, record: Path | None = None,
-                 rebase: bool = True, no_skip: bool = False) -> None:
+    def __init__(
+        self, inner: FrameSource, record: Path | None = None, rebase: bool = True, no_skip: bool = False
+    ) -> None:
         self.inner = inner
         self.rebase = rebase
         # the daemon skips analysis frames while its engine is behind a real-time source; with

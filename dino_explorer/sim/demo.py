@@ -19,7 +19,14 @@ import numpy as np
 
 from dino_explorer.companion.config import SurpriseConfig
 from dino_explorer.companion.eval.annotations import parse_annotations
-from dino_explorer.companion.eval.metrics import TOL_S, bandwidth, build_reference, consensus_scores, false_alarms, peak_f1
+from dino_explorer.companion.eval.metrics import (
+    TOL_S,
+    bandwidth,
+    build_reference,
+    consensus_scores,
+    false_alarms,
+    peak_f1,
+)
 from dino_explorer.companion.stop_signals import SignalCapture
 from dino_explorer.sim.demo_goals import DemoGoals, as_dict, evaluate, lines, replay_baselines
 from dino_explorer.sim.loopback import LoopbackConfig, LoopbackResult, run_loopback
@@ -35,35 +42,69 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seconds", type=float, default=90.0, help="dive length (default 90 s)")
     parser.add_argument("--seed", type=int, default=0, help="world seed (default 0)")
     parser.add_argument("--out", type=Path, default=Path("demo_out"), help="output folder (default %(default)s)")
-    parser.add_argument("--extra-gcs", action="append", default=[], metavar="HOST:PORT",
-                        help="also send the vehicle's whole MAVLink stream (daemon included) here, "
-                             "e.g. 127.0.0.1:14550 for QGroundControl or MAVProxy")
+    parser.add_argument(
+        "--extra-gcs",
+        action="append",
+        default=[],
+        metavar="HOST:PORT",
+        help="also send the vehicle's whole MAVLink stream (daemon included) here, "
+        "e.g. 127.0.0.1:14550 for QGroundControl or MAVProxy",
+    )
     parser.add_argument("--scenario", type=Path, default=None, help="world scenario TOML")
     parser.add_argument("--width", type=int, default=640)
     parser.add_argument("--height", type=int, default=360)
-    parser.add_argument("--drop-image-index", type=int, action="append", default=[], metavar="N",
-                        help="drop the first copy of this CAMERA_IMAGE_CAPTURED in the vehicle's "
-                             "router, to watch the ground station recover it")
+    parser.add_argument(
+        "--drop-image-index",
+        type=int,
+        action="append",
+        default=[],
+        metavar="N",
+        help="drop the first copy of this CAMERA_IMAGE_CAPTURED in the vehicle's "
+        "router, to watch the ground station recover it",
+    )
     parser.add_argument("--no-view", action="store_true", help="no live ground-station view")
-    parser.add_argument("--online-lr", type=float, default=None,
-                        help="online SGD rate of the (untrained) GRU predictors in the daemon "
-                             "(default: the configuration's, the paper's 0.001)")
-    parser.add_argument("--tau-min", type=float, default=None,
-                        help="threshold floor of the daemon's extractor in its detector's units "
-                             "(default: the configuration's; [surprise.excess] floor, or [extractor] "
-                             "tau_min for the paper detector)")
-    parser.add_argument("--no-baselines", action="store_true",
-                        help="skip the replay of the dive for the naive / Direct Δz / uniform baselines")
-    parser.add_argument("--autopilot", choices=("sim", "ardusub"), default="sim",
-                        help="who routes the MAVLink: the simulated vehicle (default) or the real ArduSub "
-                             "SITL firmware (daemon on its SERIAL1, ground station on SERIAL0; the "
-                             "simulated vehicle then only streams the camera)")
-    parser.add_argument("--ardusub", type=Path, default=None, metavar="PATH",
-                        help="ArduSub SITL binary for --autopilot ardusub (default: $DINO_EXPLORER_ARDUSUB, "
-                             "else ../shared/ardusub/ardusub next to the checkout)")
-    parser.add_argument("--daemon-config", type=Path, default=None,
-                        help="daemon TOML to start from (its camera/MAVLink/uplink/state keys are "
-                             "replaced by the loopback wiring)")
+    parser.add_argument(
+        "--online-lr",
+        type=float,
+        default=None,
+        help="online SGD rate of the (untrained) GRU predictors in the daemon "
+        "(default: the configuration's, the paper's 0.001)",
+    )
+    parser.add_argument(
+        "--tau-min",
+        type=float,
+        default=None,
+        help="threshold floor of the daemon's extractor in its detector's units "
+        "(default: the configuration's; [surprise.excess] floor, or [extractor] "
+        "tau_min for the paper detector)",
+    )
+    parser.add_argument(
+        "--no-baselines",
+        action="store_true",
+        help="skip the replay of the dive for the naive / Direct Δz / uniform baselines",
+    )
+    parser.add_argument(
+        "--autopilot",
+        choices=("sim", "ardusub"),
+        default="sim",
+        help="who routes the MAVLink: the simulated vehicle (default) or the real ArduSub "
+        "SITL firmware (daemon on its SERIAL1, ground station on SERIAL0; the "
+        "simulated vehicle then only streams the camera)",
+    )
+    parser.add_argument(
+        "--ardusub",
+        type=Path,
+        default=None,
+        metavar="PATH",
+        help="ArduSub SITL binary for --autopilot ardusub (default: $DINO_EXPLORER_ARDUSUB, "
+        "else ../shared/ardusub/ardusub next to the checkout)",
+    )
+    parser.add_argument(
+        "--daemon-config",
+        type=Path,
+        default=None,
+        help="daemon TOML to start from (its camera/MAVLink/uplink/state keys are replaced by the loopback wiring)",
+    )
 
 
 def to_dive_time(t_daemon: float, res: LoopbackResult) -> float:
@@ -127,14 +168,22 @@ def pct(x: float | None) -> str:
 def table(s: dict[str, Any]) -> str:
     rows = [
         ("ground-truth events", f"{s['events']}"),
-        ("triggers received", f"{s['triggers_received']}  (recovered by request: {s['recovered_indices'] or 'none'};"
-                              f" still missing: {s['missing_indices'] or 'none'})"),
+        (
+            "triggers received",
+            f"{s['triggers_received']}  (recovered by request: {s['recovered_indices'] or 'none'};"
+            f" still missing: {s['missing_indices'] or 'none'})",
+        ),
         ("events with a trigger (SPCR)", f"{s['events_hit']} of {s['events']}  ({pct(s['spcr'])})"),
         ("matches (one-to-one, ±2 s)", f"{s['matched']}  (peak F1 {pct(s['peak_f1'])})"),
-        ("false alarms", f"{s['false_alarms']}  ({s['false_alarms_in_maneuvers']} during the "
-                         f"{s['maneuvers']} maneuvers)"),
-        ("frames received", f"{s['frames_received']} of {s['frames_produced']} produced "
-                            f"({s['frames_live']} live + {s['frames_clip_only']} only in clips)"),
+        (
+            "false alarms",
+            f"{s['false_alarms']}  ({s['false_alarms_in_maneuvers']} during the {s['maneuvers']} maneuvers)",
+        ),
+        (
+            "frames received",
+            f"{s['frames_received']} of {s['frames_produced']} produced "
+            f"({s['frames_live']} live + {s['frames_clip_only']} only in clips)",
+        ),
         ("BSR measured from frames", pct(s["bsr_measured"])),
         ("BSR of the policy for these triggers", pct(s["bsr_policy"])),
     ]
@@ -163,8 +212,14 @@ def plot(res: LoopbackResult, path: Path) -> Path | None:
     trig = [Trigger(t.index, to_dive_time(t.t_s, res), 0.0, 0.0, 0.0) for t in res.ground.triggers]
     events = [(e["start_s"], e["end_s"], e["category"]) for e in res.annotations["phase1"]]
     mans = [(m["start_s"], m["end_s"], m["kind"]) for m in res.annotations["maneuvers"]]
-    return plot_traces(path, signals, {"comp": trig}, title="SYNTHETIC dive: surprise received by the ground station",
-                       events=events, maneuvers=mans)
+    return plot_traces(
+        path,
+        signals,
+        {"comp": trig},
+        title="SYNTHETIC dive: surprise received by the ground station",
+        events=events,
+        maneuvers=mans,
+    )
 
 
 def main(args: argparse.Namespace) -> int:
@@ -205,10 +260,16 @@ def main(args: argparse.Namespace) -> int:
         else:
             daemon.setdefault("surprise", {}).setdefault("excess", {})["floor"] = args.tau_min
     cfg = LoopbackConfig(
-        out_dir=args.out, seed=args.seed, minutes=args.seconds / 60.0, scenario=args.scenario,
-        width=args.width, height=args.height, daemon=daemon,
+        out_dir=args.out,
+        seed=args.seed,
+        minutes=args.seconds / 60.0,
+        scenario=args.scenario,
+        width=args.width,
+        height=args.height,
+        daemon=daemon,
         extra_gcs=tuple(check_hostport(x, "--extra-gcs") for x in args.extra_gcs),
-        drop_image_indices=tuple(args.drop_image_index), autopilot=autopilot,
+        drop_image_indices=tuple(args.drop_image_index),
+        autopilot=autopilot,
     )
     with SignalCapture() as sig:  # a second signal exits at once
         res = run_loopback(cfg, sig.stop, None if args.no_view else TerminalView())
@@ -224,12 +285,19 @@ def main(args: argparse.Namespace) -> int:
     if goals is not None:
         print("\n".join(lines(goals)))
     dc = res.daemon_config
-    floor = (f"tau_min {dc.extractor.tau_min}" if dc.surprise.detector == "paper"
-             else f"excess floor {dc.surprise.excess.floor} x expected")
-    print(f"daemon: encoder {dc.models.encoder!r} + {dc.models.motion!r} flow, GRU predictors untrained "
-          f"(online SGD, lr {dc.predictor.lr}), [surprise] detector {dc.surprise.detector!r}, threshold {floor}")
+    floor = (
+        f"tau_min {dc.extractor.tau_min}"
+        if dc.surprise.detector == "paper"
+        else f"excess floor {dc.surprise.excess.floor} x expected"
+    )
+    print(
+        f"daemon: encoder {dc.models.encoder!r} + {dc.models.motion!r} flow, GRU predictors untrained "
+        f"(online SGD, lr {dc.predictor.lr}), [surprise] detector {dc.surprise.detector!r}, threshold {floor}"
+    )
     if autopilot is not None:
-        print(f"autopilot: ArduSub SITL {autopilot} routed every MAVLink message (daemon on SERIAL1, "
-              f"ground station on SERIAL0); the vehicle sat still, so its ATTITUDE cue was ~0")
+        print(
+            f"autopilot: ArduSub SITL {autopilot} routed every MAVLink message (daemon on SERIAL1, "
+            f"ground station on SERIAL0); the vehicle sat still, so its ATTITUDE cue was ~0"
+        )
     print(f"files: {res.out_dir}/ (dive/, clips/, ground.jsonl, demo_result.json{', surprise.png' if png else ''})")
     return 0

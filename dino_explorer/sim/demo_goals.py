@@ -18,8 +18,8 @@ from typing import Any
 
 from dino_explorer.companion.config import Config
 from dino_explorer.companion.eval.baselines import uniform_phases, uniform_triggers
-from dino_explorer.companion.eval.score_videos import DEFAULT_PERIODS
 from dino_explorer.companion.eval.metrics import Reference, score
+from dino_explorer.companion.eval.score_videos import DEFAULT_PERIODS
 
 
 @dataclass(frozen=True)
@@ -47,27 +47,45 @@ class DemoGoals:
 
 def variant_score(trig: Sequence[float], ref: Reference, duration_s: float) -> VariantScore:
     s = score(trig, ref, duration_s)
-    return VariantScore(len(trig), s.peak.f1, s.consensus.spcr_p1, s.bandwidth.bsr,
-                        s.false_alarms.n_false, s.false_alarms.n_false_maneuver)
+    return VariantScore(
+        len(trig),
+        s.peak.f1,
+        s.consensus.spcr_p1,
+        s.bandwidth.bsr,
+        s.false_alarms.n_false,
+        s.false_alarms.n_false_maneuver,
+    )
 
 
 def phase_mean(scores: Sequence[VariantScore]) -> VariantScore:
     """Every field's mean over a timer's phases (SPCR n/a when it is n/a at every phase)."""
     spcr = [s.spcr for s in scores if s.spcr is not None]
     n = len(scores)
-    return VariantScore(sum(s.triggers for s in scores) / n, sum(s.peak_f1 for s in scores) / n,
-                        sum(spcr) / len(spcr) if spcr else None, sum(s.bsr for s in scores) / n,
-                        sum(s.false_alarms for s in scores) / n, sum(s.false_in_maneuvers for s in scores) / n)
+    return VariantScore(
+        sum(s.triggers for s in scores) / n,
+        sum(s.peak_f1 for s in scores) / n,
+        sum(spcr) / len(spcr) if spcr else None,
+        sum(s.bsr for s in scores) / n,
+        sum(s.false_alarms for s in scores) / n,
+        sum(s.false_in_maneuvers for s in scores) / n,
+    )
 
 
 def uniform_score(ref: Reference, duration_s: float, period_s: float) -> VariantScore:
     """The timer of period ``period_s`` scored as the mean over its phases."""
-    return phase_mean([variant_score(uniform_triggers(duration_s, period_s, ph), ref, duration_s)
-                       for ph in uniform_phases(period_s)])
+    return phase_mean(
+        [variant_score(uniform_triggers(duration_s, period_s, ph), ref, duration_s) for ph in uniform_phases(period_s)]
+    )
 
 
-def evaluate(comp: Sequence[float], naive: Sequence[float], direct: Sequence[float], ref: Reference,
-             duration_s: float, warmup_s: float) -> DemoGoals:
+def evaluate(
+    comp: Sequence[float],
+    naive: Sequence[float],
+    direct: Sequence[float],
+    ref: Reference,
+    duration_s: float,
+    warmup_s: float,
+) -> DemoGoals:
     c = variant_score(comp, ref, duration_s)
     timers = {p: uniform_score(ref, duration_s, p) for p in DEFAULT_PERIODS}
     period = min(DEFAULT_PERIODS, key=lambda p: abs(timers[p].bsr - c.bsr))
@@ -75,9 +93,19 @@ def evaluate(comp: Sequence[float], naive: Sequence[float], direct: Sequence[flo
     n, d = variant_score(naive, ref, duration_s), variant_score(direct, ref, duration_s)
     minutes = max(duration_s - warmup_s, 0.0) / 60.0
     return DemoGoals(
-        c, n, d, u, period, minutes,
-        goal1=(c.peak_f1 >= u.peak_f1 + 0.10 and c.peak_f1 >= n.peak_f1 and c.peak_f1 >= d.peak_f1
-               and (c.spcr or 0.0) >= 0.80 and c.bsr >= 0.50),
+        c,
+        n,
+        d,
+        u,
+        period,
+        minutes,
+        goal1=(
+            c.peak_f1 >= u.peak_f1 + 0.10
+            and c.peak_f1 >= n.peak_f1
+            and c.peak_f1 >= d.peak_f1
+            and (c.spcr or 0.0) >= 0.80
+            and c.bsr >= 0.50
+        ),
         goal2=c.false_in_maneuvers <= 0.55 * n.false_in_maneuvers,
         goal3=minutes > 0 and c.false_alarms / minutes <= 1.0,
     )
@@ -108,7 +136,8 @@ def lines(g: DemoGoals) -> list[str]:
     return [
         "goals on this dive (baselines: a replay of the dive video with the same configuration):",
         f"  1 {ok[g.goal1]}  peak F1 live {pct(g.comp.peak_f1)} vs uniform every {g.uniform_period_s:g} s "
-        f"(mean over its phases) {pct(g.uniform.peak_f1)} (+10 needed), naive {pct(g.naive.peak_f1)}, Direct Δz {pct(g.direct.peak_f1)}; "
+        f"(mean over its phases) {pct(g.uniform.peak_f1)} (+10 needed), naive {pct(g.naive.peak_f1)}, "
+        f"Direct Δz {pct(g.direct.peak_f1)}; "
         f"SPCR {pct(g.comp.spcr)} (>= 80 %), BSR {pct(g.comp.bsr)} (>= 50 %)",
         *unreachable,
         f"  2 {ok[g.goal2]}  false alarms during maneuvers: live {g.comp.false_in_maneuvers} vs naive "

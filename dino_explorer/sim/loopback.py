@@ -121,8 +121,9 @@ def daemon_config(cfg: LoopbackConfig, cam_sdp: Path, mav_conn: str, up_port: in
     return config_from_dict(base, "<loopback demo>", env={})
 
 
-def run_loopback(cfg: LoopbackConfig, stop: threading.Event | None = None,
-                 on_refresh: Callable[[GroundStation], None] | None = None) -> LoopbackResult:
+def run_loopback(
+    cfg: LoopbackConfig, stop: threading.Event | None = None, on_refresh: Callable[[GroundStation], None] | None = None
+) -> LoopbackResult:
     from dino_explorer.companion.daemon import Daemon
     from dino_explorer.sim.world import World, load_scenario
 
@@ -132,8 +133,14 @@ def run_loopback(cfg: LoopbackConfig, stop: threading.Event | None = None,
     for stale in ("state", "clips", "ardusub"):  # our own outputs of a previous run (the event log continues otherwise)
         shutil.rmtree(out / stale, ignore_errors=True)
     (out / "ground.jsonl").unlink(missing_ok=True)
-    world = World(seed=cfg.seed, minutes=cfg.minutes, scenario=load_scenario(cfg.scenario),
-                  width=cfg.width, height=cfg.height, fps=cfg.fps)
+    world = World(
+        seed=cfg.seed,
+        minutes=cfg.minutes,
+        scenario=load_scenario(cfg.scenario),
+        width=cfg.width,
+        height=cfg.height,
+        fps=cfg.fps,
+    )
     log.info("rendering the %.0f s synthetic dive (seed %d) to %s", world.duration_s, cfg.seed, out / "dive")
     dive = world.write(out / "dive", progress=cfg.progress and sys.stderr.isatty())
     gcs_port, comp_port = free_udp_ports(2, cfg.port_base)
@@ -148,21 +155,46 @@ def run_loopback(cfg: LoopbackConfig, stop: threading.Event | None = None,
         if cfg.drop_image_indices:
             raise UserError("--drop-image-index drops in the simulated vehicle's router; the real autopilot has none")
         if cfg.extra_gcs:
-            raise UserError("--extra-gcs forwards from the simulated vehicle's router; with the real autopilot "
-                            "connect QGroundControl / MAVProxy to its SERIAL2 (printed at start) instead")
+            raise UserError(
+                "--extra-gcs forwards from the simulated vehicle's router; with the real autopilot "
+                "connect QGroundControl / MAVProxy to its SERIAL2 (printed at start) instead"
+            )
         sitl = ArduSub(cfg.autopilot, out / "ardusub")
         gcs_url, comp_conn = f"tcp:{HOST}:{sitl.gcs_port}", f"tcp:{HOST}:{sitl.companion_port}"
     dcfg = daemon_config(cfg, cam_sdp, comp_conn, up_port, up_sdp)
 
-    ground = GroundStation(GroundConfig(
-        mavlink_url=gcs_url, sdp_path=up_sdp, jsonl_path=out / "ground.jsonl",
-        clips_dir=out / "clips", camera_fps=cfg.fps, view=on_refresh is not None), on_refresh)
-    vehicle = Vehicle(VehicleConfig(
-        gcs_url=f"udpout:{HOST}:{gcs_port}", companion_url=f"udpout:{HOST}:{comp_port}",
-        extra_gcs=cfg.extra_gcs, seed=cfg.seed, minutes=cfg.minutes, scenario=cfg.scenario,
-        video=dive["video"], width=cfg.width, height=cfg.height, fps=cfg.fps, video_port=cam_port,
-        sdp_path=cam_sdp, auto_camera=False, linger_s=24 * 3600.0,
-        drop_image_indices=cfg.drop_image_indices, mavlink=sitl is None), world)
+    ground = GroundStation(
+        GroundConfig(
+            mavlink_url=gcs_url,
+            sdp_path=up_sdp,
+            jsonl_path=out / "ground.jsonl",
+            clips_dir=out / "clips",
+            camera_fps=cfg.fps,
+            view=on_refresh is not None,
+        ),
+        on_refresh,
+    )
+    vehicle = Vehicle(
+        VehicleConfig(
+            gcs_url=f"udpout:{HOST}:{gcs_port}",
+            companion_url=f"udpout:{HOST}:{comp_port}",
+            extra_gcs=cfg.extra_gcs,
+            seed=cfg.seed,
+            minutes=cfg.minutes,
+            scenario=cfg.scenario,
+            video=dive["video"],
+            width=cfg.width,
+            height=cfg.height,
+            fps=cfg.fps,
+            video_port=cam_port,
+            sdp_path=cam_sdp,
+            auto_camera=False,
+            linger_s=24 * 3600.0,
+            drop_image_indices=cfg.drop_image_indices,
+            mavlink=sitl is None,
+        ),
+        world,
+    )
     from dino_explorer.companion.camera import Camera
     from dino_explorer.companion.services import Clock
     from dino_explorer.sim.capture_tap import CaptureTap
@@ -182,15 +214,21 @@ def run_loopback(cfg: LoopbackConfig, stop: threading.Event | None = None,
                 log.exception("%s failed", name)
                 errors.append((name, exc))
                 stop.set()
+
         return body
 
     threads: dict[str, threading.Thread] = {}
     try:
         if sitl is not None:
             sitl.start()
-            log.info("ArduSub SITL: ground station on SERIAL0 (tcp:%d), daemon on SERIAL1 (tcp:%d); "
-                     "MAVProxy / QGroundControl can join on SERIAL2: tcp:%s:%d", sitl.gcs_port,
-                     sitl.companion_port, HOST, sitl.serial2_port)
+            log.info(
+                "ArduSub SITL: ground station on SERIAL0 (tcp:%d), daemon on SERIAL1 (tcp:%d); "
+                "MAVProxy / QGroundControl can join on SERIAL2: tcp:%s:%d",
+                sitl.gcs_port,
+                sitl.companion_port,
+                HOST,
+                sitl.serial2_port,
+            )
         ground.start()  # SERIAL0's first client: the autopilot's main loop starts now
         if sitl is not None:
             sitl.wait_listening(sitl.companion_port)
@@ -198,8 +236,9 @@ def run_loopback(cfg: LoopbackConfig, stop: threading.Event | None = None,
         # rebase only when recording: a replay of the recording then starts its analysis slots
         # where the daemon did (the daemon's telemetry cue needs its own clock otherwise)
         clock = Clock()  # the daemon's: its camera stamps frames with it
-        tap = CaptureTap(Camera(dcfg.camera, clock), captured, rebase=captured is not None,
-                         no_skip=captured is not None)
+        tap = CaptureTap(
+            Camera(dcfg.camera, clock), captured, rebase=captured is not None, no_skip=captured is not None
+        )
         daemon = Daemon(dcfg, frame_source=tap, clock=clock)
         threads["ground"] = threading.Thread(
             target=guard("ground", lambda: ground.run(stops["ground"])), name="demo-ground"
@@ -257,5 +296,15 @@ def run_loopback(cfg: LoopbackConfig, stop: threading.Event | None = None,
     dive_offset = cam_daemon_t - tap.offset
     if tap.first_index:
         log.warning("the daemon's first frame was camera frame %d, not 0", tap.first_index)
-    return LoopbackResult(out, dive, world.annotations(), world.duration_s, result, vehicle.stats,
-                          dcfg, dive_offset, ledger, captured if captured and captured.exists() else None)
+    return LoopbackResult(
+        out,
+        dive,
+        world.annotations(),
+        world.duration_s,
+        result,
+        vehicle.stats,
+        dcfg,
+        dive_offset,
+        ledger,
+        captured if captured and captured.exists() else None,
+    )

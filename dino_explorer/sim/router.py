@@ -64,6 +64,5 @@ class Router:
             # addressed to the autopilot; a component broadcast within our system goes on too
             fwd = tuple(others) if tcomp == BROADCAST else ()
             return Decision(True, fwd)
-        known = [lk for lk in others if any(
-            s == tsys and (tcomp == BROADCAST or c == tcomp) for s, c in lk.seen)]
+        known = [lk for lk in others if any(s == tsys and (tcomp == BROADCAST or c == tcomp) for s, c in lk.seen)]
         return Decision(False, tuple(known or others))

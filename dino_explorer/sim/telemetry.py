@@ -68,8 +68,11 @@ def motor_outputs(pose: Any) -> Any:
 
 def heartbeat(mav: Any, pose: Any, clock: Clock) -> Any:
     return mav.heartbeat_encode(
-        mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, BASE_MODE_ARMED_MANUAL,
-        SUB_MODE_MANUAL, mavlink.MAV_STATE_ACTIVE,
+        mavlink.MAV_TYPE_SUBMARINE,
+        mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+        BASE_MODE_ARMED_MANUAL,
+        SUB_MODE_MANUAL,
+        mavlink.MAV_STATE_ACTIVE,
     )
 
 
@@ -83,8 +86,13 @@ def system_time(mav: Any, pose: Any, clock: Clock) -> Any:
 
 def attitude(mav: Any, pose: Any, clock: Clock) -> Any:
     return mav.attitude_encode(
-        clock.sample_ms, pose.roll, pose.pitch, wrap_pi(pose.yaw),
-        pose.rollspeed, pose.pitchspeed, pose.yawspeed,
+        clock.sample_ms,
+        pose.roll,
+        pose.pitch,
+        wrap_pi(pose.yaw),
+        pose.rollspeed,
+        pose.pitchspeed,
+        pose.yawspeed,
     )
 
 
@@ -93,8 +101,14 @@ def global_position_int(mav: Any, pose: Any, clock: Clock, origin: Origin = Orig
     lon = origin.lon_deg + math.degrees(pose.y / (EARTH_RADIUS_M * math.cos(math.radians(origin.lat_deg))))
     alt_mm = int(round(-pose.depth * 1000.0))
     return mav.global_position_int_encode(
-        clock.sample_ms, int(round(lat * 1e7)), int(round(lon * 1e7)), alt_mm, alt_mm,
-        int(round(pose.vx * 100)), int(round(pose.vy * 100)), int(round(pose.vz * 100)),
+        clock.sample_ms,
+        int(round(lat * 1e7)),
+        int(round(lon * 1e7)),
+        alt_mm,
+        alt_mm,
+        int(round(pose.vx * 100)),
+        int(round(pose.vy * 100)),
+        int(round(pose.vz * 100)),
         heading_cdeg(pose.yaw),
     )
 
@@ -103,9 +117,7 @@ def vfr_hud(mav: Any, pose: Any, clock: Clock) -> Any:
     speed = math.hypot(pose.vx, pose.vy)
     heave = float(thrusters.demands(0, 0, pose.vz, 0, 0, 0)[3])
     throttle = int(round(50 + 50 * heave))
-    return mav.vfr_hud_encode(
-        speed, speed, heading_cdeg(pose.yaw) // 100, throttle, -pose.depth, -pose.vz
-    )
+    return mav.vfr_hud_encode(speed, speed, heading_cdeg(pose.yaw) // 100, throttle, -pose.depth, -pose.vz)
 
 
 def servo_output_raw(mav: Any, pose: Any, clock: Clock) -> Any:
@@ -119,9 +131,7 @@ def autopilot_version(mav: Any, pose: Any, clock: Clock) -> Any:
         | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
         | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
     )
-    return mav.autopilot_version_encode(
-        caps, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 0
-    )
+    return mav.autopilot_version_encode(caps, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 0)
 
 
 Encoder = Callable[[Any, Any, Clock], Any]

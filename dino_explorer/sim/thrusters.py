@@ -45,8 +45,12 @@ def body_velocity(vx_n: float, vy_e: float, yaw: float) -> tuple[float, float]:
 
 
 def demands(
-    forward_ms: float, lateral_ms: float, down_ms: float,
-    rollspeed: float, pitchspeed: float, yawspeed: float,
+    forward_ms: float,
+    lateral_ms: float,
+    down_ms: float,
+    rollspeed: float,
+    pitchspeed: float,
+    yawspeed: float,
 ) -> np.ndarray:
     """Pilot demands (roll, pitch, yaw, throttle-up, forward, lateral), each clipped to [-1, 1]."""
     d = np.array(

@@ -112,8 +112,14 @@ class Vehicle:
         if world is None:
             from dino_explorer.sim.world import World, load_scenario
 
-            world = World(seed=cfg.seed, minutes=cfg.minutes, scenario=load_scenario(cfg.scenario),
-                          width=cfg.width, height=cfg.height, fps=cfg.fps)
+            world = World(
+                seed=cfg.seed,
+                minutes=cfg.minutes,
+                scenario=load_scenario(cfg.scenario),
+                width=cfg.width,
+                height=cfg.height,
+                fps=cfg.fps,
+            )
         self.world = world
         self.fps = float(world.fps)
         self.n_frames = int(world.n_frames)
@@ -133,11 +139,13 @@ class Vehicle:
         c = self.cfg
         if c.mavlink:
             self.links.append(Link("gcs", "gcs", connect(c.gcs_url, c.sysid, c.compid, "--mavlink")))
-            self.links.append(Link("companion", "companion",
-                                   connect(c.companion_url, c.sysid, c.compid, "--companion")))
+            self.links.append(
+                Link("companion", "companion", connect(c.companion_url, c.sysid, c.compid, "--companion"))
+            )
             for k, (host, port) in enumerate(c.extra_gcs):
-                self.links.append(Link(f"extra-gcs-{k}", "gcs",
-                                       connect(f"udpout:{host}:{port}", c.sysid, c.compid, "--extra-gcs")))
+                self.links.append(
+                    Link(f"extra-gcs-{k}", "gcs", connect(f"udpout:{host}:{port}", c.sysid, c.compid, "--extra-gcs"))
+                )
         self.schedules = {lk.name: LinkSchedule() for lk in self.links}
         self.router = Router(self.links, c.sysid, c.compid)
         source = VideoFileSource(c.video) if c.video else WorldSource(self.world)
@@ -147,9 +155,15 @@ class Vehicle:
         self.camera.start_workers()
         self.camera.wait_prefilled()
         self.boot = time.monotonic()
-        log.info("vehicle up: %s, camera rtp://%s:%d (SDP %s), %d frames at %.1f FPS",
-                 f"GCS {c.gcs_url}, companion {c.companion_url}" if c.mavlink else "camera only (no MAVLink)",
-                 c.video_host, c.video_port, c.sdp_path, self.n_frames, self.fps)
+        log.info(
+            "vehicle up: %s, camera rtp://%s:%d (SDP %s), %d frames at %.1f FPS",
+            f"GCS {c.gcs_url}, companion {c.companion_url}" if c.mavlink else "camera only (no MAVLink)",
+            c.video_host,
+            c.video_port,
+            c.sdp_path,
+            self.n_frames,
+            self.fps,
+        )
 
     def start_camera(self) -> None:
         assert self.camera is not None, "start() first"

@@ -95,9 +95,14 @@ def _new_times(known: np.ndarray, cand: np.ndarray, tol: int) -> np.ndarray:
 
 
 def count_frames(
-    live_pts: list[int], clips_pts: list[list[int]], camera_fps: float,
-    span: tuple[int, int] | None = None, untimed: int = 0, tol: int = 2,
-    windows: list[tuple[int, int]] | None = None, span_only: bool = False,
+    live_pts: list[int],
+    clips_pts: list[list[int]],
+    camera_fps: float,
+    span: tuple[int, int] | None = None,
+    untimed: int = 0,
+    tol: int = 2,
+    windows: list[tuple[int, int]] | None = None,
+    span_only: bool = False,
 ) -> FrameCount:
     """Union of live and (aligned) clip frames on the live clock; see the module doc.
 
@@ -169,9 +174,15 @@ class RtpFrameCounter:
 
     def _open(self) -> av.container.InputContainer:
         return av.open(
-            str(self.sdp_path), format="sdp",
-            options={"protocol_whitelist": "file,rtp,udp", "reorder_queue_size": "64",
-                     "analyzeduration": "0", "probesize": "32", "fpsprobesize": "0"},
+            str(self.sdp_path),
+            format="sdp",
+            options={
+                "protocol_whitelist": "file,rtp,udp",
+                "reorder_queue_size": "64",
+                "analyzeduration": "0",
+                "probesize": "32",
+                "fpsprobesize": "0",
+            },
             timeout=(self.open_timeout_s, READ_TIMEOUT_S),
         )
 

@@ -28,8 +28,8 @@ from dino_explorer.companion.archive.evidence import trigger_evidence
 from dino_explorer.companion.archive.sources import VideoJob
 from dino_explorer.companion.config import Config
 from dino_explorer.companion.errors import UserError
-from dino_explorer.companion.eval.score_videos import file_sha256
 from dino_explorer.companion.eval.inputs import load_signals
+from dino_explorer.companion.eval.score_videos import file_sha256
 from dino_explorer.companion.surprise.params import region_params
 
 log = logging.getLogger(__name__)

@@ -9,10 +9,10 @@ from pathlib import Path
 from dino_explorer.companion.archive.executor import EXECUTORS, build_executor
 from dino_explorer.companion.config import load_config
 from dino_explorer.companion.errors import UserError
-from dino_explorer.companion.eval.score_videos import DEFAULT_PERIODS, BenchConfig, run
 from dino_explorer.companion.eval.metrics import TOL_S
 from dino_explorer.companion.eval.report import pct
 from dino_explorer.companion.eval.scenedetect_baseline import DEFAULT_THRESHOLDS
+from dino_explorer.companion.eval.score_videos import DEFAULT_PERIODS, BenchConfig, run
 from dino_explorer.companion.eval.sweep import DEFAULT_ALPHAS
 from dino_explorer.companion.replay import with_rate
 

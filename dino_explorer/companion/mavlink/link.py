@@ -35,7 +35,13 @@ import dino_explorer.companion.mavlink  # noqa: F401  (MAVLINK20 before pymavlin
 from dino_explorer.companion.config import MavlinkConfig
 from dino_explorer.companion.errors import UserError
 from dino_explorer.companion.mavlink import messages, signing, validate
-from dino_explorer.companion.mavlink.guard import DropCounts, RejectReport, Sources, frame_reason, is_autopilot_heartbeat
+from dino_explorer.companion.mavlink.guard import (
+    DropCounts,
+    RejectReport,
+    Sources,
+    frame_reason,
+    is_autopilot_heartbeat,
+)
 from dino_explorer.companion.mavlink.peers import PeerSet, PeerUdpIn, open_udpin
 
 log = logging.getLogger(__name__)

@@ -27,7 +27,9 @@ TRACE_LEN = 900  # analysis steps kept for the trace (3 min at 5 Hz)
 RECENT = 30  # triggers listed
 THUMBS = 64  # thumbnails kept (JPEG, ~10 kB each)
 RESEND_MAX = 20  # captures one action may resend
-CLIP_RE = re.compile(r"^event_[0-9]{1,12}\.mp4$")  # what the clip writer names (dino_explorer/companion/uplink/clips.py)
+CLIP_RE = re.compile(
+    r"^event_[0-9]{1,12}\.mp4$"
+)  # what the clip writer names (dino_explorer/companion/uplink/clips.py)
 
 
 def _num(x: float) -> float | None:

@@ -251,7 +251,8 @@ def backward(w: GRUWeights, tape: Tape, d_delta: np.ndarray) -> dict[str, np.nda
 
 
 def surprise_and_grad(z: np.ndarray, z_hat: np.ndarray, lam: float) -> tuple[float, np.ndarray]:
-    """``S = ||z - ẑ||² + λ (1 - cos(z, ẑ))`` and ``dS/dẑ``: :func:`dino_explorer.companion.surprise.score.surprise_torch`
+    """``S = ||z - ẑ||² + λ (1 - cos(z, ẑ))`` and ``dS/dẑ``:
+    :func:`dino_explorer.companion.surprise.score.surprise_torch`
     and its autograd, for one pair. ``cos`` is torch's ``cosine_similarity``: each norm clamped
     below at 1e-8 (a zero ``ẑ`` then has the gradient ``z / (|z| · 1e-8)`` there too)."""
     eps = 1e-8

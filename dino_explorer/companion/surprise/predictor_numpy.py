@@ -19,7 +19,14 @@ from typing import Any
 import numpy as np
 
 from dino_explorer.companion.errors import UserError
-from dino_explorer.companion.surprise.gru_numpy import F32, GRUWeights, backward, final_states, forward, surprise_and_grad
+from dino_explorer.companion.surprise.gru_numpy import (
+    F32,
+    GRUWeights,
+    backward,
+    final_states,
+    forward,
+    surprise_and_grad,
+)
 
 log = logging.getLogger(__name__)
 

@@ -18,4 +18,4 @@ from dino_explorer.sim.world.kinematics import Pose
 from dino_explorer.sim.world.scenario import Scenario, load_scenario
 from dino_explorer.sim.world.world import World
 
-__all__ = ["World", "Scenario", "load_scenario", "Pose"]
+__all__ = ["Pose", "Scenario", "World", "load_scenario"]

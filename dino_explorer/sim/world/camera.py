@@ -57,9 +57,7 @@ class Camera:
 
     @property
     def K(self) -> np.ndarray:
-        return np.array(
-            [[self.f, 0.0, (self.width - 1) / 2.0], [0.0, self.f, (self.height - 1) / 2.0], [0, 0, 1.0]]
-        )
+        return np.array([[self.f, 0.0, (self.width - 1) / 2.0], [0.0, self.f, (self.height - 1) / 2.0], [0, 0, 1.0]])
 
     @property
     def R_bc(self) -> np.ndarray:

@@ -72,8 +72,11 @@ class Plume:
         front = -0.5 + 2.0 * float(smoothstep((t - self.t0) / self.ramp_in))
         mask = smoothstep((front - proj) / 0.5 + 0.5)
         w = 0.15 * (t - self.t0)
-        n = (np.sin(6.0 * uu + 2.3 * vv + w + self.phase) + np.sin(-3.1 * uu + 5.3 * vv - 0.7 * w + 2 * self.phase)
-             + np.sin(4.2 * uu - 4.4 * vv + 1.3 * w)) / 3.0
+        n = (
+            np.sin(6.0 * uu + 2.3 * vv + w + self.phase)
+            + np.sin(-3.1 * uu + 5.3 * vv - 0.7 * w + 2 * self.phase)
+            + np.sin(4.2 * uu - 4.4 * vv + 1.3 * w)
+        ) / 3.0
         return (a * mask * (0.8 + 0.2 * n)).astype(np.float32)
 
 
@@ -154,8 +157,9 @@ class Geometry:
     r_nb: np.ndarray
 
     @classmethod
-    def build(cls, cam: Camera, track: Track, seabed_z: float) -> "Geometry":
+    def build(cls, cam: Camera, track: Track, seabed_z: float) -> Geometry:
         from dino_explorer.sim.world.camera import rot_nb
+
         r = rot_nb(track.yaw, track.pitch, track.roll)
         h = cam.plane_to_image(r, track.position, seabed_z)
         return cls(cam, track, seabed_z, h, np.linalg.inv(h), r)
@@ -171,12 +175,16 @@ class Geometry:
         return apply_h(self.h_iw, np.broadcast_to(corners, (len(self.h_iw), 4, 2)))
 
     def plane_h(self, i: int, height: float) -> np.ndarray:
-        return self.cam.plane_to_image(self.r_nb[i:i + 1], self.track.position[i:i + 1], self.seabed_z - height)[0]
+        return self.cam.plane_to_image(self.r_nb[i : i + 1], self.track.position[i : i + 1], self.seabed_z - height)[0]
 
     def in_image(self, pts: np.ndarray, margin: float = 1.5) -> np.ndarray:
         """Points inside the image, widened by ``margin`` px (anti-aliased edges reach that far)."""
-        return ((pts[..., 0] >= -margin) & (pts[..., 0] <= self.cam.width - 1 + margin)
-                & (pts[..., 1] >= -margin) & (pts[..., 1] <= self.cam.height - 1 + margin))
+        return (
+            (pts[..., 0] >= -margin)
+            & (pts[..., 0] <= self.cam.width - 1 + margin)
+            & (pts[..., 1] >= -margin)
+            & (pts[..., 1] <= self.cam.height - 1 + margin)
+        )
 
 
 def densify(poly: np.ndarray, k: int = 8) -> np.ndarray:
@@ -212,9 +220,13 @@ class Realiser:
         fp = geo.footprint()
         self.fp = fp
         self.fp_xmax = fp[..., 0].max(-1)
-        mid = apply_h(geo.h_iw, np.broadcast_to(
-            np.array([[0.0, (geo.cam.height - 1) / 2], [geo.cam.width - 1.0, (geo.cam.height - 1) / 2]]),
-            (self.n, 2, 2)))
+        mid = apply_h(
+            geo.h_iw,
+            np.broadcast_to(
+                np.array([[0.0, (geo.cam.height - 1) / 2], [geo.cam.width - 1.0, (geo.cam.height - 1) / 2]]),
+                (self.n, 2, 2),
+            ),
+        )
         self.mid = mid  # (N, 2, 2): world points of the left / right end of the middle image row
 
     def realise(self, ev: PlannedEvent, earliest_s: float, latest_s: float) -> RealEvent | None:
@@ -271,8 +283,16 @@ class Realiser:
             return None, None
         return RealEvent("object", *span, detail={"shape": obj.kind, "size_m": size, "x_m": x, "y_m": y}), obj
 
-    def _swimmer(self, kind: str, i0: int, size: float, speed: float, side: float, forward: float,
-                 turn: tuple[float, float, float] | None) -> Mover:
+    def _swimmer(
+        self,
+        kind: str,
+        i0: int,
+        size: float,
+        speed: float,
+        side: float,
+        forward: float,
+        turn: tuple[float, float, float] | None,
+    ) -> Mover:
         """Enter from ``side`` (+1 east) across the track; optionally reverse (turn_at, turn_s, spin).
 
         It starts outside the whole footprint (so it never pops into view) and is cut after the
@@ -322,19 +342,27 @@ class Realiser:
             seg = ext[:, -2:-1] * (1 - t) + ext[:, -1:] * t
             tail = apply_h(h, seg)
             m = 1.5 + 0.03 * np.hypot(*(tail[:, 0] - tail[:, -1]).T)
-            vis |= ((tail[..., 0] >= -m[:, None]) & (tail[..., 0] <= geo.cam.width - 1 + m[:, None])
-                    & (tail[..., 1] >= -m[:, None]) & (tail[..., 1] <= geo.cam.height - 1 + m[:, None])).any(-1)
+            vis |= (
+                (tail[..., 0] >= -m[:, None])
+                & (tail[..., 0] <= geo.cam.width - 1 + m[:, None])
+                & (tail[..., 1] >= -m[:, None])
+                & (tail[..., 1] <= geo.cam.height - 1 + m[:, None])
+            ).any(-1)
         c = ((geo.cam.width - 1) / 2.0, (geo.cam.height - 1) / 2.0)
         q = apply_h(h, body)
-        around = ((q[..., 0].min(-1) < c[0]) & (q[..., 0].max(-1) > c[0])
-                  & (q[..., 1].min(-1) < c[1]) & (q[..., 1].max(-1) > c[1]))
+        around = (
+            (q[..., 0].min(-1) < c[0])
+            & (q[..., 0].max(-1) > c[0])
+            & (q[..., 1].min(-1) < c[1])
+            & (q[..., 1].max(-1) > c[1])
+        )
         for k in np.flatnonzero(~vis & around):  # covering the whole image without an edge inside it
             vis[k] = cv2.pointPolygonTest(q[k].astype(np.float32), c, False) >= 0
         return vis
 
     def _visible(self, mv: Mover) -> tuple[float, float] | None:
         vis = np.zeros(self.n, bool)
-        vis[mv.i0:mv.i0 + len(mv.heading)] = self._mover_visibility(mv)
+        vis[mv.i0 : mv.i0 + len(mv.heading)] = self._mover_visibility(mv)
         return _span(vis, self.fps)
 
     def _animal(self, ev: PlannedEvent, i0: int, p: dict[str, Any]) -> tuple[RealEvent | None, Any]:
@@ -345,8 +373,9 @@ class Realiser:
         return RealEvent("animal", *span, detail={"animal": "ray", "span_m": mv.size}), mv
 
     def _fish_turn(self, ev: PlannedEvent, i0: int, p: dict[str, Any]) -> tuple[RealEvent | None, Any]:
-        mv = self._swimmer("fish", i0, p["length_m"], p["speed_mps"], p["side"], p["forward_m"],
-                           (p["turn_at"], p["turn_s"], p["spin"]))
+        mv = self._swimmer(
+            "fish", i0, p["length_m"], p["speed_mps"], p["side"], p["forward_m"], (p["turn_at"], p["turn_s"], p["spin"])
+        )
         if HABITATS[self.habitat] not in ("sand", "gravel"):
             mv.colour = FISH_COLOURS[min(2, int(p["hue"] * 3))]
         span = self._visible(mv)
@@ -369,8 +398,9 @@ class Realiser:
         span = _span(vis, self.fps)
         if span is None:
             return None, None
-        return RealEvent("plume", *span, detail={"density": pl.density, "ramp_in_s": pl.ramp_in,
-                                                 "ramp_out_s": pl.ramp_out}), pl
+        return RealEvent(
+            "plume", *span, detail={"density": pl.density, "ramp_in_s": pl.ramp_in, "ramp_out_s": pl.ramp_out}
+        ), pl
 
     def _light(self, ev: PlannedEvent, i0: int, p: dict[str, Any]) -> tuple[RealEvent | None, Any]:
         ls = LightShift(ev.start_s, p["ramp_s"], p["hold_s"], p["factor"], p["tint"])

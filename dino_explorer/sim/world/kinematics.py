@@ -84,8 +84,21 @@ class Track:
         return Pose(*(float(a[i]) for a in self.columns()))
 
     def columns(self) -> tuple[np.ndarray, ...]:
-        return (self.t, self.x, self.y, self.depth, self.roll, self.pitch, self.yaw,
-                self.vx, self.vy, self.vz, self.p, self.q, self.r)
+        return (
+            self.t,
+            self.x,
+            self.y,
+            self.depth,
+            self.roll,
+            self.pitch,
+            self.yaw,
+            self.vx,
+            self.vy,
+            self.vz,
+            self.p,
+            self.q,
+            self.r,
+        )
 
     @property
     def position(self) -> np.ndarray:
@@ -98,8 +111,9 @@ def _tau(t: np.ndarray, m: Maneuver) -> tuple[np.ndarray, np.ndarray]:
     return np.clip(tau, 0.0, 1.0), inside
 
 
-def body_rates(roll: np.ndarray, pitch: np.ndarray, droll: np.ndarray, dpitch: np.ndarray,
-               dyaw: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def body_rates(
+    roll: np.ndarray, pitch: np.ndarray, droll: np.ndarray, dpitch: np.ndarray, dyaw: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Euler-angle rates -> body angular rates (p, q, r)."""
     sr, cr = np.sin(roll), np.cos(roll)
     sp, cp = np.sin(pitch), np.cos(pitch)
@@ -165,8 +179,9 @@ class Kinematics:
         vn = u * np.cos(yaw) - v * np.sin(yaw)
         ve = u * np.sin(yaw) + v * np.cos(yaw)
         depth = self.scn.dive.seabed_depth_m - self.scn.dive.altitude_m + ddepth
-        tr = Track(self.t, self._integrate(vn), self._integrate(ve), depth, self._roll0.copy(),
-                   self._pitch0.copy(), yaw)
+        tr = Track(
+            self.t, self._integrate(vn), self._integrate(ve), depth, self._roll0.copy(), self._pitch0.copy(), yaw
+        )
         dt = 1.0 / self.fps
         tr.vx, tr.vy = vn, ve
         tr.vz = np.gradient(depth, dt) if len(depth) > 1 else np.zeros_like(depth)

@@ -19,7 +19,8 @@ def hash01(ii: np.ndarray, jj: np.ndarray, seed: int) -> np.ndarray:
     """Uniform [0, 1) float32 from integer coordinates (broadcasting) and a seed."""
     with np.errstate(over="ignore"):
         h = (ii.astype(np.int64).astype(np.uint32) * np.uint32(0x8DA6B343)) ^ (
-            jj.astype(np.int64).astype(np.uint32) * np.uint32(0xD8163841))
+            jj.astype(np.int64).astype(np.uint32) * np.uint32(0xD8163841)
+        )
         h ^= np.uint32((seed * 0x9E3779B1 + 0x7F4A7C15) & 0xFFFFFFFF)
         h ^= h >> np.uint32(16)
         h *= np.uint32(0x7FEB352D)
@@ -43,7 +44,7 @@ def octave(r0: int, q0: int, nr: int, nq: int, spacing: int, seed: int) -> np.nd
     lat = hash01(np.arange(i0, i0 + ni)[:, None], np.arange(j0, j0 + nj)[None, :], seed)
     up = cv2.resize(lat, (nj * spacing, ni * spacing), interpolation=cv2.INTER_CUBIC)
     o = _PAD * spacing
-    return up[o:o + nr, o:o + nq]
+    return up[o : o + nr, o : o + nq]
 
 
 def fbm(r0: int, q0: int, nr: int, nq: int, spacings: tuple[int, ...], seed: int) -> np.ndarray:

@@ -59,7 +59,7 @@ class Optics:
         self.beta0 = BETA0 * np.float32(cfg.turbidity)
         self.ambient = np.exp(-KD * np.float32(seabed_z))
         rng = np.random.default_rng([seed, 0x0971C5])
-        self.noise = (rng.standard_normal((H + 16, W + 16, 3), dtype=np.float32) * np.float32(cfg.noise_sigma))
+        self.noise = rng.standard_normal((H + 16, W + 16, 3), dtype=np.float32) * np.float32(cfg.noise_sigma)
         n = cfg.marine_snow
         self.snow_p0 = rng.uniform(0, 1, (n, 3)) * SNOW_BOX
         self.snow_v = np.stack([rng.normal(0.02, 0.02, n), rng.normal(0.03, 0.02, n), rng.uniform(0.01, 0.05, n)], -1)
@@ -82,13 +82,18 @@ class Optics:
     def caustic(self, t: float) -> np.ndarray:
         s = np.zeros((self.lh, self.lw), np.float32)
         for k in range(4):
-            s += np.sin(self.caustic_k[k, 0] * self.uu + self.caustic_k[k, 1] * self.vv * 0.56
-                        + self.caustic_w[k] * t + self.caustic_phi[k]).astype(np.float32)
+            s += np.sin(
+                self.caustic_k[k, 0] * self.uu
+                + self.caustic_k[k, 1] * self.vv * 0.56
+                + self.caustic_w[k] * t
+                + self.caustic_phi[k]
+            ).astype(np.float32)
         c = (1.0 - np.abs(s) / 4.0) ** 8
         return (c - 0.2).astype(np.float32)[..., None]
 
-    def coarse(self, r_cw: np.ndarray, depth: float, t: float, plumes: list[Plume],
-               lights: list[LightShift]) -> tuple[np.ndarray, np.ndarray]:
+    def coarse(
+        self, r_cw: np.ndarray, depth: float, t: float, plumes: list[Plume], lights: list[LightShift]
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Gain ``G`` and offset ``B`` maps (lh, lw, 3) so that ``I = J * G + B`` (J in [0, 1])."""
         r = self.water_range(r_cw, depth)
         rho = np.zeros((self.lh, self.lw, 1), np.float32)
@@ -107,8 +112,9 @@ class Optics:
         ex = self.exposure * self.vig * mult
         return ex * (amb + lamp) * trans, ex * veil * (1.0 - trans)
 
-    def draw_snow(self, out: np.ndarray, r_cw: np.ndarray, cam_pos: np.ndarray, t: float, max_range: float,
-                  white: np.ndarray) -> None:
+    def draw_snow(
+        self, out: np.ndarray, r_cw: np.ndarray, cam_pos: np.ndarray, t: float, max_range: float, white: np.ndarray
+    ) -> None:
         """Marine snow: particles drifting in a box around the camera, drawn over the image in place."""
         if self.cfg.marine_snow == 0:
             return
@@ -126,11 +132,20 @@ class Optics:
         bright = np.clip(1.2 / (0.6 + z), 0.15, 1.0) * np.minimum(1.0, 2.5 / rad)
         for uu, vv, rr, bb in zip(u[inside], v[inside], rad[inside], bright[inside]):
             level = white * (0.6 + 0.6 * float(bb))
-            cv2.circle(out, (int(uu * 16), int(vv * 16)), max(1, int(rr * 16)), tuple(level.tolist()), -1,
-                       cv2.LINE_AA, 4)
+            cv2.circle(
+                out, (int(uu * 16), int(vv * 16)), max(1, int(rr * 16)), tuple(level.tolist()), -1, cv2.LINE_AA, 4
+            )
 
-    def apply(self, albedo: np.ndarray, r_cw: np.ndarray, cam_pos: np.ndarray, t: float, frame: int,
-              plumes: list[Plume], lights: list[LightShift]) -> np.ndarray:
+    def apply(
+        self,
+        albedo: np.ndarray,
+        r_cw: np.ndarray,
+        cam_pos: np.ndarray,
+        t: float,
+        frame: int,
+        plumes: list[Plume],
+        lights: list[LightShift],
+    ) -> np.ndarray:
         """Image formation for one frame: RGB uint8 albedo -> RGB uint8 camera image."""
         W, H = self.cam.width, self.cam.height
         g, b = self.coarse(r_cw, float(cam_pos[2]), t, plumes, lights)
@@ -145,6 +160,6 @@ class Optics:
         self.draw_snow(out, r_cw, cam_pos, t, max_range, white)
         rng = np.random.default_rng([self.seed, 0x5EED, frame])
         dy, dx = rng.integers(0, 16, 2)
-        cv2.add(out, self.noise[dy:dy + H, dx:dx + W], dst=out)
+        cv2.add(out, self.noise[dy : dy + H, dx : dx + W], dst=out)
         np.clip(out, 0.0, 255.0, out=out)
         return out.astype(np.uint8)

@@ -76,9 +76,18 @@ def _spacing(metres: float, ppm: float) -> int:
 
 
 class SeabedMap:
-    def __init__(self, seed: int, ppm: float, first_habitat: int, boundaries: list[Boundary],
-                 objects: list[SeabedObject], y_range: tuple[float, float], core_m: float,
-                 margin_m: float, cache: int = 3) -> None:
+    def __init__(
+        self,
+        seed: int,
+        ppm: float,
+        first_habitat: int,
+        boundaries: list[Boundary],
+        objects: list[SeabedObject],
+        y_range: tuple[float, float],
+        core_m: float,
+        margin_m: float,
+        cache: int = 3,
+    ) -> None:
         self.seed, self.ppm = seed, ppm
         self.first_habitat = first_habitat
         self.boundaries = sorted(boundaries, key=lambda b: b.x)
@@ -92,8 +101,9 @@ class SeabedMap:
         self._pending: dict[int, Future[np.ndarray]] = {}
         self._pool: ThreadPoolExecutor | None = None
         self._lock = threading.Lock()
-        self._sp = {name: _spacing(m, ppm) for name, m in
-                    (("large", 1.0), ("mid", 0.25), ("small", 0.06), ("fine", 0.025))}
+        self._sp = {
+            name: _spacing(m, ppm) for name, m in (("large", 1.0), ("mid", 0.25), ("small", 0.06), ("fine", 0.025))
+        }
 
     # --- geometry -------------------------------------------------------------------------
     def chunk_index(self, x_centre: float) -> int:
@@ -237,7 +247,8 @@ def _gravel(n: dict[str, np.ndarray], x: np.ndarray, y: np.ndarray) -> np.ndarra
 
 def _shells(n: dict[str, np.ndarray], x: np.ndarray, y: np.ndarray) -> np.ndarray:
     base = (0.24 + 0.06 * (n["large"] - 0.5) + 0.05 * (n["grain"] - 0.5))[..., None] * np.array(
-        [1.1, 1.0, 0.85], np.float32)
+        [1.1, 1.0, 0.85], np.float32
+    )
     dense = _smooth(0.3, 0.55, n["mid"])
     shells = (_smooth(0.56, 0.64, n["fine"]) * dense)[..., None]
     dark = (_smooth(0.40, 0.33, n["fine"]) * dense * 0.6)[..., None]

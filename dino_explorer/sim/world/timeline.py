@@ -12,8 +12,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -36,32 +37,59 @@ def _u(rng: np.random.Generator, r: tuple[float, float]) -> float:
 def draw_event_params(rng: np.random.Generator, scn: Scenario, kind: str) -> dict[str, Any]:
     e = scn.events
     if kind == "plume":
-        return {"ramp_in_s": _u(rng, e.plume.ramp_in_s), "hold_s": _u(rng, e.plume.hold_s),
-                "ramp_out_s": _u(rng, e.plume.ramp_out_s), "density": _u(rng, e.plume.density),
-                "direction": float(rng.uniform(0, 2 * math.pi)), "phase": float(rng.uniform(0, 100))}
+        return {
+            "ramp_in_s": _u(rng, e.plume.ramp_in_s),
+            "hold_s": _u(rng, e.plume.hold_s),
+            "ramp_out_s": _u(rng, e.plume.ramp_out_s),
+            "density": _u(rng, e.plume.density),
+            "direction": float(rng.uniform(0, 2 * math.pi)),
+            "phase": float(rng.uniform(0, 100)),
+        }
     if kind == "light":
         f = _u(rng, e.light.factor)
-        return {"ramp_s": _u(rng, e.light.ramp_s), "hold_s": _u(rng, e.light.hold_s),
-                "factor": f if rng.random() < 0.5 else 1.0 / f, "tint": float(rng.uniform(-1, 1))}
+        return {
+            "ramp_s": _u(rng, e.light.ramp_s),
+            "hold_s": _u(rng, e.light.hold_s),
+            "factor": f if rng.random() < 0.5 else 1.0 / f,
+            "tint": float(rng.uniform(-1, 1)),
+        }
     if kind == "object":
-        return {"size_m": _u(rng, e.object.size_m), "shape": "tyre" if rng.random() < 0.5 else "crate",
-                "lateral_m": float(rng.uniform(-0.4, 0.4)), "angle": float(rng.uniform(0, math.pi))}
+        return {
+            "size_m": _u(rng, e.object.size_m),
+            "shape": "tyre" if rng.random() < 0.5 else "crate",
+            "lateral_m": float(rng.uniform(-0.4, 0.4)),
+            "angle": float(rng.uniform(0, math.pi)),
+        }
     if kind == "animal":
-        return {"span_m": _u(rng, e.animal.span_m), "speed_mps": _u(rng, e.animal.speed_mps),
-                "side": 1.0 if rng.random() < 0.5 else -1.0, "forward_m": float(rng.uniform(-0.2, 0.4))}
+        return {
+            "span_m": _u(rng, e.animal.span_m),
+            "speed_mps": _u(rng, e.animal.speed_mps),
+            "side": 1.0 if rng.random() < 0.5 else -1.0,
+            "forward_m": float(rng.uniform(-0.2, 0.4)),
+        }
     if kind == "fish_turn":
-        return {"length_m": _u(rng, e.fish_turn.length_m), "speed_mps": _u(rng, e.fish_turn.speed_mps),
-                "turn_s": _u(rng, e.fish_turn.turn_s), "side": 1.0 if rng.random() < 0.5 else -1.0,
-                "turn_at": float(rng.uniform(-0.25, 0.25)), "spin": 1.0 if rng.random() < 0.5 else -1.0,
-                "forward_m": float(rng.uniform(0.0, 0.5)), "hue": float(rng.random())}
+        return {
+            "length_m": _u(rng, e.fish_turn.length_m),
+            "speed_mps": _u(rng, e.fish_turn.speed_mps),
+            "turn_s": _u(rng, e.fish_turn.turn_s),
+            "side": 1.0 if rng.random() < 0.5 else -1.0,
+            "turn_at": float(rng.uniform(-0.25, 0.25)),
+            "spin": 1.0 if rng.random() < 0.5 else -1.0,
+            "forward_m": float(rng.uniform(0.0, 0.5)),
+            "hue": float(rng.random()),
+        }
     if kind == "habitat":
-        return {"pick": float(rng.random()), "phase": float(rng.uniform(0, 2 * math.pi)),
-                "wavelength": float(rng.uniform(2.0, 4.0))}
+        return {
+            "pick": float(rng.random()),
+            "phase": float(rng.uniform(0, 2 * math.pi)),
+            "wavelength": float(rng.uniform(2.0, 4.0)),
+        }
     raise ValueError(f"unknown event kind {kind!r}")  # pragma: no cover
 
 
-def schedule_events(rng: np.random.Generator, scn: Scenario, duration_s: float,
-                    est_duration: Callable[[str, dict[str, Any]], float]) -> list[PlannedEvent]:
+def schedule_events(
+    rng: np.random.Generator, scn: Scenario, duration_s: float, est_duration: Callable[[str, dict[str, Any]], float]
+) -> list[PlannedEvent]:
     e = scn.events
     if e.rate_per_min <= 0:
         return []
@@ -100,7 +128,9 @@ def _maneuver(rng: np.random.Generator, scn: Scenario, kind: str, t0: float) -> 
     m = scn.maneuvers
     sign = 1.0 if rng.random() < 0.5 else -1.0
     if kind == "yaw_turn":
-        return Maneuver(kind, t0, t0 + _u(rng, m.yaw_turn.duration_s), math.radians(_u(rng, m.yaw_turn.angle_deg)), sign)
+        return Maneuver(
+            kind, t0, t0 + _u(rng, m.yaw_turn.duration_s), math.radians(_u(rng, m.yaw_turn.angle_deg)), sign
+        )
     if kind == "sway":
         return Maneuver(kind, t0, t0 + _u(rng, m.sway.duration_s), _u(rng, m.sway.speed_mps), sign)
     if kind == "surge":
@@ -108,13 +138,20 @@ def _maneuver(rng: np.random.Generator, scn: Scenario, kind: str, t0: float) -> 
     if kind == "heave":
         return Maneuver(kind, t0, t0 + _u(rng, m.heave.duration_s), _u(rng, m.heave.depth_m))
     if kind == "drift":
-        return Maneuver(kind, t0, t0 + _u(rng, m.drift.duration_s), _u(rng, m.drift.speed_mps), sign,
-                        math.radians(_u(rng, m.drift.yaw_deg)))
+        return Maneuver(
+            kind,
+            t0,
+            t0 + _u(rng, m.drift.duration_s),
+            _u(rng, m.drift.speed_mps),
+            sign,
+            math.radians(_u(rng, m.drift.yaw_deg)),
+        )
     raise ValueError(f"unknown maneuver kind {kind!r}")  # pragma: no cover
 
 
-def schedule_maneuvers(rng: np.random.Generator, scn: Scenario, duration_s: float,
-                       busy: list[tuple[float, float]]) -> list[Maneuver]:
+def schedule_maneuvers(
+    rng: np.random.Generator, scn: Scenario, duration_s: float, busy: list[tuple[float, float]]
+) -> list[Maneuver]:
     m = scn.maneuvers
     if m.rate_per_min <= 0:
         return []

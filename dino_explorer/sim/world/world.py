@@ -32,8 +32,15 @@ MAX_LOOK_RAD = math.radians(72.0)  # steepest allowed ray angle from nadir (keep
 
 
 class World:
-    def __init__(self, seed: int = 0, minutes: float = 1.5, scenario: Scenario | None = None,
-                 width: int = 640, height: int = 360, fps: float = 30.0) -> None:
+    def __init__(
+        self,
+        seed: int = 0,
+        minutes: float = 1.5,
+        scenario: Scenario | None = None,
+        width: int = 640,
+        height: int = 360,
+        fps: float = 30.0,
+    ) -> None:
         _check_args(seed, minutes, width, height, fps)
         self.scenario = scn = scenario if scenario is not None else load_scenario(None)
         self.seed, self.width, self.height, self.fps = int(seed), int(width), int(height), float(fps)
@@ -44,7 +51,8 @@ class World:
         if look > MAX_LOOK_RAD:
             raise UserError(
                 f"{scn.source}: camera.tilt_deg + the corner field of view reach {math.degrees(look):.0f} deg "
-                f"from nadir (max {math.degrees(MAX_LOOK_RAD):.0f}); lower camera.tilt_deg or camera.hfov_deg")
+                f"from nadir (max {math.degrees(MAX_LOOK_RAD):.0f}); lower camera.tilt_deg or camera.hfov_deg"
+            )
         ss = np.random.SeedSequence([self.seed, 0xD1E0])
         r_kin, r_ev, r_man, r_hab, r_sign = (np.random.default_rng(s) for s in ss.spawn(5))
         self._kin = Kinematics(scn, self.n_frames, self.fps, r_kin)
@@ -75,8 +83,9 @@ class World:
                 events.append(ev)
                 last_end = ev.end_s
             gap = scn.events.maneuver_gap_s
-            keep = [m for m in maneuvers
-                    if all(m.end_s + gap <= e.start_s or m.start_s >= e.end_s + gap for e in events)]
+            keep = [
+                m for m in maneuvers if all(m.end_s + gap <= e.start_s or m.start_s >= e.end_s + gap for e in events)
+            ]
             if len(keep) == len(maneuvers):
                 break
             coin = np.array([c for c, m in zip(coin, maneuvers) if m in keep] + [coin[-1]])
@@ -93,9 +102,16 @@ class World:
         margin = float(np.abs(fp[..., 0] - xc[:, None]).max()) + 0.3
         nominal_w = float(np.ptp(fp[0, :, 1]))
         self.ppm = float(np.clip(0.6 * self.width / max(nominal_w, 0.5), 16.0, 160.0))
-        self.seabed = SeabedMap(self.seed, self.ppm, self.first_habitat, real.boundaries, real.objects,
-                                (float(fp[..., 1].min()) - 0.5, float(fp[..., 1].max()) + 0.5),
-                                core_m=max(4.0, 2.0 * margin), margin_m=margin)
+        self.seabed = SeabedMap(
+            self.seed,
+            self.ppm,
+            self.first_habitat,
+            real.boundaries,
+            real.objects,
+            (float(fp[..., 1].min()) - 0.5, float(fp[..., 1].max()) + 0.5),
+            core_m=max(4.0, 2.0 * margin),
+            margin_m=margin,
+        )
         self.optics = Optics(self.cam, scn.optics, scn.dive.seabed_depth_m, scn.dive.altitude_m, self.seed)
         self._r_cw = self.cam.rot_cw(geo.r_nb)
 
@@ -123,40 +139,71 @@ class World:
         if (xc * self.seabed.ppm) % self.seabed.core_rows > 0.5 * self.seabed.core_rows:
             self.seabed.prefetch(c + 1)  # the vehicle moves north: texture the next chunk early
         m = self.seabed.world_to_chunk(c) @ self.geo.h_iw[i]
-        albedo = cv2.warpPerspective(self.seabed.chunk(c), m, (self.width, self.height),
-                                     flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REFLECT)
+        albedo = cv2.warpPerspective(
+            self.seabed.chunk(c),
+            m,
+            (self.width, self.height),
+            flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+            borderMode=cv2.BORDER_REFLECT,
+        )
         for mv in self.movers:
             if mv.active(i):
                 _draw_mover(albedo, mv, i, self.geo)
         t = float(self.track.t[i])
-        return self.optics.apply(albedo, self._r_cw[i], self.track.position[i], t, i,
-                                 [p for p in self.plumes if p.amplitude(t) > 0],
-                                 [ls for ls in self.lights if ls.profile(t) > 0])
+        return self.optics.apply(
+            albedo,
+            self._r_cw[i],
+            self.track.position[i],
+            t,
+            i,
+            [p for p in self.plumes if p.amplitude(t) > 0],
+            [ls for ls in self.lights if ls.profile(t) > 0],
+        )
 
     def annotations(self) -> dict[str, Any]:
         return {
-            "phase1": [{"reviewer": "sim", "start_s": round(float(e.start_s), 3), "end_s": round(float(e.end_s), 3),
-                        "category": e.category} for e in self.events],
+            "phase1": [
+                {
+                    "reviewer": "sim",
+                    "start_s": round(float(e.start_s), 3),
+                    "end_s": round(float(e.end_s), 3),
+                    "category": e.category,
+                }
+                for e in self.events
+            ],
             "phase2": [],
-            "maneuvers": [{"start_s": round(m.start_s, 3), "end_s": round(m.end_s, 3), "kind": m.kind}
-                          for m in self.maneuvers],
-            "video": {"duration_s": self.duration_s, "fps": self.fps, "width": self.width,
-                      "height": self.height, "seed": self.seed},
+            "maneuvers": [
+                {"start_s": round(m.start_s, 3), "end_s": round(m.end_s, 3), "kind": m.kind} for m in self.maneuvers
+            ],
+            "video": {
+                "duration_s": self.duration_s,
+                "fps": self.fps,
+                "width": self.width,
+                "height": self.height,
+                "seed": self.seed,
+            },
         }
 
     def event_details(self) -> list[dict[str, Any]]:
         """Per-event detail (kind, category, span, key time, parameters) as JSON-ready dicts."""
         out = []
         for e in self.events:
-            d: dict[str, Any] = {"kind": e.kind, "category": e.category, "start_s": round(float(e.start_s), 3),
-                                 "end_s": round(float(e.end_s), 3),
-                                 "key_s": None if e.key_s is None else round(float(e.key_s), 3)}
-            d.update({k: (round(float(v), 4) if isinstance(v, (float, np.floating)) else v) for k, v in e.detail.items()})
+            d: dict[str, Any] = {
+                "kind": e.kind,
+                "category": e.category,
+                "start_s": round(float(e.start_s), 3),
+                "end_s": round(float(e.end_s), 3),
+                "key_s": None if e.key_s is None else round(float(e.key_s), 3),
+            }
+            d.update(
+                {k: (round(float(v), 4) if isinstance(v, (float, np.floating)) else v) for k, v in e.detail.items()}
+            )
             out.append(d)
         return out
 
     def write(self, out_dir: Path, progress: bool = True) -> dict[str, Path]:
         from dino_explorer.sim.world.writer import write_world
+
         return write_world(self, Path(out_dir), progress)
 
     def close(self) -> None:
@@ -183,8 +230,15 @@ def _draw_mover(img: np.ndarray, mv: Mover, i: int, geo: Geometry) -> None:
         back = np.round(pts[: len(pts) // 2 - 1] * 0.75 * 16 + pts[: len(pts) // 2 - 1].mean(0) * 0.25 * 16)
         cv2.polylines(img, [back.astype(np.int32)], False, tuple(c * 0.45 for c in col), 2, cv2.LINE_AA, 4)
         eye = pts[2] * 0.8 + pts[-3] * 0.2
-        cv2.circle(img, (int(eye[0] * 16), int(eye[1] * 16)), max(16, int(np.ptp(pts[:, 0]) * 0.4)), (10, 10, 10),
-                   -1, cv2.LINE_AA, 4)
+        cv2.circle(
+            img,
+            (int(eye[0] * 16), int(eye[1] * 16)),
+            max(16, int(np.ptp(pts[:, 0]) * 0.4)),
+            (10, 10, 10),
+            -1,
+            cv2.LINE_AA,
+            4,
+        )
 
 
 def _estimate(nominal: Geometry, scn: Scenario, kind: str, p: dict[str, Any]) -> float:

@@ -29,7 +29,7 @@ def frame_rate(fps: float) -> Fraction:
     return Fraction(fps).limit_denominator(1001)
 
 
-def write_video(world: "World", path: Path, progress: bool = True, crf: int = 20) -> None:
+def write_video(world: World, path: Path, progress: bool = True, crf: int = 20) -> None:
     with av.open(str(path), mode="w") as container:
         stream = container.add_stream("libx264", rate=frame_rate(world.fps))
         stream.width, stream.height, stream.pix_fmt = world.width, world.height, "yuv420p"
@@ -42,7 +42,7 @@ def write_video(world: "World", path: Path, progress: bool = True, crf: int = 20
             container.mux(packet)
 
 
-def write_state(world: "World", path: Path) -> None:
+def write_state(world: World, path: Path) -> None:
     cols = world.track.columns()
     with path.open("w", newline="") as fh:
         w = csv.writer(fh)
@@ -51,13 +51,17 @@ def write_state(world: "World", path: Path) -> None:
             w.writerow([i] + [f"{float(c[i]):.6f}" for c in cols])
 
 
-def write_world(world: "World", out_dir: Path, progress: bool = True) -> dict[str, Path]:
+def write_world(world: World, out_dir: Path, progress: bool = True) -> dict[str, Path]:
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise UserError(f"cannot create output folder {out_dir}: {exc}") from exc
-    paths = {"video": out_dir / "dive.mp4", "annotations": out_dir / "annotations.json",
-             "vehicle_state": out_dir / "vehicle_state.csv", "events": out_dir / "events.json"}
+    paths = {
+        "video": out_dir / "dive.mp4",
+        "annotations": out_dir / "annotations.json",
+        "vehicle_state": out_dir / "vehicle_state.csv",
+        "events": out_dir / "events.json",
+    }
     paths["annotations"].write_text(json.dumps(world.annotations(), indent=2) + "\n")
     paths["events"].write_text(json.dumps({"events": world.event_details()}, indent=2) + "\n")
     write_state(world, paths["vehicle_state"])

@@ -3,7 +3,8 @@
 A :class:`Detector` is one way of scoring a step (the paper's S_comp, the excess of the region
 score, a baseline); :mod:`dino_explorer.companion.surprise.detectors.registry` maps the config's names to the
 classes, one per file. Each detector builds exactly the stages it reads. The stages two detectors
-can share (the compensated GRU, the region score) come from one :class:`~dino_explorer.companion.surprise.detectors.stages.Stages` per
+can share (the compensated GRU, the region score) come from one
+:class:`~dino_explorer.companion.surprise.detectors.stages.Stages` per
 engine, which builds each when the first detector asks for it and runs it once per analysis step
 whoever asks, so a replay that runs
 the paper baseline beside the pooled excess trains one compensated GRU, not two.

@@ -1,5 +1,6 @@
 """``region`` (the default): the region score's excess over what the current ego-motion makes
-expected (:mod:`dino_explorer.companion.surprise.region`, :class:`dino_explorer.companion.surprise.excess.RegionExcess`), with
+expected (:mod:`dino_explorer.companion.surprise.region`,
+:class:`dino_explorer.companion.surprise.excess.RegionExcess`), with
 the onset channels of :mod:`dino_explorer.companion.surprise.onset` where ``[surprise.onset]`` turns them on."""
 
 from __future__ import annotations

@@ -6,7 +6,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from dino_explorer.companion.surprise.detectors.base import EXCESS_KEYS, GRU_KEYS, PAPER_EXTRACTOR_KEYS, Detection, StepInputs
+from dino_explorer.companion.surprise.detectors.base import (
+    EXCESS_KEYS,
+    GRU_KEYS,
+    PAPER_EXTRACTOR_KEYS,
+    Detection,
+    StepInputs,
+)
 from dino_explorer.companion.surprise.detectors.stages import Stages
 from dino_explorer.companion.surprise.excess import ExpectedSurprise
 from dino_explorer.companion.surprise.extractor import ExtractorParams
