@@ -16,7 +16,7 @@
 # usage: scripts/check-arm64.sh [--root DIR] [--prepare-only] [--out DIR]
 #   --root DIR       the root file system (default /var/tmp/dino-explorer-arm64; reused when there)
 #   --prepare-only   steps 1-2 only
-#   --out DIR        where the replays and the report go (default ROOT/check)
+#   --out DIR        where the replays and the report go (default ROOT/report)
 #   --reuse-venv     keep the arm64 venv as it is (step 2 skipped: the companion code is unchanged)
 # Needs root (debootstrap, chroot, mounts), qemu-user-static and debootstrap (apt), this checkout's
 # .venv (scripts/setup.sh) for the host run, ../shared/data/noaa-rov-clips next to the checkout.
@@ -38,7 +38,7 @@ while [ $# -gt 0 ]; do
     *) echo "check-arm64.sh: unknown argument '$1' (see --help)" >&2; exit 2 ;;
   esac
 done
-OUT=${OUT:-$ROOT/check}
+OUT=${OUT:-$ROOT/report}  # not ROOT/check: that is emptied at each run
 # the signal tolerance: relative to each column's range over the run (float32 arithmetic in
 # different kernels -- aarch64 NEON vs x86_64 AVX2 in OpenBLAS / onnxruntime / OpenCV)
 SIGNAL_RTOL=${SIGNAL_RTOL:-1e-3}
