@@ -44,6 +44,7 @@ def test_daemon_feeds_trace_triggers_where_and_thumbnails(tmp_path: Path) -> Non
         assert view["thumb"] is True
         jpeg = feed.thumbnail(rec.seq)
         img = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
+        assert img is not None
         # the thumbnail is the trigger's own frame (frame k*10 of the 10 fps video at t = k / 10 s)
         k = round(rec.t_s * 10)
         want = cv2.cvtColor(

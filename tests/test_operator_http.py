@@ -170,7 +170,7 @@ def test_trigger_thumbnail_is_the_frame_with_its_regions_marked(served) -> None:
     status, headers, body = get(srv, f"/api/thumb?seq=2&token={TOKEN}")
     assert status == 200 and headers["Content-Type"] == "image/jpeg"
     img = cv2.imdecode(np.frombuffer(body, np.uint8), cv2.IMREAD_COLOR)  # BGR
-    assert img.shape == (180, 320, 3)
+    assert img is not None and img.shape == (180, 320, 3)
     # the strongest region (row 1, col 2: x 160-240, y 60-120) has its red border, nothing inside
     border, inside, outside = img[60, 170:230], img[85:95, 190:210], img[150:170, 20:60]
     assert (border[:, 2] > 180).all() and (border[:, 0] < 120).all()

@@ -41,7 +41,7 @@ class SampledDive:
         return "maneuvers" if self.events else "quiet"
 
 
-def world_of(seed: int, events: bool):  # type: ignore[no-untyped-def]
+def world_of(seed: int, events: bool):
     from dino_explorer.sim.world import World
     from dino_explorer.sim.world.sampler import sample_scenario
 

@@ -148,7 +148,7 @@ class Vehicle:
         self.captured: dict[int, str] = {}  # image_index -> file_url, as announced
         self.recovered = self.denied = 0
         self.silent: Any = None  # a Schedule: while on, the vehicle sends nothing (a link drop)
-        self.last_hb = None  # when the daemon's last HEARTBEAT came
+        self.last_hb: float | None = None  # when the daemon's last HEARTBEAT came
         self.gap_max = 0.0  # the longest gap between them since the last sample
         self.stop = threading.Event()
         self._lock = threading.Lock()
@@ -377,9 +377,9 @@ def run(args: argparse.Namespace) -> dict:
                 vehicle.request(rng.choice(list(seen)))
                 url = seen[rng.choice(list(seen))]
                 if url:
-                    n = fetch_range(url)
-                    ranges_ok += n == 100
-                    ranges_gone += n != 100
+                    got = fetch_range(url)
+                    ranges_ok += got == 100
+                    ranges_gone += got != 100
             acc = account(state, seen) if (state / "events.jsonl").exists() else account_empty()
             on = ",".join(f for f in sorted(faults) if sched[f].on)
             row = {

@@ -25,6 +25,7 @@ import subprocess
 import threading
 import time
 import urllib.request
+from collections.abc import Callable
 from pathlib import Path
 
 
@@ -48,7 +49,7 @@ class Schedule:
 
 
 class Flood(threading.Thread):
-    def __init__(self, target: callable, rate: float, schedule: Schedule) -> None:
+    def __init__(self, target: Callable[[], tuple[str, int] | None], rate: float, schedule: Schedule) -> None:
         super().__init__(name="flood", daemon=True)
         self.target, self.rate, self.schedule = target, rate, schedule
         self.sent = 0
@@ -124,7 +125,7 @@ class CameraFeed:
 class SlowClients(threading.Thread):
     """``n`` dripping connections while "on"; one normal GET of a clip each second."""
 
-    def __init__(self, port: int, n: int, schedule: Schedule, url: callable) -> None:
+    def __init__(self, port: int, n: int, schedule: Schedule, url: Callable[[], str | None]) -> None:
         super().__init__(name="slow-clients", daemon=True)
         self.port, self.n, self.schedule, self.url = port, n, schedule, url
         self.served = self.refused = self.cut = 0
