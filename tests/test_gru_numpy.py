@@ -199,7 +199,7 @@ def test_daemon_path_imports_no_torch(tmp_path):
         from dino_explorer.companion.config import config_from_dict
         from dino_explorer.companion.engine import Engine
         from dino_explorer.companion.errors import UserError
-        eng = Engine.from_config(config_from_dict({{"predictor": {{"hidden": 16}}}}, env={{}}), all_columns=True)
+        eng = Engine.from_config(config_from_dict({{"predictor": {{"hidden": 16}}}}, env={{}}), baselines=("naive", "paper"))
         rng = np.random.default_rng(0)
         for k in range(4):
             eng.step(rng.integers(0, 255, (64, 96, 3), dtype=np.uint8), k / 10)
@@ -215,5 +215,5 @@ def test_daemon_path_imports_no_torch(tmp_path):
     """)
     assert out.returncode == 0, out.stderr
     assert "TORCH []" in out.stdout
-    assert "REPLAY 30 ['latents', 'signals', 'triggers']" in out.stdout  # no plot without matplotlib
+    assert "REPLAY 30 ['latents', 'regions', 'signals', 'triggers']" in out.stdout  # no plot without matplotlib
     assert "ERR predictor checkpoint" in out.stdout and "dino-explorer[torch]" in out.stdout
