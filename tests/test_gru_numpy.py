@@ -199,7 +199,8 @@ def test_daemon_path_imports_no_torch(tmp_path):
         from dino_explorer.companion.config import config_from_dict
         from dino_explorer.companion.engine import Engine
         from dino_explorer.companion.errors import UserError
-        eng = Engine.from_config(config_from_dict({{"predictor": {{"hidden": 16}}}}, env={{}}), baselines=("naive", "paper"))
+        gru = ("naive", "paper")  # baselines that step both GRUs
+        eng = Engine.from_config(config_from_dict({{"predictor": {{"hidden": 16}}}}, env={{}}), baselines=gru)
         rng = np.random.default_rng(0)
         for k in range(4):
             eng.step(rng.integers(0, 255, (64, 96, 3), dtype=np.uint8), k / 10)
@@ -208,7 +209,8 @@ def test_daemon_path_imports_no_torch(tmp_path):
         res = dino_explorer.companion.replay.run_replay("{video}", "{tmp_path}/replay", cfg, False)
         print("REPLAY", res.n_samples, sorted(res.files))
         try:
-            Engine.from_config(config_from_dict({{"models": {{"predictor_checkpoint": "{tmp_path}/x.pt"}}}}, env={{}}))
+            ckpt = config_from_dict({{"models": {{"predictor_checkpoint": "{tmp_path}/x.pt"}}}}, env={{}})
+            Engine.from_config(ckpt, baselines=gru)
         except UserError as exc:
             print("ERR", exc)
         print("TORCH", sorted(m for m in sys.modules if m == "torch" or m.startswith("torch.")))
