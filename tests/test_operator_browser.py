@@ -99,7 +99,7 @@ def watch(page) -> list[str]:
 
 def test_live_page_follows_the_daemon(tmp_path: Path, browser) -> None:
     port = free_udp_port()
-    video = make_video(tmp_path / "dive.mp4", seconds=12.0, fps=10, change_every_s=3.0)
+    video = make_video(tmp_path / "dive.mp4", seconds=30.0, fps=10, change_every_s=3.0)
     cfg = daemon_config(
         tmp_path,
         video,
