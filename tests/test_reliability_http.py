@@ -239,6 +239,17 @@ def test_huge_range_gets_416_not_silence(served) -> None:
     assert get(srv, "/event_000000.mp4")[0] == 200  # and the server is fine
 
 
+def test_an_http_0_9_request_gets_an_error_not_the_clip(served) -> None:
+    """A two-word request line is HTTP/0.9, which has no status line: http.server would send the
+    bare file (found by tests/test_reliability_fuzz.py: b"GET\\t/event_000000.mp4")."""
+    srv, data = served
+    for line in (b"GET /event_000000.mp4\r\n\r\n", b"GET\t/event_000000.mp4\r\n\r\n"):
+        out = raw(srv, line)
+        assert data[:64] not in out and b"Error code: 505" in out, out[:200]
+    assert get(srv, "/event_000000.mp4")[0] == 200  # HTTP/1.x is served as before
+    assert srv.counts["http-0.9"] == 2
+
+
 def _fds() -> int:
     return len(os.listdir("/proc/self/fd"))
 

@@ -229,6 +229,17 @@ class _ClipHandler(BaseHTTPRequestHandler):
         # this connection give up after it
         self.connection.settimeout(self.server.owner.timeout_s)
 
+    def parse_request(self) -> bool:
+        if not super().parse_request():
+            return False
+        if self.request_version == "HTTP/0.9":
+            # a two-word request line: http.server would answer with the bare file, no status line
+            # and no headers, so neither a client nor a proxy could tell a clip from an error
+            self.server.owner.count("http-0.9", f"505 HTTP/0.9 request: {self.requestline[:120]!r}")
+            self.send_error(505, "HTTP/1.0 or newer needed")
+            return False
+        return True
+
     def log_message(self, format: str, *args) -> None:
         log.debug("http %s: " + format, self.client_address[0], *args)
 
