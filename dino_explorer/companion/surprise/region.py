@@ -92,12 +92,6 @@ def region_ratios(errors: np.ndarray, scale: np.ndarray) -> np.ndarray:
     return np.asarray(errors, np.float64) / np.maximum(np.asarray(scale, np.float64), EPS)
 
 
-def top_regions(errors: np.ndarray, scale: np.ndarray, top: int) -> tuple[int, ...]:
-    """Indices (row-major over the region grid) of the ``top`` regions that carry the score, largest first."""
-    r = region_ratios(errors, scale)
-    return tuple(int(i) for i in np.argsort(-r, kind="stable")[: min(top, r.size)])
-
-
 def warp_grid(grid: np.ndarray, flow_norm: np.ndarray) -> np.ndarray:
     """Prediction of the next patch grid from ``grid`` ``(h, w, D)`` moved by the measured flow.
 
@@ -131,7 +125,6 @@ class _LagScore:
     def __init__(self, lag: int, horizon: int, top: int, lam: float) -> None:
         self.lag, self.top, self.lam = lag, top, lam
         self._hist: deque[np.ndarray] = deque(maxlen=horizon)
-        self.top_regions: tuple[int, ...] = ()
         self.last: tuple[np.ndarray, np.ndarray] | None = None  # (errors, scale) of the last push
 
     def push(self, cur: np.ndarray, past: np.ndarray | None) -> float:
@@ -142,7 +135,6 @@ class _LagScore:
         self._hist.append(err)
         scale = np.median(np.stack(self._hist), axis=0)
         self.last = (err, scale)
-        self.top_regions = top_regions(err, scale, self.top)
         return region_score(err, scale, self.top)
 
 
@@ -152,8 +144,8 @@ class RegionSurprise:
 
     After each :meth:`push`: ``means`` (the step's region means, ``(rows*cols, D)``), ``warped``
     (the region means of the previous patch grid moved by the step's flow, :func:`warp_grid`;
-    ``None`` without a flow or a previous grid), and ``top_regions`` (which regions carried the
-    one-step score, largest first)."""
+    ``None`` without a flow or a previous grid); :meth:`last_ratios` says which regions carried
+    the scores (dino_explorer/companion/surprise/where.py ranks them)."""
 
     def __init__(self, rate_hz: float, params: RegionParams = RegionParams()) -> None:
         if not (math.isfinite(rate_hz) and rate_hz > 0):
@@ -167,10 +159,6 @@ class RegionSurprise:
         self._prev_grid: np.ndarray | None = None
         self.means: np.ndarray | None = None
         self.warped: np.ndarray | None = None
-
-    @property
-    def top_regions(self) -> tuple[int, ...]:
-        return self._fast.top_regions
 
     def push(self, patches: np.ndarray, flow_px: np.ndarray | None = None) -> tuple[float, float]:
         """Scores of this grid; ``flow_px`` (the step's flow in pixels of the image it was computed
@@ -199,5 +187,5 @@ class RegionSurprise:
         value at that scale): the numbers :func:`region_score` ranked (dino_explorer/companion/surprise/where.py)."""
         out: list[np.ndarray | None] = []
         for lag, runs in ((self._fast, True), (self._slow, bool(self.slow_lag))):
-            out.append(lag.last[0] / np.maximum(lag.last[1], EPS) if runs and lag.last is not None else None)
+            out.append(region_ratios(*lag.last) if runs and lag.last is not None else None)
         return out[0], out[1]
