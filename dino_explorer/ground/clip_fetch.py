@@ -1,13 +1,16 @@
 """Download event clips from ``CAMERA_IMAGE_CAPTURED.file_url`` (HTTP) in a worker thread.
 
 A companion writes a clip only once the window after the trigger has passed, so a fresh URL
-may answer 404 for a few seconds: each download is retried every ``retry_s`` up to
-``max_tries`` times. Downloads land atomically (``.part``, then rename) in the clip folder.
+answers 503 with ``Retry-After`` for a few seconds (an older companion, or another server,
+404): each download is retried after the server's ``Retry-After`` (within
+``[RETRY_MIN_S, RETRY_MAX_S]``) or every ``retry_s``, up to ``max_tries`` times. Downloads land
+atomically (``.part``, then rename) in the clip folder.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import os
 import queue
 import threading
@@ -18,6 +21,26 @@ from dataclasses import dataclass
 from pathlib import Path
 
 log = logging.getLogger(__name__)
+
+RETRY_MIN_S, RETRY_MAX_S = 0.1, 10.0  # a hostile Retry-After cannot make the fetcher spin or stall
+
+
+def retry_after_s(exc: BaseException, default_s: float) -> float:
+    """The wait a 503's ``Retry-After`` asks for (delay-seconds form), clamped; ``default_s`` for
+    any other error or a value that is not a finite number."""
+    headers = getattr(exc, "headers", None)
+    if not isinstance(exc, urllib.error.HTTPError) or exc.code != 503 or headers is None:
+        return default_s
+    raw = str(headers.get("Retry-After", "")).strip()
+    if len(raw) > 16:  # no wait worth honouring is written so long (and float() of it is slow)
+        return default_s
+    try:
+        value = float(raw)
+    except ValueError:
+        return default_s
+    if not math.isfinite(value):
+        return default_s
+    return min(max(value, RETRY_MIN_S), RETRY_MAX_S)
 
 
 @dataclass(frozen=True)
@@ -88,6 +111,6 @@ class ClipFetcher:
                 return ClipResult(index, url, dest, k)
             except (urllib.error.URLError, OSError, ValueError) as exc:
                 err = str(getattr(exc, "reason", exc))
-                if self._stop.wait(self.retry_s) and k > 1:
+                if self._stop.wait(retry_after_s(exc, self.retry_s)) and k > 1:
                     return ClipResult(index, url, None, k, f"stopped ({err})")
         return ClipResult(index, url, None, self.max_tries, err)

@@ -8,6 +8,8 @@ Stdlib ``ThreadingHTTPServer`` with a hostile network in mind:
   no NUL or control characters, no dot files, no ``.part`` files (clips being written); a
   symlink is refused (``O_NOFOLLOW``, and the resolved path must be in the directory), so
   nothing outside the directory can be reached; no directory listing;
+- a clip that is announced but still being recorded (its segment directory exists) gets 503
+  with ``Retry-After``, not 404: it will exist once the window after its trigger has passed;
 - single byte ranges (``Range: bytes=a-b`` / ``a-`` / ``-n`` -> 206 with ``Content-Range``,
   416 when unsatisfiable, ``If-Range`` against the ETag): a download cut by a flaky tether
   resumes where it stopped (``curl -C -``, ``wget -c``); multiple ranges get the whole file;
@@ -44,12 +46,14 @@ from pathlib import Path
 from urllib.parse import parse_qs, unquote
 
 from dino_explorer.companion.errors import UserError
+from dino_explorer.companion.uplink.segments import segment_dir
 
 log = logging.getLogger(__name__)
 
 FILE_URL_MAX = 205  # CAMERA_IMAGE_CAPTURED.file_url: char[205]
 TOKEN_RE = re.compile(r"^[A-Za-z0-9._~-]{16,128}$")  # URL-safe: it may travel in the file_url query
 _RANGE_RE = re.compile(r"^bytes=(\d*)-(\d*)$")
+PENDING_RETRY_S = 1  # a pending clip's segments reach the disk every SEGMENT_S = 1 s
 _RANGE_DIGITS = 18  # a longer number is beyond any file (and int() of 5,000 digits raises)
 
 
@@ -80,6 +84,11 @@ def parse_range(header: str | None, size: int) -> tuple[int, int] | str | None:
     if first >= size:
         return "unsatisfiable"
     return first, min(last, size - 1)
+
+
+def _open_clip(path: Path) -> int:
+    # O_NONBLOCK: opening a FIFO for reading would wait for a writer (regular files ignore it)
+    return os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_CLOEXEC | os.O_NONBLOCK)
 
 
 def read_token(token: str, token_file: str) -> str:
@@ -298,10 +307,14 @@ class _ClipHandler(BaseHTTPRequestHandler):
         if path.resolve().parent != owner.dir:
             return self._refuse(403, "symlink", "resolves outside the clip directory")
         try:
-            # O_NONBLOCK: opening a FIFO for reading would wait for a writer (regular files ignore it)
-            fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_CLOEXEC | os.O_NONBLOCK)
+            fd = _open_clip(path)
         except FileNotFoundError:
-            return self._refuse(404, "missing", "no such clip")
+            if segment_dir(path).is_dir():
+                return self._pending()
+            try:  # the writer renames a clip into place before it removes its segment directory
+                fd = _open_clip(path)
+            except OSError:
+                return self._refuse(404, "missing", "no such clip")
         except OSError as exc:
             if exc.errno == errno.ELOOP:
                 return self._refuse(403, "symlink", "a symlink")
@@ -317,6 +330,17 @@ class _ClipHandler(BaseHTTPRequestHandler):
             if fd >= 0:
                 os.close(fd)
         return None
+
+    def _pending(self) -> None:
+        """A clip announced but still being recorded (the window after its trigger has not passed)
+        is not missing: 503 with ``Retry-After`` tells any HTTP client that it will exist and when
+        to ask again, where a 404 says it is gone. Normal traffic: counted, not logged."""
+        self.server.owner.count_quietly("pending")
+        self.send_response(503)
+        self.send_header("Retry-After", str(PENDING_RETRY_S))
+        self.send_header("Content-Length", "0")
+        self.send_header("Connection", "close")
+        self.end_headers()
 
     def _authorised(self, query: str) -> bool:
         token = self.server.owner.token.encode()
@@ -413,6 +437,10 @@ class ClipServer:
             first = self.counts[kind] == 1
         if first:
             log.warning("clip http: %s (%s); further ones of this kind are only counted", kind, detail)
+
+    def count_quietly(self, kind: str) -> None:
+        with self._count_lock:
+            self.counts[kind] += 1
 
     def start(self) -> None:
         self.deadlines.start()
