@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 from fractions import Fraction
 from pathlib import Path
 from typing import Any
@@ -11,6 +10,9 @@ import av
 import numpy as np
 
 from dino_explorer.companion.config import Config, config_from_dict
+from tests.waiting import pace, wait_until
+
+__all__ = ["wait_until"]  # tests import it from here too
 
 
 def scene(k: int, h: int, w: int, rng: np.random.Generator) -> np.ndarray:
@@ -71,14 +73,14 @@ def daemon_config(tmp: Path, video: Path, **sections: dict[str, Any]) -> Config:
 
 class ListSource:
     """A FrameSource over a list of (t_s, rgb): delivers them (optionally paced in real time
-    once ``release`` is set), then stalls forever (``finished`` stays False)."""
+    once ``release`` is set), then stalls forever (``finished`` stays False). ``polls`` counts
+    the daemon's calls of ``get`` (one a loop turn)."""
 
     def __init__(
         self, frames: list[tuple[float, np.ndarray]], fps: float = 15.0, realtime: bool = False, clock: Any = None
     ) -> None:
         import queue
         import threading
-        import time
 
         self._frames = frames
         self.fps = fps
@@ -87,8 +89,8 @@ class ListSource:
         self.release = threading.Event()
         self._q: queue.Queue = queue.Queue()
         self._queue_mod = queue
-        self._time = time
         self.delivered = 0
+        self.polls = 0
         self.notices: list[tuple[str, str]] = []  # (kind, text) handed out by events()
 
     def start(self) -> None:
@@ -97,12 +99,13 @@ class ListSource:
     def get(self, timeout_s: float):
         from dino_explorer.companion.camera import CapturedFrame
 
+        self.polls += 1
         if not self.release.wait(timeout_s) or self.delivered >= len(self._frames):
             if self.delivered >= len(self._frames):
-                self._time.sleep(timeout_s)
+                pace(timeout_s)  # a stalled camera blocks its get() for the whole timeout
             return None
         if self.realtime:
-            self._time.sleep(1.0 / self.fps)
+            pace(1.0 / self.fps)  # a live camera's frame rate
         t, rgb = self._frames[self.delivered]
         if self.clock is not None:
             t = self.clock()
@@ -131,17 +134,18 @@ def video_frames(path: Path, t0: float = 0.0) -> list[tuple[float, np.ndarray]]:
 
 
 def wait_analysis(daemon, timeout_s: float = 60.0) -> None:
-    """Block until every submitted analysis frame is processed and its result taken."""
-    import time
+    """Block until every submitted analysis frame is processed, its result taken and announced.
 
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if daemon.services.worker.idle:
-            time.sleep(0.3)  # one more loop turn announces the last results
-            if daemon.services.worker.idle:
-                return
-        time.sleep(0.05)
-    raise AssertionError("analysis did not catch up")
+    The daemon's camera must be a :class:`ListSource`: a loop turn that starts after the last
+    result was taken (one more ``get``) has finished announcing it.
+    """
+    worker, src = daemon.services.worker, daemon.services.camera
+    turn = wait_until(
+        lambda: worker.idle and daemon.steps == worker.steps and src.polls + 1,
+        timeout_s,
+        "analysis caught up (worker idle, every result taken)",
+    )
+    wait_until(lambda: src.polls >= turn, timeout_s, "one daemon loop turn after the last result")
 
 
 class FakeCap:
@@ -164,14 +168,3 @@ class FakeCap:
 
     def release(self) -> None:
         pass
-
-
-def wait_until(pred: Any, timeout_s: float, poll_s: float = 0.05) -> Any:
-    """``pred()``'s first truthy result within ``timeout_s`` (its last result otherwise)."""
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        got = pred()
-        if got:
-            return got
-        time.sleep(poll_s)
-    return pred()

@@ -116,9 +116,13 @@ class McmPeer:
                 with self.lock:
                     self.heard.append((time.monotonic(), m.get_srcComponent(), m.type))
 
-    def cameras_heard(self, since: float) -> set[int]:
+    def camera_heartbeats(self, since: float) -> list[int]:
+        """The component ids of the camera HEARTBEATs received since ``since``, in order."""
         with self.lock:
-            return {c for t, c, ty in self.heard if t >= since and ty == mav.MAV_TYPE_CAMERA}
+            return [c for t, c, ty in self.heard if t >= since and ty == mav.MAV_TYPE_CAMERA]
+
+    def cameras_heard(self, since: float) -> set[int]:
+        return set(self.camera_heartbeats(since))
 
     def close(self) -> None:
         self.stop.set()
@@ -160,7 +164,8 @@ def test_daemon_link_beside_mcm_cameras_takes_the_top_and_moves_on_collision(tmp
         t1 = time.monotonic()
         assert wait_until(lambda: 103 in peer.cameras_heard(t1 + 1.5), 10.0)
         t2 = time.monotonic() + 1.5
-        time.sleep(2.5)
+        # two camera heartbeats (1 Hz) after the move has settled: only the new id is heard
+        wait_until(lambda: len(peer.camera_heartbeats(t2)) >= 2, 10.0, "two camera heartbeats after the move")
         assert peer.cameras_heard(t2) == {103}
         assert link.camera_ids is not None and link.camera_ids.moves == 1
     finally:

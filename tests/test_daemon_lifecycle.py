@@ -13,10 +13,11 @@ from pathlib import Path
 import pytest
 
 from dino_explorer.companion import cli
-from dino_explorer.companion.daemon import Daemon
+from dino_explorer.companion.daemon import WATCHDOG_PERIOD_S, Daemon
 from dino_explorer.companion.sdnotify import Notifier
 from dino_explorer.companion.stop_signals import SignalCapture
 from tests.daemon_support import ListSource, daemon_config, make_video, video_frames
+from tests.waiting import holds, wait_until
 
 ROOT = Path(__file__).resolve().parent.parent
 UNIT = ROOT / "systemd" / "dino-explorer.service"
@@ -57,7 +58,7 @@ def test_fallback_notifier_writes_datagrams(tmp_path: Path, monkeypatch: pytest.
         n = Notifier(use_systemd_python=False)
         assert n.backend == "socket"
         assert n.ready("fps=0") and n.watchdog() and n.stopping()
-        time.sleep(0.3)
+        wait_until(lambda: len(sock.got) >= 4, 5.0, "four notify lines")
         assert [s for _t, s in sock.got] == ["READY=1", "STATUS=fps=0", "WATCHDOG=1", "STOPPING=1"]
     finally:
         sock.close()
@@ -79,18 +80,20 @@ def test_sd_notify_ready_watchdog_stall_and_sigterm(tmp_path: Path, monkeypatch:
     th = threading.Thread(target=lambda: rc.update(rc=daemon.run()), daemon=True)
     try:
         th.start()
-        end = time.monotonic() + 30
-        while not sock.lines("READY=1") and time.monotonic() < end:
-            time.sleep(0.05)
-        assert sock.lines("READY=1"), "no READY=1"
-        time.sleep(0.5)
+        assert wait_until(lambda: sock.lines("READY=1"), 30.0), "no READY=1"
+        # a ping is due at once when a frame is processed, then every WATCHDOG_PERIOD_S
+        holds(lambda: not sock.lines("WATCHDOG=1"), WATCHDOG_PERIOD_S / 2, "no ping before any frame")
         assert not sock.lines("WATCHDOG=1"), "watchdog pinged before any frame was processed"
         t_release = time.monotonic()
         src.release.set()  # ~3 s of frames, then the source stalls
-        while src.delivered < len(frames) and time.monotonic() < end:
-            time.sleep(0.05)
+        wait_until(lambda: src.delivered >= len(frames), 30.0, "every frame delivered")
         t_stall = time.monotonic()
-        time.sleep(2.5)
+        # a daemon that kept pinging while stalled would ping within one period of its last ping
+        holds(
+            lambda: all(t <= t_stall + 0.3 for t, _ in sock.lines("WATCHDOG=1")),
+            1.5 * WATCHDOG_PERIOD_S,
+            "no WATCHDOG=1 once the frames stop",
+        )
         pings = [t for t, _ in sock.lines("WATCHDOG=1")]
         assert len(pings) >= 2 and all(t_release <= t <= t_stall + 0.3 for t in pings), (
             "WATCHDOG=1 must come only while frames are processed"
@@ -102,8 +105,7 @@ def test_sd_notify_ready_watchdog_stall_and_sigterm(tmp_path: Path, monkeypatch:
         th.join(10)
         assert not th.is_alive() and rc.get("rc") == 0
         assert time.monotonic() - t_sig < cfg.state.shutdown_timeout_s
-        time.sleep(0.2)
-        assert sock.lines("STOPPING=1")
+        assert wait_until(lambda: sock.lines("STOPPING=1"), 5.0)
         assert sock.lines("READY=1")[0][0] < sock.lines("STOPPING=1")[0][0]
     finally:
         daemon.stop_event.set()
@@ -215,17 +217,14 @@ def test_cli_process_sigterm_exits_0(tmp_path: Path) -> None:
         text=True,
     )
     try:
-        end = time.monotonic() + 60
-        while not sock.lines("WATCHDOG=1") and time.monotonic() < end and proc.poll() is None:
-            time.sleep(0.1)
+        wait_until(lambda: sock.lines("WATCHDOG=1") or proc.poll() is not None, 60.0, "WATCHDOG=1 or the exit")
         assert sock.lines("READY=1") and sock.lines("WATCHDOG=1"), proc.stderr.read() if proc.poll() else ""
         proc.send_signal(signal.SIGTERM)
         rc = proc.wait(timeout=15)
         err = proc.stderr.read()
         assert rc == 0, err
         assert "shutting down" in err and "stopped in" in err
-        time.sleep(0.2)
-        assert sock.lines("STOPPING=1")
+        assert wait_until(lambda: sock.lines("STOPPING=1"), 5.0)
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -138,10 +138,16 @@ def test_daemon_over_loopback_udp(tmp_path: Path) -> None:
         src.release.set()
         assert peer.wait(lambda: src.delivered >= len(frames), 30.0)
         wait_analysis(daemon)
-        time.sleep(0.5)  # last messages on the wire
         with EventLog(tmp_path / "state" / "events.jsonl") as log:
             n = log.count
         assert n >= 2, f"expected at least two triggers from the scene changes, got {n}"
+        # the last trigger's announcement is on the wire (CAMERA_IMAGE_CAPTURED #1 is dropped)
+        peer.wait(
+            lambda: (
+                any(m.text.startswith(f"DINO trigger #{n - 1} ") for m in peer.of("STATUSTEXT"))
+                and len(peer.of("CAMERA_IMAGE_CAPTURED")) >= n - 1
+            )
+        )
 
         hbs = [m for m in peer.of("HEARTBEAT") if m.get_srcComponent() == 192]
         assert hbs and hbs[-1].type == mav.MAV_TYPE_ONBOARD_CONTROLLER

@@ -23,6 +23,7 @@ from dino_explorer.companion.mavlink import messages
 from dino_explorer.companion.mavlink.commands import CommandHandler, stream_requests
 from dino_explorer.companion.mavlink.telemetry import AttitudeBuffer, euler_to_quaternion
 from tests.daemon_support import FakeCap, make_video
+from tests.waiting import pace
 
 
 def rec(seq: int, **kw) -> EventRecord:
@@ -298,11 +299,9 @@ class SlowEngine:
         return self.step_encoded(rgb, None, 0.0, t_s, telemetry)
 
     def step_encoded(self, rgb, encoding, encode_s, t_s, telemetry=None):
-        import time
-
         if self.fail_at is not None and len(self.seen) == self.fail_at:
             raise RuntimeError("engine broke")
-        time.sleep(self.delay)
+        pace(self.delay)  # what a real step costs: the worker falls behind the frames
         self.seen.append(t_s)
         return SimpleNamespace(t_s=t_s, telemetry=telemetry, encoded=encoding, timings={})
 
@@ -397,7 +396,7 @@ def test_link_over_a_pty_serial_port_finds_the_vehicle() -> None:
         end = time.monotonic() + 5
         while not link.link_up and time.monotonic() < end:
             os.write(master, hb.pack(vehicle))
-            time.sleep(0.1)
+            pace(0.1)  # the vehicle's heartbeat, at 10 Hz until the link hears one
         assert link.link_up and link.vehicle_sysid == 3 and link.system_id == 3
         # our heartbeat comes out of the serial port, as system 3 component 192
         parser = mav.MAVLink(None)

@@ -111,14 +111,23 @@ def test_signal_capture_sets_the_flag_and_restores_the_handlers() -> None:
     assert signal.getsignal(signal.SIGTERM) == before
 
 
-def test_second_signal_forces_exit() -> None:
+def test_second_signal_forces_exit(monkeypatch: pytest.MonkeyPatch) -> None:
+    from types import SimpleNamespace
+
+    from dino_explorer.companion import stop_signals
+
+    now = [100.0]  # the handler's clock, moved by hand
+    monkeypatch.setattr(stop_signals, "time", SimpleNamespace(monotonic=lambda: now[0]))
     exits: list[int] = []
     sig = SignalCapture(force_exit=exits.append)
     sig.handle(signal.SIGTERM)
     assert sig.stop.is_set() and exits == []
     sig.handle(signal.SIGTERM)  # the same request delivered twice (timeout(1) does that)
     assert exits == []
-    time.sleep(SECOND_SIGNAL_MIN_S + 0.05)
+    now[0] += SECOND_SIGNAL_MIN_S - 0.01  # still within the window: the same request
+    sig.handle(signal.SIGTERM)
+    assert exits == []
+    now[0] = 100.0 + SECOND_SIGNAL_MIN_S + 0.05
     sig.handle(signal.SIGINT)
     assert exits == [1]
 

@@ -4,7 +4,6 @@ event clips, ring buffer, HTTP clip server."""
 from __future__ import annotations
 
 import shutil
-import socket
 import subprocess
 import threading
 import time
@@ -24,14 +23,10 @@ from dino_explorer.companion.uplink.policy import UplinkPolicy
 from dino_explorer.companion.uplink.ring import FrameRing
 from dino_explorer.companion.uplink.rtp import RtpH264Sender
 from tests.daemon_support import ListSource, daemon_config, make_video, video_frames, wait_analysis
+from tests.ports import free_udp_port, udp_bound
+from tests.waiting import pace, wait_until
 
 FFMPEG = shutil.which("ffmpeg")
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def test_policy_base_rate_and_windows_hand_computed() -> None:
@@ -166,12 +161,11 @@ def test_rtp_sender_decoded_by_ffmpeg(tmp_path: Path) -> None:
     sdp = tmp_path / "x.sdp"
     sender = RtpH264Sender("127.0.0.1", port, 64, 48, 10.0, sdp_path=sdp)
     proc = _ffmpeg_receiver(sdp)
-    time.sleep(1.0)
+    wait_until(lambda: udp_bound(port) or proc.poll() is not None, 20.0, "ffmpeg listening on the RTP port")
     for i in range(20):
         sender.send(np.full((48, 64, 3), i * 10, np.uint8), i / 10)
-        time.sleep(0.01)
+        pace(0.01)  # ffmpeg reads what loopback's small UDP buffer holds
     sender.close()
-    time.sleep(0.5)
     assert _decoded(proc) == 20 == sender.frames_sent
 
 
@@ -188,18 +182,19 @@ def test_daemon_uplink_decoded_frames_match_ledger(tmp_path: Path) -> None:
     th = threading.Thread(target=lambda: rc.update(rc=daemon.run(stop)), daemon=True)
     th.start()
     sdp = tmp_path / "state" / "uplink.sdp"
-    end = time.monotonic() + 20
-    while not sdp.exists() and time.monotonic() < end:
-        time.sleep(0.05)
+    wait_until(sdp.exists, 20.0, "the uplink's SDP file")
     proc = _ffmpeg_receiver(sdp)
-    time.sleep(1.0)
+    wait_until(lambda: udp_bound(port) or proc.poll() is not None, 20.0, "ffmpeg listening on the RTP port")
     src = daemon.services.camera
     src.release.set()
-    end = time.monotonic() + 60
-    while src.delivered < len(frames) and time.monotonic() < end:
-        time.sleep(0.05)
+    wait_until(lambda: src.delivered >= len(frames), 60.0, "every frame delivered")
     wait_analysis(daemon)
-    time.sleep(0.5)
+    events = daemon.services.events
+    wait_until(
+        lambda: events.count <= 1 or any(Path(r.clip).exists() for r in events.iter_records()),
+        20.0,
+        "a trigger's clip written",
+    )
     served = 0
     for rec in daemon.services.events.iter_records():  # clips already written are served at their file_url
         if Path(rec.clip).exists():
@@ -238,9 +233,7 @@ def test_live_ledger_bsr_agrees_with_replay_bsr(tmp_path: Path) -> None:
     stop = threading.Event()
     th = threading.Thread(target=lambda: daemon.run(stop), daemon=True)
     th.start()
-    end = time.monotonic() + 60
-    while src.delivered < len(frames) and time.monotonic() < end:
-        time.sleep(0.05)
+    wait_until(lambda: src.delivered >= len(frames), 60.0, "every frame delivered")
     wait_analysis(daemon)
     stop.set()
     th.join(15)
@@ -271,7 +264,7 @@ def test_camera_reads_rtp_stream_from_sdp(tmp_path: Path) -> None:
             img[:, i % 96] = 255
             sender.send(img, i / 15)
             i += 1
-            time.sleep(1 / 15)
+            pace(1 / 15)  # a 15 fps stream
 
     th = threading.Thread(target=pump, daemon=True)
     th.start()

@@ -19,9 +19,12 @@ from pymavlink.dialects.v20 import common as mav
 from dino_explorer.companion.config import MavlinkConfig
 from dino_explorer.companion.mavlink import signing
 from dino_explorer.companion.mavlink.link import MavLink
+from tests.waiting import holds, wait_until
 
 VEHICLE = (7, 1)
 KEY = hashlib.sha256(b"deep-sea-secret").digest()
+HEARTBEAT_HZ = 20.0  # start_link's: "nothing arrives" is checked over a few of its periods
+QUIET_S = 4 / HEARTBEAT_HZ
 
 
 def free_udp_port() -> int:
@@ -60,14 +63,15 @@ class Peer:
     def raw(self, data: bytes) -> None:
         self.sock.sendto(data, self.dest)
 
-    def received(self, seconds: float, key: bytes | None = None) -> list:
-        """Messages the link sent us within ``seconds`` (parsed, signature checked with ``key``)."""
+    def received(self, seconds: float, key: bytes | None = None, until=None) -> list:
+        """Messages the link sent us within ``seconds`` (parsed, signature checked with ``key``);
+        sooner once ``until(messages so far)`` holds."""
         dec = mav.MAVLink(None)
         dec.robust_parsing = True
         if key is not None:
             dec.signing.secret_key = key
         out, end = [], time.monotonic() + seconds
-        while time.monotonic() < end:
+        while time.monotonic() < end and not (until is not None and until(out)):
             try:
                 data = self.sock.recv(65536)
             except TimeoutError:
@@ -112,12 +116,11 @@ def request(p1: float, p2: float = 0.0):
 
 
 def wait(pred, timeout: float = 5.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.02)
-    return pred()
+    return wait_until(pred, timeout)
+
+
+def heartbeats(msgs: list) -> list:
+    return [m for m in msgs if m.get_type() == "HEARTBEAT"]
 
 
 class Recorder:
@@ -141,7 +144,7 @@ class Recorder:
 
 def start_link(**cfg) -> tuple[MavLink, int]:
     port = free_udp_port()
-    link = MavLink(MavlinkConfig(connection=f"udpin:127.0.0.1:{port}", heartbeat_hz=20.0, **cfg))
+    link = MavLink(MavlinkConfig(connection=f"udpin:127.0.0.1:{port}", heartbeat_hz=HEARTBEAT_HZ, **cfg))
     link.start()
     return link, port
 
@@ -207,7 +210,7 @@ def test_hostile_input_is_dropped_counted_and_never_ends_the_link(caplog) -> Non
         assert len(failures) == 1 and failures[0].exc_info is not None  # logged once, with traceback
         link.check()  # nothing for the caller to re-raise
         assert link.drop_summary().startswith(f"{sum(d.values())}(")
-        hbs = [m for m in v.received(0.3) if m.get_type() == "HEARTBEAT"]
+        hbs = heartbeats(v.received(5.0, until=lambda ms: len(heartbeats(ms)) >= 3))
         assert len(hbs) >= 3  # the heartbeat keeps coming (20 Hz)
     finally:
         link.stop()
@@ -229,30 +232,38 @@ def test_udpin_sends_to_a_bounded_expiring_peer_set() -> None:
                 p.raw(os.urandom(40))
             else:
                 p.send(gcs_hb(), src=(42, 190))  # a source the daemon does not listen to
-        for p in gcs:  # allowed (255): admitted in turn; the oldest GCS ones are pushed out (max 3)
+        for i, p in enumerate(gcs):  # allowed (255): admitted in turn; the oldest GCS ones are pushed out (max 3)
+            t_last = time.monotonic()
             p.send(gcs_hb(), src=(255, 190))
-            time.sleep(0.05)
+            wait(lambda n=2 + i: link.peers.added == n)  # heard one after another: a strict order
         assert wait(lambda: link.peers.added == 5)
         everyone = [v, *gcs, *junk]
         for p in everyone:
             p.drain()  # what was sent before the last admission
-        time.sleep(0.3)  # 20 Hz heartbeat: ~6 to each peer
-        got = {id(p): p.drain() for p in everyone}
+        got: dict[int, list] = {id(p): [] for p in everyone}
+
+        def admitted_heard_twice() -> bool:  # each heartbeat goes to every peer at once
+            for p in everyone:
+                got[id(p)] += p.drain()
+            return all(len(got[id(p)]) >= 2 for p in (v, gcs[2], gcs[3]))
+
+        wait_until(admitted_heard_twice, 5.0, "two messages at each admitted peer")
         assert all(not got[id(p)] for p in junk), "a peer that sent nothing acceptable received output"
         # the least recently heard GCS peers were dropped; the vehicle's address is kept
         assert not got[id(gcs[0])] and not got[id(gcs[1])]
         assert all(len(got[id(p)]) >= 2 for p in (v, gcs[2], gcs[3]))
         assert link.peers.evicted == 2
-        time.sleep(1.2)  # everyone silent for longer than udp_peer_timeout_s
+        # everyone silent for longer than udp_peer_timeout_s: all three expire, none before it
+        wait(lambda: link.peers.active() == [] and link.peers.expired == 3)
+        assert time.monotonic() - t_last >= 1.0
         assert link.peers.active() == [] and link.peers.expired == 3
         for p in everyone:
             p.drain()
-        time.sleep(0.3)
-        assert all(not p.drain() for p in everyone)
+        holds(lambda: all(not p.drain() for p in everyone), QUIET_S, "no output with no peer")
+        assert link.peers.expired == 3
         v.send(hb())  # the vehicle speaks again: it is a peer again
         assert wait(lambda: len(link.peers.active()) == 1)
-        time.sleep(0.2)
-        assert [m for m in v.drain() if m.get_type() == "HEARTBEAT"]
+        assert wait(lambda: heartbeats(v.drain()))
     finally:
         link.stop()
         for p in [v, *junk, *gcs]:
@@ -273,7 +284,7 @@ def test_signing_accepts_only_the_key(tmp_path: Path) -> None:
         assert link.signing
         unsigned.send(hb())  # claims to be the vehicle: not heard
         wrong.send(hb())
-        time.sleep(0.3)
+        assert wait(lambda: link.drops.get("unsigned") == 1 and link.drops.get("badsig") == 1)
         assert link.vehicle_sysid is None and not link.link_up
         good.send(hb())
         assert wait(lambda: link.link_up) and link.vehicle_sysid == 7
@@ -291,9 +302,9 @@ def test_signing_accepts_only_the_key(tmp_path: Path) -> None:
         assert [m.time_boot_ms for m in rec.got["ATTITUDE"]] == [1000, 3000]
         assert wait(lambda: link.drops.get("unsigned") == 3 and link.drops.get("badsig") == 3)
         # what we send is signed with the key; only the signed peer was admitted
-        out = good.received(0.3, key=KEY)
+        out = good.received(5.0, key=KEY, until=lambda ms: len(heartbeats(ms)) >= 3)
         assert out and all(m.get_signed() for m in out if m.get_type() != "BAD_DATA")
-        assert not unsigned.received(0.2) and not wrong.received(0.2)
+        assert not unsigned.received(QUIET_S) and not wrong.received(QUIET_S)
         assert link.peers.active() == [good.sock.getsockname()]
         link.check()
     finally:
@@ -339,10 +350,10 @@ def test_signing_peer_with_a_lagging_clock_catches_up(tmp_path: Path) -> None:
         lagging.send(hb())
         assert wait(lambda: link.drops.get("oldstamp") == 1)
         assert link.vehicle_sysid is None
-        time.sleep(0.2)
         dec = mav.MAVLink(None)
         dec.signing.secret_key = KEY
-        frames = [m for d in lagging_datagrams(lagging) for m in dec.parse_buffer(d) or []]
+        datagrams = wait(lambda: lagging_datagrams(lagging))  # it is a peer: our heartbeat comes
+        frames = [m for d in datagrams for m in dec.parse_buffer(d) or []]
         assert frames and all(m.get_signed() for m in frames)  # it hears us, signed
         lagging.timestamp = max(lagging.timestamp, dec.signing.timestamp)  # adopts our clock
         lagging.send(hb())
