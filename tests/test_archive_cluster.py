@@ -9,7 +9,6 @@ import socket
 import subprocess
 import sys
 import tempfile
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -20,6 +19,7 @@ pytest.importorskip("ray")
 from dino_explorer.companion.archive.executor import RayExecutor
 from dino_explorer.companion.archive.runner import run_archive
 from tests.archive_support import assert_equal_to_serial, config, make_dives, serial_replays
+from tests.waiting import wait_until
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(900)]
 RAY = Path(sys.executable).with_name("ray")
@@ -32,16 +32,16 @@ def _free_port() -> int:
 
 
 def _wait_port(port: int, proc: subprocess.Popen[bytes], timeout_s: float) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
+    def listening() -> bool:
         if proc.poll() is not None:
             raise RuntimeError(f"ray start exited with {proc.returncode}")
         try:
             socket.create_connection(("127.0.0.1", port), timeout=1.0).close()
-            return
+            return True
         except OSError:
-            time.sleep(0.2)
-    raise TimeoutError(f"the Ray head did not listen on 127.0.0.1:{port} in {timeout_s:.0f} s")
+            return False
+
+    wait_until(listening, timeout_s, f"the Ray head listening on 127.0.0.1:{port}", poll_s=0.2)
 
 
 def _node(*args: str, log: Path) -> subprocess.Popen[bytes]:
@@ -114,11 +114,11 @@ def test_archive_on_a_head_and_a_worker_node_equals_serial_replay(reference, clu
     try:
         import ray
 
-        deadline = time.monotonic() + 120
-        while sum(n["Alive"] for n in ray.nodes()) < 2:  # the worker node joins after the driver may
+        def joined() -> bool:  # the worker node joins after the driver may
             _alive(*procs, logs=logs)
-            assert time.monotonic() < deadline, "the worker node did not join"
-            time.sleep(0.2)
+            return sum(n["Alive"] for n in ray.nodes()) >= 2
+
+        wait_until(joined, 120.0, "the worker node joined", poll_s=0.2)
         assert ray.cluster_resources().get("CPU") == 2.0
         out = tmp_path_factory.mktemp("archive")
         summary = run_archive([root], out, config(), ex, progress=False)
