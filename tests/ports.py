@@ -14,9 +14,19 @@ HOST = "127.0.0.1"
 
 
 def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind((HOST, 0))
-        return s.getsockname()[1]
+    return free_udp_ports(1)[0]
+
+
+def free_udp_ports(n: int) -> list[int]:
+    """``n`` distinct ephemeral UDP ports (all bound at once while chosen, so none repeats)."""
+    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(n)]
+    try:
+        for s in socks:
+            s.bind((HOST, 0))
+        return [s.getsockname()[1] for s in socks]
+    finally:
+        for s in socks:
+            s.close()
 
 
 def free_tcp_port() -> int:
@@ -42,16 +52,27 @@ def free_rtp_port(tries: int = 200) -> int:
     raise AssertionError(f"no free even UDP port pair on {HOST} in {tries} tries")
 
 
-def udp_bound(port: int) -> bool:
-    """Some process has a UDP socket bound to ``port`` (read from /proc/net: a probe bind
-    could take the port from the process that is about to bind it)."""
+def _udp_sockets(port: int) -> list[list[str]]:
+    """The /proc/net rows of the UDP sockets bound to ``port`` (read there: a probe bind could
+    take the port from the process that is about to bind it)."""
+    rows = []
     for table in ("/proc/net/udp", "/proc/net/udp6"):
         try:
             lines = Path(table).read_text().splitlines()[1:]
         except OSError:
             continue
         for line in lines:
-            local = line.split()[1]  # "0100007F:1F90": address:port, hex
-            if int(local.rsplit(":", 1)[1], 16) == port:
-                return True
-    return False
+            fields = line.split()  # local "0100007F:1F90" (address:port, hex), ..., "tx:rx" queue bytes
+            if int(fields[1].rsplit(":", 1)[1], 16) == port:
+                rows.append(fields)
+    return rows
+
+
+def udp_bound(port: int) -> bool:
+    """Some process has a UDP socket bound to ``port``."""
+    return bool(_udp_sockets(port))
+
+
+def udp_unread(port: int) -> int:
+    """Bytes waiting unread in the receive queues of the UDP sockets bound to ``port``."""
+    return sum(int(f[4].split(":")[1], 16) for f in _udp_sockets(port))

@@ -36,6 +36,8 @@ from tests.daemon_support import (
     wait_analysis,
     wait_until,
 )
+from tests.ports import free_rtp_port, free_udp_ports
+from tests.waiting import pace
 
 GCS = (255, 190)
 CAMERA_IDS = range(mav.MAV_COMP_ID_CAMERA, mav.MAV_COMP_ID_CAMERA6 + 1)
@@ -65,7 +67,7 @@ class QgcPeer:
             try:
                 m = self.conn.recv_match(blocking=True, timeout=0.05)
             except OSError:
-                time.sleep(0.05)
+                pace(0.05)  # the socket is reconnecting (autoreconnect): try again shortly
                 continue
             if m is not None and m.get_type() != "BAD_DATA":
                 with self.lock:
@@ -202,7 +204,7 @@ def qgc_session(peer: QgcPeer, sysid: int, cam: int) -> dict[str, Any]:
     ]
     t_info = time.monotonic()
     for delay, cmd, p1, p2, name in steps:
-        time.sleep(max(0.0, t_info + delay - time.monotonic()))
+        pace(max(0.0, t_info + delay - time.monotonic()))  # QGroundControl's own schedule
         ack, msg = peer.ask(sysid, cam, cmd, p1, p2, name)
         assert ack is not None and ack.result == mav.MAV_RESULT_ACCEPTED, (cmd, p1, ack)
         assert (ack.target_system, ack.target_component) == GCS
@@ -228,9 +230,8 @@ def check_session(got: dict[str, Any]) -> int:
 def run_case(tmp_path: Path, peer_url: str, daemon_conn: str, sysid: int, ready=lambda: None) -> None:
     from dino_explorer.companion.daemon import Daemon
     from dino_explorer.companion.eventlog import EventLog
-    from dino_explorer.sim.loopback import free_udp_ports
 
-    up_port = free_udp_ports(1, 47700, pairs=True)[0]
+    up_port = free_rtp_port()
     video = make_video(tmp_path / "dive.mp4", seconds=10.0, fps=FPS, size=(W, H), change_every_s=2.5)
     cfg = daemon_config(
         tmp_path,
@@ -262,11 +263,12 @@ def run_case(tmp_path: Path, peer_url: str, daemon_conn: str, sysid: int, ready=
         src = daemon.services.camera
         assert peer.wait(lambda: src.delivered >= len(src._frames), 30.0)
         wait_analysis(daemon)
-        time.sleep(1.0)
         events = EventLog(tmp_path / "state" / "events.jsonl")
         recs = list(events.iter_records())
         events.close()
         assert recs, "expected triggers from the scene changes, got none"
+        # the last trigger's announcement is on the wire
+        peer.wait(lambda: len(peer.of("CAMERA_IMAGE_CAPTURED")) >= len(recs), 10.0)
         caps = peer.of("CAMERA_IMAGE_CAPTURED")
         # once per trigger, from the camera component, in order, as logged
         assert [(c.get_srcComponent(), c.image_index) for c in caps] == [(cam, r.seq) for r in recs]
@@ -303,11 +305,10 @@ def run_case(tmp_path: Path, peer_url: str, daemon_conn: str, sysid: int, ready=
 @pytest.mark.integration
 @pytest.mark.timeout(120)
 def test_qgc_camera_protocol_through_the_sim_router(tmp_path: Path) -> None:
-    from dino_explorer.sim.loopback import free_udp_ports
     from dino_explorer.sim.vehicle import Vehicle, VehicleConfig
     from dino_explorer.sim.world import World, load_scenario
 
-    gcs_port, comp_port = free_udp_ports(2, 47720)
+    gcs_port, comp_port = free_udp_ports(2)
     cam_video = make_video(tmp_path / "vehicle_cam.mp4", seconds=2.0, fps=FPS, size=(W, H))  # never started
     world = World(seed=2, minutes=0.2, scenario=load_scenario(None), width=W, height=H, fps=float(FPS))
     vehicle = Vehicle(
@@ -318,7 +319,7 @@ def test_qgc_camera_protocol_through_the_sim_router(tmp_path: Path) -> None:
             width=W,
             height=H,
             fps=float(FPS),
-            video_port=free_udp_ports(1, 47740, pairs=True)[0],
+            video_port=free_rtp_port(),
             sdp_path=None,
             auto_camera=False,
             linger_s=0.2,

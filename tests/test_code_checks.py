@@ -61,3 +61,49 @@ def test_checks_cover_every_python_folder() -> None:
     for d in sorted(folders):
         assert d in typed, f"{d}/ holds Python files that mypy does not check ([tool.mypy] files)"
         assert not [p for p in excluded if p.split("/")[0] in (d, "**", "*")], f"ruff excludes {d}/ ({excluded})"
+
+
+# tests wait for conditions, not clocks (tests/waiting.py): the one sleep is its pace()
+SLEEP_ALLOWED = {Path("tests/waiting.py")}
+
+
+def sleeps_in(source: str) -> list[int]:
+    """Lines of ``source`` that call a ``sleep`` (``time.sleep``, ``asyncio.sleep``, a bare
+    ``sleep`` imported from either, ``self._time.sleep``) or import one by name."""
+    import ast
+
+    lines = []
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Call):
+            f = node.func
+            if (isinstance(f, ast.Attribute) and f.attr == "sleep") or (isinstance(f, ast.Name) and f.id == "sleep"):
+                lines.append(node.lineno)
+        elif isinstance(node, ast.ImportFrom) and any(a.name == "sleep" for a in node.names):
+            lines.append(node.lineno)
+    return sorted(lines)
+
+
+def test_sleep_finder_sees_every_spelling() -> None:
+    src = (
+        "import time, asyncio\n"
+        "from time import sleep\n"  # 2
+        "time.sleep(1)\n"  # 3
+        "sleep(0.5)\n"  # 4
+        "self._time.sleep(t)\n"  # 5
+        "asyncio.sleep(0)\n"  # 6
+        "pace(0.1)\n"
+        "stop.wait(0.2)\n"
+    )
+    assert sleeps_in(src) == [2, 3, 4, 5, 6]
+
+
+def test_tests_do_not_sleep() -> None:
+    """A test that sleeps to let something happen waits too long on an idle machine and too
+    little on a loaded one: wait_until / holds / pace (tests/waiting.py) instead."""
+    found = [
+        f"{path.relative_to(ROOT)}:{line}"
+        for path in sorted((ROOT / "tests").rglob("*.py"))
+        if path.relative_to(ROOT) not in SLEEP_ALLOWED
+        for line in sleeps_in(path.read_text())
+    ]
+    assert found == [], "sleep in tests (use tests/waiting.py): " + ", ".join(found)

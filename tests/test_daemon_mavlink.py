@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import socket
 import threading
 import time
 from pathlib import Path
@@ -22,15 +21,10 @@ from tests.daemon_support import (
     wait_analysis,
     wait_until,
 )
+from tests.ports import free_udp_port
 
 VEHICLE_SYSID = 7
 ROLL, PITCH, YAW = 0.1, -0.2, 0.3
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class Peer:

@@ -17,8 +17,8 @@ from dino_explorer.ground.gaps import IndexTracker
 from dino_explorer.ground.station import GroundConfig, GroundStation, analysis_span
 from dino_explorer.sim.mav import connect, drain, mavlink
 from dino_explorer.sim.video_counter import CLOCK_HZ, count_frames, decode_pts
-
-BASE = 47500
+from tests.ports import free_udp_port
+from tests.waiting import pace, wait_until
 
 
 def write_clip(path: Path, n: int) -> None:
@@ -81,19 +81,27 @@ class FakeCompanion:
                         continue
                     ack(mavlink.MAV_RESULT_ACCEPTED)
                     m.send(self.captured(i))
-            time.sleep(0.005)
+            pace(0.005)  # drain() does not block: poll the socket, as the daemon's loop does
 
 
 @pytest.fixture()
 def clip_server(tmp_path: Path):
     served = tmp_path / "served"
     served.mkdir()
-    handler = functools.partial(http.server.SimpleHTTPRequestHandler, directory=str(served))
-    handler.log_message = lambda *a, **k: None  # type: ignore[attr-defined]
+    hits: list[tuple[str, int]] = []  # (path, status) of each request answered
+
+    class Handler(http.server.SimpleHTTPRequestHandler):
+        def log_request(self, code: int | str = "-", size: int | str = "-") -> None:
+            hits.append((self.path, int(code)))
+
+        def log_message(self, format: str, *args: object) -> None:
+            pass
+
+    handler = functools.partial(Handler, directory=str(served))
     srv = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
     t = threading.Thread(target=srv.serve_forever, daemon=True)
     t.start()
-    yield served, f"http://127.0.0.1:{srv.server_address[1]}/"
+    yield served, f"http://127.0.0.1:{srv.server_address[1]}/", hits
     srv.shutdown()
     t.join(5)
     srv.server_close()
@@ -101,11 +109,11 @@ def clip_server(tmp_path: Path):
 
 @pytest.mark.integration  # ground station against a loopback clip server: 2.0 s
 def test_ground_recovers_gaps_and_downloads_clips(tmp_path: Path, clip_server) -> None:
-    served, url = clip_server
+    served, url, hits = clip_server
     for i in range(5):
         if i != 1:
             write_clip(served / f"event_{i:06d}.mp4", 6 + i)
-    port = BASE
+    port = free_udp_port()
     cfg = GroundConfig(
         mavlink_url=f"udpin:127.0.0.1:{port}",
         jsonl_path=tmp_path / "g.jsonl",
@@ -122,11 +130,10 @@ def test_ground_recovers_gaps_and_downloads_clips(tmp_path: Path, clip_server) -
     try:
         fake.thread.start()
         runner.start()
-        time.sleep(1.5)
-        write_clip(served / "event_000001.mp4", 7)  # clip #1 appears late: 404 first, then 200
-        deadline = time.monotonic() + 20
-        while time.monotonic() < deadline and not (g.tracker.horizon == 5 and g.tracker.complete):
-            time.sleep(0.05)
+        # clip #1 appears late: 404 first, then 200
+        wait_until(lambda: ("/event_000001.mp4", 404) in hits, 20.0, "a 404 for clip #1")
+        write_clip(served / "event_000001.mp4", 7)
+        wait_until(lambda: g.tracker.horizon == 5 and g.tracker.complete, 20.0, "all five triggers, none missing")
         stop.set()
         runner.join(5)
         assert g.settle(15)

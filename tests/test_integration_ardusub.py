@@ -25,7 +25,6 @@ from __future__ import annotations
 import json
 import math
 import threading
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -35,11 +34,13 @@ import pytest
 
 from dino_explorer.sim.ardusub import ArduSub, find_binary
 from tests.daemon_support import daemon_config, make_video
+from tests.waiting import pace, wait_until
 
 BINARY, WHY = find_binary()
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(240), pytest.mark.skipif(BINARY is None, reason=WHY)]
 
 VIDEO_S = 30.0
+FPS = 15
 RESTART_AT_S = 12.0  # camera time of the autopilot's restart
 DOWN_S = 4.0
 DROP_INDEX = 1
@@ -79,7 +80,7 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> Run:
     from dino_explorer.ground.station import GroundConfig, GroundStation
 
     tmp = tmp_path_factory.mktemp("ardusub")
-    video = make_video(tmp / "dive.mp4", seconds=VIDEO_S, fps=15, size=(96, 64), change_every_s=4.0)
+    video = make_video(tmp / "dive.mp4", seconds=VIDEO_S, fps=FPS, size=(96, 64), change_every_s=4.0)
     sitl = ArduSub(BINARY, tmp / "sitl")  # type: ignore[arg-type]
     sitl.start()
     dropped: list[int] = []
@@ -172,18 +173,20 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> Run:
                     hooked = True
                 if not rec.states or rec.states[-1][1] != link.state:
                     rec.states.append((daemon.clock(), link.state))
-            time.sleep(0.05)
+            pace(0.05)  # the link's state is sampled at 20 Hz: a down or up lasts seconds
 
     s_thread = threading.Thread(target=sample_states, name="ardusub-states")
     s_thread.start()
     try:
-        end = time.monotonic() + 60.0
-        while not (daemon.frames and daemon.services.vehicle.link.link_up):
-            assert not errors and time.monotonic() < end, f"daemon did not start on the autopilot: {errors}"
-            time.sleep(0.1)
-        first_frame = time.monotonic()
-        while time.monotonic() - first_frame < RESTART_AT_S and not errors:
-            time.sleep(0.1)
+        wait_until(
+            lambda: errors or (daemon.frames and daemon.services.vehicle.link.link_up),
+            60.0,
+            "the daemon's first frame on the autopilot's link",
+        )
+        assert not errors, f"daemon did not start on the autopilot: {errors}"
+        # the restart at RESTART_AT_S of camera time: the frames read from the file, over FPS
+        camera = daemon.services.camera
+        wait_until(lambda: errors or camera.captured >= RESTART_AT_S * FPS, RESTART_AT_S + 60.0, "the restart's frame")
         rec.restart_t = daemon.clock()
         sitl.restart(down_s=DOWN_S)
         rec.back_t = daemon.clock()

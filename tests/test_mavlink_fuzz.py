@@ -18,6 +18,8 @@ from pymavlink.dialects.v20 import common as mav
 
 from dino_explorer.companion.daemon import Daemon
 from tests.daemon_support import ListSource, daemon_config, make_video, video_frames
+from tests.ports import free_udp_port
+from tests.waiting import pace, wait_until
 
 VEHICLE = (7, 1)
 CAMERA_COMPID = 105  # [mavlink] camera_component_id default (taken at once: daemon_config has no probe)
@@ -66,12 +68,6 @@ HOSTILE_REQUESTS = (
     (263, 3.4e38),
     (263, -3.4e38),
 )
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class Fuzzer:
@@ -219,12 +215,7 @@ class Vehicle(threading.Thread):
 
 
 def wait(pred, timeout: float) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.05)
-    return pred()
+    return bool(wait_until(pred, timeout))
 
 
 @pytest.mark.slow
@@ -258,7 +249,7 @@ def test_fuzzed_mavlink_never_stops_the_daemon(tmp_path: Path) -> None:
         for i in range(0, len(frames_out), BURST):
             for f in frames_out[i : i + BURST]:
                 fuzz.sendto(f, ("127.0.0.1", port))
-            time.sleep(BURST_GAP_S)
+            pace(BURST_GAP_S)  # the flood's rate
             if time.monotonic() - marks[-1] >= 2.5:
                 steps.append(daemon.steps)
                 marks.append(time.monotonic())

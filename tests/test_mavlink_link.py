@@ -19,18 +19,13 @@ from pymavlink.dialects.v20 import common as mav
 from dino_explorer.companion.config import MavlinkConfig
 from dino_explorer.companion.mavlink import signing
 from dino_explorer.companion.mavlink.link import MavLink
+from tests.ports import free_udp_port
 from tests.waiting import holds, wait_until
 
 VEHICLE = (7, 1)
 KEY = hashlib.sha256(b"deep-sea-secret").digest()
 HEARTBEAT_HZ = 20.0  # start_link's: "nothing arrives" is checked over a few of its periods
 QUIET_S = 4 / HEARTBEAT_HZ
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class Peer:

@@ -29,7 +29,12 @@ from dino_explorer.ground.dino_console import (
     utc_text,
 )
 from dino_explorer.ground.gaps import IndexTracker
+from tests.ports import free_rtp_port, free_udp_ports
+from tests.waiting import eventually, holds, wait_until
 
+# a request's answer through a router (the sim's or ArduSub's) is back within this: the daemon
+# answers at once, and each router forwards within its loop's period
+ROUTE_S = 1.0
 PROMPT_RE = re.compile(r"^([A-Z0-9_]+> )+")  # "MAV> ", then the mode: "MANUAL> "
 LINE_RE = re.compile(
     r"^DINO trigger #(\d+) t=([\d.]+)s utc=(\S+) S=(\S+) thr=(\S+) image=(\d+) clip=(\S+)( \(recovered\))?$"
@@ -134,15 +139,13 @@ class Console:
         self.proc.stdin.flush()
 
     def wait_for(self, pred, timeout_s: float) -> list[str]:
-        end = time.monotonic() + timeout_s
-        while time.monotonic() < end:
-            hit = [ln for ln in list(self.lines) if pred(ln)]
-            if hit:
-                return hit
-            if self.proc.poll() is not None:
-                break
-            time.sleep(0.1)
-        return [ln for ln in list(self.lines) if pred(ln)]
+        """The lines that ``pred`` accepts, once there are any (none: at ``timeout_s`` or the exit)."""
+
+        def hits() -> list[str]:
+            return [ln for ln in list(self.lines) if pred(ln)]
+
+        eventually(lambda: hits() or self.proc.poll() is not None, timeout_s)  # callers assert, with the output
+        return hits()
 
     def close(self, timeout_s: float = 15.0) -> int:
         try:
@@ -190,7 +193,6 @@ def test_real_mavproxy_session_prints_the_event_log(tmp_path: Path) -> None:
         pytest.skip("mavproxy.py not found next to the Python interpreter or on PATH")
     from dino_explorer.companion.daemon import Daemon
     from dino_explorer.companion.eventlog import EventLog
-    from dino_explorer.sim.loopback import free_udp_ports
     from dino_explorer.sim.vehicle import Vehicle, VehicleConfig
     from dino_explorer.sim.world import World, load_scenario
     from tests.daemon_support import (
@@ -201,8 +203,8 @@ def test_real_mavproxy_session_prints_the_event_log(tmp_path: Path) -> None:
         wait_analysis,
     )
 
-    gcs_port, comp_port = free_udp_ports(2, 47600)
-    video_port = free_udp_ports(1, 47650, pairs=True)[0]
+    gcs_port, comp_port = free_udp_ports(2)
+    video_port = free_rtp_port()
     video = make_video(tmp_path / "dive.mp4", seconds=15.0, fps=10, change_every_s=2.0)
     # the vehicle's camera is never started (the daemon reads the MP4 itself); giving it the MP4
     # spares rendering the world's frames ahead
@@ -263,16 +265,11 @@ def test_real_mavproxy_session_prints_the_event_log(tmp_path: Path) -> None:
         )
         for t in threads:
             t.start()
-        end = time.monotonic() + 20.0
-        while not (daemon.services.vehicle.link.link_up) and time.monotonic() < end:
-            time.sleep(0.05)
-        assert daemon.services.vehicle.link.link_up, "the daemon never saw the vehicle"
-        daemon.services.camera.release.set()
-        end = time.monotonic() + 30.0
-        while daemon.services.camera.delivered < len(daemon.services.camera._frames) and time.monotonic() < end:
-            time.sleep(0.1)
-        wait_analysis(daemon)
-        time.sleep(1.0)  # the last messages through the router
+        wait_until(lambda: daemon.services.vehicle.link.link_up, 20.0, "the daemon sees the vehicle")
+        src = daemon.services.camera
+        src.release.set()
+        wait_until(lambda: src.delivered >= len(src._frames), 30.0, "every frame delivered")
+        wait_analysis(daemon)  # every trigger logged and sent; the loop below waits for them at MAVProxy
         log = EventLog(tmp_path / "state" / "events.jsonl")
         recs = list(log.iter_records())
         n = len(recs)
@@ -377,15 +374,10 @@ def test_real_mavproxy_through_ardusub(tmp_path: Path) -> None:
             daemon = Daemon(cfg, ListSource(video_frames(video), fps=10, realtime=False))
             th = threading.Thread(target=daemon.run, args=(stop,), daemon=True)
             th.start()
-            end = time.monotonic() + 30.0
-            while not (daemon.services.vehicle.link.link_up) and time.monotonic() < end:
-                time.sleep(0.05)
-            assert daemon.services.vehicle.link.link_up, "the daemon never saw the autopilot"
+            wait_until(lambda: daemon.services.vehicle.link.link_up, 30.0, "the daemon sees the autopilot")
             src = daemon.services.camera
             src.release.set()
-            end = time.monotonic() + 30.0
-            while src.delivered < len(src._frames) and time.monotonic() < end:
-                time.sleep(0.1)
+            wait_until(lambda: src.delivered >= len(src._frames), 30.0, "every frame delivered")
             wait_analysis(daemon)
             log = EventLog(tmp_path / "state" / "events.jsonl")
             recs = list(log.iter_records())
@@ -401,7 +393,15 @@ def test_real_mavproxy_through_ardusub(tmp_path: Path) -> None:
             status = console.wait_for(lambda ln: ln.startswith("DINO S="), 10.0)
             assert status and f"triggers={len(recs)} missing=[] lost=0" in status[-1], status
             assert re.search(r"S=[-\d.e]+ thr=[-\d.e]+", status[-1]), status[-1]
-            time.sleep(1.0)
+            # the answer to the request, a copy, comes back through the autopilot: never printed
+            holds(
+                lambda: (
+                    sum(ln.startswith("DINO trigger #0 ") for ln in list(console.lines)) == 1
+                    and not any("request refused" in ln for ln in list(console.lines))
+                ),
+                ROUTE_S,
+                "trigger #0 printed once, no refusal",
+            )
             check_lines(console.lines, recs)
             assert not any("request refused" in ln for ln in console.lines)
         finally:

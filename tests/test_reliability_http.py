@@ -19,6 +19,7 @@ import pytest
 
 from dino_explorer.companion.errors import UserError
 from dino_explorer.companion.uplink.http import ClipServer, parse_range, read_token
+from tests.waiting import wait_until
 
 TOKEN = "s3cret-token_0123456789"
 
@@ -176,7 +177,7 @@ def test_read_timeout_and_connection_cap(tmp_path: Path) -> None:
         before = threading.active_count()
         t0 = time.monotonic()
         idle = [socket.create_connection(("127.0.0.1", srv.port), timeout=5) for _ in range(3)]
-        time.sleep(0.2)
+        wait_until(lambda: sum(srv.httpd.per_client.values()) == 3, 1.0, "the three idle connections admitted")
         extra = [socket.create_connection(("127.0.0.1", srv.port), timeout=5) for _ in range(20)]
         answers = [s.recv(200) for s in extra]
         assert time.monotonic() - t0 < 1.4, "the refusals must not wait for the idle ones"
@@ -271,9 +272,8 @@ def test_a_directory_or_fifo_named_like_a_clip_is_404_without_blocking_or_leakin
             assert get(srv, "/fifo.mp4")[0] == 404  # opening the FIFO did not wait for a writer
         assert time.monotonic() - t0 < 4.0
         assert get(srv, "/event_000000.mp4")[2] == b"clip"
-        deadline = time.monotonic() + 2.0  # the handler threads close their sockets as they end
-        while _fds() > before + 2 and time.monotonic() < deadline:
-            time.sleep(0.02)
+        # the handler threads close their sockets as they end
+        wait_until(lambda: _fds() <= before + 2, 2.0, "the handlers' sockets closed")
         assert _fds() <= before + 2, (before, _fds())  # the probe saw one more fd per request
         assert srv.counts["not-a-clip"] == 50
     finally:
@@ -307,7 +307,8 @@ def test_slow_header_clients_cannot_hold_the_slots(tmp_path: Path) -> None:
     try:
         for t in drips:
             t.start()
-        time.sleep(0.3)
+        # the 8 are in: 2 admitted (max_per_client), 6 refused at once
+        wait_until(lambda: srv.counts["busy-client"] == 6, 1.0, "six of the eight refused")
         # another address on the loopback net: served at once while the 8 drip
         other = http.client.HTTPConnection("127.0.0.1", srv.port, timeout=5, source_address=("127.0.0.2", 0))
         other.request("GET", "/event_000000.mp4")

@@ -29,6 +29,7 @@ from pymavlink import mavutil
 
 from dino_explorer.companion.eventlog import EventLog
 from tests.daemon_support import make_video
+from tests.waiting import describe, wait_until
 
 ROOT = Path(__file__).resolve().parent.parent
 POINTS = (
@@ -263,12 +264,10 @@ def _wait_exit(server: subprocess.Popen, pid: int, limit: float) -> dict | None:
 
 
 def _wait_for(cond, timeout_s: float) -> None:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
+    def met() -> bool:
         try:
-            if cond():
-                return
-        except FileNotFoundError:
-            pass
-        time.sleep(0.05)
-    raise AssertionError("timed out waiting")
+            return bool(cond())
+        except FileNotFoundError:  # the file it reads is not written yet
+            return False
+
+    wait_until(met, timeout_s, describe(cond))

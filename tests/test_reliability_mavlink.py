@@ -6,13 +6,13 @@ from __future__ import annotations
 
 import hashlib
 import logging
-import time
 from pathlib import Path
 
 import pytest
 
 from dino_explorer.companion.mavlink.guard import RejectReport
 from tests.test_mavlink_link import KEY, Peer, attitude, hb, start_link, wait
+from tests.waiting import pace
 
 
 def test_reject_report_is_one_line_per_period_hand_computed() -> None:
@@ -46,7 +46,7 @@ def test_a_wrong_key_flood_adds_a_few_log_lines_not_two_per_frame(
                 wrong.send(attitude(1000 + i), src=(1 + i % 250, 1 + (i // 250) % 250))
                 unsigned.send(attitude(1000 + i))
                 if i % 100 == 99:
-                    time.sleep(0.01)  # loopback UDP buffers are small: let the link read
+                    pace(0.01)  # the flood's rate: loopback UDP buffers are small, let the link read
             good.send(attitude(99_000))
             assert wait(lambda: link.drops.get("badsig") + link.drops.get("unsigned") >= 0.9 * 2 * n, 10.0)
         rejected = link.drops.get("badsig") + link.drops.get("unsigned")

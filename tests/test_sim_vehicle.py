@@ -17,8 +17,8 @@ from dino_explorer.sim.mav import connect, drain, mavlink
 from dino_explorer.sim.telemetry import wrap_pi
 from dino_explorer.sim.vehicle import Vehicle, VehicleConfig
 from dino_explorer.sim.world import World, load_scenario
-
-BASE = 47300  # unique high loopback ports for this module
+from tests.ports import free_rtp_port, free_udp_ports, udp_bound
+from tests.waiting import pace, wait_until
 
 
 @pytest.fixture(scope="module")
@@ -33,7 +33,7 @@ def collect(conn, seconds: float, sink: list, until=None) -> None:
             sink.append((time.monotonic(), m))
             if until is not None and until(m):
                 return
-        time.sleep(0.002)
+        pace(0.002)  # drain() does not block: poll the socket
 
 
 class Running:
@@ -56,14 +56,15 @@ class Running:
 
 @pytest.mark.integration  # real-time rates over loopback UDP: 2.9 s
 def test_heartbeat_rates_and_attitude_match_pose_log(world: World) -> None:
+    gcs_port, comp_port = free_udp_ports(2)
     cfg = VehicleConfig(
-        gcs_url=f"udpout:127.0.0.1:{BASE}",
-        companion_url=f"udpout:127.0.0.1:{BASE + 1}",
-        video_port=BASE + 10,
+        gcs_url=f"udpout:127.0.0.1:{gcs_port}",
+        companion_url=f"udpout:127.0.0.1:{comp_port}",
+        video_port=free_rtp_port(),
         sdp_path=None,
         linger_s=0.2,
     )
-    gcs = connect(f"udpin:127.0.0.1:{BASE}", 255, 190)
+    gcs = connect(f"udpin:127.0.0.1:{gcs_port}", 255, 190)
     try:
         with Running(cfg, world) as v:
             got: list = []
@@ -95,7 +96,7 @@ def test_heartbeat_rates_and_attitude_match_pose_log(world: World) -> None:
             ]
             assert results == [mavlink.MAV_RESULT_ACCEPTED] * 3 + [mavlink.MAV_RESULT_DENIED]
             assert any(m.get_type() == "AUTOPILOT_VERSION" for _, m in acks)
-            time.sleep(0.3)
+            # one vehicle loop sends in order: what came before AUTOPILOT_VERSION is in the socket
             drain(gcs, 100000)
             window: list = []
             collect(gcs, 2.5, window)
@@ -136,19 +137,19 @@ def test_heartbeat_rates_and_attitude_match_pose_log(world: World) -> None:
 
 @pytest.mark.integration  # loopback UDP router, real time: 2.1 s
 def test_router_forwards_both_ways_and_drops_injected_index(world: World) -> None:
-    b = BASE + 20
+    b, b1, b2 = free_udp_ports(3)
     cfg = VehicleConfig(
         gcs_url=f"udpout:127.0.0.1:{b}",
-        companion_url=f"udpout:127.0.0.1:{b + 1}",
-        extra_gcs=(("127.0.0.1", b + 2),),
-        video_port=b + 10,
+        companion_url=f"udpout:127.0.0.1:{b1}",
+        extra_gcs=(("127.0.0.1", b2),),
+        video_port=free_rtp_port(),
         sdp_path=None,
         drop_image_indices=(0,),
         linger_s=0.2,
     )
     gcs = connect(f"udpin:127.0.0.1:{b}", 255, 190)
-    comp = connect(f"udpin:127.0.0.1:{b + 1}", 1, 192)
-    extra = connect(f"udpin:127.0.0.1:{b + 2}", 255, 191)
+    comp = connect(f"udpin:127.0.0.1:{b1}", 1, 192)
+    extra = connect(f"udpin:127.0.0.1:{b2}", 255, 191)
     try:
         with Running(cfg, world):
             seen: list = []
@@ -201,12 +202,13 @@ def test_thruster_mixing_matches_ardusub_vectored_6dof() -> None:
 
 @pytest.mark.integration  # real-time camera over loopback: 2.1 s
 def test_camera_serves_the_world_in_real_time(world: World, tmp_path: Path) -> None:
-    b = BASE + 40
+    b, b1 = free_udp_ports(2)
+    video_port = free_rtp_port()
     sdp = tmp_path / "cam.sdp"
     cfg = VehicleConfig(
         gcs_url=f"udpout:127.0.0.1:{b}",
-        companion_url=f"udpout:127.0.0.1:{b + 1}",
-        video_port=b + 10,
+        companion_url=f"udpout:127.0.0.1:{b1}",
+        video_port=video_port,
         sdp_path=sdp,
         auto_camera=False,
         linger_s=0.2,
@@ -230,7 +232,7 @@ def test_camera_serves_the_world_in_real_time(world: World, tmp_path: Path) -> N
     rx = threading.Thread(target=receive, daemon=True)
     with run as v:
         rx.start()
-        time.sleep(0.5)  # the receiver binds the port
+        wait_until(lambda: udp_bound(video_port) or errors or not rx.is_alive(), 15.0, "the receiver bound the port")
         v.start_camera()
         cam_t0 = [v.camera_t0]
         rx.join(20)

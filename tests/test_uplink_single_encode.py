@@ -15,9 +15,7 @@ from __future__ import annotations
 import functools
 import shutil
 import signal
-import socket
 import subprocess
-import time
 import zlib
 from pathlib import Path
 
@@ -33,16 +31,12 @@ from dino_explorer.companion.uplink.policy import UplinkPolicy
 from dino_explorer.companion.uplink.ring import FrameRing, seconds_held
 from dino_explorer.companion.uplink.rtp import PAYLOAD_TYPE, RtpSender, write_sdp
 from dino_explorer.companion.uplink.video_out import VideoOut
+from tests.ports import free_udp_port, udp_bound, udp_unread
+from tests.waiting import pace, wait_until
 
 FFMPEG, FFPROBE, GST = shutil.which("ffmpeg"), shutil.which("ffprobe"), shutil.which("gst-launch-1.0")
 needs_ffmpeg = pytest.mark.skipif(FFMPEG is None or FFPROBE is None, reason="ffmpeg/ffprobe (Debian) not installed")
 W, H, FPS = 160, 96, 30.0
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def picture(i: int) -> np.ndarray:
@@ -79,13 +73,13 @@ class Receiver:
     RTCP BYE; :meth:`stop` returns the CRC of each picture it decoded and what it printed at
     level ``error``."""
 
-    def __init__(self, sdp: Path) -> None:
+    def __init__(self, sdp: Path, port: int) -> None:
         rtp_input = ["-reorder_queue_size", "0", "-analyzeduration", "100000", "-probesize", "32",
                      "-protocol_whitelist", "file,rtp,udp", "-i", str(sdp)]  # fmt: skip
         self.proc = subprocess.Popen(
             framecrc_command(rtp_input), stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL
         )
-        time.sleep(1.0)  # its UDP socket is bound by then
+        wait_until(lambda: udp_bound(port) or self.proc.poll() is not None, 20.0, "ffmpeg listening on the RTP port")
 
     def stop(self) -> tuple[list[str], str]:
         try:
@@ -173,7 +167,7 @@ def test_throttled_uplink_and_clips_encode_only_what_they_take_and_decode_exactl
     enc = EncodeLog(monkeypatch)
     up = UplinkConfig(host="127.0.0.1", port=port, base_fps=1.0, window_s=0.5)
     out = VideoOut(up, ClipsConfig(), tmp_path / "clips", sdp, FPS, (W, H))
-    rx = Receiver(sdp)
+    rx = Receiver(sdp, port)
     live = play(out)
     got, err = rx.stop()
 
@@ -220,7 +214,7 @@ def play(out: VideoOut) -> list[int]:
             live.append(i)
         while pending and t >= pending[0][1]:
             out.trigger(len(TRIGGERS) - len(pending), pending.pop(0)[0])
-        time.sleep(0.002)
+        pace(0.002)  # the camera's rate: the receiver reads what loopback's small UDP buffer holds
     out.close()
     return live
 
@@ -263,11 +257,12 @@ def test_throttled_uplink_decodes_exactly_in_qgroundcontrols_gstreamer_chain(
         stderr=subprocess.PIPE,
         stdin=subprocess.DEVNULL,
     )
-    time.sleep(1.5)  # the pipeline is playing by then
+    wait_until(lambda: udp_bound(port) or rx.poll() is not None, 20.0, "udpsrc bound the port")
     enc = EncodeLog(monkeypatch)
     up = UplinkConfig(host="127.0.0.1", port=port, base_fps=1.0, window_s=0.5)
     live = play(VideoOut(up, ClipsConfig(), tmp_path / "clips", tmp_path / "x.sdp", FPS, (W, H)))
-    time.sleep(1.0)
+    # udpsrc has read every datagram: the end of stream (-e) drains the rest of the pipeline
+    wait_until(lambda: udp_unread(port) == 0, 20.0, "udpsrc read everything sent")
     rx.send_signal(signal.SIGINT)  # -e: end of stream, the pipeline drains
     _out, err = rx.communicate(timeout=30)
     got = [f"0x{zlib.adler32(f.read_bytes(), 0):08x}" for f in sorted(tmp_path.glob("gst*.yuv"))]
@@ -289,7 +284,7 @@ def test_control_without_run_start_idr_the_receiver_shows_other_pictures(tmp_pat
     enc = H264Encoder(W, H, FPS, 2_000_000)
     sender = RtpSender("127.0.0.1", port, enc.extradata, W, H)
     policy = UplinkPolicy(1.0, 0.5)
-    rx = Receiver(sdp)
+    rx = Receiver(sdp, port)
     frames, live, pending = [], [], list(TRIGGERS)
     for i in range(N):
         t = i / FPS
@@ -301,7 +296,7 @@ def test_control_without_run_start_idr_the_receiver_shows_other_pictures(tmp_pat
                 live.append(i)
         while pending and t >= pending[0][1]:
             policy.on_trigger(pending.pop(0)[0])
-        time.sleep(0.002)
+        pace(0.002)  # the camera's rate, as in play()
     sender.close()
     got, _err = rx.stop()
     assert live == LIVE

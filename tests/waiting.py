@@ -19,7 +19,8 @@ T = TypeVar("T")
 POLL_S = 0.02
 
 
-def _describe(pred: Callable[[], object], what: str | None) -> str:
+def describe(pred: Callable[..., object], what: str | None = None) -> str:
+    """``what``, or else the predicate's source line (a lambda's names the condition)."""
     if what:
         return what
     try:
@@ -36,8 +37,17 @@ def wait_until(pred: Callable[[], T], timeout_s: float, what: str | None = None,
         if got:
             return got
         if time.monotonic() >= end:
-            raise AssertionError(f"not within {timeout_s} s: {_describe(pred, what)} (last: {got!r})")
+            raise AssertionError(f"not within {timeout_s} s: {describe(pred, what)} (last: {got!r})")
         pace(poll_s)
+
+
+def eventually(pred: Callable[[], T], timeout_s: float, poll_s: float = POLL_S) -> T:
+    """``pred()``'s first truthy result within ``timeout_s``, else its last (falsy) one: for a
+    wait whose caller asserts on the result with a message that says more than a timeout."""
+    try:
+        return wait_until(pred, timeout_s, poll_s=poll_s)
+    except AssertionError:
+        return pred()
 
 
 def holds(pred: Callable[[], object], window_s: float, what: str | None = None, poll_s: float = POLL_S) -> None:
@@ -49,7 +59,7 @@ def holds(pred: Callable[[], object], window_s: float, what: str | None = None, 
     while True:
         got = pred()
         if not got:
-            raise AssertionError(f"stopped holding within {window_s} s: {_describe(pred, what)} (got: {got!r})")
+            raise AssertionError(f"stopped holding within {window_s} s: {describe(pred, what)} (got: {got!r})")
         if time.monotonic() >= end:
             return
         pace(poll_s)
