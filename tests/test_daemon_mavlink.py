@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import socket
 import threading
 import time
 from pathlib import Path
@@ -22,15 +21,10 @@ from tests.daemon_support import (
     wait_analysis,
     wait_until,
 )
+from tests.ports import free_udp_port
 
 VEHICLE_SYSID = 7
 ROLL, PITCH, YAW = 0.1, -0.2, 0.3
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class Peer:
@@ -138,10 +132,16 @@ def test_daemon_over_loopback_udp(tmp_path: Path) -> None:
         src.release.set()
         assert peer.wait(lambda: src.delivered >= len(frames), 30.0)
         wait_analysis(daemon)
-        time.sleep(0.5)  # last messages on the wire
         with EventLog(tmp_path / "state" / "events.jsonl") as log:
             n = log.count
         assert n >= 2, f"expected at least two triggers from the scene changes, got {n}"
+        # the last trigger's announcement is on the wire (CAMERA_IMAGE_CAPTURED #1 is dropped)
+        peer.wait(
+            lambda: (
+                any(m.text.startswith(f"DINO trigger #{n - 1} ") for m in peer.of("STATUSTEXT"))
+                and len(peer.of("CAMERA_IMAGE_CAPTURED")) >= n - 1
+            )
+        )
 
         hbs = [m for m in peer.of("HEARTBEAT") if m.get_srcComponent() == 192]
         assert hbs and hbs[-1].type == mav.MAV_TYPE_ONBOARD_CONTROLLER
