@@ -17,7 +17,7 @@ from __future__ import annotations
 import csv
 import json
 import logging
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -109,18 +109,29 @@ def run_replay(
     return _replay(engine, video, out_dir, config, progress)
 
 
-def _replay(engine: Engine, video: Path, out_dir: Path, config: Config, progress: bool) -> ReplayResult:
-    rate = config.analysis.rate_hz
-    info = probe(video)
-    variants = {"comp": engine.detector.name, **{b: b for b in engine.baselines}}
-    log.info(
-        "replay %s: encoder=%s motion=%s rate=%.2f Hz detectors %s",
-        video,
-        engine.encoder.name,
-        engine.motion.name,
-        rate,
-        ", ".join(f"{v}={n}" for v, n in variants.items()),
-    )
+@dataclass(frozen=True)
+class Steps:
+    """What the engine computed over a run of analysis frames: one ``signals.csv`` row per step
+    (``arr`` float64 under ``columns``), the latents and the region means (None where the region
+    score does not run)."""
+
+    columns: tuple[str, ...]
+    arr: np.ndarray
+    latents: np.ndarray
+    regions: np.ndarray | None
+
+
+def replay_meta_variants(engine: Engine) -> dict[str, str]:
+    """Variant -> detector name, the configured one as ``comp``."""
+    return {"comp": engine.detector.name, **{b: b for b in engine.baselines}}
+
+
+def run_steps(
+    engine: Engine, frames: Iterable[tuple[int, float, np.ndarray]], total: int | None, desc: str, progress: bool
+) -> Steps:
+    """Every frame of ``frames`` (``(frame_index, t_s, rgb)``) through ``engine``: decoded on the
+    calling thread, the encoder one frame ahead on its thread, the rest on the analysis thread
+    (the daemon's worker, every frame waited for: the same numbers as one thread)."""
     rows: list[dict[str, float]] = []
     latents: list[np.ndarray] = []
     regions: list[np.ndarray | None] = []
@@ -133,15 +144,12 @@ def _replay(engine: Engine, video: Path, out_dir: Path, config: Config, progress
             regions.append(r.regions)
         worker.check()
 
-    total = info.n_frames or None
-    # decode here, the encoder one frame ahead on its thread, the rest on the analysis thread:
-    # the daemon's worker, every frame waited for (block) -- the same numbers as one thread
     worker = AnalysisWorker(engine, lambda _t: None, block=True, overlap=True)
     worker.start()
     try:
-        with tqdm(total=total, unit="frame", desc=video.name, disable=not progress, leave=False) as bar:
+        with tqdm(total=total, unit="frame", desc=desc, disable=not progress, leave=False) as bar:
             done = 0
-            for i, t, rgb in iter_analysis_frames(video, rate):
+            for i, t, rgb in frames:
                 bar.update(i + 1 - done)
                 done = i + 1
                 frame_of_step.append(i)
@@ -153,11 +161,38 @@ def _replay(engine: Engine, video: Path, out_dir: Path, config: Config, progress
     finally:
         worker.stop(10.0)
     take()
-    if not rows:
-        raise UserError(f"video {video}: no frames decoded")
-    out_dir.mkdir(parents=True, exist_ok=True)
     columns = replay_columns(tuple(engine.baselines))
-    arr = np.asarray([[row[c] for c in columns] for row in rows], dtype=np.float64)
+    arr = np.asarray([[row[c] for c in columns] for row in rows], dtype=np.float64).reshape(len(rows), len(columns))
+    stacked = np.stack(latents) if latents else np.zeros((0, engine.encoder.dim), np.float32)
+    held = [r for r in regions if r is not None]
+    return Steps(columns, arr, stacked, np.stack(held) if held and len(held) == len(regions) else None)
+
+
+def _replay(engine: Engine, video: Path, out_dir: Path, config: Config, progress: bool) -> ReplayResult:
+    rate = config.analysis.rate_hz
+    info = probe(video)
+    variants = replay_meta_variants(engine)
+    log.info(
+        "replay %s: encoder=%s motion=%s rate=%.2f Hz detectors %s",
+        video,
+        engine.encoder.name,
+        engine.motion.name,
+        rate,
+        ", ".join(f"{v}={n}" for v, n in variants.items()),
+    )
+    steps = run_steps(engine, iter_analysis_frames(video, rate), info.n_frames or None, video.name, progress)
+    return write_replay(engine, video, info, rate, steps, out_dir)
+
+
+def write_replay(
+    engine: Engine, video: Path, info: VideoInfo, rate: float, steps: Steps, out_dir: Path
+) -> ReplayResult:
+    """The replay's files from ``steps`` (those of one pass, or a chunked run's merged rows)."""
+    if not len(steps.arr):
+        raise UserError(f"video {video}: no frames decoded")
+    variants = replay_meta_variants(engine)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    columns, arr = steps.columns, steps.arr
     signals = {name: arr[:, k] for k, name in enumerate(columns)}
     params = {v: d.extractor for v, d in engine.detectors.items()}
     triggers = triggers_by_variant(signals, rate, params)
@@ -168,10 +203,10 @@ def _replay(engine: Engine, video: Path, out_dir: Path, config: Config, progress
         "plot": out_dir / "surprise.png",
     }
     write_signals(files["signals"], arr, columns)
-    np.save(files["latents"], np.stack(latents))
-    if regions and all(r is not None for r in regions):  # region means for offline region scores
+    np.save(files["latents"], steps.latents)
+    if steps.regions is not None:  # region means for offline region scores
         files["regions"] = out_dir / "regions.npy"
-        np.save(files["regions"], np.stack([r for r in regions if r is not None]))
+        np.save(files["regions"], steps.regions)
     duration = info.duration_s or float(arr[-1, 0] + 1.0 / (info.fps or 30.0))
     payload = {
         "video": {
@@ -200,7 +235,7 @@ def _replay(engine: Engine, video: Path, out_dir: Path, config: Config, progress
     else:
         plot_columns = {v: variant_column(v) for v in variants}
         plot_traces(files["plot"], signals, triggers, title=video.name, columns=plot_columns)
-    return ReplayResult(out_dir, info, rate, len(rows), triggers, files)
+    return ReplayResult(out_dir, info, rate, len(arr), triggers, files)
 
 
 def write_signals(path: Path, arr: np.ndarray, columns: Sequence[str] = SIGNAL_COLUMNS) -> None:
