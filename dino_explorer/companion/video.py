@@ -143,3 +143,79 @@ def iter_analysis_frames(path: Path | str, rate_hz: float) -> Iterator[tuple[int
     for i, t, frame in _decode(Path(path)):
         if gate.accept(t):
             yield i, t, frame.to_ndarray(format="rgb24")
+
+
+def frame_pts(path: Path | str) -> tuple[list[int], tuple[int, int]]:
+    """Presentation timestamps of every frame of the video stream, in presentation order, and
+    the stream's time base ``(numerator, denominator)``, from the demuxer alone (no decoding):
+    position ``i`` is the frame :func:`iter_frames` numbers ``i``. A :class:`UserError` when a
+    packet has no timestamp or two share one (such a file can only be read from its start)."""
+    path = Path(path)
+    container = _open(path)
+    try:
+        stream = container.streams.video[0]
+        tb = stream.time_base
+        pts = [p.pts for p in container.demux(stream) if p.size > 0]
+    finally:
+        container.close()
+    if tb is None:
+        raise UserError(f"video {path}: the video stream has no time base; cannot seek in it")
+    if any(p is None for p in pts):
+        raise UserError(f"video {path}: a packet without a timestamp; cannot seek in it")
+    ordered = sorted(int(p) for p in pts if p is not None)
+    if len(set(ordered)) != len(ordered):
+        raise UserError(f"video {path}: two frames share a timestamp; cannot seek in it")
+    if not ordered:
+        raise UserError(f"video {path}: no frame in the container")
+    return ordered, (tb.numerator, tb.denominator)
+
+
+def iter_analysis_frames_from(
+    path: Path | str, rate_hz: float, pts: list[int], start: int, stop: int | None = None
+) -> Iterator[tuple[int, float, np.ndarray]]:
+    """:func:`iter_analysis_frames` from frame ``start`` (one that pass selects) to before frame
+    ``stop``, with the same frame indices and times: the demuxer seeks to the keyframe at or
+    before ``start`` and the frames before it are decoded and dropped. ``pts`` is
+    :func:`frame_pts` of this file; a decoded frame whose timestamp it lacks is a
+    :class:`UserError` (the file is not what was indexed)."""
+    path = Path(path)
+    container = _open(path)
+    try:
+        stream = container.streams.video[0]
+        stream.thread_type = "AUTO"
+        tb = stream.time_base
+        if tb is None or not 0 <= start < len(pts):
+            raise UserError(f"video {path}: cannot start at frame {start} of {len(pts)}")
+        index = {p: i for i, p in enumerate(pts)}
+        t_first = float(pts[0]) * tb.numerator / tb.denominator  # as PyAV's Frame.time computes it
+        # a fresh gate accepts ``start`` (a frame the whole pass accepts) and then sets its next
+        # slot from that frame's time alone, as the whole pass's gate does there
+        gate = RateGate(rate_hz)
+        container.seek(pts[start], stream=stream, backward=True, any_frame=False)
+        for frame in container.decode(stream):
+            i = index.get(frame.pts) if frame.pts is not None else None
+            if i is None:
+                raise UserError(f"video {path}: decoded a frame (pts {frame.pts}) the index lacks")
+            if i < start:
+                continue
+            if stop is not None and i >= stop:
+                break
+            t = float(frame.time) - t_first
+            if gate.accept(t):
+                yield i, t, frame.to_ndarray(format="rgb24")
+    finally:
+        container.close()
+
+
+def analysis_samples(pts: list[int], time_base_s: tuple[int, int], rate_hz: float) -> list[tuple[int, float]]:
+    """``(frame_index, t_s)`` of every frame :func:`iter_analysis_frames` selects, from
+    :func:`frame_pts` and the stream's time base ``(numerator, denominator)``, without decoding."""
+    num, den = time_base_s
+    t_first = float(pts[0]) * num / den
+    gate = RateGate(rate_hz)
+    out = []
+    for i, p in enumerate(pts):
+        t = float(p) * num / den - t_first
+        if gate.accept(t):
+            out.append((i, t))
+    return out
