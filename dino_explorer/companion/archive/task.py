@@ -14,15 +14,17 @@ import dataclasses
 import hashlib
 import json
 import logging
+import math
 import os
 import resource
 import shutil
 import socket
 import time
 import uuid
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from dino_explorer.companion.archive.evidence import trigger_evidence
 from dino_explorer.companion.archive.sources import VideoJob
@@ -31,6 +33,9 @@ from dino_explorer.companion.errors import UserError
 from dino_explorer.companion.eval.inputs import load_signals
 from dino_explorer.companion.eval.score_videos import file_sha256
 from dino_explorer.companion.surprise.params import region_params
+
+if TYPE_CHECKING:
+    from dino_explorer.companion.replay import ReplayResult
 
 log = logging.getLogger(__name__)
 
@@ -45,15 +50,29 @@ HASHED_SECTIONS = ("analysis", "models", "predictor", "extractor", "surprise")
 class ArchiveOptions:
     variant: str = "comp"  # whose triggers go into the catalogue and onto the page
     clip_window_s: float = 3.0  # half-width of each trigger's clip
+    # split videos longer than this into chunks replayed in parallel (None: one task per video)
+    chunk_minutes: float | None = None
+    # how far before its own span a chunk starts (None: the detector's memory, chunks.Memory)
+    chunk_overlap_s: float | None = None
 
     def __post_init__(self) -> None:
         if not (0 < self.clip_window_s <= 60):
             raise UserError(f"clip window must be in (0, 60] s, got {self.clip_window_s}")
+        if self.chunk_minutes is not None and not (math.isfinite(self.chunk_minutes) and self.chunk_minutes > 0):
+            raise UserError(f"--chunk-minutes must be > 0, got {self.chunk_minutes}")
+        if self.chunk_overlap_s is not None and not (math.isfinite(self.chunk_overlap_s) and self.chunk_overlap_s >= 0):
+            raise UserError(f"--chunk-overlap must be >= 0 s, got {self.chunk_overlap_s}")
+
+
+# how a video was split is not part of its result's key: the chunked result is the single pass's
+# (docs/archive.md gives the tolerance); each chunk's own key holds its bounds and overlap
+NOT_HASHED_OPTIONS = ("chunk_minutes", "chunk_overlap_s")
 
 
 def archive_config_hash(config: Config, options: ArchiveOptions = ArchiveOptions()) -> str:
     d = dataclasses.asdict(config)
-    key = {"format": FORMAT, "options": dataclasses.asdict(options)} | {k: d[k] for k in HASHED_SECTIONS}
+    opts = {k: v for k, v in dataclasses.asdict(options).items() if k not in NOT_HASHED_OPTIONS}
+    key = {"format": FORMAT, "options": opts} | {k: d[k] for k in HASHED_SECTIONS}
     return hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()
 
 
@@ -73,6 +92,13 @@ def read_result(folder: Path) -> dict[str, Any] | None:
 def _one_line(exc: BaseException) -> str:
     text = " ".join(str(exc).split()) or type(exc).__name__
     return text if isinstance(exc, UserError) else f"{type(exc).__name__}: {text}"
+
+
+def error_outcome(job: VideoJob, exc: BaseException) -> dict[str, Any]:
+    """The ``error`` outcome of a video (called in the handler: a bug's traceback is logged)."""
+    if not isinstance(exc, (UserError, OSError)):
+        log.exception("archive %s: unexpected failure", job.path)
+    return {"name": job.name, "video": str(job.path), "status": "error", "error": _one_line(exc)}
 
 
 def _publish(tmp: Path, final: Path) -> None:
@@ -97,53 +123,84 @@ def _truncation(signals_csv: Path, n_frames: int, fps: float, rate_hz: float) ->
     return None
 
 
+def published(job: VideoJob, out_root: Path, sha: str, chash: str) -> dict[str, Any] | None:
+    """The video's published result when it is for this content and configuration."""
+    done = read_result(videos_dir(out_root) / job.name)
+    if done is not None and done.get("video_sha256") == sha and done.get("config_sha256") == chash:
+        return done | {"status": "skipped"}
+    return None
+
+
 def process_video(job: VideoJob, out_root: Path, config: Config, options: ArchiveOptions) -> dict[str, Any]:
     """Outcome of one video: its ``result.json`` with ``status`` ``done`` or ``skipped``, or
     ``{"status": "error", "error": ...}``."""
+    from dino_explorer.companion.replay import run_replay
+
+    return publish_video(job, out_root, config, options, lambda tmp: (run_replay(job.path, tmp, config, False), {}))
+
+
+Replayer = Callable[[Path], "tuple[ReplayResult, dict[str, Any]]"]
+
+
+def publish_video(
+    job: VideoJob,
+    out_root: Path,
+    config: Config,
+    options: ArchiveOptions,
+    replay: Replayer,
+    sha: str | None = None,
+) -> dict[str, Any]:
+    """Skip a published result of this content and configuration, or fill a ``.tmp-`` folder
+    with ``replay(folder)``'s files (it returns the replay and fields for ``result.json``) and
+    the review evidence, and publish it under the video's name."""
     t0 = time.monotonic()
     vdir = videos_dir(out_root)
     final = vdir / job.name
     tmp: Path | None = None
     try:
-        sha = file_sha256(job.path)
+        sha = sha if sha is not None else file_sha256(job.path)
         chash = archive_config_hash(config, options)
-        done = read_result(final)
-        if done is not None and done.get("video_sha256") == sha and done.get("config_sha256") == chash:
-            return done | {"status": "skipped"}
+        done = published(job, out_root, sha, chash)
+        if done is not None:
+            return done
         vdir.mkdir(parents=True, exist_ok=True)
         tmp = vdir / f".tmp-{job.name}-{uuid.uuid4().hex[:12]}"
         tmp.mkdir()
         attempt = {"pid": os.getpid(), "host": socket.gethostname(), "started": time.time()}
         (tmp / ATTEMPT).write_text(json.dumps(attempt))
-        result = _replay_and_annotate(job, tmp, config, options) | {
-            "format": FORMAT,
-            "name": job.name,
-            "video_sha256": sha,
-            "config_sha256": chash,
-            "elapsed_s": time.monotonic() - t0,
-            "host": attempt["host"],
-            # the worker process's peak so far (Linux: kB), for sizing workers per node
-            "worker_peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
-        }
+        res, extra = replay(tmp)
+        base = _annotate(job, tmp, config, options, res)
+        notes = [w for w in (base.get("warning"), extra.get("warning")) if w]
+        result = (
+            base
+            | extra
+            | {
+                "warning": "; ".join(notes) or None,
+                "format": FORMAT,
+                "name": job.name,
+                "video_sha256": sha,
+                "config_sha256": chash,
+                "elapsed_s": time.monotonic() - t0,
+                "host": attempt["host"],
+                # the worker process's peak so far (Linux: kB), for sizing workers per node
+                "worker_peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+            }
+        )
         (tmp / ATTEMPT).unlink()
         (tmp / RESULT).write_text(json.dumps(result, indent=2))
         _publish(tmp, final)
         tmp = None
         return result | {"status": "done"}
     except Exception as exc:  # one video's failure is its own row in the catalogue, never the run's end
-        if not isinstance(exc, (UserError, OSError)):
-            log.exception("archive %s: unexpected failure", job.path)
-        return {"name": job.name, "video": str(job.path), "status": "error", "error": _one_line(exc)}
+        return error_outcome(job, exc)
     finally:
         if tmp is not None:
             shutil.rmtree(tmp, ignore_errors=True)
 
 
-def _replay_and_annotate(job: VideoJob, tmp: Path, config: Config, options: ArchiveOptions) -> dict[str, Any]:
+def _annotate(job: VideoJob, tmp: Path, config: Config, options: ArchiveOptions, res: ReplayResult) -> dict[str, Any]:
     from dino_explorer.companion.perception.registry import build_encoder
-    from dino_explorer.companion.replay import run_replay
 
-    res = run_replay(job.path, tmp, config, progress=False)
     if options.variant not in res.triggers:
         raise UserError(f"no variant {options.variant!r} in this replay (valid: {', '.join(sorted(res.triggers))})")
     trs = res.triggers[options.variant]
