@@ -89,17 +89,21 @@ def assert_equal_to_serial(archive_out: Path, serial: dict[str, Path]) -> int:
 
 class WorkerKiller(threading.Thread):
     """SIGKILLs the first worker process that starts filling the result folder of one of ``names``
-    (its attempt.json holds the pid)."""
+    (its attempt.json holds the pid); ``pattern`` (under ``out``) finds the attempts: a video's by
+    default, ``chunks/*/.tmp-*/attempt.json`` a chunk's."""
 
-    def __init__(self, out: Path, names: set[str], timeout_s: float = 600.0) -> None:
+    def __init__(
+        self, out: Path, names: set[str], timeout_s: float = 600.0, pattern: str = "videos/.tmp-*/attempt.json"
+    ) -> None:
         super().__init__(daemon=True)
         self.out, self.names, self.deadline = out, names, time.monotonic() + timeout_s
+        self.pattern = pattern
         self.killed: tuple[str, int] | None = None
         self._halt = threading.Event()
 
     def run(self) -> None:
         while not self._halt.is_set() and time.monotonic() < self.deadline:
-            for attempt in (self.out / "videos").glob(".tmp-*/attempt.json"):
+            for attempt in self.out.glob(self.pattern):
                 if attempt.parent.name.removeprefix(".tmp-").rsplit("-", 1)[0] not in self.names:
                     continue
                 try:

@@ -3,8 +3,9 @@
 - :func:`plan_video` hashes the file, returns its published result if there is one (resume),
   else indexes its frames from the demuxer and returns the chunks (:func:`chunks.plan_chunks`).
 - :func:`process_chunk` replays one chunk from its warm-up start (seek, drop, a fresh engine)
-  and publishes its rows atomically as ``DIR/chunks/NAME/chunk_KKK_A_B/`` (``rows.npy`` every
-  row it computed, ``latents.npy`` and ``regions.npy`` of its own span, ``chunk.json`` last):
+  into ``DIR/chunks/NAME/.tmp-chunk_KKK_A_B-<uuid>/`` (``attempt.json``: the worker's pid while
+  it runs; ``rows.npy`` every row it computed, ``latents.npy`` and ``regions.npy`` of its own
+  span, ``chunk.json`` last) and renames it to ``chunk_KKK_A_B/``:
   a retried or resumed chunk whose folder holds the same key returns it without replaying.
 - :func:`merge_video` concatenates the chunks' own rows, writes them through the single pass's
   writer (``replay.write_replay``: the batch extractor over the whole merged signal) and the
@@ -22,6 +23,7 @@ import json
 import logging
 import os
 import shutil
+import socket
 import uuid
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -32,6 +34,7 @@ import numpy as np
 from dino_explorer.companion.archive.chunks import CHANNEL_COLUMNS, ChunkSpec, plan_chunks, rescore
 from dino_explorer.companion.archive.sources import VideoJob
 from dino_explorer.companion.archive.task import (
+    ATTEMPT,
     ArchiveOptions,
     archive_config_hash,
     error_outcome,
@@ -62,6 +65,7 @@ class MergeJob:
     specs: tuple[ChunkSpec, ...]
     video_sha256: str
     overlap_s: float
+    replayed: tuple[bool, ...]  # per chunk: replayed in this run (False: found published)
 
 
 def chunks_dir(out_root: Path, name: str | None = None) -> Path:
@@ -122,6 +126,10 @@ def process_chunk(job: ChunkJob, out_root: Path, config: Config, options: Archiv
         found = _read_chunk(final)
         if found is not None and found.get("key") == key:
             return {"status": "chunk", "k": spec.k, "replayed": False}
+        folder.mkdir(parents=True, exist_ok=True)
+        tmp = folder / f".tmp-{spec.key}-{uuid.uuid4().hex[:12]}"
+        tmp.mkdir()
+        (tmp / ATTEMPT).write_text(json.dumps({"pid": os.getpid(), "host": socket.gethostname()}))
         pts, _tb = frame_pts(job.video.path)
         rate = config.analysis.rate_hz
         frames = iter_analysis_frames_from(job.video.path, rate, pts, spec.start_frame, spec.end_frame)
@@ -130,14 +138,12 @@ def process_chunk(job: ChunkJob, out_root: Path, config: Config, options: Archiv
         if len(steps.arr) != want:
             raise UserError(f"video {job.video.path}: chunk {spec.k} decoded {len(steps.arr)} of its {want} samples")
         own = slice(spec.own - spec.start, None)
-        folder.mkdir(parents=True, exist_ok=True)
-        tmp = folder / f".tmp-{spec.key}-{uuid.uuid4().hex[:12]}"
-        tmp.mkdir()
+        (tmp / ATTEMPT).unlink()
         np.save(tmp / "rows.npy", steps.arr)
         np.save(tmp / "latents.npy", steps.latents[own])
         if steps.regions is not None:
             np.save(tmp / "regions.npy", steps.regions[own])
-        meta = {"key": key, "columns": list(steps.columns), "pid": os.getpid()}
+        meta = {"key": key, "columns": list(steps.columns)}
         (tmp / CHUNK_META).write_text(json.dumps(meta))
         if final.exists():  # a chunk of another content or configuration
             shutil.rmtree(final)
@@ -202,6 +208,7 @@ def merge_video(job: MergeJob, out_root: Path, config: Config, options: ArchiveO
             "chunks": {
                 "overlap_s": job.overlap_s,
                 "spans": [[s.own, s.end] for s in job.specs],
+                "replayed": list(job.replayed),
                 "seam_rel_diff": seams,
             }
         }

@@ -121,8 +121,10 @@ def run_archive(
             units += [ChunkJob(jobs[i], s, sha, overlap_s or 0.0) for s in specs]
             owners += [i] * len(specs)
         failed: set[int] = set()
+        replayed: dict[int, dict[int, bool]] = {i: {} for i in chunked}
         for i, value in board.run(executor, run_unit, owners, units, out_dir, config, options):
             if value["status"] == "chunk":
+                replayed[i][value["k"]] = value["replayed"]
                 board.advance(i, weights[i] / len(chunked[i][1]))
             elif i in chunked:  # a chunk's error is its video's
                 if i not in failed:
@@ -131,7 +133,10 @@ def run_archive(
             else:
                 board.finish(i, value)
         merges = [i for i in chunked if i not in failed]
-        jobs_m = [MergeJob(jobs[i], tuple(chunked[i][1]), chunked[i][0], overlap_s or 0.0) for i in merges]
+        jobs_m = [
+            MergeJob(jobs[i], tuple(specs), sha, overlap_s or 0.0, tuple(replayed[i][s.k] for s in specs))
+            for i, (sha, specs) in ((i, chunked[i]) for i in merges)
+        ]
         for i, value in board.run(executor, merge_video, merges, jobs_m, out_dir, config, options):
             board.finish(i, value, weight=0.0)
     clean_leftovers(out_dir)
