@@ -1,7 +1,7 @@
 """Archive throughput on a local Ray runtime: hours of video per hour for 1 and 2 workers.
 
     python -m dino_explorer.benchmarks.archive_throughput --out /tmp/archive-bench
-        [--dives 4] [--seconds 30] [--size 320x180] [--serial]
+        [--dives 4] [--seconds 30] [--size 320x180] [--serial] [--chunk-minutes M]
 
 Renders ``--dives`` simulator dives (seeds 401...) once into ``OUT/dives``, then archives the same
 dives with ``RayExecutor(num_cpus=1)`` and ``num_cpus=2`` (each into its own folder, so nothing is
@@ -10,6 +10,11 @@ and Ray's per-task overhead measured two ways: the round trip of an empty task (
 and 200 in flight), and the 1-worker run's wall time less the sum of its tasks' own time, per
 video. ``--serial`` adds the same archive in this process (no Ray) as the reference. Writes
 ``OUT/archive_throughput.json``. The default configuration is what is measured.
+
+``--chunk-minutes M`` measures chunking instead: one dive of ``--seconds`` (seed 401) archived on
+2 local workers as one task and split into chunks of ``M`` minutes (the default overlap, the
+detector's memory), the wall time of each, the speed-up, and whether the two results' signals
+and triggers are the same bytes. Writes ``OUT/archive_chunking.json``.
 """
 
 from __future__ import annotations
@@ -25,7 +30,8 @@ from pathlib import Path
 from typing import Any
 
 from dino_explorer.companion.archive.executor import Executor, RayExecutor, SerialExecutor
-from dino_explorer.companion.archive.runner import run_archive
+from dino_explorer.companion.archive.runner import chunk_overlap, run_archive
+from dino_explorer.companion.archive.task import ArchiveOptions
 from dino_explorer.companion.config import Config
 
 
@@ -82,6 +88,60 @@ def one_run(label: str, ex: Executor, dives: Path, out: Path, cfg: Config) -> di
     }
 
 
+def chunking(out: Path, seconds: float, width: int, height: int, chunk_minutes: float) -> int:
+    """One long dive on 2 local workers, as one task and in chunks; prints the table."""
+    dives = render(out, 1, seconds, width, height)
+    cfg = Config()
+    options = ArchiveOptions(chunk_minutes=chunk_minutes)
+    overlap = chunk_overlap(cfg, options)
+    ex = RayExecutor(num_cpus=2)
+    runs: dict[str, dict[str, Any]] = {}
+    try:
+        for label, opts in (("one task", ArchiveOptions()), (f"chunks of {chunk_minutes:g} min", options)):
+            dest = out / ("whole" if opts.chunk_minutes is None else "chunked")
+            shutil.rmtree(dest, ignore_errors=True)
+            s = run_archive([dives], dest, cfg, ex, opts, progress=False)
+            (o,) = s.outcomes
+            if o["status"] != "done":
+                raise SystemExit(f"{label}: {o.get('error')}")
+            runs[label] = {"wall_s": s.wall_s, "h_per_h": s.hours / (s.wall_s / 3600.0), "outcome": o, "dir": dest}
+    finally:
+        ex.close()
+    whole, chunked = runs.values()
+    same = {
+        name: (whole["dir"] / "videos/dive401" / name).read_bytes()
+        == (chunked["dir"] / "videos/dive401" / name).read_bytes()
+        for name in ("signals.csv", "triggers.json", "latents.npy")
+    }
+    spans = chunked["outcome"]["chunks"]["spans"]
+    load = os.getloadavg()
+    print(
+        f"1 dive of {seconds:g} s at {width}x{height}, 2 local workers, {os.cpu_count()} CPU(s); "
+        f"{len(spans)} chunks, overlap {overlap:g} s; load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}"
+    )
+    print("| run | wall s | h video / h | triggers |")
+    print("| --- | --- | --- | --- |")
+    for label, r in runs.items():
+        print(f"| {label} | {r['wall_s']:.1f} | {r['h_per_h']:.2f} | {len(r['outcome']['triggers'])} |")
+    print(
+        f"chunked / one task: {whole['wall_s'] / chunked['wall_s']:.2f}x faster; same bytes: "
+        + ", ".join(f"{k} {'yes' if v else 'NO'}" for k, v in same.items())
+    )
+    doc = {
+        "seconds": seconds,
+        "size": [width, height],
+        "chunk_minutes": chunk_minutes,
+        "overlap_s": overlap,
+        "spans": spans,
+        "runs": {k: {"wall_s": r["wall_s"], "h_per_h": r["h_per_h"]} for k, r in runs.items()},
+        "same_bytes": same,
+        "loadavg": load,
+        "cpus": os.cpu_count(),
+    }
+    (out / "archive_chunking.json").write_text(json.dumps(doc, indent=2))
+    return 0 if all(same.values()) else 1
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m dino_explorer.benchmarks.archive_throughput", description=__doc__)
     p.add_argument("--out", type=Path, required=True)
@@ -89,8 +149,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--seconds", type=float, default=30.0)
     p.add_argument("--size", default="320x180", help="WxH of the rendered dives")
     p.add_argument("--serial", action="store_true", help="also archive in this process, without Ray")
+    p.add_argument("--chunk-minutes", type=float, default=None, help="measure one long dive chunked instead")
     args = p.parse_args(argv)
     width, height = (int(v) for v in args.size.lower().split("x"))
+    if args.chunk_minutes is not None:
+        return chunking(args.out, args.seconds, width, height, args.chunk_minutes)
     dives = render(args.out, args.dives, args.seconds, width, height)
     cfg = Config()
     runs: list[dict[str, Any]] = []

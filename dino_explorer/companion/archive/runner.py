@@ -125,7 +125,8 @@ def run_archive(
         for i, value in board.run(executor, run_unit, owners, units, out_dir, config, options):
             if value["status"] == "chunk":
                 replayed[i][value["k"]] = value["replayed"]
-                board.advance(i, weights[i] / len(chunked[i][1]))
+                if i not in failed:
+                    board.advance(i, weights[i] / len(chunked[i][1]))
             elif i in chunked:  # a chunk's error is its video's
                 if i not in failed:
                     failed.add(i)
@@ -172,6 +173,7 @@ class _Board:
     def __init__(self, jobs: list[VideoJob], weights: list[float], outcomes: list[Any], bar: Any, t0: float) -> None:
         self.jobs, self.weights, self.outcomes, self.bar, self.t0 = jobs, weights, outcomes, bar, t0
         self.hours, self.errors, self.finished = 0.0, 0, 0
+        self.partial: dict[int, float] = {}
         bar.set_postfix_str(_postfix(0, len(jobs), 0.0, t0, 0))
 
     def run(
@@ -189,6 +191,8 @@ class _Board:
             yield i, value
 
     def advance(self, i: int, weight: float) -> None:
+        """Video ``i`` has ``weight`` more hours done (a chunk: counted back if the video fails)."""
+        self.partial[i] = self.partial.get(i, 0.0) + weight
         self.hours += weight
         self.bar.update(weight)
 
@@ -199,6 +203,7 @@ class _Board:
         if value["status"] == "error":
             self.errors += 1
             log.warning("archive %s: %s", self.jobs[i].path, value["error"])
+            self.hours -= self.partial.pop(i, 0.0)
             self.bar.update(weight)
         else:
             self.advance(i, weight)
