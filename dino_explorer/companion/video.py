@@ -198,6 +198,8 @@ def iter_analysis_frames_from(
                 raise UserError(f"video {path}: decoded a frame (pts {frame.pts}) the index lacks")
             if i < start:
                 continue
+            if gate.k == 0 and i != start:  # the demuxer sought past the wanted frame
+                raise UserError(f"video {path}: seeking to frame {start} landed on frame {i}")
             if stop is not None and i >= stop:
                 break
             t = float(frame.time) - t_first
