@@ -79,6 +79,21 @@ def test_unbounded_state_is_refused_in_one_line(cfg: dict, says: str, tmp_path: 
     assert not (tmp_path / "out").exists()
 
 
+def test_cli_refuses_chunks_for_the_paper_detector_before_ray(tmp_path: Path, capsys) -> None:
+    from dino_explorer.companion.cli import main
+
+    cfg = tmp_path / "paper.toml"
+    cfg.write_text('[surprise]\ndetector = "paper"\n')
+    argv = ["archive", str(tmp_path), "--out", str(tmp_path / "out"), "--config", str(cfg), "--chunk-minutes", "5"]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.endswith(
+        'cannot split videos into chunks: [surprise] detector = "paper" steps a GRU whose state '
+        'carries the whole video; chunking needs the "region" detector'
+    )
+    assert "\n" not in err and not (tmp_path / "out").exists()
+
+
 def test_chunk_options_are_checked_and_not_part_of_the_result_key() -> None:
     with pytest.raises(UserError, match="chunk-minutes"):
         ArchiveOptions(chunk_minutes=0.0)
