@@ -108,9 +108,10 @@ def chunking(out: Path, seconds: float, width: int, height: int, chunk_minutes: 
     finally:
         ex.close()
     whole, chunked = runs.values()
+    video = whole["outcome"]["name"]
     same = {
-        name: (whole["dir"] / "videos/dive401" / name).read_bytes()
-        == (chunked["dir"] / "videos/dive401" / name).read_bytes()
+        name: (whole["dir"] / "videos" / video / name).read_bytes()
+        == (chunked["dir"] / "videos" / video / name).read_bytes()
         for name in ("signals.csv", "triggers.json", "latents.npy")
     }
     spans = chunked["outcome"]["chunks"]["spans"]
