@@ -9,6 +9,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import av
+import cv2
 import numpy as np
 
 from dino_explorer.companion.errors import UserError
@@ -79,10 +80,38 @@ def _open(path: Path) -> av.container.InputContainer:
     return container
 
 
+# AVColorSpace values that mean BT.601 (or nothing said, which swscale also reads as BT.601) and
+# AVColorRange values of limited ("MPEG", 16-235) range or nothing said
+_BT601 = frozenset({2, 5, 6})  # UNSPECIFIED, BT470BG, SMPTE170M
+_LIMITED = frozenset({0, 1})  # UNSPECIFIED, MPEG
+
+
+def frame_rgb(frame: av.VideoFrame) -> np.ndarray:
+    """The RGB uint8 ``(H, W, 3)`` of a decoded frame, the same on every architecture.
+
+    The common case, 4:2:0 planar BT.601 limited range of even size (H.264 from a camera or a
+    file), goes through OpenCV's fixed-point BT.601 conversion (chroma nearest, Y clamped at 16):
+    integer arithmetic whose SIMD paths give the scalar code's bits. swscale's own yuv420p ->
+    rgb24 has per-architecture SIMD paths that do not: on the NOAA clip x86_64 and aarch64 gave
+    different values for 68 % of the channels, by up to 2 (docs/blueos.md, "arm64"). Other
+    formats, ranges and colour spaces are left to swscale."""
+    if (
+        frame.format.name == "yuv420p"
+        and frame.width % 2 == 0
+        and frame.height % 2 == 0
+        and frame.colorspace in _BT601
+        and frame.color_range in _LIMITED
+    ):
+        rgb: np.ndarray = cv2.cvtColor(frame.to_ndarray(), cv2.COLOR_YUV2RGB_I420)
+        return rgb
+    out: np.ndarray = frame.to_ndarray(format="rgb24")
+    return out
+
+
 def iter_frames(path: Path | str) -> Iterator[tuple[int, float, np.ndarray]]:
-    """Yield ``(frame_index, t_s, rgb uint8)`` for every decoded frame."""
+    """Yield ``(frame_index, t_s, rgb uint8)`` for every decoded frame (:func:`frame_rgb`)."""
     for i, t, frame in _decode(Path(path)):
-        yield i, t, frame.to_ndarray(format="rgb24")
+        yield i, t, frame_rgb(frame)
 
 
 def _decode(path: Path) -> Iterator[tuple[int, float, av.VideoFrame]]:
@@ -142,4 +171,4 @@ def iter_analysis_frames(path: Path | str, rate_hz: float) -> Iterator[tuple[int
     gate = RateGate(rate_hz)
     for i, t, frame in _decode(Path(path)):
         if gate.accept(t):
-            yield i, t, frame.to_ndarray(format="rgb24")
+            yield i, t, frame_rgb(frame)

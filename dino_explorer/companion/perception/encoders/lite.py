@@ -10,7 +10,7 @@ descriptor, every entry scaled by fixed constants to O(0.1–1):
 ====  ===============================================================
  0-2  mean L*/100, a*/64, b*/64
  3-5  std  L*/25,  a*/16, b*/16
- 6-13 gradient-orientation energy, 8 unsigned bins over [0, π), fine scale (Sobel on L*)
+ 6-13 gradient-orientation energy, 8 unsigned bins over [0, π), fine scale (3 × 3 Sobel on L*)
 14-21 the same at a coarse scale (L* blurred again, σ = 3 px)
   22  mean |Laplacian of L*| (fine texture energy)
   23  mean |difference of Gaussians| of L* (blob / mid-scale texture energy)
@@ -44,15 +44,53 @@ def _cell_index(height: int, width: int, cell: int) -> np.ndarray:
     return ((np.arange(height) // cell)[:, None] * gw + (np.arange(width) // cell)[None, :]) * N_BINS
 
 
+_C8, _S8 = np.float32(np.cos(np.pi / 8)), np.float32(np.sin(np.pi / 8))
+
+
+def orientation_bins(gx: np.ndarray, gy: np.ndarray) -> np.ndarray:
+    """Unsigned orientation bin of each gradient, ``floor((θ mod π) / (π / 8))``: int64 in [0, 8).
+
+    By comparisons of correctly rounded float32 products, not ``arctan2``: numpy's float32
+    arctan2 differs by up to 2 ulp between x86_64 and aarch64, and a gradient on a bin edge
+    (``gx == gy``, ``gx == 0``: common on flat, quantised L*) then changed bins -- 18 % of the
+    patch features of the NOAA clip differed, by up to 0.18 (docs/blueos.md, "arm64").
+    A gradient exactly on an edge lands in the upper bin, as floor() puts it.
+    """
+    # θ mod π is the angle of whichever of ±(gx, gy) has y > 0 (or y == 0, x > 0): (|gx|, |gy|)
+    # in [0, π/2) when gx and gy have the same sign, else (-|gx|, |gy|) in [π/2, π); there
+    # θ >= φ for an edge φ exactly when y·cos φ >= x·sin φ, with φ = π/8, π/4, 3π/8 and their
+    # mirror images 5π/8, 3π/4, 7π/8 (cos and sin swapped, one negated)
+    y, u = np.abs(gy), np.abs(gx)
+    p1, q1, p3, q3 = y * _C8, u * _S8, y * _S8, u * _C8
+    upper = (gx == 0) | (((gx < 0) != (gy < 0)) & (gy != 0))
+    lower_bin = (p1 >= q1).view(np.uint8) + (y >= u).view(np.uint8) + (p3 >= q3).view(np.uint8)
+    upper_bin = (p3 <= q3).view(np.uint8) + (y <= u).view(np.uint8) + (p1 <= q1).view(np.uint8) + np.uint8(4)
+    # the zero gradient lands in bin 7; it has no magnitude, so no bin gains from it
+    return np.where(upper, upper_bin, lower_bin).astype(np.int64)
+
+
+def sobel(img: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """3 × 3 Sobel ``(d/dx, d/dy)`` of a float32 image, border reflected as OpenCV's default
+    (``cv2.Sobel(img, CV_32F, 1, 0, ksize=3)`` and ``(0, 1)`` to rounding).
+
+    In numpy, one IEEE operation at a time, so every architecture gets the same bits: OpenCV's
+    float32 Sobel of the blurred L* differed between x86_64 and aarch64 in the last bit of a few
+    pixels, enough to move a gradient across an orientation-bin edge (docs/blueos.md, "arm64").
+    """
+    p = np.pad(img, 1, mode="reflect")  # numpy's "reflect" is OpenCV's BORDER_REFLECT_101
+    dx = p[:, 2:] - p[:, :-2]
+    dy = p[2:, :] - p[:-2, :]
+    gx = (dx[:-2] + dx[2:]) + np.float32(2) * dx[1:-1]
+    gy = (dy[:, :-2] + dy[:, 2:]) + np.float32(2) * dy[:, 1:-1]
+    return gx, gy
+
+
 def _orientation_energy(l_chan: np.ndarray, cell: int, gh: int, gw: int, cell_index: np.ndarray) -> np.ndarray:
-    gx = cv2.Sobel(l_chan, cv2.CV_32F, 1, 0, ksize=3)
-    gy = cv2.Sobel(l_chan, cv2.CV_32F, 0, 1, ksize=3)
+    gx, gy = sobel(l_chan)
     # not cv2.magnitude: its result depends on the buffers' alignment (SIMD body vs scalar tail:
     # 109 of 300 calls on one frame differed in the last bit), which made encodes irreproducible
     mag = np.sqrt(gx * gx + gy * gy)
-    # unsigned orientation bin: floor(angle / (π / 8)) mod 8 over arctan2's [-π, π] (± π and 0 are
-    # bin 0), with a bit mask rather than np.mod (docs/performance.md, "Why the code is as it is")
-    b = np.floor(np.arctan2(gy, gx) * np.float32(N_BINS / np.pi)).astype(np.int64) & (N_BINS - 1)
+    b = orientation_bins(gx, gy)
     # per-(cell, bin) magnitude sums in one pass, not a one-hot image and a reshape-sum
     sums = np.bincount((cell_index + b).ravel(), weights=mag.ravel(), minlength=gh * gw * N_BINS)
     return (np.sqrt(sums / (cell * cell)) / 4.0).astype(np.float32).reshape(gh, gw, N_BINS)
