@@ -22,11 +22,14 @@ ARG MAINTAINER_EMAIL
 RUN test -n "$PROJECT_URL" && test -n "$MAINTAINER_NAME" && test -n "$MAINTAINER_EMAIL" \
     || { echo "build args PROJECT_URL, MAINTAINER_NAME and MAINTAINER_EMAIL are required" >&2; exit 1; }
 
+# PIP_OPTIONS: extra pip arguments, e.g. "--no-index --find-links /wheels" for an offline build
+# from a folder of wheels mounted there (blueos/build-local.sh)
+ARG PIP_OPTIONS=""
 ENV PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1
 COPY . /src
-RUN pip install /src \
+RUN python3 -m pip install ${PIP_OPTIONS} /src \
     && mkdir -p /app && cp -r /src/blueos /app/blueos && rm -rf /src \
-    && python -c "import dino_explorer.companion.daemon, sys; sys.exit('torch' in sys.modules)"
+    && python3 -c "import dino_explorer.companion.daemon, sys; sys.exit('torch' in sys.modules)"
 
 # The bind mount (permissions below): the user's config.toml (optional) and the state directory
 # (event log, clips, SDP), kept across updates of the extension.

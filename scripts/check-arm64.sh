@@ -17,9 +17,13 @@
 #   --root DIR       the root file system (default /var/tmp/dino-explorer-arm64; reused when there)
 #   --prepare-only   steps 1-2 only
 #   --out DIR        where the replays and the report go (default ROOT/report)
-#   --reuse-venv     keep the arm64 venv as it is (step 2 skipped: the companion code is unchanged)
+#   --reuse-venv     keep the arm64 venv: only what it lacks is installed, and this checkout's own
+#                    wheel (rebuilt), so both machines run the same code; without it the venv is
+#                    made anew
 # Needs root (debootstrap, chroot, mounts), qemu-user-static and debootstrap (apt), this checkout's
 # .venv (scripts/setup.sh) for the host run, ../shared/data/noaa-rov-clips next to the checkout.
+# Environment: DIVE_SECONDS (default 90), DIVE_WIDTH x DIVE_HEIGHT at DIVE_FPS (320 x 180 at 10:
+# every frame an analysis frame, so the emulated decode stays small), NOAA_CLIP.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 REPO=$(pwd)
@@ -34,16 +38,17 @@ while [ $# -gt 0 ]; do
     --out) OUT="${2:?--out needs a directory}"; shift 2 ;;
     --prepare-only) PREPARE_ONLY=1; shift ;;
     --reuse-venv) REUSE_VENV=1; shift ;;
-    -h|--help) sed -n '2,23p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,28p' "$0"; exit 0 ;;
     *) echo "check-arm64.sh: unknown argument '$1' (see --help)" >&2; exit 2 ;;
   esac
 done
 OUT=${OUT:-$ROOT/report}  # not ROOT/check: that is emptied at each run
-# the signal tolerance: relative to each column's range over the run (float32 arithmetic in
-# different kernels -- aarch64 NEON vs x86_64 AVX2 in OpenBLAS / onnxruntime / OpenCV)
-SIGNAL_RTOL=${SIGNAL_RTOL:-1e-3}
+# the signal tolerances are per column, each with its argument: scripts/compare_replays.py
 NOAA_CLIP=${NOAA_CLIP:-$REPO/../shared/data/noaa-rov-clips/coral_trimmed.mp4}
-DIVE_SECONDS=${DIVE_SECONDS:-20}
+DIVE_SECONDS=${DIVE_SECONDS:-90}
+DIVE_WIDTH=${DIVE_WIDTH:-320}
+DIVE_HEIGHT=${DIVE_HEIGHT:-180}
+DIVE_FPS=${DIVE_FPS:-10}
 PY_HOST=$REPO/.venv/bin/python
 DINO_HOST=$REPO/.venv/bin/dino-explorer
 
@@ -94,25 +99,29 @@ echo "arm64 root: $(in_root uname -m), $(in_root python3 --version)"
 # speed; the same files an arm64 pip picks), with this checkout's own wheel built on the host;
 # the arm64 pip installs them offline (--no-index): under emulation it only unpacks.
 WHEELS=$ROOT/wheels
-if [ "$REUSE_VENV" -eq 0 ] || [ ! -x "$ROOT/opt/venv/bin/dino-explorer" ]; then
 mkdir -p "$WHEELS" && rm -f "$WHEELS"/dino_explorer-*.whl
-stamp "host: this checkout's wheel and the aarch64 wheels of its base dependencies from PyPI"
+stamp "host: this checkout's wheel"
 "$PY_HOST" -m pip wheel -q --no-deps --no-build-isolation -w "$WHEELS" "$REPO"
+whl=$(basename "$(ls "$WHEELS"/dino_explorer-*.whl)")  # expanded here: the chroot's /wheels is $WHEELS
+stamp "host: the aarch64 wheels of its base dependencies from PyPI (those not in $WHEELS yet)"
 plat=()
 for tag in manylinux2014 manylinux_2_17 manylinux_2_26 manylinux_2_27 manylinux_2_28 manylinux_2_31 manylinux_2_34; do
   plat+=(--platform "${tag}_aarch64")
 done
 "$PY_HOST" -m pip download -q --only-binary=:all: --python-version 3.11 --implementation cp --abi cp311 \
-  --abi abi3 --abi none "${plat[@]}" --platform any -d "$WHEELS" "$WHEELS"/dino_explorer-*.whl
+  --abi abi3 --abi none "${plat[@]}" --platform any -d "$WHEELS" "$WHEELS/$whl"
+if [ "$REUSE_VENV" -eq 0 ]; then
+  rm -rf "$ROOT/opt/venv"  # measured from scratch: its size and the emulated install time
+fi
 [ -x "$ROOT/opt/venv/bin/python" ] || in_root python3 -m venv /opt/venv
 stamp "arm64: pip install dino-explorer (the vehicle install: base dependencies) under emulation"
 t0=$(date +%s)
-whl=$(basename "$(ls "$WHEELS"/dino_explorer-*.whl)")  # expanded here: the chroot's /wheels is $WHEELS
-in_root pip install --quiet --no-index --find-links /wheels --force-reinstall --no-deps "/wheels/$whl"
+# this checkout's wheel first (the code under test, and its requirements' list), then what the
+# venv lacks of those (a reused venv: only what was added since)
+in_root pip install --quiet --no-index --force-reinstall --no-deps "/wheels/$whl"
 in_root pip install --quiet --no-index --find-links /wheels dino-explorer
-in_root pip check
 stamp "installed in $(( $(date +%s) - t0 )) s"
-fi
+in_root pip check
 rm -rf "$ROOT/src" && mkdir -p "$ROOT/src/blueos"  # the extension's entry point and profile, for step 4
 cp "$REPO"/blueos/entrypoint.sh "$REPO"/blueos/blueos.toml "$ROOT/src/blueos/"
 in_root python - <<'EOF'
@@ -134,9 +143,12 @@ mkdir -p "$OUT"
 rm -rf "$ROOT/check" && mkdir -p "$ROOT/check"
 # the defaults but a warm-up of 50 samples (5 s instead of 20 s), so that a short dive has triggers
 printf '[extractor]\nwarmup = 50\n' > "$ROOT/check/check.toml"
-stamp "rendering a ${DIVE_SECONDS} s simulated dive on the host"
-"$DINO_HOST" sim world --minutes "$(awk "BEGIN {print $DIVE_SECONDS / 60}")" --seed 3 \
-  --out "$ROOT/check/dive" --no-progress >/dev/null
+stamp "rendering a ${DIVE_SECONDS} s simulated dive (${DIVE_WIDTH}x${DIVE_HEIGHT}, ${DIVE_FPS} FPS) and a 12 s one on the host"
+"$DINO_HOST" sim world --minutes "$(awk "BEGIN {print $DIVE_SECONDS / 60}")" --seed 3 --width "$DIVE_WIDTH" \
+  --height "$DIVE_HEIGHT" --fps "$DIVE_FPS" --out "$ROOT/check/dive" --no-progress >/dev/null
+# the daemon step's file camera runs in real time: a short dive of its own
+"$DINO_HOST" sim world --minutes 0.2 --seed 3 --width "$DIVE_WIDTH" --height "$DIVE_HEIGHT" \
+  --fps "$DIVE_FPS" --out "$ROOT/check/short" --no-progress >/dev/null
 cp "$NOAA_CLIP" "$ROOT/check/noaa.mp4"
 pairs=()
 for name in dive noaa; do
@@ -152,7 +164,7 @@ for name in dive noaa; do
   pairs+=("$OUT/x86_64-$name" "$OUT/arm64-$name")
 done
 compare_rc=0
-"$PY_HOST" "$REPO/scripts/compare_replays.py" --rtol "$SIGNAL_RTOL" "${pairs[@]}" | tee "$OUT/compare.txt" \
+"$PY_HOST" "$REPO/scripts/compare_replays.py" "${pairs[@]}" | tee "$OUT/compare.txt" \
   || compare_rc=1  # pipefail: the comparison's status
 
 # ---------------------------------------------------------------- 4. the daemon on arm64
@@ -189,7 +201,7 @@ PEER
 peer_pid=$!
 daemon_rc=0
 in_root /usr/bin/env MAV_SYSTEM_ID=3 DINO_BLUEOS_DATA=/check/data DINO_BLUEOS_PROFILE=/src/blueos/blueos.toml \
-  DINO_EXPLORER_MAVLINK_CONNECTION="tcp:127.0.0.1:$PORT" DINO_EXPLORER_CAMERA_SOURCE=/check/dive/dive.mp4 \
+  DINO_EXPLORER_MAVLINK_CONNECTION="tcp:127.0.0.1:$PORT" DINO_EXPLORER_CAMERA_SOURCE=/check/short/dive.mp4 \
   DINO_EXPLORER_CAMERA_REALTIME=true DINO_EXPLORER_UPLINK_HOST=127.0.0.1 DINO_EXPLORER_CLIPS_HTTP_PORT=0 \
   DINO_EXPLORER_LOGGING_STATUS_INTERVAL_S=10 \
   sh /src/blueos/entrypoint.sh > "$OUT/daemon-arm64.log" 2>&1 || daemon_rc=$?
