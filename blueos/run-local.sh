@@ -1,0 +1,39 @@
+#!/usr/bin/env bash
+# Run the extension's image (blueos/build-local.sh) as BlueOS would, with podman on this machine:
+# host networking, the data folder bound at /data, MAV_SYSTEM_ID=7, MAVLink to a router peer on
+# the host's loopback (blueos/router_peer.py) and a file camera (a 12 s simulated dive, in real
+# time). Passes when the daemon exits 0 at the end of the file, the peer heard 7/192, 7/105 and
+# NAMED_VALUE_FLOATs, and the event log (events.jsonl) is in the data folder.
+#
+# usage: blueos/run-local.sh IMAGE [--out DIR]
+# On this machine: runc, not crun (crun refuses its hybrid cgroups: a cgroup2 mount with the
+# hugetlb controller beside the v1 hierarchies), and explicit ulimits: podman's rootful default
+# raises RLIMIT_NOFILE / RLIMIT_NPROC to 1048576, which fails without CAP_SYS_RESOURCE (not in this
+# sandbox's capabilities), as `--ulimit host` did; limits below the hard ones pass.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+IMAGE=${1:?usage: blueos/run-local.sh IMAGE [--out DIR]}
+OUT=/var/tmp/blueos-run-$(echo "$IMAGE" | sed 's/.*://')
+[ "${2:-}" = --out ] && OUT=${3:?--out needs a directory}
+PY=.venv/bin/python
+stamp() { echo "[$(date -u +%H:%M:%S)] $*"; }
+rm -rf "$OUT" && mkdir -p "$OUT/data" "$OUT/clip"
+.venv/bin/dino-explorer sim world --minutes 0.2 --seed 3 --width 320 --height 180 --fps 10 \
+  --out "$OUT/clip" --no-progress >/dev/null
+PORT=$("$PY" -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')
+"$PY" blueos/router_peer.py "$PORT" 7 900 > "$OUT/peer.txt" 2>&1 &
+peer_pid=$!
+stamp "podman run $IMAGE (router peer on 127.0.0.1:$PORT)"
+rc=0
+podman --runtime runc run --rm --network host --ulimit nofile=16384:16384 --ulimit nproc=16384:16384 \
+  -v "$OUT/data:/data" -v "$OUT/clip:/clip:ro" -e MAV_SYSTEM_ID=7 \
+  -e DINO_EXPLORER_MAVLINK_CONNECTION="tcp:127.0.0.1:$PORT" -e DINO_EXPLORER_CAMERA_SOURCE=/clip/dive.mp4 \
+  -e DINO_EXPLORER_CAMERA_REALTIME=true -e DINO_EXPLORER_UPLINK_HOST=127.0.0.1 \
+  -e DINO_EXPLORER_CLIPS_HTTP_PORT=0 "$IMAGE" > "$OUT/daemon.log" 2>&1 || rc=$?
+peer_rc=0
+wait "$peer_pid" || peer_rc=$?
+grep -v cpuinfo "$OUT/daemon.log" | tail -n 4
+cat "$OUT/peer.txt"
+ls "$OUT/data/state"
+stamp "container exit status $rc, router peer check $([ $peer_rc -eq 0 ] && echo passed || echo FAILED)"
+[ "$rc" -eq 0 ] && [ "$peer_rc" -eq 0 ] && [ -e "$OUT/data/state/events.jsonl" ]
