@@ -7,9 +7,11 @@
 #
 # usage: blueos/run-local.sh IMAGE [--out DIR]
 # On this machine: runc, not crun (crun refuses its hybrid cgroups: a cgroup2 mount with the
-# hugetlb controller beside the v1 hierarchies), and explicit ulimits: podman's rootful default
-# raises RLIMIT_NOFILE / RLIMIT_NPROC to 1048576, which fails without CAP_SYS_RESOURCE (not in this
-# sandbox's capabilities), as `--ulimit host` did; limits below the hard ones pass.
+# hugetlb controller beside the v1 hierarchies), and explicit ulimits: podman 4.3's rootful
+# defaults, RLIMIT_NOFILE 1048576 and RLIMIT_NPROC 32768 (`--ulimit host` gives the same, `podman
+# container inspect`), cannot be set here -- "setrlimit `RLIMIT_NOFILE`: Operation not permitted"
+# (nofile above this machine's hard limit of 20000, which only CAP_SYS_RESOURCE may exceed, and
+# this sandbox's capability set lacks it), then the same for RLIMIT_NPROC; 16384 for both passes.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 IMAGE=${1:?usage: blueos/run-local.sh IMAGE [--out DIR]}
@@ -30,10 +32,11 @@ podman --runtime runc run --rm --network host --ulimit nofile=16384:16384 --ulim
   -e DINO_EXPLORER_MAVLINK_CONNECTION="tcp:127.0.0.1:$PORT" -e DINO_EXPLORER_CAMERA_SOURCE=/clip/dive.mp4 \
   -e DINO_EXPLORER_CAMERA_REALTIME=true -e DINO_EXPLORER_UPLINK_HOST=127.0.0.1 \
   -e DINO_EXPLORER_CLIPS_HTTP_PORT=0 "$IMAGE" > "$OUT/daemon.log" 2>&1 || rc=$?
+[ "$rc" -eq 0 ] || kill "$peer_pid" 2>/dev/null || true  # no daemon came: do not wait for it
 peer_rc=0
 wait "$peer_pid" || peer_rc=$?
-grep -v cpuinfo "$OUT/daemon.log" | tail -n 4
+grep -v cpuinfo "$OUT/daemon.log" | tail -n 4 || true
 cat "$OUT/peer.txt"
-ls "$OUT/data/state"
+ls "$OUT/data/state" || true
 stamp "container exit status $rc, router peer check $([ $peer_rc -eq 0 ] && echo passed || echo FAILED)"
 [ "$rc" -eq 0 ] && [ "$peer_rc" -eq 0 ] && [ -e "$OUT/data/state/events.jsonl" ]
