@@ -3,6 +3,7 @@
 
 usage: arm64_stages.py dump VIDEO OUT.npz [--frames N] [--ref REF.npz]
        arm64_stages.py compare REF.npz OTHER.npz
+       arm64_stages.py sensitivity VIDEO [--seed S]
 
 ``dump`` decodes the first N analysis frames of VIDEO (10 Hz, as a replay picks them) and saves
 each stage's output. With ``--ref`` (the reference machine's dump) every stage also runs on the
@@ -21,11 +22,15 @@ reference's *input* to that stage, so a stage is compared on identical arrays:
 ``compare`` prints, per array: elements that differ, the largest absolute difference, that
 difference over the reference's largest magnitude, and the ulp count of float32 at that
 magnitude (to tell float rounding from a different code path).
+
+``sensitivity`` measures DIS's own sensitivity on one machine: the mean flow of each frame pair
+against the same with one pixel of the later frame changed by one grey level.
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import sys
 from pathlib import Path
 
@@ -34,9 +39,10 @@ import numpy as np
 
 from dino_explorer.companion.config import config_from_dict
 from dino_explorer.companion.engine import Engine
+from dino_explorer.companion.perception.base import global_motion
 from dino_explorer.companion.perception.encoders import lite
 from dino_explorer.companion.perception.motion.dis import DisMotion
-from dino_explorer.companion.video import RateGate, _decode, frame_rgb
+from dino_explorer.companion.video import RateGate, _decode, frame_rgb, iter_analysis_frames
 
 
 class _Flows:
@@ -120,6 +126,25 @@ def dump(video: Path, out: Path, frames: int, ref_path: Path | None) -> None:
     print(f"{out}: {', '.join(f'{k} {v.shape}' for k, v in arrays.items())}")
 
 
+def sensitivity(video: Path, seed: int) -> None:
+    """DIS's own sensitivity on this machine: ``m_t`` of each analysis frame pair, and again with
+    one random pixel of the later grey frame changed by one level."""
+    dis = DisMotion()
+    grey = [dis._grey(rgb) for _i, _t, rgb in iter_analysis_frames(video, 10.0)]
+    calc = cv2.DISOpticalFlow.create(cv2.DISOPTICAL_FLOW_PRESET_FAST)
+    rng = np.random.default_rng(seed)
+    diffs = []
+    for a, b in itertools.pairwise(grey):
+        b2 = b.copy()
+        y, x = int(rng.integers(0, b.shape[0])), int(rng.integers(0, b.shape[1]))
+        b2[y, x] = b2[y, x] + 1 if b2[y, x] < 255 else 254
+        m = [global_motion(calc.calc(a, g, None)) for g in (b, b2)]  # type: ignore[call-overload]
+        diffs.append(np.abs(m[0] - m[1]))
+    d = np.asarray(diffs)
+    print(f"{len(d)} frame pairs, one pixel of the later frame changed by one level: |diff m| (m_x, m_y)")
+    print(f"  median {np.median(d, 0)}, max {d.max(0)}, pairs over 1.5e-5 {(d > 1.5e-5).sum(0)}")
+
+
 def compare(ref_path: Path, other_path: Path) -> int:
     ref, other = np.load(ref_path), np.load(other_path)
     print(f"{'array':<14} {'dtype':<8} {'differ':>14} {'max |diff|':>11} {'rel':>9} {'ulps':>8}")
@@ -146,6 +171,9 @@ def main() -> int:
     d.add_argument("out", type=Path)
     d.add_argument("--frames", type=int, default=8)
     d.add_argument("--ref", type=Path)
+    n = sub.add_parser("sensitivity")
+    n.add_argument("video", type=Path)
+    n.add_argument("--seed", type=int, default=0)
     c = sub.add_parser("compare")
     c.add_argument("ref", type=Path)
     c.add_argument("other", type=Path)
@@ -154,6 +182,9 @@ def main() -> int:
         if a.frames < 2:
             ap.error("--frames must be at least 2 (the flow needs a pair)")
         dump(a.video, a.out, a.frames, a.ref)
+        return 0
+    if a.cmd == "sensitivity":
+        sensitivity(a.video, a.seed)
         return 0
     return compare(a.ref, a.other)
 

@@ -121,7 +121,7 @@ def compare(ref: Path, other: Path, rtol: float | None) -> bool:
         same = [x["index"] for x in a] == [x["index"] for x in b]
         ok &= same
         print(f"  {v:<8} {len(a):>4}/{len(b):<4} {'yes' if same else 'NO':>5}  {[x['index'] for x in a][:12]}")
-    print(f"  {'column':<16} {'max |diff|':>11} {'range':>10} {'rel':>9} {'tolerance':>16}")
+    print(f"  {'column':<16} {'max |diff|':>11} {'range':>10} {'rel':>9} {'tolerance':>16} {'samples over':>13}")
     whys: dict[str, list[str]] = {}
     for k, name in enumerate(h1):
         col1, col2 = [r[k] for r in s1], [r[k] for r in s2]
@@ -134,11 +134,11 @@ def compare(ref: Path, other: Path, rtol: float | None) -> bool:
         rel = diff / span if span > 0 else (0.0 if diff == 0 else math.inf)
         tol = tolerance(name, rtol)
         allowed = tol.value * span if tol.kind == "range" else tol.value
-        bad = nan_mismatch > 0 or diff > allowed
-        ok &= not bad
-        flag = "  <-- over tolerance" if bad else ""
+        over = sum(abs(x - y) > allowed for x, y in finite) + nan_mismatch
+        ok &= over == 0
+        flag = "  <-- over tolerance" if over else ""
         shown = "exact" if tol.kind == "exact" else f"{tol.value:.2g}{' x range' if tol.kind == 'range' else ' abs'}"
-        print(f"  {name:<16} {diff:>11.3g} {span:>10.3g} {rel:>9.2g} {shown:>16}{flag}")
+        print(f"  {name:<16} {diff:>11.3g} {span:>10.3g} {rel:>9.2g} {shown:>16} {over:>13}{flag}")
         whys.setdefault(tol.why, []).append(name)
     if margin := _margin(h1, s1, s2):
         print(margin)
