@@ -38,8 +38,9 @@ _DIS = (
 )
 _AFFINE = "measured <= 1e-5 from the same DIS rounding on identical grey frames; 10x that"
 _EXCESS = (
-    "an error over its expected value, the expectation an online fit on the affine motion: "
-    "the DIS rounding reaches it; measured on the 90 s dive"
+    "an error over its expected value, the expectation an online fit on the affine motion, which "
+    "carries a DIS difference for its memory; measured <= 1e-6 of the range where DIS agrees (NOAA "
+    "clip), no bound where DIS takes another solution (docs/blueos.md)"
 )
 _GRU = "online-adapted numpy GRU: OpenBLAS's sgemm rounds differently on NEON and AVX2, every step"
 TOLERANCES: dict[str, Tolerance] = {
