@@ -20,7 +20,7 @@ from dino_explorer.companion.uplink.h264 import H264Encoder
 from dino_explorer.companion.uplink.http import ClipServer
 from dino_explorer.companion.uplink.ring import FrameRing
 from dino_explorer.ground.clip_fetch import RETRY_MAX_S, RETRY_MIN_S, ClipFetcher, retry_after_s
-from tests.daemon_support import wait_until
+from tests.waiting import wait_until
 
 FPS = 10.0
 
@@ -129,10 +129,10 @@ def test_the_ground_fetcher_waits_for_a_pending_clip_and_downloads_it(server, tm
     fetcher.start()
     try:
         fetcher.submit(0, server.url_for(path.name))
-        assert wait_until(lambda: server.counts["pending"] >= 1, 10.0)  # the fetcher was told: pending
+        wait_until(lambda: server.counts["pending"] >= 1, 10.0, "the fetcher told the clip is pending")
         w.work(100)
         assert w.poll(2.9, _enc().extradata) == [path]
-        assert wait_until(fetcher.idle, 10.0)
+        wait_until(fetcher.idle, 10.0, "the fetcher done")
     finally:
         fetcher.stop()
     (res,) = fetcher.results
