@@ -221,11 +221,15 @@ def test_too_short_overlap_differs_where_the_windows_say(dive, local_ray, tmp_pa
     assert all(d > 0 for d in o["chunks"]["seam_rel_diff"])
     a, b = _signals(ref), _signals(tmp_path / "videos" / "dive")
     # a chunk's first own sample is its local step 20: the one-step median holds real errors
-    # from step 30, the slow one from 5 + 30 - 1 = 34; before that they differ, after, never
-    fast = {own + j for own in (150, 300, 450) for j in range(30 - 20)}
-    slow = {own + j for own in (150, 300, 450) for j in range(34 - 20)}
-    assert set(np.flatnonzero(a["raw_region"] != b["raw_region"])) == fast
-    assert set(np.flatnonzero(a["raw_region_slow"] != b["raw_region_slow"])) == slow
+    # from step 30, the slow one from 5 + 30 - 1 = 34; after that they never differ. Before, they
+    # may (a median of a window holding a few wrong entries can still be the right one, so not
+    # every such sample differs), and the first own sample of every chunk does
+    seams = {150, 300, 450}
+    fast = {own + j for own in seams for j in range(30 - 20)}
+    slow = {own + j for own in seams for j in range(34 - 20)}
+    for column, window in (("raw_region", fast), ("raw_region_slow", slow)):
+        differ = set(np.flatnonzero(a[column] != b[column]).tolist())
+        assert seams <= differ <= window, (column, sorted(differ - window), sorted(seams - differ))
     np.testing.assert_array_equal(a["a_tx"], b["a_tx"])  # the flow is one step deep: exact
 
 
