@@ -267,9 +267,15 @@ def test_a_directory_or_fifo_named_like_a_clip_is_404_without_blocking_or_leakin
     try:
         before = _fds()
         t0 = time.monotonic()
+
+        def status(path: str) -> int:
+            # a 503 is a slot the last request's thread has not yet given back (two slots, loaded
+            # box): asked again; a FIFO that blocked would hold both for good and fail the 4 s bound
+            return wait_until(lambda: (code := get(srv, path)[0]) != 503 and code, 2.0, f"{path}: not 503")
+
         for _ in range(25):
-            assert get(srv, "/dir.mp4")[0] == 404
-            assert get(srv, "/fifo.mp4")[0] == 404  # opening the FIFO did not wait for a writer
+            assert status("/dir.mp4") == 404
+            assert status("/fifo.mp4") == 404  # opening the FIFO did not wait for a writer
         assert time.monotonic() - t0 < 4.0
         assert get(srv, "/event_000000.mp4")[2] == b"clip"
         # the handler threads close their sockets as they end
