@@ -27,9 +27,14 @@ RUN test -n "$PROJECT_URL" && test -n "$MAINTAINER_NAME" && test -n "$MAINTAINER
 ARG PIP_OPTIONS=""
 ENV PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1
 COPY . /src
+# The check: no torch in the image at all. Not an import of the daemon here: under QEMU user
+# emulation (an arm64 build on an x86_64 machine, as buildx does it) onnxruntime's cpuinfo reads
+# the build host's /sys next to an emulated CPU and segfaults (reproduced with podman/buildah; a
+# real arm64 machine is consistent); the daemon's imports are checked by running the image
+# (blueos/run-local.sh) and in the test suite (tests/test_gru_numpy.py, no torch imported).
 RUN python3 -m pip install ${PIP_OPTIONS} /src \
     && mkdir -p /app && cp -r /src/blueos /app/blueos && rm -rf /src \
-    && python3 -c "import dino_explorer.companion.daemon, sys; sys.exit('torch' in sys.modules)"
+    && python3 -c "import importlib.util, sys; sys.exit(importlib.util.find_spec('torch') is not None)"
 
 # The bind mount (permissions below): the user's config.toml (optional) and the state directory
 # (event log, clips, SDP), kept across updates of the extension.

@@ -26,9 +26,20 @@ PORT=$("$PY" -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); p
 "$PY" blueos/router_peer.py "$PORT" 7 900 > "$OUT/peer.txt" 2>&1 &
 peer_pid=$!
 stamp "podman run $IMAGE (router peer on 127.0.0.1:$PORT)"
+# an image of another architecture runs under QEMU user emulation: there onnxruntime's cpuinfo
+# segfaults on import when it sees this host's CPUs in /sys (blueos/Dockerfile); an empty
+# /sys/devices/system/cpu makes it fall back, as it does in a chroot without /sys
+emulated=()
+arch=$(podman image inspect "$IMAGE" --format '{{.Architecture}}')
+host=$(uname -m | sed 's/x86_64/amd64/; s/aarch64/arm64/')
+if [ "$arch" != "$host" ]; then
+  mkdir -p "$OUT/no-cpus"
+  emulated=(-v "$OUT/no-cpus:/sys/devices/system/cpu:ro")
+  stamp "image for $arch on $host: emulated (QEMU user mode, binfmt_misc)"
+fi
 rc=0
 podman --runtime runc run --rm --network host --ulimit nofile=16384:16384 --ulimit nproc=16384:16384 \
-  -v "$OUT/data:/data" -v "$OUT/clip:/clip:ro" -e MAV_SYSTEM_ID=7 \
+  "${emulated[@]}" -v "$OUT/data:/data" -v "$OUT/clip:/clip:ro" -e MAV_SYSTEM_ID=7 \
   -e DINO_EXPLORER_MAVLINK_CONNECTION="tcp:127.0.0.1:$PORT" -e DINO_EXPLORER_CAMERA_SOURCE=/clip/dive.mp4 \
   -e DINO_EXPLORER_CAMERA_REALTIME=true -e DINO_EXPLORER_UPLINK_HOST=127.0.0.1 \
   -e DINO_EXPLORER_CLIPS_HTTP_PORT=0 "$IMAGE" > "$OUT/daemon.log" 2>&1 || rc=$?

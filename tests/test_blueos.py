@@ -199,7 +199,10 @@ def test_dockerfile_base_entry_point_and_no_torch():
     # Debian 12 slim, Python 3.11, multi-arch (blueos/build-local.sh substitutes a local copy)
     assert re.search(r"^ARG BASE=python:3\.11-slim-bookworm\nFROM \$\{BASE\}$", text, re.M)
     assert 'ENTRYPOINT ["/app/blueos/entrypoint.sh"]' in text
-    assert "torch" not in re.sub(r"#.*", "", text.split("ENTRYPOINT")[0]).replace("'torch' in sys.modules", "")
+    # torch appears only in the build's check that it is absent
+    build = re.sub(r"#.*", "", text.split("ENTRYPOINT")[0])
+    assert "find_spec('torch') is not None)" in build
+    assert "torch" not in build.replace("find_spec('torch') is not None", "")
     meta = json.loads((BLUEOS / "metadata.json").read_text())
     assert set(meta) == {"name", "website", "docker", "description"}  # ExtensionMetadata's own fields
     assert re.fullmatch(r"[\w.-]+/[\w.-]+", meta["docker"])
