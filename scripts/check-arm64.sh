@@ -11,7 +11,8 @@
 #      host's loopback (the chroot shares the host's network): it must connect, announce and
 #      exit cleanly at the end of the file.
 # Emulated timings say nothing about a Pi's speed; this checks "installs, imports, same triggers".
-# Takes ~10-25 min (debootstrap ~4 min the first time, kept in ROOT with the venv and the wheels).
+# Takes ~30-40 min (the 90 s dive ~20 min emulated; debootstrap ~4 min the first time, kept in ROOT
+# with the venv and the wheels).
 #
 # usage: scripts/check-arm64.sh [--root DIR] [--prepare-only] [--out DIR]
 #   --root DIR       the root file system (default /var/tmp/dino-explorer-arm64; reused when there)
@@ -38,7 +39,7 @@ while [ $# -gt 0 ]; do
     --out) OUT="${2:?--out needs a directory}"; shift 2 ;;
     --prepare-only) PREPARE_ONLY=1; shift ;;
     --reuse-venv) REUSE_VENV=1; shift ;;
-    -h|--help) sed -n '2,28p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,29p' "$0"; exit 0 ;;
     *) echo "check-arm64.sh: unknown argument '$1' (see --help)" >&2; exit 2 ;;
   esac
 done
