@@ -39,7 +39,7 @@ while [ $# -gt 0 ]; do
     --out) OUT="${2:?--out needs a directory}"; shift 2 ;;
     --prepare-only) PREPARE_ONLY=1; shift ;;
     --reuse-venv) REUSE_VENV=1; shift ;;
-    -h|--help) sed -n '2,29p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,27p' "$0"; exit 0 ;;
     *) echo "check-arm64.sh: unknown argument '$1' (see --help)" >&2; exit 2 ;;
   esac
 done
