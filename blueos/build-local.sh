@@ -22,7 +22,7 @@ while [ $# -gt 0 ]; do
     --arch) ARCH="${2:?}"; shift 2 ;;
     --root) ROOT="${2:?}"; shift 2 ;;
     --wheels) WHEELS="${2:?}"; shift 2 ;;
-    -h|--help) sed -n '2,15p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,14p' "$0"; exit 0 ;;
     *) echo "build-local.sh: unknown argument '$1'" >&2; exit 2 ;;
   esac
 done
