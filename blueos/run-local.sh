@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Run the extension's image (blueos/build-local.sh) as BlueOS would, with podman on this machine:
 # host networking, the data folder bound at /data, MAV_SYSTEM_ID=7, MAVLink to a router peer on
-# the host's loopback (blueos/router_peer.py) and a file camera (a 12 s simulated dive, in real
+# the host's loopback (scripts/router_peer.py) and a file camera (a 12 s simulated dive, in real
 # time). Passes when the daemon exits 0 at the end of the file, the peer heard 7/192, 7/105 and
 # NAMED_VALUE_FLOATs, and the event log (events.jsonl) is in the data folder.
 #
@@ -23,7 +23,7 @@ rm -rf "$OUT" && mkdir -p "$OUT/data" "$OUT/clip"
 .venv/bin/dino-explorer sim world --minutes 0.2 --seed 3 --width 320 --height 180 --fps 10 \
   --out "$OUT/clip" --no-progress >/dev/null
 PORT=$("$PY" -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')
-"$PY" blueos/router_peer.py "$PORT" 7 900 > "$OUT/peer.txt" 2>&1 &
+"$PY" scripts/router_peer.py "$PORT" 7 900 > "$OUT/peer.txt" 2>&1 &
 peer_pid=$!
 stamp "podman run $IMAGE (router peer on 127.0.0.1:$PORT)"
 # an image of another architecture runs under QEMU user emulation: there onnxruntime's cpuinfo

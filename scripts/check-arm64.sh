@@ -173,32 +173,7 @@ compare_rc=0
 # camera) against a router peer on the host's loopback (tcpin, what BlueOS's 127.0.0.1:5777 is)
 stamp "daemon on arm64 (the extension's entry point) against a MAVLink router peer on the host"
 PORT=$("$PY_HOST" -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')
-"$PY_HOST" - "$PORT" > "$OUT/daemon-peer.txt" 2>&1 <<'PEER' &
-import sys, time
-from pymavlink import mavutil
-from pymavlink.dialects.v20 import common as mav
-conn = mavutil.mavlink_connection(f"tcpin:127.0.0.1:{sys.argv[1]}", source_system=3, dialect="common")
-seen, named, end, next_hb = set(), 0, time.monotonic() + 600, 0.0
-while time.monotonic() < end and not ((3, 192) in seen and (3, 105) in seen and named >= 3):
-    if time.monotonic() >= next_hb:
-        next_hb = time.monotonic() + 1.0
-        try:
-            conn.mav.heartbeat_send(mav.MAV_TYPE_SUBMARINE, mav.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, 4)
-        except OSError:
-            pass
-    try:
-        m = conn.recv_match(blocking=True, timeout=0.1)
-    except OSError:
-        m = None
-    if m is None:
-        continue
-    if m.get_type() == "HEARTBEAT":
-        seen.add((m.get_srcSystem(), m.get_srcComponent()))
-    elif m.get_type() == "NAMED_VALUE_FLOAT":
-        named += 1
-print(f"router peer heard HEARTBEATs from {sorted(seen)} and {named} NAMED_VALUE_FLOAT")
-sys.exit(0 if (3, 192) in seen and (3, 105) in seen and named >= 3 else 1)
-PEER
+"$PY_HOST" "$REPO/scripts/router_peer.py" "$PORT" 3 600 > "$OUT/daemon-peer.txt" 2>&1 &
 peer_pid=$!
 daemon_rc=0
 in_root /usr/bin/env MAV_SYSTEM_ID=3 DINO_BLUEOS_DATA=/check/data DINO_BLUEOS_PROFILE=/src/blueos/blueos.toml \
