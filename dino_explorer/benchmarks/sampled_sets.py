@@ -3,8 +3,8 @@
 Each set takes event dives with consecutive seeds from its own base until the dives hold at least
 ``MIN_EVENTS`` ground-truth events (counted from the world's realised events, before rendering),
 plus ``QUIET_DIVES`` event-free dives from the same distribution (their own seeds). The seed blocks
-are disjoint: tuning 1000+ / 1500+, validation 2000+ / 2500+, test 3000+ / 3500+. A dive's world
-seed is also its scenario's sampler seed. Ranges: :mod:`dino_explorer.sim.world.sampler`,
+are disjoint: tuning 1000+ / 1500+, validation 2000+ / 2500+, test 3000+ / 3500+, second test
+4000+ / 4500+. A dive's world seed is also its scenario's sampler seed. Ranges: :mod:`dino_explorer.sim.world.sampler`,
 docs/eval.md ("Scenario sampler").
 """
 
@@ -26,6 +26,8 @@ BASES: dict[str, tuple[int, int]] = {  # set -> (first event-dive seed, first ev
     "s-tune": (1000, 1500),
     "s-val": (2000, 2500),
     "s-test": (3000, 3500),
+    # a second test set, drawn after s-test had been scored: untouched until the choice of issue 20's item 6
+    "s-test2": (4000, 4500),
 }
 
 
