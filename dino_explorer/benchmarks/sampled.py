@@ -46,9 +46,16 @@ def variants(base: Config) -> dict[str, tuple[Config, OnsetParams | None]]:
     def floor(f: float) -> Config:
         return surp(excess=dataclasses.replace(s.excess, floor=f))
 
+    def persist(seconds: float) -> Config:
+        return surp(region=dataclasses.replace(s.region, persist_s=seconds))
+
     ref = OnsetParams(ref_s=20.0)
     return {
         "default": (base, None),
+        "persist0": (persist(0.0), None),  # the region score without persistence (the default before issue 20's item 6)
+        "persist0.2": (persist(0.2), None),
+        "persist0.3": (persist(0.3), None),
+        "persist0.4": (persist(0.4), None),
         "paper": (surp(detector="paper"), None),
         "pooled": (surp(detector="pooled"), None),
         "offline-still": (base, OnsetParams()),  # today's two channels recomputed offline (a check)

@@ -36,7 +36,7 @@ from dino_explorer.companion.eval.sweep import DEFAULT_ALPHAS, fronts, signal_po
 from dino_explorer.companion.signal_columns import VARIANT_COLUMNS
 from dino_explorer.companion.surprise.extractor import round_half_up
 from dino_explorer.companion.surprise.onset import OnsetParams, channel_series
-from dino_explorer.companion.surprise.params import extractor_params, onset_params
+from dino_explorer.companion.surprise.params import channel_params, extractor_params, onset_params
 from dino_explorer.companion.video import probe
 
 log = logging.getLogger(__name__)
@@ -143,7 +143,9 @@ def config_hash(config: Config) -> str:
     which the benchmark applies to the cached prediction errors (``trigger_signals``) -- except the
     region score's geometry, which shapes the stored ``raw_region*`` columns."""
     d = dataclasses.asdict(config)
-    d["region"] = d.get("surprise", {}).get("region", {})
+    # persist_s shapes no stored column the benchmark reads: it recomputes the region channels
+    # from regions.npy (bench_video)
+    d["region"] = {k: v for k, v in d.get("surprise", {}).get("region", {}).items() if k != "persist_s"}
     for key in ("source", "extractor", "surprise"):
         d.pop(key, None)
     return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()
@@ -198,10 +200,15 @@ def bench_video(item: VideoItem, bench: BenchConfig) -> VideoResult:
     rate = float(json.loads((d / "triggers.json").read_text())["rate_hz"])
     channels = None
     onset = bench.onset if bench.onset is not None else onset_params(bench.config)
-    if onset is not None and bench.config.surprise.detector == "region":
+    if bench.config.surprise.detector == "region" and (onset is not None or (d / "regions.npy").is_file()):
+        # the region channels recomputed from the stored region means, so [surprise.region]
+        # persist_s (not in the cache key) and the onset settings are scored without a replay
         if not (d / "regions.npy").is_file():
             raise UserError(f"bench: {d} has no regions.npy (a replay made before it): delete the cache entry")
-        channels = channel_series(np.load(d / "regions.npy", allow_pickle=False), rate, onset)
+        params = onset if onset is not None else channel_params(bench.config)
+        channels = channel_series(np.load(d / "regions.npy", allow_pickle=False), rate, params)
+    elif bench.config.surprise.detector == "region" and bench.config.surprise.region.persist_s > 0:
+        raise UserError(f"bench: {d} has no regions.npy, which [surprise.region] persist_s needs: replay it again")
     signals = trigger_signals(load_signals(d / "signals.csv"), bench.config, rate, channels)
     latents = load_latents(d / "latents.npy", len(signals.t_s))
     present = [v for v, c in VARIANT_COLUMNS.items() if c in signals.columns and np.isfinite(signals.columns[c]).all()]

@@ -38,7 +38,7 @@ from typing import Literal
 
 import numpy as np
 
-from dino_explorer.companion.surprise.region import EPS, hybrid_rows, region_score
+from dino_explorer.companion.surprise.region import EPS, Persist, hybrid_rows, persist_steps, region_score
 from dino_explorer.companion.tomlconfig import INTERNAL, rng
 
 PREDICTS = ("still", "flow")
@@ -60,11 +60,12 @@ class OnsetParams:
     predict: Literal["still", "flow"] = "still"
     scale_s: float = field(default=30.0, metadata=INTERNAL)  # horizon of each channel's per-region running median
     slow_s: float = field(default=2.0, metadata=INTERNAL)  # lag of the slow channel, seconds (0: off)
+    persist_s: float = field(default=0.0, metadata=INTERNAL)  # the one-step channel's persistence (region.Persist)
     top: int = field(default=3, metadata=INTERNAL)
     lam: float = field(default=0.5, metadata=INTERNAL)  # the hybrid score's cosine weight (the paper's λ)
 
     def __post_init__(self) -> None:
-        for name in ("ref_s", "release_s", "slow_s"):
+        for name in ("ref_s", "release_s", "slow_s", "persist_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"onset {name} must be a finite number >= 0, got {v}")
@@ -149,6 +150,7 @@ class RegionChannels:
         self.slow_lag = round(params.slow_s * rate_hz)
         self._past: deque[np.ndarray] = deque(maxlen=max(1, self.slow_lag))
         self._m_fast, self._m_slow = _Median(horizon), _Median(horizon)
+        self._persist = Persist(persist_steps(params.persist_s, rate_hz))
         self.reference = Reference(rate_hz, params) if params.ref_s > 0 else None
 
     def _score(self, err: np.ndarray, med: _Median) -> float:
@@ -172,7 +174,7 @@ class RegionChannels:
             err = hybrid_rows(cur, pred, p.lam)
             if ref_state is not None and p.gate:
                 err = err * offset_weight(cur, prev, ref_state)
-            fast = self._score(err, self._m_fast)
+            fast = self._score(self._persist.push(err), self._m_fast)
         if lagged is not None:
             err = hybrid_rows(cur, lagged, p.lam)
             if ref_state is not None and p.gate:

@@ -57,7 +57,15 @@ def region_params(cfg: Config) -> RegionParams:
 def onset_params(cfg: Config) -> OnsetParams | None:
     """``[surprise.onset]`` completed from the region score's keys; None when its channels are off
     (no reference, the still prediction): the region score's own two channels are then the same numbers."""
-    o, r = cfg.surprise.onset, cfg.surprise.region
+    o = cfg.surprise.onset
     if o.ref_s <= 0 and o.predict == "still":
         return None
-    return replace(o, scale_s=r.scale_s, slow_s=r.slow_s, top=r.top, lam=cfg.predictor.lam)
+    return channel_params(cfg)
+
+
+def channel_params(cfg: Config) -> OnsetParams:
+    """The region channels of ``cfg`` as :class:`OnsetParams`, on or off: with the onset channels
+    off, :func:`~dino_explorer.companion.surprise.onset.channel_series` of them gives the region
+    score's own two channels (what a benchmark recomputes from a replay's ``regions.npy``)."""
+    o, r = cfg.surprise.onset, cfg.surprise.region
+    return replace(o, scale_s=r.scale_s, slow_s=r.slow_s, top=r.top, lam=cfg.predictor.lam, persist_s=r.persist_s)

@@ -12,6 +12,13 @@ It is kept at two time scales: the change over one analysis step (an animal, a f
 change: fast onsets) and over ``slow_s`` seconds (a habitat boundary or an object sliding in at
 cruise speed changes each step little, but a lot within two seconds).
 
+With ``persist_s`` each region's one-step change is the smallest of its last ``persist_s``
+seconds of one-step changes (:class:`Persist`): an event keeps changing its regions for seconds,
+while ordinary seabed content flashing through one region of a coarse feature map (a coloured
+patch entering at the frame's edge under EfficientNet-Lite0's 7 x 7 cells) changes it for one or
+two steps. That burst is what differs between encoders in shape, not in scale (docs/eval.md,
+"Why EfficientNet-Lite0 fails"); the running median cannot calibrate it away because it is rare.
+
 The score is a prediction error like the others (the prediction being "this region looks as it
 did a step ago"); in the ``region`` detector it is the compensated variant's error, which
 the excess normalisation then divides by what the current ego-motion makes expected.
@@ -40,6 +47,8 @@ class RegionParams:
     top: int = field(default=3, metadata=rng(1, 4096))  # regions averaged into the score (a quarter of 3 x 4)
     scale_s: float = field(default=30.0, metadata=rng(0.5, 3600.0))  # horizon of each region's running median
     slow_s: float = field(default=2.0, metadata=rng(0.0, 60.0))  # lag of the slow time scale, seconds (0: off)
+    # the one-step change must last: each region's smallest one-step change of this span, seconds (0: off)
+    persist_s: float = field(default=0.0, metadata=rng(0.0, 10.0))
     # the hybrid score's cosine weight (the paper's λ): [predictor] lam, set by the detector
     lam: float = field(default=0.5, metadata=INTERNAL)
 
@@ -54,6 +63,30 @@ class RegionParams:
             raise ValueError(f"region scale_s must be a finite number > 0, got {self.scale_s}")
         if not (math.isfinite(self.slow_s) and self.slow_s >= 0):
             raise ValueError(f"region slow_s must be a finite number >= 0, got {self.slow_s}")
+        if not (math.isfinite(self.persist_s) and self.persist_s >= 0):
+            raise ValueError(f"region persist_s must be a finite number >= 0, got {self.persist_s}")
+
+
+def persist_steps(persist_s: float, rate_hz: float) -> int:
+    """How many one-step changes :class:`Persist` takes the minimum of (at least 1: off)."""
+    return max(1, round(persist_s * rate_hz))
+
+
+class Persist:
+    """Each region's smallest error over the last ``steps`` pushes (fewer at the start)."""
+
+    def __init__(self, steps: int) -> None:
+        self._rows: deque[np.ndarray] = deque(maxlen=max(1, steps))
+
+    def push(self, err: np.ndarray) -> np.ndarray:
+        self._rows.append(np.asarray(err, np.float64))
+        if len(self._rows) == 1:
+            return self._rows[0]
+        out: np.ndarray = np.min(np.stack(self._rows), axis=0)
+        return out
+
+    def reset(self) -> None:
+        self._rows.clear()
 
 
 def region_means(patches: np.ndarray, rows: int, cols: int) -> np.ndarray:
@@ -122,16 +155,18 @@ def warp_grid(grid: np.ndarray, flow_norm: np.ndarray) -> np.ndarray:
 class _LagScore:
     """Region score of the change over ``lag`` steps, with its per-region running median."""
 
-    def __init__(self, lag: int, horizon: int, top: int, lam: float) -> None:
+    def __init__(self, lag: int, horizon: int, top: int, lam: float, persist: int = 1) -> None:
         self.lag, self.top, self.lam = lag, top, lam
         self._hist: deque[np.ndarray] = deque(maxlen=horizon)
+        self._persist = Persist(persist)
         self.last: tuple[np.ndarray, np.ndarray] | None = None  # (errors, scale) of the last push
 
     def push(self, cur: np.ndarray, past: np.ndarray | None) -> float:
         if past is None or past.shape != cur.shape:
             self.last = None
+            self._persist.reset()
             return 0.0
-        err = hybrid_rows(cur, past, self.lam)
+        err = self._persist.push(hybrid_rows(cur, past, self.lam))
         self._hist.append(err)
         scale = np.median(np.stack(self._hist), axis=0)
         self.last = (err, scale)
@@ -153,7 +188,7 @@ class RegionSurprise:
         self.params = params
         horizon = max(1, round(params.scale_s * rate_hz))
         self.slow_lag = round(params.slow_s * rate_hz)
-        self._fast = _LagScore(1, horizon, params.top, params.lam)
+        self._fast = _LagScore(1, horizon, params.top, params.lam, persist_steps(params.persist_s, rate_hz))
         self._slow = _LagScore(max(1, self.slow_lag), horizon, params.top, params.lam)
         self._past: deque[np.ndarray] = deque(maxlen=max(1, self.slow_lag))
         self._prev_grid: np.ndarray | None = None
