@@ -256,8 +256,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         p.error(f"--variants: unknown {unknown[0]!r} (valid: {', '.join(table_of)})")
     dives = sampled_set(args.set)
     data = args.out / "dives" / args.set
-    render_set(dives, data, args.jobs)
     only = [x for x in args.only.split(",") if x]
+    render_set(tuple(d for d in dives if not only or d.name in only), data, args.jobs)  # a subset renders only its own
     if only:  # bench reads a folder: the subset links the set's rendered dives
         dives = tuple(d for d in dives if d.name in only)
         sub = args.out / "dives" / f"{args.set}-only-{'-'.join(only)}"
