@@ -46,9 +46,16 @@ def variants(base: Config) -> dict[str, tuple[Config, OnsetParams | None]]:
     def floor(f: float) -> Config:
         return surp(excess=dataclasses.replace(s.excess, floor=f))
 
+    def persist(seconds: float) -> Config:
+        return surp(region=dataclasses.replace(s.region, persist_s=seconds))
+
     ref = OnsetParams(ref_s=20.0)
     return {
         "default": (base, None),
+        "persist0": (persist(0.0), None),  # the region score without persistence (the default before issue 20's item 6)
+        "persist0.2": (persist(0.2), None),
+        "persist0.3": (persist(0.3), None),
+        "persist0.4": (persist(0.4), None),
         "paper": (surp(detector="paper"), None),
         "pooled": (surp(detector="pooled"), None),
         "offline-still": (base, OnsetParams()),  # today's two channels recomputed offline (a check)
@@ -249,8 +256,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         p.error(f"--variants: unknown {unknown[0]!r} (valid: {', '.join(table_of)})")
     dives = sampled_set(args.set)
     data = args.out / "dives" / args.set
-    render_set(dives, data, args.jobs)
     only = [x for x in args.only.split(",") if x]
+    render_set(tuple(d for d in dives if not only or d.name in only), data, args.jobs)  # a subset renders only its own
     if only:  # bench reads a folder: the subset links the set's rendered dives
         dives = tuple(d for d in dives if d.name in only)
         sub = args.out / "dives" / f"{args.set}-only-{'-'.join(only)}"
