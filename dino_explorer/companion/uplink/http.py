@@ -257,9 +257,12 @@ class _ClipHandler(BaseHTTPRequestHandler):
 
     def _refuse(self, code: int, kind: str, why: str) -> None:
         self.server.owner.count(kind, f"{code} {why}: {self.requestline[:120]!r}")
+        self._empty_answer(code, {"WWW-Authenticate": 'Bearer realm="clips"'} if code == 401 else {})
+
+    def _empty_answer(self, code: int, headers: Mapping[str, str]) -> None:
         self.send_response(code)
-        if code == 401:
-            self.send_header("WWW-Authenticate", 'Bearer realm="clips"')
+        for name, value in headers.items():
+            self.send_header(name, value)
         self.send_header("Content-Length", "0")
         self.send_header("Connection", "close")
         self.end_headers()
@@ -335,12 +338,8 @@ class _ClipHandler(BaseHTTPRequestHandler):
         """A clip announced but still being recorded (the window after its trigger has not passed)
         is not missing: 503 with ``Retry-After`` tells any HTTP client that it will exist and when
         to ask again, where a 404 says it is gone. Normal traffic: counted, not logged."""
-        self.server.owner.count_quietly("pending")
-        self.send_response(503)
-        self.send_header("Retry-After", str(PENDING_RETRY_S))
-        self.send_header("Content-Length", "0")
-        self.send_header("Connection", "close")
-        self.end_headers()
+        self.server.owner.count("pending", "", warn=False)
+        self._empty_answer(503, {"Retry-After": str(PENDING_RETRY_S)})
 
     def _authorised(self, query: str) -> bool:
         token = self.server.owner.token.encode()
@@ -430,17 +429,14 @@ class ClipServer:
     def url_for(self, name: str) -> str:
         return self.base_url + name + (f"?token={self.token}" if self.token else "")
 
-    def count(self, kind: str, detail: str) -> None:
-        """One WARNING per kind of bad request, then only the count."""
+    def count(self, kind: str, detail: str, warn: bool = True) -> None:
+        """One WARNING per kind of bad request (none when not ``warn``: normal traffic such as a
+        pending clip), then only the count."""
         with self._count_lock:
             self.counts[kind] += 1
             first = self.counts[kind] == 1
-        if first:
+        if first and warn:
             log.warning("clip http: %s (%s); further ones of this kind are only counted", kind, detail)
-
-    def count_quietly(self, kind: str) -> None:
-        with self._count_lock:
-            self.counts[kind] += 1
 
     def start(self) -> None:
         self.deadlines.start()
